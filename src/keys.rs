@@ -1,0 +1,150 @@
+//! Key expressions of the octotwin key space (DESIGN.md §3), built from the cell name.
+//! Every component gets its keys from here; no key string is written anywhere else.
+
+use anyhow::ensure;
+
+/// The components of a cell, as they appear in `info` and liveliness keys.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Component {
+    /// The plant twin (`octotwin-twin`).
+    Twin,
+    /// Trajectory generator and joint controllers (`octotwin-controller`).
+    Controller,
+    /// Minimum-time optimiser (`octotwin-optimizer`).
+    Optimizer,
+    /// Rerun bridge (`octotwin-viewer`).
+    Viewer,
+    /// The launcher and its one-shot commands (`octotwin`).
+    Launcher,
+}
+
+impl Component {
+    /// Every component, in a fixed order (used for default loopback ports).
+    pub const ALL: [Component; 5] = [
+        Component::Twin,
+        Component::Controller,
+        Component::Optimizer,
+        Component::Viewer,
+        Component::Launcher,
+    ];
+
+    /// Lower-case name: `twin`, `controller`, …
+    pub fn name(self) -> &'static str {
+        match self {
+            Component::Twin => "twin",
+            Component::Controller => "controller",
+            Component::Optimizer => "optimizer",
+            Component::Viewer => "viewer",
+            Component::Launcher => "launcher",
+        }
+    }
+}
+
+/// Default cell name.
+pub const DEFAULT_CELL: &str = "cell1";
+
+/// The keys of one cell: `octotwin/{cell}/…`.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Keys {
+    prefix: String,
+}
+
+impl Keys {
+    /// Keys of cell `cell`; the name must be a single, non-wildcard key chunk.
+    pub fn new(cell: &str) -> anyhow::Result<Keys> {
+        ensure!(
+            !cell.is_empty()
+                && !cell.contains(['/', '*', '$', '?', '#', ' '])
+                && cell.chars().all(|c| c.is_ascii_graphic()),
+            "cell name `{cell}` must be a non-empty key chunk without / * $ ? # or spaces"
+        );
+        Ok(Keys {
+            prefix: format!("octotwin/{cell}"),
+        })
+    }
+
+    /// `octotwin/{cell}`.
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+
+    fn key(&self, suffix: &str) -> String {
+        format!("{}/{suffix}", self.prefix)
+    }
+
+    /// Twin → controller, viewer: [`crate::msg::JointState`] every control period.
+    pub fn twin_state(&self) -> String {
+        self.key("twin/state")
+    }
+
+    /// Controller → twin: [`crate::msg::JointCommand`] every control period.
+    pub fn command(&self) -> String {
+        self.key("controller/command")
+    }
+
+    /// Controller → viewer: [`crate::msg::Setpoint`] every control period.
+    pub fn setpoint(&self) -> String {
+        self.key("controller/setpoint")
+    }
+
+    /// Optimiser/user → controller: plans.
+    pub fn plan(&self) -> String {
+        self.key("plan")
+    }
+
+    /// Controller → optimiser, viewer: the record of run `id`.
+    pub fn run_record(&self, id: u64) -> String {
+        self.key(&format!("run/{id}/record"))
+    }
+
+    /// All run records of the cell.
+    pub fn run_records(&self) -> String {
+        self.key("run/*/record")
+    }
+
+    /// Optimiser → viewer: progress per iteration.
+    pub fn optimizer_status(&self) -> String {
+        self.key("optimizer/status")
+    }
+
+    /// Queryable of the twin (simulation only): reset to a rest state.
+    pub fn twin_reset(&self) -> String {
+        self.key("twin/reset")
+    }
+
+    /// Queryable of one component: version, config, robot description.
+    pub fn info(&self, component: Component) -> String {
+        self.key(&format!("{}/info", component.name()))
+    }
+
+    /// Liveliness token of one component.
+    pub fn alive(&self, component: Component) -> String {
+        self.key(&format!("alive/{}", component.name()))
+    }
+
+    /// Every key of the cell (for the viewer).
+    pub fn all(&self) -> String {
+        self.key("**")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keys_follow_the_design_table() {
+        let k = Keys::new("cell7").unwrap();
+        assert_eq!(k.twin_state(), "octotwin/cell7/twin/state");
+        assert_eq!(k.command(), "octotwin/cell7/controller/command");
+        assert_eq!(k.run_record(12), "octotwin/cell7/run/12/record");
+        assert_eq!(k.info(Component::Twin), "octotwin/cell7/twin/info");
+        assert_eq!(
+            k.alive(Component::Optimizer),
+            "octotwin/cell7/alive/optimizer"
+        );
+        for bad in ["", "a/b", "*", "c d", "x$"] {
+            assert!(Keys::new(bad).is_err(), "{bad:?} accepted");
+        }
+    }
+}

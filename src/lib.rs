@@ -1,0 +1,17 @@
+//! octotwin shared library: wire messages and their codec, the key space, the robot
+//! description, kinematics and the Zenoh session setup shared by every component.
+//!
+//! See DESIGN.md for the architecture; each component (twin, controller, optimizer, viewer)
+//! is its own crate and binary talking over the Zenoh key space defined in [`keys`].
+
+pub mod codec;
+pub mod keys;
+pub mod kinematics;
+pub mod msg;
+pub mod process;
+pub mod robot;
+pub mod session;
+
+pub use codec::{DecodeError, Message, RejectCounter, SCHEMA_VERSION};
+pub use keys::{Component, Keys};
+pub use robot::{ARM_JOINTS, Arm, JOINTS, JointVec, Robot};

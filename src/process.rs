@@ -1,0 +1,44 @@
+//! Child processes: finding the component binaries and stopping them with their parent.
+
+use std::path::PathBuf;
+use std::process::Child;
+
+/// Path of a binary built in the same target directory as the running executable (the
+/// launcher's siblings, or for a test in `target/<profile>/deps` the binaries one level up).
+pub fn sibling_binary(name: &str) -> anyhow::Result<PathBuf> {
+    let exe = std::env::current_exe()?;
+    let file = format!("{name}{}", std::env::consts::EXE_SUFFIX);
+    let mut dir = exe.parent();
+    while let Some(d) = dir {
+        let candidate = d.join(&file);
+        if candidate.is_file() {
+            return Ok(candidate);
+        }
+        if d.file_name().is_some_and(|n| n != "deps") {
+            break;
+        }
+        dir = d.parent();
+    }
+    anyhow::bail!(
+        "binary `{file}` not found next to {}; build it with `cargo build --workspace`",
+        exe.display()
+    )
+}
+
+/// A child process that is killed and reaped when dropped.
+#[derive(Debug)]
+pub struct ChildGuard(pub Child);
+
+impl ChildGuard {
+    /// The child's process id.
+    pub fn id(&self) -> u32 {
+        self.0.id()
+    }
+}
+
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}

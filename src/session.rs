@@ -1,0 +1,201 @@
+//! Zenoh session setup shared by every binary: the common flags (as in Zenoh's examples),
+//! the configuration they build, and logging.
+//!
+//! With no flags at all, processes on one host find each other without multicast: each
+//! component listens on its own loopback port (`LOCAL_PORT_BASE` + its index, or a random
+//! port when that one is taken) and connects to the ports of all the others; Zenoh's gossip
+//! then joins any further peers. Multicast scouting stays off unless a config file turns it
+//! on, so cells on a shared factory network never meet by accident. Across hosts, give
+//! `-l`/`-e` endpoints or connect everything to a `zenohd` router (`-e tcp/ROUTER:7447`).
+
+use std::path::PathBuf;
+
+use anyhow::{Context, anyhow};
+use zenoh::{Config, Session, Wait};
+
+use crate::keys::{Component, Keys};
+
+/// First of the well-known loopback ports used when no endpoint is given.
+pub const LOCAL_PORT_BASE: u16 = 7451;
+
+/// Zenoh session mode.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Mode {
+    /// Peer-to-peer (default).
+    Peer,
+    /// Client of a router.
+    Client,
+    /// Router (rarely wanted for a component).
+    Router,
+}
+
+impl Mode {
+    fn name(self) -> &'static str {
+        match self {
+            Mode::Peer => "peer",
+            Mode::Client => "client",
+            Mode::Router => "router",
+        }
+    }
+}
+
+/// The common network flags of every octotwin binary.
+#[derive(Clone, Debug, Default, clap::Args)]
+pub struct ZenohArgs {
+    /// Zenoh configuration file (JSON5); the flags below are applied on top of it.
+    #[arg(short = 'c', long = "config", env = "OCTOTWIN_ZENOH_CONFIG")]
+    pub config: Option<PathBuf>,
+    /// Session mode.
+    #[arg(short = 'm', long, value_enum)]
+    pub mode: Option<Mode>,
+    /// Endpoint to connect to, e.g. `tcp/10.0.0.5:7447` (repeatable).
+    #[arg(short = 'e', long = "connect")]
+    pub connect: Vec<String>,
+    /// Endpoint to listen on, e.g. `tcp/0.0.0.0:7451` (repeatable).
+    #[arg(short = 'l', long = "listen")]
+    pub listen: Vec<String>,
+    /// Robot cell name: the key prefix is `octotwin/{cell}`.
+    #[arg(long, env = "OCTOTWIN_CELL", default_value = crate::keys::DEFAULT_CELL)]
+    pub cell: String,
+}
+
+/// Loopback endpoint of a component in the no-flag setup.
+pub fn local_endpoint(component: Component) -> String {
+    let index = Component::ALL
+        .iter()
+        .position(|c| *c == component)
+        .unwrap_or(0);
+    format!("tcp/127.0.0.1:{}", LOCAL_PORT_BASE + index as u16)
+}
+
+impl ZenohArgs {
+    /// Args for an explicit set of endpoints (used by launchers and tests).
+    pub fn endpoints(cell: &str, listen: &[String], connect: &[String]) -> ZenohArgs {
+        ZenohArgs {
+            cell: cell.into(),
+            listen: listen.to_vec(),
+            connect: connect.to_vec(),
+            ..ZenohArgs::default()
+        }
+    }
+
+    /// The key space of the selected cell.
+    pub fn keys(&self) -> anyhow::Result<Keys> {
+        Keys::new(&self.cell)
+    }
+
+    /// True when no file or endpoint was given: the one-host loopback setup applies.
+    fn local_defaults(&self) -> bool {
+        self.config.is_none()
+            && self.connect.is_empty()
+            && self.listen.is_empty()
+            && matches!(self.mode, None | Some(Mode::Peer))
+    }
+
+    /// Builds the Zenoh configuration for `component`; `own_port` chooses, in the no-flag
+    /// setup, between the component's well-known port and a random one.
+    pub fn zenoh_config(&self, component: Component, own_port: bool) -> anyhow::Result<Config> {
+        let mut config = match &self.config {
+            Some(path) => Config::from_file(path)
+                .map_err(|e| anyhow!("{e}"))
+                .with_context(|| format!("reading Zenoh config {}", path.display()))?,
+            None => {
+                let mut c = Config::default();
+                insert(&mut c, "scouting/multicast/enabled", "false")?;
+                c
+            }
+        };
+        if let Some(mode) = self.mode {
+            insert(&mut config, "mode", &format!("\"{}\"", mode.name()))?;
+        }
+        let (listen, connect) = if self.local_defaults() {
+            let listen = if own_port {
+                local_endpoint(component)
+            } else {
+                "tcp/127.0.0.1:0".to_string()
+            };
+            let others = Component::ALL
+                .iter()
+                .filter(|c| **c != component)
+                .map(|c| local_endpoint(*c))
+                .collect();
+            (vec![listen], others)
+        } else {
+            (self.listen.clone(), self.connect.clone())
+        };
+        if !listen.is_empty() {
+            insert(
+                &mut config,
+                "listen/endpoints",
+                &serde_json::to_string(&listen)?,
+            )?;
+        }
+        if !connect.is_empty() {
+            insert(
+                &mut config,
+                "connect/endpoints",
+                &serde_json::to_string(&connect)?,
+            )?;
+        }
+        Ok(config)
+    }
+
+    /// Opens the session of `component` (blocking).
+    pub fn open(&self, component: Component) -> anyhow::Result<Session> {
+        let first = zenoh::open(self.zenoh_config(component, true)?).wait();
+        match first {
+            Ok(session) => Ok(session),
+            // The well-known port is taken (a second process of the same kind): any port
+            // will do, the connections to the others' ports still join the network.
+            Err(e) if self.local_defaults() => {
+                tracing::debug!(
+                    "{} port busy ({e}), listening on a random port",
+                    component.name()
+                );
+                zenoh::open(self.zenoh_config(component, false)?)
+                    .wait()
+                    .map_err(|e| anyhow!("opening Zenoh session: {e}"))
+            }
+            Err(e) => Err(anyhow!("opening Zenoh session: {e}")),
+        }
+    }
+}
+
+fn insert(config: &mut Config, key: &str, value: &str) -> anyhow::Result<()> {
+    config
+        .insert_json5(key, value)
+        .map_err(|e| anyhow!("Zenoh config {key} = {value}: {e}"))
+}
+
+/// Logging to stderr, filtered by `RUST_LOG` (default `info`).
+pub fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    // A second initialisation (tests) is harmless.
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn explicit_endpoints_replace_the_local_defaults() {
+        let args = ZenohArgs::endpoints("c", &["tcp/127.0.0.1:9".into()], &[]);
+        assert!(!args.local_defaults());
+        let cfg = args.zenoh_config(Component::Twin, true).unwrap();
+        let text = format!("{cfg}");
+        assert!(text.contains("tcp/127.0.0.1:9"), "{text}");
+        assert!(!text.contains(&local_endpoint(Component::Controller)));
+        let local = ZenohArgs {
+            cell: "c".into(),
+            ..ZenohArgs::default()
+        };
+        let text = format!("{}", local.zenoh_config(Component::Twin, true).unwrap());
+        assert!(text.contains(&local_endpoint(Component::Twin)));
+        assert!(text.contains(&local_endpoint(Component::Controller)));
+    }
+}
