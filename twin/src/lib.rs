@@ -1,1 +1,10 @@
+//! octotwin plant twin: the dual-arm robot's coupled rigid-body dynamics ([`dynamics`]),
+//! DC motors behind current-mode drives with friction and brakes ([`plant`]), sensors and
+//! the safety state machine ([`sim`]), and the Zenoh node that steps it in lockstep or in
+//! real time ([`node`]). [`model`] exposes the dynamics as a JSON-lines filter.
 
+pub mod dynamics;
+pub mod model;
+pub mod node;
+pub mod plant;
+pub mod sim;

@@ -1,1 +1,93 @@
-fn main() {}
+//! `octotwin-twin`: the plant twin node (see the crate docs).
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use clap::{Parser, Subcommand};
+use octotwin::session::{ZenohArgs, init_logging};
+use octotwin::{Component, JOINTS, Robot};
+use octotwin_twin::dynamics::RobotModel;
+use octotwin_twin::node::{self, Clock, NodeConfig};
+use octotwin_twin::plant::PlantConfig;
+use octotwin_twin::sim::{Sim, SimConfig};
+
+/// Plant twin of the octotwin dual-arm robot.
+#[derive(Parser, Debug)]
+#[command(version, about)]
+struct Cli {
+    #[command(flatten)]
+    zenoh: ZenohArgs,
+    /// Directory with `octotwin.urdf` and `drives.toml` (default: the reference robot).
+    #[arg(long, global = true)]
+    robot: Option<PathBuf>,
+    /// Step on the wall clock instead of lockstep.
+    #[arg(long)]
+    realtime: bool,
+    /// Control period, s.
+    #[arg(long, default_value_t = 1e-3)]
+    period: f64,
+    /// Integration substep, s.
+    #[arg(long, default_value_t = 1e-4)]
+    substep: f64,
+    /// Real time: command watchdog, in control periods.
+    #[arg(long, default_value_t = 5)]
+    watchdog: u64,
+    /// Turn on measurement noise with this seed (same seed, same run).
+    #[arg(long)]
+    noise_seed: Option<u64>,
+    /// Initial payload at the left and right TCP, kg.
+    #[arg(long, num_args = 2, value_names = ["LEFT", "RIGHT"], default_values_t = [0.0, 0.0])]
+    payload: Vec<f64>,
+    /// Exit after this many control periods.
+    #[arg(long)]
+    steps: Option<u64>,
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// JSON lines on stdin → mass matrix, gravity, inverse dynamics on stdout.
+    Model,
+}
+
+fn main() -> anyhow::Result<()> {
+    init_logging();
+    let cli = Cli::parse();
+    let robot = Robot::load_or_reference(cli.robot.as_deref())?;
+    if let Some(Command::Model) = cli.command {
+        let model = RobotModel::new(&robot);
+        return octotwin_twin::model::filter(
+            &model,
+            std::io::stdin().lock(),
+            std::io::stdout().lock(),
+        );
+    }
+    let payload = [cli.payload[0], cli.payload[1]];
+    let sim_config = SimConfig {
+        period: cli.period,
+        plant: PlantConfig {
+            substep: cli.substep,
+            ..PlantConfig::default()
+        },
+        noise_seed: cli.noise_seed,
+        initial_q: [0.0; JOINTS],
+        payload,
+    };
+    let sim = Sim::new(&robot, &sim_config)?;
+    let node_config = NodeConfig {
+        clock: if cli.realtime {
+            Clock::Realtime
+        } else {
+            Clock::Lockstep
+        },
+        watchdog_periods: cli.watchdog,
+        republish: Duration::from_millis(100),
+        max_steps: cli.steps,
+    };
+    let keys = cli.zenoh.keys()?;
+    let session = cli.zenoh.open(Component::Twin)?;
+    let result = node::run(&session, &keys, &robot, sim, &node_config);
+    let _ = zenoh::Wait::wait(session.close());
+    result.map(|_| ())
+}

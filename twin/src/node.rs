@@ -1,0 +1,407 @@
+//! The twin on Zenoh: lockstep or real-time loop, `reset` and `info` queryables, liveliness.
+//!
+//! Everything that arrives (commands, queries) is decoded in Zenoh's callbacks and handed to
+//! the loop thread through one channel, so the simulation state has a single owner and a
+//! blocking receive wakes the loop as soon as a command lands.
+
+use std::sync::Arc;
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
+use std::time::{Duration, Instant};
+
+use octotwin::codec::RejectCounter;
+use octotwin::msg::{ComponentInfo, JointCommand, ResetRequest};
+use octotwin::{Component, Keys, Message, Robot};
+use serde::Serialize;
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::query::Query;
+use zenoh::{Session, Wait};
+
+use crate::sim::{Sim, StopCause};
+
+/// How the twin advances time.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Clock {
+    /// Publish state k, wait for command k, integrate, publish state k+1.
+    Lockstep,
+    /// Step on the wall clock, holding the last command; watchdog on.
+    Realtime,
+}
+
+/// Options of the twin node.
+#[derive(Clone, Debug, Serialize)]
+pub struct NodeConfig {
+    /// Lockstep or real time.
+    pub clock: Clock,
+    /// Real time: a command older than this many periods triggers a protective stop.
+    pub watchdog_periods: u64,
+    /// Lockstep: republish the pending state when no command came for this long, so a lost
+    /// message does not stall the loop.
+    #[serde(with = "secs")]
+    pub republish: Duration,
+    /// Stop after this many control periods (None: run until killed).
+    pub max_steps: Option<u64>,
+}
+
+mod secs {
+    pub fn serialize<S: serde::Serializer>(
+        d: &std::time::Duration,
+        s: S,
+    ) -> Result<S::Ok, S::Error> {
+        s.serialize_f64(d.as_secs_f64())
+    }
+}
+
+impl Default for NodeConfig {
+    fn default() -> Self {
+        NodeConfig {
+            clock: Clock::Lockstep,
+            watchdog_periods: 5,
+            republish: Duration::from_millis(100),
+            max_steps: None,
+        }
+    }
+}
+
+/// Counters reported in `info` and in the log when the node stops.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct NodeStats {
+    /// Control periods integrated.
+    pub steps: u64,
+    /// Commands that did not decode or validate.
+    pub rejected: u64,
+    /// Commands for another step than the pending one (lockstep) or late (real time).
+    pub stale_commands: u64,
+    /// Lockstep: states republished after the timeout.
+    pub republished: u64,
+    /// Real time: periods whose work finished after their deadline.
+    pub deadline_misses: u64,
+    /// Real time: watchdog stops.
+    pub watchdog_stops: u64,
+    /// Real time: median state → command latency, µs.
+    pub latency_p50_us: f64,
+    /// Real time: 99th percentile state → command latency, µs.
+    pub latency_p99_us: f64,
+    /// Real time: maximum state → command latency, µs.
+    pub latency_max_us: f64,
+}
+
+enum Event {
+    Command(JointCommand, Instant),
+    Reset(Query),
+    Info(Query),
+}
+
+/// Runs the twin until `max_steps` or until the process is stopped.
+pub fn run(
+    session: &Session,
+    keys: &Keys,
+    robot: &Robot,
+    mut sim: Sim,
+    config: &NodeConfig,
+) -> anyhow::Result<NodeStats> {
+    let (tx, rx) = mpsc::channel();
+    let rejected = Arc::new(RejectCounter::default());
+
+    let command_key = keys.command();
+    let _commands = {
+        let (tx, rejected, key) = (tx.clone(), rejected.clone(), command_key.clone());
+        session
+            .declare_subscriber(&command_key)
+            .callback(move |sample| {
+                let arrived = Instant::now();
+                match JointCommand::decode(&sample.payload().to_bytes()) {
+                    Ok(cmd) => {
+                        let _ = tx.send(Event::Command(cmd, arrived));
+                    }
+                    Err(e) => rejected.reject(&key, &e),
+                }
+            })
+            .wait()
+            .map_err(|e| anyhow::anyhow!("declaring command subscriber: {e}"))?
+    };
+    let _reset = {
+        let tx = tx.clone();
+        session
+            .declare_queryable(keys.twin_reset())
+            .callback(move |q| {
+                let _ = tx.send(Event::Reset(q));
+            })
+            .wait()
+            .map_err(|e| anyhow::anyhow!("declaring reset queryable: {e}"))?
+    };
+    let _info = {
+        let tx = tx.clone();
+        session
+            .declare_queryable(keys.info(Component::Twin))
+            .callback(move |q| {
+                let _ = tx.send(Event::Info(q));
+            })
+            .wait()
+            .map_err(|e| anyhow::anyhow!("declaring info queryable: {e}"))?
+    };
+    drop(tx);
+    let publisher = session
+        .declare_publisher(keys.twin_state())
+        .encoding(octotwin::msg::JointState::encoding())
+        .express(true)
+        .priority(Priority::RealTime)
+        .congestion_control(CongestionControl::Block)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("declaring state publisher: {e}"))?;
+    let _alive = session
+        .liveliness()
+        .declare_token(keys.alive(Component::Twin))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("declaring liveliness token: {e}"))?;
+
+    let mut node = Node {
+        keys,
+        robot,
+        config,
+        rejected,
+        stats: NodeStats::default(),
+        latencies: LatencyHistogram::default(),
+    };
+    sim.set_realtime(config.clock == Clock::Realtime);
+    tracing::info!(cell = keys.prefix(), clock = ?config.clock, "twin running");
+    let publish = |bytes: &[u8]| {
+        if let Err(e) = publisher.put(bytes).wait() {
+            tracing::warn!("publishing state: {e}");
+        }
+    };
+    match config.clock {
+        Clock::Lockstep => node.lockstep(&mut sim, &rx, publish),
+        Clock::Realtime => node.realtime(&mut sim, &rx, publish),
+    }
+    node.finish_stats();
+    tracing::info!(stats = ?node.stats, "twin stopped");
+    Ok(node.stats)
+}
+
+struct Node<'a> {
+    keys: &'a Keys,
+    robot: &'a Robot,
+    config: &'a NodeConfig,
+    rejected: Arc<RejectCounter>,
+    stats: NodeStats,
+    latencies: LatencyHistogram,
+}
+
+impl Node<'_> {
+    fn done(&self, sim: &Sim) -> bool {
+        self.config.max_steps.is_some_and(|n| self.stats.steps >= n) && sim.step() > 0
+    }
+
+    fn lockstep(&mut self, sim: &mut Sim, rx: &Receiver<Event>, publish: impl Fn(&[u8])) {
+        let mut pending = sim.state().encode();
+        publish(&pending);
+        while !self.done(sim) {
+            match rx.recv_timeout(self.config.republish) {
+                Ok(Event::Command(cmd, _)) if cmd.step == sim.step() => {
+                    sim.command(&cmd);
+                    sim.advance();
+                    self.stats.steps += 1;
+                    pending = sim.state().encode();
+                    publish(&pending);
+                }
+                Ok(Event::Command(..)) => self.stats.stale_commands += 1,
+                Ok(Event::Reset(query)) => {
+                    if self.reset(sim, &query) {
+                        pending = sim.state().encode();
+                        publish(&pending);
+                    }
+                }
+                Ok(Event::Info(query)) => self.info(sim, &query),
+                Err(RecvTimeoutError::Timeout) => {
+                    self.stats.republished += 1;
+                    publish(&pending);
+                }
+                Err(RecvTimeoutError::Disconnected) => break,
+            }
+        }
+    }
+
+    fn realtime(&mut self, sim: &mut Sim, rx: &Receiver<Event>, publish: impl Fn(&[u8])) {
+        let period = Duration::from_secs_f64(self.config_period(sim));
+        let mut published_at = Instant::now();
+        publish(&sim.state().encode());
+        let mut last_command_step = sim.step();
+        let mut deadline = Instant::now() + period;
+        while !self.done(sim) {
+            // Take everything that arrived during the period; the newest command wins.
+            while let Ok(event) = rx.try_recv() {
+                match event {
+                    Event::Command(cmd, arrived) => {
+                        if cmd.step == sim.step() {
+                            let us = arrived.duration_since(published_at).as_secs_f64() * 1e6;
+                            self.latencies.record(us);
+                        } else if cmd.step < sim.step() {
+                            self.stats.stale_commands += 1;
+                        }
+                        last_command_step = cmd.step;
+                        sim.command(&cmd);
+                    }
+                    Event::Reset(query) => {
+                        if self.reset(sim, &query) {
+                            last_command_step = sim.step();
+                        }
+                    }
+                    Event::Info(query) => self.info(sim, &query),
+                }
+            }
+            let age = sim.step().saturating_sub(last_command_step);
+            if sim.enabled() && age > self.config.watchdog_periods {
+                self.stats.watchdog_stops += 1;
+                tracing::warn!(age_periods = age, "command watchdog expired");
+                sim.protective_stop(StopCause::Watchdog);
+            }
+            sim.advance();
+            self.stats.steps += 1;
+            let state = sim.state().encode();
+            sleep_until(deadline);
+            publish(&state);
+            published_at = Instant::now();
+            if published_at > deadline + period / 2 {
+                self.stats.deadline_misses += 1;
+                if published_at > deadline + 10 * period {
+                    deadline = published_at; // far behind: resynchronise, do not burst
+                }
+            }
+            deadline += period;
+        }
+    }
+
+    fn config_period(&self, sim: &Sim) -> f64 {
+        sim.plant().config().substep * sim.substeps() as f64
+    }
+
+    /// Handles a reset query; returns whether the state changed.
+    fn reset(&mut self, sim: &mut Sim, query: &Query) -> bool {
+        let bytes = query
+            .payload()
+            .map(|p| p.to_bytes().into_owned())
+            .unwrap_or_default();
+        let result = if bytes.is_empty() {
+            Ok(ResetRequest {
+                schema: octotwin::SCHEMA_VERSION,
+                ..ResetRequest::default()
+            })
+        } else {
+            ResetRequest::decode(&bytes).map_err(|e| {
+                self.rejected.reject(query.key_expr().as_str(), &e);
+                e.to_string()
+            })
+        };
+        let reply = result.and_then(|req| sim.reset(&req));
+        let changed = reply.is_ok();
+        let sent = match reply {
+            Ok(r) => {
+                tracing::info!(step = r.step, q = ?r.q, payload = ?r.payload, "reset");
+                query
+                    .reply(query.key_expr().clone(), r.encode())
+                    .encoding(octotwin::msg::ResetReply::encoding())
+                    .wait()
+            }
+            Err(reason) => {
+                tracing::warn!("reset refused: {reason}");
+                query.reply_err(reason).wait()
+            }
+        };
+        if let Err(e) = sent {
+            tracing::warn!("replying to reset: {e}");
+        }
+        changed
+    }
+
+    fn info(&mut self, sim: &Sim, query: &Query) {
+        self.finish_stats();
+        let config = serde_json::json!({
+            "node": self.config,
+            "period": self.config_period(sim),
+            "substep": sim.plant().config().substep,
+            "friction": sim.plant().config().friction,
+            "payload": sim.plant().payload,
+            "step": sim.step(),
+            "stats": self.stats,
+        });
+        let info = ComponentInfo::new(
+            Component::Twin.name(),
+            self.keys.prefix(),
+            self.robot,
+            config,
+        );
+        if let Err(e) = query
+            .reply(query.key_expr().clone(), info.encode())
+            .encoding(ComponentInfo::encoding())
+            .wait()
+        {
+            tracing::warn!("replying to info: {e}");
+        }
+    }
+
+    fn finish_stats(&mut self) {
+        self.stats.rejected = self.rejected.count();
+        if self.latencies.count == 0 {
+            return;
+        }
+        self.stats.latency_p50_us = self.latencies.quantile(0.5);
+        self.stats.latency_p99_us = self.latencies.quantile(0.99);
+        self.stats.latency_max_us = self.latencies.max;
+    }
+}
+
+/// Latency histogram with 1 µs bins up to 10 ms (the last bin collects the rest): fixed
+/// memory, no allocation while the loop runs.
+struct LatencyHistogram {
+    bins: Box<[u32; LatencyHistogram::BINS]>,
+    count: u64,
+    max: f64,
+}
+
+impl Default for LatencyHistogram {
+    fn default() -> Self {
+        LatencyHistogram {
+            bins: Box::new([0; LatencyHistogram::BINS]),
+            count: 0,
+            max: 0.0,
+        }
+    }
+}
+
+impl LatencyHistogram {
+    const BINS: usize = 10_001;
+
+    fn record(&mut self, us: f64) {
+        let bin = (us.max(0.0) as usize).min(Self::BINS - 1);
+        self.bins[bin] += 1;
+        self.count += 1;
+        self.max = self.max.max(us);
+    }
+
+    /// Upper edge of the bin holding quantile `p`, µs.
+    fn quantile(&self, p: f64) -> f64 {
+        let target = (p * self.count as f64).ceil().max(1.0) as u64;
+        let mut seen = 0;
+        for (bin, &n) in self.bins.iter().enumerate() {
+            seen += u64::from(n);
+            if seen >= target {
+                return (bin + 1) as f64;
+            }
+        }
+        self.max
+    }
+}
+
+/// Sleeps until `deadline`: the OS sleep for all but the last 200 µs, then a spin, so the
+/// period jitter stays well below the scheduler's wake-up latency.
+fn sleep_until(deadline: Instant) {
+    let spin = Duration::from_micros(200);
+    let now = Instant::now();
+    if deadline > now + spin {
+        std::thread::sleep(deadline - now - spin);
+    }
+    while Instant::now() < deadline {
+        std::hint::spin_loop();
+    }
+}

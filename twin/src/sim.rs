@@ -1,0 +1,287 @@
+//! The simulated robot as its controller sees it: the plant stepped per control period,
+//! sensors, and the safety state machine (drives, brakes, latched protective stops).
+//! No networking here: [`crate::node`] puts this on Zenoh.
+
+use octotwin::msg::{JointCommand, JointState, ResetReply, ResetRequest, StateFlags};
+use octotwin::robot::{JOINTS, JointVec, Robot};
+use octotwin::{SCHEMA_VERSION, codec::all_finite};
+use rand_chacha::ChaCha8Rng;
+use rand_chacha::rand_core::SeedableRng;
+use rand_distr::{Distribution, StandardNormal};
+
+use crate::plant::{DriveInput, Plant, PlantConfig, PlantState};
+
+/// Options of the simulation.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SimConfig {
+    /// Control period, s (1 ms: 1 kHz).
+    pub period: f64,
+    /// Plant options (substep, friction, brakes).
+    pub plant: PlantConfig,
+    /// Seeded measurement noise: `Some(seed)` turns it on (σ from the drive table).
+    pub noise_seed: Option<u64>,
+    /// Initial rest configuration.
+    pub initial_q: JointVec,
+    /// Initial payload at the left and right TCP, kg.
+    pub payload: [f64; 2],
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        SimConfig {
+            period: 1e-3,
+            plant: PlantConfig::default(),
+            noise_seed: None,
+            initial_q: [0.0; JOINTS],
+            payload: [0.0; 2],
+        }
+    }
+}
+
+/// Why a protective stop is latched.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StopCause {
+    /// No command within the watchdog time (real-time mode).
+    Watchdog,
+}
+
+/// Encoders and current sensors.
+#[derive(Clone, Debug)]
+struct Sensors {
+    /// Joint angle per encoder count, rad.
+    resolution: JointVec,
+    torque_per_amp: JointVec,
+    noise: Option<(ChaCha8Rng, f64, f64)>,
+    last_q: JointVec,
+}
+
+impl Sensors {
+    fn new(robot: &Robot, noise_seed: Option<u64>) -> Sensors {
+        let counts = robot.electronics.encoder_counts_per_rev;
+        Sensors {
+            resolution: std::array::from_fn(|j| robot.drives[j].encoder_resolution(counts)),
+            torque_per_amp: std::array::from_fn(|j| robot.drives[j].torque_per_amp()),
+            noise: noise_seed.map(|seed| {
+                (
+                    ChaCha8Rng::seed_from_u64(seed),
+                    robot.electronics.noise_position_counts,
+                    robot.electronics.noise_current,
+                )
+            }),
+            last_q: [0.0; JOINTS],
+        }
+    }
+
+    /// Encoder reading: position in counts (plus noise), rounded to whole counts.
+    fn position(&mut self, q: &JointVec) -> JointVec {
+        std::array::from_fn(|j| {
+            let mut counts = q[j] / self.resolution[j];
+            if let Some((rng, sigma, _)) = &mut self.noise {
+                let n: f64 = StandardNormal.sample(rng);
+                counts += *sigma * n;
+            }
+            counts.round() * self.resolution[j]
+        })
+    }
+
+    /// Reads every sensor; velocity is the encoder difference over the period.
+    fn read(&mut self, plant: &Plant, period: f64) -> (JointVec, JointVec, JointVec) {
+        let q = self.position(&plant.state.q);
+        let qd = std::array::from_fn(|j| (q[j] - self.last_q[j]) / period);
+        self.last_q = q;
+        let current = std::array::from_fn(|j| {
+            let i = plant.state.current[j];
+            match &mut self.noise {
+                Some((rng, _, sigma)) => {
+                    let n: f64 = StandardNormal.sample(rng);
+                    i + *sigma * n
+                }
+                None => i,
+            }
+        });
+        (q, qd, current)
+    }
+
+    /// Restarts the velocity difference at `q` (after a reset).
+    fn rest_at(&mut self, q: &JointVec) {
+        let q = self.position(q);
+        self.last_q = q;
+    }
+}
+
+/// The simulated robot: plant, sensors, safety state and step counter.
+#[derive(Clone, Debug)]
+pub struct Sim {
+    robot: Robot,
+    plant: Plant,
+    sensors: Sensors,
+    substeps: usize,
+    period: f64,
+    step: u64,
+    sim_time: f64,
+    input: DriveInput,
+    stop: Option<StopCause>,
+    realtime: bool,
+}
+
+impl Sim {
+    /// A simulation of `robot`, at rest at `config.initial_q` with drives off.
+    pub fn new(robot: &Robot, config: &SimConfig) -> anyhow::Result<Sim> {
+        anyhow::ensure!(
+            config.period > 0.0 && config.plant.substep > 0.0,
+            "period and substep must be positive"
+        );
+        let ratio = config.period / config.plant.substep;
+        let substeps = ratio.round() as usize;
+        anyhow::ensure!(
+            substeps >= 1 && (ratio - substeps as f64).abs() < 1e-6,
+            "the control period must be a whole number of substeps"
+        );
+        let mut sim = Sim {
+            robot: robot.clone(),
+            plant: Plant::new(robot, config.plant),
+            sensors: Sensors::new(robot, config.noise_seed),
+            substeps,
+            period: config.period,
+            step: 0,
+            sim_time: 0.0,
+            input: DriveInput::OFF,
+            stop: None,
+            realtime: false,
+        };
+        sim.reset(&ResetRequest {
+            schema: SCHEMA_VERSION,
+            q: Some(config.initial_q),
+            payload: Some(config.payload),
+        })
+        .map_err(anyhow::Error::msg)?;
+        sim.step = 0;
+        Ok(sim)
+    }
+
+    /// Marks states as coming from a wall-clock loop.
+    pub fn set_realtime(&mut self, realtime: bool) {
+        self.realtime = realtime;
+    }
+
+    /// The plant (for checks and benchmarks).
+    pub fn plant(&self) -> &Plant {
+        &self.plant
+    }
+
+    /// Index of the state that will be published next.
+    pub fn step(&self) -> u64 {
+        self.step
+    }
+
+    /// Substeps per control period.
+    pub fn substeps(&self) -> usize {
+        self.substeps
+    }
+
+    /// The latched protective stop, if any.
+    pub fn stop(&self) -> Option<StopCause> {
+        self.stop
+    }
+
+    /// Applies a command: drives on with its currents, or off. While a protective stop is
+    /// latched, commands keep the drives off; a command with `enable = false` clears the
+    /// latch so that a following `enable = true` is an explicit re-enable.
+    pub fn command(&mut self, cmd: &JointCommand) {
+        if self.stop.is_some() {
+            if !cmd.enable {
+                tracing::info!("protective stop acknowledged (enable = false): may re-enable");
+                self.stop = None;
+            }
+            self.input = DriveInput::OFF;
+            return;
+        }
+        self.input = if cmd.enable {
+            DriveInput {
+                current: cmd.current,
+                enabled: true,
+            }
+        } else {
+            DriveInput::OFF
+        };
+    }
+
+    /// Latches a protective stop (IEC 60204-1 category 0): drives off, brakes engaged.
+    pub fn protective_stop(&mut self, cause: StopCause) {
+        if self.stop.is_none() {
+            tracing::warn!(
+                step = self.step,
+                ?cause,
+                "protective stop: drives off, brakes engaged"
+            );
+        }
+        self.stop = Some(cause);
+        self.input = DriveInput::OFF;
+    }
+
+    /// Whether the drives are currently enabled.
+    pub fn enabled(&self) -> bool {
+        self.input.enabled
+    }
+
+    /// Integrates one control period with the current input and advances the step.
+    pub fn advance(&mut self) {
+        self.plant.advance(&self.input, self.substeps);
+        self.step += 1;
+        self.sim_time = self.step as f64 * self.period;
+    }
+
+    /// Reads the sensors and builds the state message of the current step.
+    pub fn state(&mut self) -> JointState {
+        let (q, qd, current) = self.sensors.read(&self.plant, self.period);
+        let torque = std::array::from_fn(|j| self.sensors.torque_per_amp[j] * current[j]);
+        let mut flags = StateFlags::default();
+        flags.set(StateFlags::ENABLED, self.input.enabled);
+        flags.set(
+            StateFlags::BRAKES,
+            !self.input.enabled && self.plant.config().brakes,
+        );
+        flags.set(StateFlags::PROTECTIVE_STOP, self.stop.is_some());
+        flags.set(StateFlags::WATCHDOG, self.stop == Some(StopCause::Watchdog));
+        flags.set(StateFlags::REALTIME, self.realtime);
+        flags.set(StateFlags::VOLTAGE_SATURATED, self.plant.voltage_saturated);
+        self.plant.voltage_saturated = false;
+        JointState {
+            schema: SCHEMA_VERSION,
+            step: self.step,
+            sim_time: self.sim_time,
+            q,
+            qd,
+            current,
+            torque,
+            flags,
+        }
+    }
+
+    /// Resets to rest at the requested configuration and payload (drives off, stop
+    /// cleared). The step counter keeps counting, so the next state has a new step.
+    /// An invalid request changes nothing.
+    pub fn reset(&mut self, req: &ResetRequest) -> Result<ResetReply, String> {
+        let q = req.q.unwrap_or(self.plant.state.q);
+        if !all_finite(&q) || !self.robot.within_position_limits(&q) {
+            return Err(format!("rest position {q:?} is outside the joint limits"));
+        }
+        let payload = req.payload.unwrap_or(self.plant.payload);
+        if payload.iter().any(|m| !m.is_finite() || *m < 0.0) {
+            return Err("payload masses must be finite and ≥ 0".into());
+        }
+        self.plant.state = PlantState::at_rest(q);
+        self.plant.payload = payload;
+        self.sensors.rest_at(&q);
+        self.input = DriveInput::OFF;
+        self.stop = None;
+        self.step += 1;
+        self.sim_time = self.step as f64 * self.period;
+        Ok(ResetReply {
+            schema: SCHEMA_VERSION,
+            step: self.step,
+            q,
+            payload,
+        })
+    }
+}
