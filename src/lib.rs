@@ -11,6 +11,7 @@ pub mod msg;
 pub mod process;
 pub mod robot;
 pub mod session;
+pub mod statics;
 
 pub use codec::{DecodeError, Message, RejectCounter, SCHEMA_VERSION};
 pub use keys::{Component, Keys};

@@ -42,3 +42,11 @@ impl Drop for ChildGuard {
         let _ = self.0.wait();
     }
 }
+
+/// A TCP port on 127.0.0.1 that was free a moment ago (for explicit loopback endpoints of
+/// processes that must not meet others, e.g. in tests).
+pub fn free_loopback_port() -> std::io::Result<u16> {
+    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port())
+}

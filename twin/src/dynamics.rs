@@ -13,9 +13,9 @@
 use nalgebra::{Matrix3, Matrix4, SMatrix, Vector3, Vector4};
 use octotwin::kinematics::ArmPose;
 use octotwin::robot::{ARM_JOINTS, Arm, ArmChain, JOINTS, JointVec, Robot};
+use octotwin::statics;
 
-/// Standard gravity, m/s² (DESIGN.md §5: along −z).
-pub const GRAVITY: f64 = 9.81;
+pub use octotwin::statics::GRAVITY;
 
 /// Maximum number of bodies on one arm: four links and the payload.
 const BODIES: usize = ARM_JOINTS + 1;
@@ -60,22 +60,17 @@ impl ArmModel {
     pub fn frames(&self, q: &[f64; ARM_JOINTS], payload: f64) -> ArmFrames {
         let pose = self.chain.pose(q);
         let axes = std::array::from_fn(|k| pose.axis(&self.chain, k));
-        let mut bodies = [Body {
-            joint: ARM_JOINTS - 1,
-            mass: payload,
-            com: pose.tcp.translation,
-            inertia: Matrix3::zeros(),
-        }; BODIES];
-        for (k, body) in bodies.iter_mut().take(ARM_JOINTS).enumerate() {
-            let link = &self.chain.links[k];
-            let r = &pose.joints[k].rotation;
-            *body = Body {
-                joint: k,
-                mass: link.mass,
-                com: pose.com(&self.chain, k),
-                inertia: r * link.inertia * r.transpose(),
-            };
-        }
+        let mut placed = statics::bodies(&self.chain, &pose, payload);
+        let bodies = std::array::from_fn(|_| {
+            // `statics::bodies` yields exactly the four links and the payload.
+            let (joint, mass, com, inertia) = placed.next().unwrap_or_default();
+            Body {
+                joint,
+                mass,
+                com,
+                inertia,
+            }
+        });
         ArmFrames { pose, axes, bodies }
     }
 
@@ -230,6 +225,30 @@ impl RobotModel {
             ));
         }
         out
+    }
+
+    /// Forward dynamics q̈ = M⁻¹·(τ − C·q̇ − G), per arm by Cholesky (no friction, no
+    /// drives). `None` if a mass matrix is not positive-definite (an invalid description).
+    pub fn forward_dynamics(
+        &self,
+        q: &JointVec,
+        qd: &JointVec,
+        tau: &JointVec,
+        payload: [f64; 2],
+    ) -> Option<JointVec> {
+        let mut qdd = [0.0; JOINTS];
+        for arm in Arm::BOTH {
+            let o = arm.offset();
+            let model = &self.arms[arm.index()];
+            let qa: [f64; ARM_JOINTS] = std::array::from_fn(|k| q[o + k]);
+            let va: [f64; ARM_JOINTS] = std::array::from_fn(|k| qd[o + k]);
+            let frames = model.frames(&qa, payload[arm.index()]);
+            let bias = model.rnea(&frames, &va, &[0.0; ARM_JOINTS], 1.0);
+            let rhs = Vector4::from_fn(|k, _| tau[o + k] - bias[k]);
+            let acc = model.mass_matrix(&frames).cholesky()?.solve(&rhs);
+            qdd[o..o + ARM_JOINTS].copy_from_slice(acc.as_slice());
+        }
+        Some(qdd)
     }
 
     /// Total mechanical energy (kinetic ½q̇ᵀMq̇ incl. rotors, plus potential), J.

@@ -54,10 +54,13 @@ struct JointParams {
     torque_per_amp: f64,
     back_emf: f64,
     resistance: f64,
-    inductance: f64,
     current_limit: f64,
     kp: f64,
     ki: f64,
+    /// e^{−h·R/L}: armature current decay over one substep.
+    decay: f64,
+    /// (L/(R·h))·(1 − decay): weight of the initial offset in the substep's mean current.
+    mean_weight: f64,
     coulomb: f64,
     viscous: f64,
     brake: f64,
@@ -124,13 +127,17 @@ impl Plant {
     /// A plant of `robot` at rest at q = 0.
     pub fn new(robot: &Robot, config: PlantConfig) -> Plant {
         let wc = std::f64::consts::TAU * robot.electronics.current_loop_bandwidth_hz;
+        let h = config.substep;
         let joints = std::array::from_fn(|j| {
             let d: &JointDrive = &robot.drives[j];
+            let tau_e = d.inductance / d.resistance;
+            let decay = (-h / tau_e).exp();
             JointParams {
+                decay,
+                mean_weight: tau_e / h * (1.0 - decay),
                 torque_per_amp: d.torque_per_amp(),
                 back_emf: d.kb * d.gear,
                 resistance: d.resistance,
-                inductance: d.inductance,
                 current_limit: d.current_limit,
                 kp: d.inductance * wc,
                 ki: d.resistance * wc,
@@ -217,12 +224,10 @@ impl Plant {
             self.voltage_saturated = true;
         }
         let i_inf = (voltage - p.back_emf * s.qd[j]) / p.resistance;
-        let tau_e = p.inductance / p.resistance;
-        let decay = (-h / tau_e).exp();
         let i0 = s.current[j];
-        s.current[j] = i_inf + (i0 - i_inf) * decay;
+        s.current[j] = i_inf + (i0 - i_inf) * p.decay;
         // Mean of the exponential over the substep.
-        i_inf + (i0 - i_inf) * (tau_e / h) * (1.0 - decay)
+        i_inf + (i0 - i_inf) * p.mean_weight
     }
 
     /// Semi-implicit Euler step of one arm with implicit viscous and complementarity
@@ -246,9 +251,15 @@ impl Plant {
         };
         let v_free = chol.solve(&rhs);
         let limit = Vector4::from_fn(|k, _| p(k).coulomb + if brakes { p(k).brake } else { 0.0 });
-        let mut v_new = v_free;
-        if limit.iter().any(|&l| l > 0.0) {
-            // Friction impulse f·h: q̇⁺ = v_free − W·f with W = h·(M + hB)⁻¹.
+        // Friction impulse f·h: q̇⁺ = v_free − W·f with W = h·(M + hB)⁻¹. First guess: every
+        // joint slides (f at its bound against v_free). If the resulting velocities keep their
+        // signs, that guess satisfies the complementarity conditions and, W being positive-
+        // definite, is the unique solution; otherwise solve the box problem.
+        let sliding = Vector4::from_fn(|k, _| limit[k] * v_free[k].signum());
+        let mut v_new = chol.solve(&(rhs - sliding * h));
+        let consistent = (0..ARM_JOINTS)
+            .all(|k| limit[k] == 0.0 || (v_free[k] != 0.0 && v_new[k] * v_free[k] > 0.0));
+        if !consistent {
             let w = chol.inverse() * h;
             let mut f = Vector4::zeros();
             for _ in 0..FRICTION_SWEEPS {

@@ -1,5 +1,7 @@
 //! Drives, friction, brakes, sensors and determinism of the simulated robot.
 
+#![allow(clippy::needless_range_loop)] // joint loops index several 8-vectors at once
+
 use octotwin::msg::{JointCommand, ResetRequest, StateFlags};
 use octotwin::{JOINTS, Robot, SCHEMA_VERSION};
 use octotwin_twin::dynamics::RobotModel;

@@ -56,6 +56,18 @@ proptest! {
     }
 
     #[test]
+    fn forward_dynamics_inverts_inverse_dynamics(
+        q in joint_vec(3.0), qd in joint_vec(2.0), qdd in joint_vec(5.0),
+    ) {
+        let model = RobotModel::new(&Robot::reference());
+        let tau = model.terms(&q, &qd, &qdd, [0.7, 0.0]).inverse_dynamics;
+        let back = model.forward_dynamics(&q, &qd, &tau, [0.7, 0.0]).unwrap();
+        for j in 0..JOINTS {
+            prop_assert!((back[j] - qdd[j]).abs() < 1e-9, "joint {}: {} vs {}", j, back[j], qdd[j]);
+        }
+    }
+
+    #[test]
     fn payload_adds_jacobian_transpose_times_weight(q in joint_vec(3.0), m in 0.1..10.0f64) {
         let robot = Robot::reference();
         let model = RobotModel::new(&robot);
@@ -153,4 +165,30 @@ fn free_swing_conserves_energy_to_integrator_accuracy() {
         drift_half < 0.7 * drift,
         "drift {drift} → {drift_half} J when halving h"
     );
+}
+
+proptest! {
+    #[test]
+    fn recursive_algorithms_agree_with_the_closed_static_formulas(
+        q in joint_vec(3.0), m in 0.0..5.0f64,
+    ) {
+        // The controller's gravity feed-forward and nominal inertias (octotwin::statics) are
+        // closed sums over bodies; RNEA's gravity and CRBA's diagonal must equal them.
+        let robot = Robot::reference();
+        let model = RobotModel::new(&robot);
+        let zero = [0.0; JOINTS];
+        let t = model.terms(&q, &zero, &zero, [m, m]);
+        for arm in Arm::BOTH {
+            let chain = robot.arm(arm);
+            let pose = chain.pose(&arm_q(&q, arm));
+            let g = chain.gravity_torques(&pose, m);
+            let inertia = chain.locked_joint_inertia(&pose, m);
+            for k in 0..ARM_JOINTS {
+                let j = arm.offset() + k;
+                let rotor = robot.drives[j].reflected_inertia();
+                prop_assert!((t.gravity[j] - g[k]).abs() < 1e-9);
+                prop_assert!((t.mass_matrix[(j, j)] - rotor - inertia[k]).abs() < 1e-9);
+            }
+        }
+    }
 }

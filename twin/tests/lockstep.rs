@@ -1,0 +1,231 @@
+//! The real `octotwin-twin` binary over real Zenoh sessions on loopback, driven by a small
+//! test controller: holding a pose against gravity, determinism, bad input, queryables.
+
+#![allow(clippy::needless_range_loop)] // joint loops index several 8-vectors at once
+
+use std::process::{Command, Stdio};
+use std::sync::mpsc;
+use std::time::Duration;
+
+use octotwin::msg::{
+    ComponentInfo, JointCommand, JointState, ResetReply, ResetRequest, StateFlags,
+};
+use octotwin::process::{ChildGuard, free_loopback_port};
+use octotwin::session::ZenohArgs;
+use octotwin::{Component, JOINTS, JointVec, Keys, Message, Robot, SCHEMA_VERSION};
+use octotwin_twin::dynamics::RobotModel;
+use zenoh::{Session, Wait};
+
+const TIMEOUT: Duration = Duration::from_secs(10);
+
+struct Cell {
+    _twin: ChildGuard,
+    session: Session,
+    keys: Keys,
+}
+
+/// Starts the twin binary on its own loopback port and a test session connected to it.
+fn start(cell: &str, extra: &[&str]) -> Cell {
+    let port = free_loopback_port().unwrap();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let twin = Command::new(env!("CARGO_BIN_EXE_octotwin-twin"))
+        .args(["--cell", cell, "-l", &endpoint])
+        .args(extra)
+        .stdin(Stdio::null())
+        .spawn()
+        .unwrap();
+    let args = ZenohArgs::endpoints(cell, &[], &[endpoint]);
+    let session = args.open(Component::Launcher).unwrap();
+    Cell {
+        _twin: ChildGuard(twin),
+        session,
+        keys: args.keys().unwrap(),
+    }
+}
+
+impl Cell {
+    fn query<T: Message>(&self, key: &str, payload: Option<Vec<u8>>) -> Result<T, String> {
+        // The twin may still be starting: retry until it answers.
+        for _ in 0..50 {
+            let mut get = self.session.get(key).timeout(Duration::from_secs(2));
+            if let Some(p) = &payload {
+                get = get.payload(p.clone());
+            }
+            let replies = get.wait().unwrap();
+            if let Ok(reply) = replies.recv() {
+                return match reply.result() {
+                    Ok(sample) => Ok(T::decode(&sample.payload().to_bytes()).unwrap()),
+                    Err(err) => {
+                        Err(String::from_utf8_lossy(&err.payload().to_bytes()).into_owned())
+                    }
+                };
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        panic!("no reply on {key}");
+    }
+
+    fn reset(&self, q: JointVec, payload: [f64; 2]) -> Result<ResetReply, String> {
+        let req = ResetRequest {
+            schema: SCHEMA_VERSION,
+            q: Some(q),
+            payload: Some(payload),
+        };
+        self.query(&self.keys.twin_reset(), Some(req.encode()))
+    }
+
+    /// Runs a PD + gravity-feed-forward holding controller for `steps` periods from the
+    /// state numbered `from`; returns the raw state payloads, one per step.
+    fn hold(&self, target: JointVec, payload: [f64; 2], from: u64, steps: u64) -> Vec<Vec<u8>> {
+        let robot = Robot::reference();
+        let model = RobotModel::new(&robot);
+        let zero = [0.0; JOINTS];
+        let gravity = model.terms(&target, &zero, &zero, payload);
+        let (tx, rx) = mpsc::channel();
+        let _sub = self
+            .session
+            .declare_subscriber(self.keys.twin_state())
+            .callback(move |s| {
+                let _ = tx.send(s.payload().to_bytes().into_owned());
+            })
+            .wait()
+            .unwrap();
+        let publisher = self
+            .session
+            .declare_publisher(self.keys.command())
+            .wait()
+            .unwrap();
+        let mut record = Vec::new();
+        while record.len() < steps as usize {
+            let bytes = rx.recv_timeout(TIMEOUT).expect("state stream stalled");
+            let state = JointState::decode(&bytes).unwrap();
+            if state.step < from + record.len() as u64 {
+                continue; // a republished or pre-reset state
+            }
+            let current = std::array::from_fn(|j| {
+                let d = &robot.drives[j];
+                let inertia = gravity.mass_matrix[(j, j)];
+                let w = std::f64::consts::TAU * 5.0; // 5 Hz, critically damped
+                let torque = gravity.gravity[j] + inertia * w * w * (target[j] - state.q[j])
+                    - 2.0 * inertia * w * state.qd[j];
+                torque / d.torque_per_amp()
+            });
+            let cmd = JointCommand {
+                schema: SCHEMA_VERSION,
+                step: state.step,
+                current,
+                enable: true,
+            };
+            publisher.put(cmd.encode()).wait().unwrap();
+            record.push(bytes);
+        }
+        record
+    }
+}
+
+const POSE: JointVec = [0.3, -0.5, 0.8, 0.2, -0.4, 0.6, -0.9, -0.3];
+
+#[test]
+fn lockstep_holds_a_pose_against_gravity() {
+    let cell = start("lockstep-hold", &[]);
+    let payload = [1.5, 0.5];
+    let reply = cell.reset(POSE, payload).unwrap();
+    assert_eq!(reply.q, POSE);
+    let record = cell.hold(POSE, payload, reply.step, 1500);
+    let states: Vec<JointState> = record
+        .iter()
+        .map(|b| JointState::decode(b).unwrap())
+        .collect();
+    for (i, s) in states.iter().enumerate() {
+        assert_eq!(s.step, reply.step + i as u64, "lockstep skipped a step");
+        assert!(s.flags.contains(StateFlags::ENABLED) || i == 0);
+        for j in 0..JOINTS {
+            assert!(
+                (s.q[j] - POSE[j]).abs() < 2e-3,
+                "step {i} joint {j} sagged to {}",
+                s.q[j]
+            );
+        }
+    }
+    let last = states.last().unwrap();
+    for j in 0..JOINTS {
+        assert!(
+            (last.q[j] - POSE[j]).abs() < 2e-4,
+            "joint {j} ends at {}",
+            last.q[j]
+        );
+        assert!(
+            last.qd[j].abs() < 0.05,
+            "joint {j} still moving: {}",
+            last.qd[j]
+        );
+    }
+    // Gravity is carried by the motors: the shoulders draw a clear holding current.
+    assert!(
+        last.current[1].abs() > 0.5 && last.current[5].abs() > 0.5,
+        "{:?}",
+        last.current
+    );
+    assert!((last.sim_time - last.step as f64 * 1e-3).abs() < 1e-9);
+}
+
+#[test]
+fn lockstep_is_deterministic_across_processes() {
+    let run = || {
+        let cell = start("lockstep-determinism", &["--noise-seed", "42"]);
+        let reply = cell.reset(POSE, [1.0, 1.0]).unwrap();
+        cell.hold(POSE, [1.0, 1.0], reply.step, 400)
+    };
+    let (a, b) = (run(), run());
+    assert_eq!(a.len(), 400);
+    assert!(a == b, "two lockstep runs gave different state bytes");
+}
+
+#[test]
+fn bad_input_is_counted_and_refused_without_harm() {
+    let cell = start("lockstep-bad-input", &[]);
+    let info: ComponentInfo = cell.query(&cell.keys.info(Component::Twin), None).unwrap();
+    assert_eq!(info.joints.len(), JOINTS);
+    let publisher = cell
+        .session
+        .declare_publisher(cell.keys.command())
+        .wait()
+        .unwrap();
+    let mut nan = JointCommand {
+        schema: SCHEMA_VERSION,
+        step: 0,
+        current: [0.0; JOINTS],
+        enable: true,
+    };
+    nan.current[3] = f64::NAN;
+    let wrong_schema = JointCommand {
+        schema: 99,
+        ..nan.clone()
+    };
+    for payload in [
+        vec![],
+        vec![0xff; 3],
+        nan.encode(),
+        wrong_schema.encode(),
+        b"{}".to_vec(),
+    ] {
+        publisher.put(payload).wait().unwrap();
+    }
+    // An out-of-range reset is answered with a reason and changes nothing.
+    let mut far = POSE;
+    far[2] = 3.0;
+    let err = cell.reset(far, [0.0; 2]).unwrap_err();
+    assert!(err.contains("outside"), "{err}");
+    let garbage: Result<ResetReply, String> =
+        cell.query(&cell.keys.twin_reset(), Some(b"[1,2".to_vec()));
+    assert!(garbage.is_err());
+    std::thread::sleep(Duration::from_millis(300));
+    let info: ComponentInfo = cell.query(&cell.keys.info(Component::Twin), None).unwrap();
+    let stats = &info.config["stats"];
+    assert_eq!(stats["rejected"], 6, "{stats}");
+    assert_eq!(
+        info.config["step"], 0,
+        "a rejected message moved the twin: {}",
+        info.config
+    );
+}
