@@ -102,6 +102,11 @@ impl Keys {
         self.key("run/*/record")
     }
 
+    /// Controller → anyone: plan accepted/rejected, run started/ended.
+    pub fn controller_status(&self) -> String {
+        self.key("controller/status")
+    }
+
     /// Optimiser → viewer: progress per iteration.
     pub fn optimizer_status(&self) -> String {
         self.key("optimizer/status")

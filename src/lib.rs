@@ -12,6 +12,7 @@ pub mod process;
 pub mod robot;
 pub mod session;
 pub mod statics;
+pub mod tasks;
 
 pub use codec::{DecodeError, Message, RejectCounter, SCHEMA_VERSION};
 pub use keys::{Component, Keys};

@@ -231,6 +231,343 @@ impl Message for ComponentInfo {
     }
 }
 
+/// Longest plan accepted, in via points (bounds the work a single message can cause).
+pub const MAX_VIA_POINTS: usize = 10_000;
+/// Longest plan accepted, total time p_tot in seconds.
+pub const MAX_PLAN_SECONDS: f64 = 3600.0;
+
+/// A path through via points with RCCL timing (optimizer/user → controller). JSON.
+///
+/// Via points P_0..P_n; segment i (1..n) runs from P_{i−1} to P_i in τ_i =
+/// `segment_times[i−1]`; transition i (0..n) has half-width T_i = `transition_times[i]`.
+/// The path starts and ends at rest; p_tot = T_0 + Σ τ_i + T_n (paper, eq. 3.1).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Plan {
+    /// Schema version.
+    pub schema: u16,
+    /// Run id: the record is published on `{p}/run/{run_id}/record`.
+    pub run_id: u64,
+    /// Via points P_0..P_n, rad.
+    pub via: Vec<JointVec>,
+    /// Segment times τ_1..τ_n, s.
+    pub segment_times: Vec<f64>,
+    /// Transition half-widths T_0..T_n, s.
+    pub transition_times: Vec<f64>,
+    /// Point-mass payload at the left and right TCP during the run, kg.
+    #[serde(default)]
+    pub payload: [f64; 2],
+    /// Commanded TCP positions (left, right) at each via point, when the path came from a
+    /// Cartesian task: the record then reports the TCP path error against this polyline.
+    #[serde(default)]
+    pub tcp_path: Option<Vec<[[f64; 3]; 2]>>,
+    /// Free text: task name, optimiser iteration, …
+    #[serde(default)]
+    pub label: String,
+}
+
+impl Plan {
+    /// Total time p_tot = T_0 + Σ τ_i + T_n, s.
+    pub fn p_tot(&self) -> f64 {
+        let (first, last) = (
+            self.transition_times.first().copied().unwrap_or(0.0),
+            self.transition_times.last().copied().unwrap_or(0.0),
+        );
+        first + self.segment_times.iter().sum::<f64>() + last
+    }
+
+    /// Joint displacement δq_i = P_i − P_{i−1} of segment i (1-based).
+    pub fn displacement(&self, i: usize) -> JointVec {
+        std::array::from_fn(|j| self.via[i][j] - self.via[i - 1][j])
+    }
+
+    /// The checks that need the robot: every via point within the position limits.
+    pub fn check_limits(&self, robot: &Robot) -> Result<(), String> {
+        for (i, p) in self.via.iter().enumerate() {
+            for (j, (q, l)) in p.iter().zip(&robot.limits).enumerate() {
+                if !(l.lower..=l.upper).contains(q) {
+                    return Err(format!(
+                        "via point {i} joint {} at {q:.4} rad is outside [{:.4}, {:.4}]",
+                        j + 1,
+                        l.lower,
+                        l.upper
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Message for Plan {
+    const KIND: &'static str = "Plan";
+    const FORMAT: Format = Format::Json;
+    fn schema(&self) -> u16 {
+        self.schema
+    }
+    fn validate(&self) -> Result<(), String> {
+        let n = self.via.len();
+        if !(2..=MAX_VIA_POINTS).contains(&n) {
+            return Err(format!(
+                "a plan needs 2 to {MAX_VIA_POINTS} via points, got {n}"
+            ));
+        }
+        if self.segment_times.len() != n - 1 || self.transition_times.len() != n {
+            return Err(format!(
+                "{n} via points need {} segment times and {n} transition times, got {} and {}",
+                n - 1,
+                self.segment_times.len(),
+                self.transition_times.len()
+            ));
+        }
+        if !self.via.iter().all(|p| all_finite(p)) {
+            return Err("non-finite via point".into());
+        }
+        let times = self.segment_times.iter().chain(&self.transition_times);
+        if let Some(t) = times.clone().find(|t| !t.is_finite() || **t <= 0.0) {
+            return Err(format!("times must be finite and positive, got {t}"));
+        }
+        for (i, tau) in self.segment_times.iter().enumerate() {
+            let need = self.transition_times[i] + self.transition_times[i + 1];
+            if *tau < need * (1.0 - 1e-12) {
+                return Err(format!(
+                    "segment {} lasts {tau} s, less than its transitions T_{} + T_{} = {need} s",
+                    i + 1,
+                    i,
+                    i + 1
+                ));
+            }
+        }
+        if self.p_tot() > MAX_PLAN_SECONDS {
+            return Err(format!(
+                "plan lasts {} s, more than {MAX_PLAN_SECONDS} s",
+                self.p_tot()
+            ));
+        }
+        if self.payload.iter().any(|m| !m.is_finite() || *m < 0.0) {
+            return Err("payload masses must be finite and ≥ 0".into());
+        }
+        if let Some(path) = &self.tcp_path {
+            if path.len() != n {
+                return Err(format!(
+                    "tcp_path has {} points for {n} via points",
+                    path.len()
+                ));
+            }
+            if !path.iter().flatten().all(|p| all_finite(p)) {
+                return Err("non-finite tcp_path point".into());
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The controller's answer to a plan sent as a query on `{p}/plan`. JSON.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PlanReply {
+    /// Schema version.
+    pub schema: u16,
+    /// Run id of the plan (0 when the plan did not decode).
+    pub run_id: u64,
+    /// Whether the run will be executed.
+    pub accepted: bool,
+    /// Why not, when refused.
+    pub reason: Option<String>,
+}
+
+impl Message for PlanReply {
+    const KIND: &'static str = "PlanReply";
+    const FORMAT: Format = Format::Json;
+    fn schema(&self) -> u16 {
+        self.schema
+    }
+}
+
+/// Desired motion of one control period (controller → viewer). Postcard.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Setpoint {
+    /// Schema version.
+    pub schema: u16,
+    /// The state step this setpoint belongs to.
+    pub step: u64,
+    /// Run id.
+    pub run_id: u64,
+    /// Time since the start of the run, s.
+    pub time: f64,
+    /// Segment i (1..n) whose nominal span [t_{i−1}, t_i) contains the time; 0 before the
+    /// first via time, n + 1 after the last.
+    pub segment: u32,
+    /// Desired positions, rad.
+    pub q: JointVec,
+    /// Desired velocities, rad/s.
+    pub qd: JointVec,
+    /// Desired accelerations, rad/s².
+    pub qdd: JointVec,
+    /// Current setpoints sent to the drives, A.
+    pub current: JointVec,
+}
+
+impl Message for Setpoint {
+    const KIND: &'static str = "Setpoint";
+    const FORMAT: Format = Format::Postcard;
+    fn schema(&self) -> u16 {
+        self.schema
+    }
+}
+
+/// Which limit a trip concerns.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LimitKind {
+    /// Joint position outside its range.
+    Position,
+    /// |q̇| above the trip level.
+    Velocity,
+    /// Measured or demanded |current| above the trip level.
+    Current,
+    /// Tracking error above the following-error limit.
+    Following,
+}
+
+/// An emergency stop by the limit monitor.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Trip {
+    /// Time since the start of the run, s.
+    pub time: f64,
+    /// Joint index 0..7 (left 1–4, right 1–4).
+    pub joint: usize,
+    /// Which limit.
+    pub kind: LimitKind,
+    /// The value that exceeded it.
+    pub value: f64,
+    /// The trip level it exceeded.
+    pub level: f64,
+}
+
+/// How a run ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RunOutcome {
+    /// Executed to the end and settled.
+    Completed,
+    /// Stopped by the limit monitor: see `trip`.
+    Tripped,
+    /// Stopped for another reason (twin gone, protective stop, …): see `reason`. Not data.
+    Aborted,
+}
+
+/// Observations of one transition (around via point i).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TransitionStats {
+    /// Peak |measured current| D_ij,max per joint over the transition window, A.
+    pub peak_current: JointVec,
+    /// Peak |desired acceleration| per joint, rad/s².
+    pub peak_acceleration: JointVec,
+    /// Up to 25 evenly spaced (desired q̈, measured current) pairs per joint, for fits of
+    /// D = α·q̈ + β (paper, eq. 2.9).
+    pub samples: Vec<(JointVec, JointVec)>,
+}
+
+/// Observations of one segment (P_{i−1} → P_i).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SegmentStats {
+    /// Peak |measured velocity| per joint over the segment's nominal span, rad/s.
+    pub peak_velocity: JointVec,
+    /// Mean measured current over the constant-velocity part (gravity + friction + bias
+    /// load), A; absent when the segment has no constant-velocity part.
+    pub cruise_current: Option<JointVec>,
+    /// Measured position at the end of the constant-velocity part, rad (for dwell segments,
+    /// where the arm rests at a via point, this is the pose measurement of ISO 9283).
+    pub cruise_end_q: Option<JointVec>,
+}
+
+/// Everything observed in one run (controller → optimiser, viewer). JSON; also written to
+/// the runs directory before it is published.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunRecord {
+    /// Schema version.
+    pub schema: u16,
+    /// Run id of the plan.
+    pub run_id: u64,
+    /// Plan label.
+    pub label: String,
+    /// How the run ended.
+    pub outcome: RunOutcome,
+    /// The limit trip, when tripped.
+    pub trip: Option<Trip>,
+    /// Why the run was aborted.
+    pub reason: Option<String>,
+    /// p_tot of the plan, s.
+    pub planned_p_tot: f64,
+    /// Time from the start until the arms settled at the last via point, s.
+    pub achieved_p_tot: f64,
+    /// Segment times as executed, s (the generator is time-driven: equal to the plan's).
+    pub segment_times: Vec<f64>,
+    /// Transition half-widths as executed, s.
+    pub transition_times: Vec<f64>,
+    /// Per transition 0..n.
+    pub transitions: Vec<TransitionStats>,
+    /// Per segment 1..n (index 0 is segment 1).
+    pub segments: Vec<SegmentStats>,
+    /// Maximum |q_desired − q| per joint, rad.
+    pub max_error: JointVec,
+    /// RMS tracking error per joint, rad.
+    pub rms_error: JointVec,
+    /// Position error at the end of the run, rad.
+    pub final_error: JointVec,
+    /// Largest distance of each TCP (left, right) from the commanded Cartesian polyline, m.
+    pub tcp_path_error: Option<[f64; 2]>,
+    /// max over the run of |current| / D_limit (measured, or demanded before clipping).
+    pub worst_current_ratio: f64,
+    /// max over the run of |q̇| / S_limit.
+    pub worst_velocity_ratio: f64,
+    /// Control periods executed.
+    pub steps: u64,
+    /// Where the samples were written (CSV), if anywhere.
+    pub samples_file: Option<String>,
+}
+
+impl RunRecord {
+    /// Whether the run may be used as data: completed, no trip.
+    pub fn usable(&self) -> bool {
+        self.outcome == RunOutcome::Completed
+    }
+
+    /// Whether the run stayed within every current and velocity limit.
+    pub fn within_limits(&self) -> bool {
+        self.usable() && self.worst_current_ratio <= 1.0 && self.worst_velocity_ratio <= 1.0
+    }
+}
+
+impl Message for RunRecord {
+    const KIND: &'static str = "RunRecord";
+    const FORMAT: Format = Format::Json;
+    fn schema(&self) -> u16 {
+        self.schema
+    }
+}
+
+/// What the controller is doing (controller → anyone), on `{p}/controller/status`. JSON.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ControllerStatus {
+    /// Schema version.
+    pub schema: u16,
+    /// Run concerned (0 when a plan did not decode).
+    pub run_id: u64,
+    /// `accepted`, `rejected`, `started`, `completed`, `tripped` or `aborted`.
+    pub event: String,
+    /// Reason or detail.
+    pub detail: Option<String>,
+}
+
+impl Message for ControllerStatus {
+    const KIND: &'static str = "ControllerStatus";
+    const FORMAT: Format = Format::Json;
+    fn schema(&self) -> u16 {
+        self.schema
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -276,6 +613,88 @@ mod tests {
         assert!(matches!(
             JointState::decode(&nan.encode()),
             Err(DecodeError::Invalid { .. })
+        ));
+    }
+
+    fn plan() -> Plan {
+        Plan {
+            schema: SCHEMA_VERSION,
+            run_id: 3,
+            via: vec![[0.0; 8], [0.5; 8], [0.2; 8]],
+            segment_times: vec![1.0, 1.0],
+            transition_times: vec![0.3, 0.4, 0.3],
+            payload: [0.0; 2],
+            tcp_path: None,
+            label: String::new(),
+        }
+    }
+
+    #[test]
+    fn plans_are_validated_with_reasons() {
+        let ok = plan();
+        assert_eq!(Plan::decode(&ok.encode()).unwrap(), ok);
+        assert!((ok.p_tot() - 2.6).abs() < 1e-12);
+        let cases: Vec<(Plan, &str)> = vec![
+            (
+                Plan {
+                    segment_times: vec![1.0],
+                    ..plan()
+                },
+                "segment times",
+            ),
+            (
+                Plan {
+                    segment_times: vec![1.0, 0.6],
+                    ..plan()
+                },
+                "less than its transitions",
+            ),
+            (
+                Plan {
+                    transition_times: vec![0.3, -0.4, 0.3],
+                    ..plan()
+                },
+                "positive",
+            ),
+            (
+                Plan {
+                    via: vec![[0.0; 8]],
+                    segment_times: vec![],
+                    transition_times: vec![1.0],
+                    ..plan()
+                },
+                "via points",
+            ),
+            (
+                Plan {
+                    payload: [f64::NAN, 0.0],
+                    ..plan()
+                },
+                "payload",
+            ),
+            (
+                Plan {
+                    via: vec![[0.0; 8], [f64::INFINITY; 8], [0.0; 8]],
+                    ..plan()
+                },
+                "non-finite",
+            ),
+        ];
+        for (bad, why) in cases {
+            let reason = bad.validate().unwrap_err();
+            assert!(reason.contains(why), "{reason}");
+            // Over the wire it is refused too (JSON cannot even carry NaN: malformed).
+            assert!(Plan::decode(&bad.encode()).is_err());
+        }
+        let mut far = plan();
+        far.via[1][2] = 3.0;
+        let robot = Robot::reference();
+        assert!(far.check_limits(&robot).unwrap_err().contains("joint 3"));
+        assert!(plan().check_limits(&robot).is_ok());
+        let seven = br#"{"schema":1,"run_id":1,"via":[[0,0,0,0,0,0,0],[0,0,0,0,0,0,0]],"segment_times":[1],"transition_times":[0.2,0.2]}"#;
+        assert!(matches!(
+            Plan::decode(seven),
+            Err(DecodeError::Malformed { .. })
         ));
     }
 

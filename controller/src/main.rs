@@ -1,1 +1,66 @@
-fn main() {}
+//! `octotwin-controller`: trajectory generator + joint controllers (see the crate docs).
+
+use std::path::PathBuf;
+
+use clap::Parser;
+use octotwin::session::{ZenohArgs, init_logging};
+use octotwin::{Component, Robot};
+use octotwin_controller::node::{self, NodeConfig};
+use octotwin_controller::run::RunConfig;
+
+/// Trajectory generator and joint controllers of the octotwin dual-arm robot.
+#[derive(Parser, Debug)]
+#[command(version, about)]
+struct Cli {
+    #[command(flatten)]
+    zenoh: ZenohArgs,
+    /// Directory with `octotwin.urdf` and `drives.toml` (default: the reference robot).
+    #[arg(long)]
+    robot: Option<PathBuf>,
+    /// Joint-controller bandwidth (triple pole), Hz.
+    #[arg(long, default_value_t = 5.0)]
+    bandwidth: f64,
+    /// Turn off the gravity feed-forward.
+    #[arg(long)]
+    no_gravity_ff: bool,
+    /// Velocity and current trip at this factor over their limits.
+    #[arg(long, default_value_t = 1.2)]
+    trip_factor: f64,
+    /// Following-error trip, rad.
+    #[arg(long, default_value_t = 0.2)]
+    following_limit: f64,
+    /// Control period of the twin, s.
+    #[arg(long, default_value_t = 1e-3)]
+    period: f64,
+    /// Where run records (JSON) and samples (CSV) are written.
+    #[arg(long, default_value = "runs")]
+    runs_dir: PathBuf,
+}
+
+fn main() -> anyhow::Result<()> {
+    init_logging();
+    let cli = Cli::parse();
+    anyhow::ensure!(
+        cli.bandwidth > 0.0 && cli.period > 0.0,
+        "bandwidth and period must be positive"
+    );
+    anyhow::ensure!(cli.trip_factor >= 1.0, "the trip factor must be ≥ 1");
+    let robot = Robot::load_or_reference(cli.robot.as_deref())?;
+    let config = NodeConfig {
+        bandwidth_hz: cli.bandwidth,
+        gravity_ff: !cli.no_gravity_ff,
+        run: RunConfig {
+            period: cli.period,
+            trip_factor: cli.trip_factor,
+            following_limit: cli.following_limit,
+            ..RunConfig::default()
+        },
+        runs_dir: cli.runs_dir,
+        ..NodeConfig::default()
+    };
+    let keys = cli.zenoh.keys()?;
+    let session = cli.zenoh.open(Component::Controller)?;
+    let result = node::run(&session, &keys, &robot, &config);
+    let _ = zenoh::Wait::wait(session.close());
+    result
+}

@@ -1,0 +1,145 @@
+//! Eight independent joint controllers: PID with velocity and acceleration feed-forward,
+//! gravity and friction feed-forward from the robot description, anti-windup, output a
+//! current setpoint clipped to the drive's range.
+//!
+//! Gains come from each joint's nominal inertia J (its locked-joint inertia in the
+//! stretched pose plus N²·Jm) and one bandwidth ω: a triple closed-loop pole at −ω gives
+//! Kp = 3Jω², Ki = Jω³, Kd = 3Jω (NOTES-robotics). No model of the coupled dynamics is used.
+
+use octotwin::kinematics::arm_q;
+use octotwin::{ARM_JOINTS, Arm, JOINTS, JointVec, Robot};
+
+/// Velocity scale of the smoothed sign in the Coulomb feed-forward, rad/s.
+const COULOMB_SMOOTHING: f64 = 0.02;
+
+/// Per-joint gains and feed-forward constants.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct JointGains {
+    /// Nominal inertia J, kg·m².
+    pub inertia: f64,
+    /// Proportional gain, N·m/rad.
+    pub kp: f64,
+    /// Integral gain, N·m/(rad·s).
+    pub ki: f64,
+    /// Derivative gain, N·m·s/rad.
+    pub kd: f64,
+    /// N·Kt, N·m/A.
+    pub torque_per_amp: f64,
+    /// Current limit, A.
+    pub current_limit: f64,
+    /// Coulomb friction, N·m.
+    pub coulomb: f64,
+    /// Viscous friction, N·m·s/rad.
+    pub viscous: f64,
+}
+
+/// The eight controllers and their integrator states.
+#[derive(Clone, Debug)]
+pub struct JointControllers {
+    robot: Robot,
+    gains: [JointGains; JOINTS],
+    integral: JointVec,
+    period: f64,
+    gravity_ff: bool,
+}
+
+/// One control period's output.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Output {
+    /// Current setpoints after clipping, A.
+    pub current: JointVec,
+    /// Demanded currents before clipping, A.
+    pub demand: JointVec,
+}
+
+impl JointControllers {
+    /// Controllers for `robot` at bandwidth `bandwidth_hz`, run every `period` seconds.
+    pub fn new(robot: &Robot, bandwidth_hz: f64, period: f64, gravity_ff: bool) -> Self {
+        let w = std::f64::consts::TAU * bandwidth_hz;
+        let mut gains = [None; JOINTS];
+        for arm in Arm::BOTH {
+            let chain = robot.arm(arm);
+            let locked = chain.locked_joint_inertia(&chain.pose(&[0.0; ARM_JOINTS]), 0.0);
+            for (k, inertia) in locked.iter().enumerate() {
+                let j = arm.offset() + k;
+                let d = &robot.drives[j];
+                let inertia = inertia + d.reflected_inertia();
+                gains[j] = Some(JointGains {
+                    inertia,
+                    kp: 3.0 * inertia * w * w,
+                    ki: inertia * w * w * w,
+                    kd: 3.0 * inertia * w,
+                    torque_per_amp: d.torque_per_amp(),
+                    current_limit: d.current_limit,
+                    coulomb: d.coulomb,
+                    viscous: d.viscous,
+                });
+            }
+        }
+        JointControllers {
+            robot: robot.clone(),
+            gains: gains.map(|g| g.expect("every joint belongs to an arm")),
+            integral: [0.0; JOINTS],
+            period,
+            gravity_ff,
+        }
+    }
+
+    /// The gains in use.
+    pub fn gains(&self) -> &[JointGains; JOINTS] {
+        &self.gains
+    }
+
+    /// Clears the integrators (at the start of a run).
+    pub fn reset(&mut self) {
+        self.integral = [0.0; JOINTS];
+    }
+
+    /// Current setpoints for the desired (q, q̇, q̈) given the measured (q, q̇).
+    pub fn update(
+        &mut self,
+        desired: (&JointVec, &JointVec, &JointVec),
+        measured: (&JointVec, &JointVec),
+        payload: [f64; 2],
+    ) -> Output {
+        let (qd_des, qdot_des, qddot_des) = desired;
+        let (q, qdot) = measured;
+        let gravity = if self.gravity_ff {
+            let mut g = [0.0; JOINTS];
+            for arm in Arm::BOTH {
+                let chain = self.robot.arm(arm);
+                let pose = chain.pose(&arm_q(qd_des, arm));
+                let ga = chain.gravity_torques(&pose, payload[arm.index()]);
+                g[arm.offset()..arm.offset() + ARM_JOINTS].copy_from_slice(&ga);
+            }
+            g
+        } else {
+            [0.0; JOINTS]
+        };
+        let mut out = Output {
+            current: [0.0; JOINTS],
+            demand: [0.0; JOINTS],
+        };
+        for j in 0..JOINTS {
+            let g = &self.gains[j];
+            let e = qd_des[j] - q[j];
+            let ed = qdot_des[j] - qdot[j];
+            let feed_forward = g.inertia * qddot_des[j]
+                + g.viscous * qdot_des[j]
+                + g.coulomb * (qdot_des[j] / COULOMB_SMOOTHING).tanh()
+                + gravity[j];
+            let pd = g.kp * e + g.kd * ed;
+            let candidate = self.integral[j] + g.ki * e * self.period;
+            let demand = (feed_forward + pd + candidate) / g.torque_per_amp;
+            let limit = g.current_limit;
+            // Anti-windup: integrate only while the output is not saturated, or when the
+            // error drives it back out of saturation.
+            if demand.abs() <= limit || (demand > 0.0) != (e > 0.0) {
+                self.integral[j] = candidate;
+            }
+            out.demand[j] = demand;
+            out.current[j] = demand.clamp(-limit, limit);
+        }
+        out
+    }
+}

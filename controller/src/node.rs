@@ -1,0 +1,600 @@
+//! The controller on Zenoh: takes plans (queryable and subscriber on `{p}/plan`), brings the
+//! robot to rest at P_0 (the twin's `reset`, or a slow safe move where there is none), runs
+//! the plan against the state stream, and writes then publishes the run record.
+//!
+//! All inputs are decoded in Zenoh's callbacks and handed to one loop thread through one
+//! channel; the loop owns the controllers and the run.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
+use std::time::{Duration, Instant};
+
+use octotwin::codec::RejectCounter;
+use octotwin::msg::{
+    ComponentInfo, ControllerStatus, JointCommand, JointState, Plan, PlanReply, ResetReply,
+    ResetRequest, RunOutcome, RunRecord, Setpoint, StateFlags,
+};
+use octotwin::tasks::safe_timing;
+use octotwin::{Component, JOINTS, JointVec, Keys, Message, Robot, SCHEMA_VERSION};
+use serde::Serialize;
+use zenoh::pubsub::Publisher;
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::query::Query;
+use zenoh::sample::SampleKind;
+use zenoh::{Session, Wait};
+
+use crate::joint::JointControllers;
+use crate::run::{Run, RunConfig, Step};
+
+/// Options of the controller node.
+#[derive(Clone, Debug, Serialize)]
+pub struct NodeConfig {
+    /// Joint-controller bandwidth, Hz.
+    pub bandwidth_hz: f64,
+    /// Gravity feed-forward from the robot description.
+    pub gravity_ff: bool,
+    /// Limit monitor and settling.
+    pub run: RunConfig,
+    /// Where run records and samples are written.
+    pub runs_dir: PathBuf,
+    /// A run is aborted when no state arrives for this long, s.
+    pub twin_timeout: f64,
+}
+
+impl Default for NodeConfig {
+    fn default() -> Self {
+        NodeConfig {
+            bandwidth_hz: 5.0,
+            gravity_ff: true,
+            run: RunConfig::default(),
+            runs_dir: PathBuf::from("runs"),
+            twin_timeout: 2.0,
+        }
+    }
+}
+
+enum Event {
+    State(JointState),
+    PlanQuery(Query),
+    PlanPut(Vec<u8>),
+    Info(Query),
+    TwinGone,
+}
+
+/// A plan waiting for, or in, execution.
+enum Phase {
+    /// Slow safe move to P_0 of `plan` (no twin reset available).
+    Approach(Run, Plan),
+    /// Executing the plan.
+    Execute(Run),
+}
+
+/// Runs the controller until the session closes.
+pub fn run(
+    session: &Session,
+    keys: &Keys,
+    robot: &Robot,
+    config: &NodeConfig,
+) -> anyhow::Result<()> {
+    std::fs::create_dir_all(&config.runs_dir)?;
+    let (tx, rx) = mpsc::channel();
+    let rejected = Arc::new(RejectCounter::default());
+    let zerr = |what: &str| {
+        let what = what.to_string();
+        move |e: zenoh::Error| anyhow::anyhow!("{what}: {e}")
+    };
+    let _state = {
+        let (tx, rejected, key) = (tx.clone(), rejected.clone(), keys.twin_state());
+        session
+            .declare_subscriber(keys.twin_state())
+            .callback(move |s| match JointState::decode(&s.payload().to_bytes()) {
+                Ok(state) => {
+                    let _ = tx.send(Event::State(state));
+                }
+                Err(e) => rejected.reject(&key, &e),
+            })
+            .wait()
+            .map_err(zerr("state subscriber"))?
+    };
+    let _plan_query = forward(session, &keys.plan(), &tx, Event::PlanQuery)?;
+    let _plan_put = {
+        let tx = tx.clone();
+        session
+            .declare_subscriber(keys.plan())
+            .callback(move |s| {
+                let _ = tx.send(Event::PlanPut(s.payload().to_bytes().into_owned()));
+            })
+            .wait()
+            .map_err(zerr("plan subscriber"))?
+    };
+    let _info = forward(session, &keys.info(Component::Controller), &tx, Event::Info)?;
+    let _twin_alive = {
+        let tx = tx.clone();
+        session
+            .liveliness()
+            .declare_subscriber(keys.alive(Component::Twin))
+            .callback(move |s| {
+                if s.kind() == SampleKind::Delete {
+                    let _ = tx.send(Event::TwinGone);
+                }
+            })
+            .wait()
+            .map_err(zerr("liveliness subscriber"))?
+    };
+    drop(tx);
+    let command = session
+        .declare_publisher(keys.command())
+        .encoding(JointCommand::encoding())
+        .express(true)
+        .priority(Priority::RealTime)
+        .congestion_control(CongestionControl::Block)
+        .wait()
+        .map_err(zerr("command publisher"))?;
+    let setpoint = session
+        .declare_publisher(keys.setpoint())
+        .encoding(Setpoint::encoding())
+        .express(true)
+        .congestion_control(CongestionControl::Drop)
+        .wait()
+        .map_err(zerr("setpoint publisher"))?;
+    let _alive = session
+        .liveliness()
+        .declare_token(keys.alive(Component::Controller))
+        .wait()
+        .map_err(zerr("liveliness token"))?;
+
+    let mut node = Node {
+        session,
+        keys,
+        robot,
+        config,
+        controllers: JointControllers::new(
+            robot,
+            config.bandwidth_hz,
+            config.run.period,
+            config.gravity_ff,
+        ),
+        command,
+        setpoint,
+        rejected,
+        last_state: None,
+        last_command: None,
+        runs: 0,
+    };
+    tracing::info!(cell = keys.prefix(), runs_dir = %config.runs_dir.display(), "controller ready");
+    node.event_loop(&rx);
+    Ok(())
+}
+
+fn forward(
+    session: &Session,
+    key: &str,
+    tx: &Sender<Event>,
+    wrap: fn(Query) -> Event,
+) -> anyhow::Result<zenoh::query::Queryable<()>> {
+    let tx = tx.clone();
+    session
+        .declare_queryable(key)
+        .callback(move |q| {
+            let _ = tx.send(wrap(q));
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("queryable {key}: {e}"))
+}
+
+struct Node<'a> {
+    session: &'a Session,
+    keys: &'a Keys,
+    robot: &'a Robot,
+    config: &'a NodeConfig,
+    controllers: JointControllers,
+    command: Publisher<'a>,
+    setpoint: Publisher<'a>,
+    rejected: Arc<RejectCounter>,
+    last_state: Option<JointState>,
+    /// The step and bytes of the last command sent, resent if the twin repeats that state.
+    last_command: Option<(u64, Vec<u8>)>,
+    runs: u64,
+}
+
+impl Node<'_> {
+    fn event_loop(&mut self, rx: &Receiver<Event>) {
+        let mut phase: Option<Phase> = None;
+        let timeout = Duration::from_secs_f64(self.config.twin_timeout);
+        let mut last_progress = Instant::now();
+        loop {
+            let event = match rx.recv_timeout(if phase.is_some() {
+                timeout
+            } else {
+                Duration::from_secs(3600)
+            }) {
+                Ok(e) => e,
+                Err(RecvTimeoutError::Timeout) => {
+                    if phase.is_some() && last_progress.elapsed() >= timeout {
+                        phase =
+                            self.abort(phase.take(), "no state from the twin within the timeout");
+                    }
+                    continue;
+                }
+                Err(RecvTimeoutError::Disconnected) => return,
+            };
+            match event {
+                Event::State(state) => {
+                    let new_step = self
+                        .last_state
+                        .as_ref()
+                        .is_none_or(|s| s.step != state.step);
+                    self.last_state = Some(state.clone());
+                    if let Some(p) = phase.take() {
+                        if new_step {
+                            last_progress = Instant::now();
+                        }
+                        phase = self.advance(p, &state);
+                    }
+                }
+                Event::PlanQuery(query) => {
+                    let bytes = query
+                        .payload()
+                        .map(|p| p.to_bytes().into_owned())
+                        .unwrap_or_default();
+                    let (reply, plan) = self.check_plan(&bytes, phase.is_some());
+                    let sent = if reply.accepted {
+                        query
+                            .reply(query.key_expr().clone(), reply.encode())
+                            .encoding(PlanReply::encoding())
+                            .wait()
+                    } else {
+                        query
+                            .reply_err(reply.encode())
+                            .encoding(PlanReply::encoding())
+                            .wait()
+                    };
+                    if let Err(e) = sent {
+                        tracing::warn!("replying to plan: {e}");
+                    }
+                    if let Some(plan) = plan {
+                        phase = self.start(plan);
+                        last_progress = Instant::now();
+                    }
+                }
+                Event::PlanPut(bytes) => {
+                    let (_, plan) = self.check_plan(&bytes, phase.is_some());
+                    if let Some(plan) = plan {
+                        phase = self.start(plan);
+                        last_progress = Instant::now();
+                    }
+                }
+                Event::Info(query) => self.info(&query, phase.is_some()),
+                Event::TwinGone => {
+                    if phase.is_some() {
+                        phase = self.abort(phase.take(), "the twin's liveliness token disappeared");
+                    }
+                }
+            }
+        }
+    }
+
+    /// Decodes and validates a plan; publishes the verdict on the status key.
+    fn check_plan(&self, bytes: &[u8], busy: bool) -> (PlanReply, Option<Plan>) {
+        let result = Plan::decode(bytes)
+            .map_err(|e| {
+                self.rejected.reject(&self.keys.plan(), &e);
+                e.to_string()
+            })
+            .and_then(|p| p.check_limits(self.robot).map(|_| p))
+            .and_then(|p| {
+                if busy {
+                    Err(format!("busy with another run; run {} refused", p.run_id))
+                } else {
+                    Ok(p)
+                }
+            });
+        let run_id = match &result {
+            Ok(p) => p.run_id,
+            Err(_) => serde_json::from_slice::<serde_json::Value>(bytes)
+                .ok()
+                .and_then(|v| v["run_id"].as_u64())
+                .unwrap_or(0),
+        };
+        let (reply, plan) = match result {
+            Ok(plan) => (
+                PlanReply {
+                    schema: SCHEMA_VERSION,
+                    run_id,
+                    accepted: true,
+                    reason: None,
+                },
+                Some(plan),
+            ),
+            Err(reason) => {
+                tracing::warn!(run_id, "plan refused: {reason}");
+                (
+                    PlanReply {
+                        schema: SCHEMA_VERSION,
+                        run_id,
+                        accepted: false,
+                        reason: Some(reason),
+                    },
+                    None,
+                )
+            }
+        };
+        let event = if reply.accepted {
+            "accepted"
+        } else {
+            "rejected"
+        };
+        self.status(run_id, event, reply.reason.clone());
+        (reply, plan)
+    }
+
+    fn status(&self, run_id: u64, event: &str, detail: Option<String>) {
+        let status = ControllerStatus {
+            schema: SCHEMA_VERSION,
+            run_id,
+            event: event.into(),
+            detail,
+        };
+        let put = self
+            .session
+            .put(self.keys.controller_status(), status.encode())
+            .encoding(ControllerStatus::encoding())
+            .wait();
+        if let Err(e) = put {
+            tracing::warn!("publishing status: {e}");
+        }
+    }
+
+    /// Brings the robot to rest at P_0: reset in simulation, else a slow move.
+    fn start(&mut self, plan: Plan) -> Option<Phase> {
+        self.controllers.reset();
+        self.last_command = None;
+        self.runs += 1;
+        let req = ResetRequest {
+            schema: SCHEMA_VERSION,
+            q: Some(plan.via[0]),
+            payload: Some(plan.payload),
+        };
+        match self.reset_twin(&req) {
+            Ok(reply) => {
+                tracing::info!(run = plan.run_id, step = reply.step, label = %plan.label, "run started after reset");
+                self.status(plan.run_id, "started", None);
+                Some(Phase::Execute(Run::new(
+                    plan,
+                    self.robot,
+                    self.config.run.clone(),
+                    reply.step,
+                )))
+            }
+            Err(why) => {
+                let Some(state) = self.last_state.clone() else {
+                    self.abort_plan(
+                        &plan,
+                        &format!("no twin reset ({why}) and no robot state yet"),
+                    );
+                    return None;
+                };
+                tracing::info!(
+                    run = plan.run_id,
+                    "no twin reset ({why}): slow safe move to P_0"
+                );
+                let mut start = state.step;
+                if state.flags.contains(StateFlags::PROTECTIVE_STOP) {
+                    // A new plan is the operator's explicit re-enable: acknowledge the stop.
+                    self.send(state.step, [0.0; JOINTS], false);
+                    start += 1;
+                }
+                let approach = approach_plan(self.robot, &state.q, &plan);
+                Some(Phase::Approach(
+                    Run::new(approach, self.robot, self.config.run.clone(), start),
+                    plan,
+                ))
+            }
+        }
+    }
+
+    fn reset_twin(&self, req: &ResetRequest) -> Result<ResetReply, String> {
+        let replies = self
+            .session
+            .get(self.keys.twin_reset())
+            .payload(req.encode())
+            .timeout(Duration::from_secs(5))
+            .wait()
+            .map_err(|e| e.to_string())?;
+        let reply = replies.recv().map_err(|_| "no reply".to_string())?;
+        match reply.result() {
+            Ok(sample) => {
+                ResetReply::decode(&sample.payload().to_bytes()).map_err(|e| e.to_string())
+            }
+            Err(err) => Err(String::from_utf8_lossy(&err.payload().to_bytes()).into_owned()),
+        }
+    }
+
+    /// One state during a run.
+    fn advance(&mut self, phase: Phase, state: &JointState) -> Option<Phase> {
+        let run = match &phase {
+            Phase::Approach(run, _) | Phase::Execute(run) => run,
+        };
+        if state.step < run.start_step {
+            return Some(phase); // from before the reset
+        }
+        if let Some((step, bytes)) = &self.last_command
+            && *step == state.step
+        {
+            // The twin repeated a state: our command was lost. Send it again.
+            let _ = self.command.put(bytes.clone()).wait();
+            return Some(phase);
+        }
+        if state.flags.contains(StateFlags::PROTECTIVE_STOP) && state.step > run.start_step {
+            return self.abort(Some(phase), "the twin made a protective stop");
+        }
+        let (mut run, next) = match phase {
+            Phase::Approach(run, plan) => (run, Some(plan)),
+            Phase::Execute(run) => (run, None),
+        };
+        match run.step(state, &mut self.controllers) {
+            Step::Command(out, desired) => {
+                self.send(state.step, out.current, true);
+                let sp = Setpoint {
+                    schema: SCHEMA_VERSION,
+                    step: state.step,
+                    run_id: run.plan.run_id,
+                    time: run.time_of(state),
+                    segment: desired.segment as u32,
+                    q: desired.q,
+                    qd: desired.qd,
+                    qdd: desired.qdd,
+                    current: out.current,
+                };
+                let _ = self.setpoint.put(sp.encode()).wait();
+                Some(match next {
+                    Some(plan) => Phase::Approach(run, plan),
+                    None => Phase::Execute(run),
+                })
+            }
+            Step::Done(outcome) => match next {
+                Some(plan) if outcome == RunOutcome::Completed => {
+                    // At rest at P_0: the real run starts with the next state.
+                    self.controllers.reset();
+                    self.send(state.step, hold_current(&run), true);
+                    self.status(plan.run_id, "started", None);
+                    Some(Phase::Execute(Run::new(
+                        plan,
+                        self.robot,
+                        self.config.run.clone(),
+                        state.step + 1,
+                    )))
+                }
+                Some(plan) => {
+                    self.send(state.step, [0.0; JOINTS], false);
+                    self.abort_plan(&plan, "the slow move to P_0 tripped a limit");
+                    None
+                }
+                None => {
+                    self.send(state.step, [0.0; JOINTS], false);
+                    self.finish(&run, outcome, None);
+                    None
+                }
+            },
+        }
+    }
+
+    fn send(&mut self, step: u64, current: JointVec, enable: bool) {
+        let cmd = JointCommand {
+            schema: SCHEMA_VERSION,
+            step,
+            current,
+            enable,
+        };
+        let bytes = cmd.encode();
+        if let Err(e) = self.command.put(bytes.clone()).wait() {
+            tracing::warn!("publishing command: {e}");
+        }
+        self.last_command = Some((step, bytes));
+    }
+
+    fn abort(&mut self, phase: Option<Phase>, reason: &str) -> Option<Phase> {
+        if let Some(step) = self.last_state.as_ref().map(|s| s.step) {
+            self.send(step, [0.0; JOINTS], false);
+        }
+        match phase {
+            Some(Phase::Execute(run)) => {
+                self.finish(&run, RunOutcome::Aborted, Some(reason.into()))
+            }
+            Some(Phase::Approach(_, plan)) => self.abort_plan(&plan, reason),
+            None => {}
+        }
+        None
+    }
+
+    /// Records and publishes an aborted run that never started.
+    fn abort_plan(&mut self, plan: &Plan, reason: &str) {
+        let run = Run::new(plan.clone(), self.robot, self.config.run.clone(), 0);
+        self.finish(&run, RunOutcome::Aborted, Some(reason.into()));
+    }
+
+    /// Writes the record (JSON) and samples (CSV) to disk, then publishes the record.
+    fn finish(&mut self, run: &Run, outcome: RunOutcome, reason: Option<String>) {
+        let mut record = run.record(outcome, reason.clone());
+        let dir = &self.config.runs_dir;
+        match run.write_samples(dir) {
+            Ok(path) => record.samples_file = Some(path.display().to_string()),
+            Err(e) => tracing::error!("writing samples of run {}: {e}", record.run_id),
+        }
+        let bytes = record.encode();
+        let json = dir.join(format!("run-{:06}.json", record.run_id));
+        if let Err(e) = std::fs::write(&json, &bytes) {
+            tracing::error!("writing {}: {e}", json.display());
+        }
+        tracing::info!(
+            run = record.run_id,
+            outcome = ?record.outcome,
+            p_tot = record.planned_p_tot,
+            current_ratio = record.worst_current_ratio,
+            velocity_ratio = record.worst_velocity_ratio,
+            "run finished"
+        );
+        let put = self
+            .session
+            .put(self.keys.run_record(record.run_id), bytes)
+            .encoding(RunRecord::encoding())
+            .wait();
+        if let Err(e) = put {
+            tracing::error!("publishing record: {e}");
+        }
+        let event = match outcome {
+            RunOutcome::Completed => "completed",
+            RunOutcome::Tripped => "tripped",
+            RunOutcome::Aborted => "aborted",
+        };
+        let detail = reason.or_else(|| record.trip.as_ref().map(|t| format!("{t:?}")));
+        self.status(record.run_id, event, detail);
+    }
+
+    fn info(&self, query: &Query, busy: bool) {
+        let config = serde_json::json!({
+            "node": self.config,
+            "gains": self.controllers.gains(),
+            "busy": busy,
+            "runs": self.runs,
+            "rejected": self.rejected.count(),
+        });
+        let info = ComponentInfo::new(
+            Component::Controller.name(),
+            self.keys.prefix(),
+            self.robot,
+            config,
+        );
+        if let Err(e) = query
+            .reply(query.key_expr().clone(), info.encode())
+            .encoding(ComponentInfo::encoding())
+            .wait()
+        {
+            tracing::warn!("replying to info: {e}");
+        }
+    }
+}
+
+/// The slow safe move from `from` to the plan's P_0 (rest to rest, safe timing).
+fn approach_plan(robot: &Robot, from: &JointVec, plan: &Plan) -> Plan {
+    let via = vec![*from, plan.via[0]];
+    let (segment_times, transition_times) = safe_timing(robot, &via);
+    Plan {
+        schema: SCHEMA_VERSION,
+        run_id: plan.run_id,
+        via,
+        segment_times,
+        transition_times,
+        payload: plan.payload,
+        tcp_path: None,
+        label: format!("approach for run {}", plan.run_id),
+    }
+}
+
+/// The currents of the last recorded period (to hold the pose between two phases).
+fn hold_current(run: &Run) -> JointVec {
+    run.rows()
+        .last()
+        .map_or([0.0; JOINTS], |r| r.output.current)
+}
