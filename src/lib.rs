@@ -4,6 +4,7 @@
 //! See DESIGN.md for the architecture; each component (twin, controller, optimizer, viewer)
 //! is its own crate and binary talking over the Zenoh key space defined in [`keys`].
 
+pub mod client;
 pub mod codec;
 pub mod keys;
 pub mod kinematics;

@@ -231,6 +231,9 @@ impl Message for ComponentInfo {
     }
 }
 
+/// Commanded TCP positions (left, right) at one via point, m.
+pub type TcpPoint = [[f64; 3]; 2];
+
 /// Longest plan accepted, in via points (bounds the work a single message can cause).
 pub const MAX_VIA_POINTS: usize = 10_000;
 /// Longest plan accepted, total time p_tot in seconds.
@@ -260,7 +263,7 @@ pub struct Plan {
     /// Commanded TCP positions (left, right) at each via point, when the path came from a
     /// Cartesian task: the record then reports the TCP path error against this polyline.
     #[serde(default)]
-    pub tcp_path: Option<Vec<[[f64; 3]; 2]>>,
+    pub tcp_path: Option<Vec<TcpPoint>>,
     /// Free text: task name, optimiser iteration, …
     #[serde(default)]
     pub label: String,
@@ -320,7 +323,7 @@ impl Message for Plan {
                 self.transition_times.len()
             ));
         }
-        if !self.via.iter().all(|p| all_finite(p)) {
+        if !self.via.iter().all(all_finite) {
             return Err("non-finite via point".into());
         }
         let times = self.segment_times.iter().chain(&self.transition_times);
@@ -354,7 +357,7 @@ impl Message for Plan {
                     path.len()
                 ));
             }
-            if !path.iter().flatten().all(|p| all_finite(p)) {
+            if !path.iter().flatten().all(all_finite) {
                 return Err("non-finite tcp_path point".into());
             }
         }

@@ -8,7 +8,7 @@ use nalgebra::Vector3;
 use serde::Deserialize;
 
 use crate::kinematics::arm_q;
-use crate::msg::{Plan, RunRecord};
+use crate::msg::{Plan, RunRecord, TcpPoint};
 use crate::robot::{ARM_JOINTS, Arm, ArmChain, JOINTS, JointVec, Robot};
 
 /// Fraction of S_limit the safe timing cruises at.
@@ -114,7 +114,7 @@ pub fn inverse_kinematics(
 pub fn solve_path(
     robot: &Robot,
     goals: &[[Goal; 2]],
-) -> anyhow::Result<(Vec<JointVec>, Vec<[[f64; 3]; 2]>)> {
+) -> anyhow::Result<(Vec<JointVec>, Vec<TcpPoint>)> {
     let mut via = Vec::with_capacity(goals.len());
     let mut tcp = Vec::with_capacity(goals.len());
     for (i, pair) in goals.iter().enumerate() {

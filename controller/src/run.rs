@@ -71,6 +71,7 @@ pub struct Row {
 }
 
 /// What the run wants done after a control step.
+#[allow(clippy::large_enum_variant)] // returned by value every period; boxing would allocate
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Step {
     /// Send these currents (drives enabled).

@@ -1,0 +1,135 @@
+//! Submitting plans to a cell's controller and waiting for their run records: the client
+//! side shared by the launcher and the optimiser.
+
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use zenoh::{Session, Wait};
+
+use crate::keys::{Component, Keys};
+use crate::msg::{Plan, PlanReply, RunRecord};
+use crate::{DecodeError, Message};
+
+/// A handle on one cell: its session and keys.
+pub struct CellClient<'a> {
+    /// The Zenoh session.
+    pub session: &'a Session,
+    /// The cell's keys.
+    pub keys: &'a Keys,
+}
+
+/// Why a plan produced no record.
+#[derive(Debug, thiserror::Error)]
+pub enum SubmitError {
+    /// The controller refused the plan (the robot did not move).
+    #[error("plan refused: {0}")]
+    Refused(String),
+    /// A component is missing or silent.
+    #[error("{0}")]
+    Unavailable(String),
+}
+
+impl CellClient<'_> {
+    /// Waits until `component`'s liveliness token is seen, up to `timeout`.
+    pub fn wait_for(&self, component: Component, timeout: Duration) -> Result<(), SubmitError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let replies = self
+                .session
+                .liveliness()
+                .get(self.keys.alive(component))
+                .timeout(Duration::from_millis(500))
+                .wait();
+            if let Ok(replies) = replies
+                && replies.recv().is_ok()
+            {
+                return Ok(());
+            }
+            if Instant::now() >= deadline {
+                return Err(SubmitError::Unavailable(format!(
+                    "no {} in cell {} after {:.0} s (is it running, and on the same network?)",
+                    component.name(),
+                    self.keys.prefix(),
+                    timeout.as_secs_f64()
+                )));
+            }
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+
+    /// Sends `plan` to the controller and waits for its record. Lockstep runs take less
+    /// wall time than p_tot; the wait allows for a real-time run plus margin.
+    pub fn run(&self, plan: &Plan) -> Result<RunRecord, SubmitError> {
+        let (tx, rx) = mpsc::channel();
+        let key = self.keys.run_record(plan.run_id);
+        let _sub = self
+            .session
+            .declare_subscriber(&key)
+            .callback(move |s| {
+                let _ = tx.send(RunRecord::decode(&s.payload().to_bytes()));
+            })
+            .wait()
+            .map_err(|e| SubmitError::Unavailable(format!("subscribing to {key}: {e}")))?;
+        let replies = self
+            .session
+            .get(self.keys.plan())
+            .payload(plan.encode())
+            .encoding(Plan::encoding())
+            .timeout(Duration::from_secs(10))
+            .wait()
+            .map_err(|e| SubmitError::Unavailable(format!("sending the plan: {e}")))?;
+        let reply = replies
+            .recv()
+            .map_err(|_| SubmitError::Unavailable("no controller answered the plan".into()))?;
+        let answer = match reply.result() {
+            Ok(s) => PlanReply::decode(&s.payload().to_bytes()),
+            Err(e) => PlanReply::decode(&e.payload().to_bytes()),
+        };
+        match answer {
+            Ok(r) if r.accepted => {}
+            Ok(r) => return Err(SubmitError::Refused(r.reason.unwrap_or_default())),
+            Err(e) => {
+                return Err(SubmitError::Unavailable(format!(
+                    "unreadable plan reply: {e}"
+                )));
+            }
+        }
+        let wait = Duration::from_secs_f64(30.0 + 3.0 * plan.p_tot());
+        let deadline = Instant::now() + wait;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match rx.recv_timeout(left) {
+                Ok(Ok(record)) => return Ok(record),
+                Ok(Err(e)) => log_bad_record(&e),
+                Err(_) => {
+                    return Err(SubmitError::Unavailable(format!(
+                        "no record for run {} within {:.0} s",
+                        plan.run_id,
+                        wait.as_secs_f64()
+                    )));
+                }
+            }
+        }
+    }
+}
+
+fn log_bad_record(e: &DecodeError) {
+    tracing::warn!("ignoring an unreadable run record: {e}");
+}
+
+/// Reads a plan from a JSON file (the format of `{p}/plan`).
+pub fn read_plan(path: &std::path::Path) -> anyhow::Result<Plan> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    match Plan::decode(&bytes) {
+        Ok(p) => Ok(p),
+        Err(e) => bail!("{}: {e}", path.display()),
+    }
+}
+
+/// A run id from the wall clock (milliseconds since 1970), unique enough across restarts.
+pub fn fresh_run_id() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(1, |d| d.as_millis() as u64)
+}

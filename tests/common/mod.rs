@@ -1,0 +1,105 @@
+//! Shared set-up of the single-host integration tests: real binaries on explicit loopback
+//! endpoints (so parallel tests never meet), and a client session joined to them.
+
+#![allow(dead_code)] // each test file uses its own subset
+
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use octotwin::process::{ChildGuard, free_loopback_port, sibling_binary};
+use octotwin::session::ZenohArgs;
+use octotwin::{Component, Keys};
+use zenoh::Session;
+
+/// A cell of real processes for one test.
+pub struct Cell {
+    /// Running component processes (killed on drop).
+    pub children: Vec<ChildGuard>,
+    /// The test's own session, connected to every component.
+    pub session: Session,
+    /// The cell's keys.
+    pub keys: Keys,
+    /// The cell name.
+    pub name: String,
+    /// Endpoint per component, in start order.
+    pub endpoints: Vec<String>,
+    /// Scratch directory of this cell (runs, logs).
+    pub dir: PathBuf,
+}
+
+/// A fresh scratch directory under the target directory.
+pub fn scratch(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    let dir = exe
+        .parent()
+        .and_then(|d| d.parent())
+        .expect("target directory")
+        .join("test-scratch")
+        .join(name);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("scratch directory");
+    dir
+}
+
+/// Starts `components` (binary name, extra args) on their own loopback ports, each
+/// connected to the ones before it, and a test session connected to all of them.
+pub fn start(name: &str, components: &[(&str, Vec<String>)]) -> Cell {
+    let dir = scratch(name);
+    let mut endpoints: Vec<String> = Vec::new();
+    let mut children = Vec::new();
+    for (binary, extra) in components {
+        let endpoint = format!("tcp/127.0.0.1:{}", free_loopback_port().expect("free port"));
+        let mut cmd = Command::new(sibling_binary(binary).expect("component binary"));
+        cmd.args(["--cell", name, "-l", &endpoint]);
+        for e in &endpoints {
+            cmd.args(["-e", e]);
+        }
+        cmd.args(extra).current_dir(&dir).stdin(Stdio::null());
+        children.push(ChildGuard(cmd.spawn().expect("spawn component")));
+        endpoints.push(endpoint);
+    }
+    let args = ZenohArgs::endpoints(name, &[], &endpoints);
+    let session = args.open(Component::Launcher).expect("test session");
+    let keys = args.keys().expect("keys");
+    Cell {
+        children,
+        session,
+        keys,
+        name: name.into(),
+        endpoints,
+        dir,
+    }
+}
+
+/// Twin + controller with default options; the controller writes runs into the scratch dir.
+pub fn twin_and_controller(name: &str) -> Cell {
+    let cell = start(
+        name,
+        &[
+            ("octotwin-twin", vec![]),
+            (
+                "octotwin-controller",
+                vec!["--runs-dir".into(), "runs".into()],
+            ),
+        ],
+    );
+    let client = cell.client();
+    client
+        .wait_for(Component::Twin, Duration::from_secs(20))
+        .expect("twin up");
+    client
+        .wait_for(Component::Controller, Duration::from_secs(20))
+        .expect("controller up");
+    cell
+}
+
+impl Cell {
+    /// A plan client on the test session.
+    pub fn client(&self) -> octotwin::client::CellClient<'_> {
+        octotwin::client::CellClient {
+            session: &self.session,
+            keys: &self.keys,
+        }
+    }
+}

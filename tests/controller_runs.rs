@@ -1,0 +1,229 @@
+//! Twin + controller as real processes over Zenoh: plans run end to end, records agree with
+//! their samples, bad plans are refused with the robot kept still, too-fast plans trip the
+//! limit monitor, and lockstep runs repeat exactly.
+
+mod common;
+
+use std::process::Command;
+
+use octotwin::client::SubmitError;
+use octotwin::msg::{ComponentInfo, LimitKind, Plan, RunOutcome, RunRecord};
+use octotwin::process::sibling_binary;
+use octotwin::tasks::{self, SAFE_SPEED, TaskKind};
+use octotwin::{Component, JOINTS, Message, Robot, SCHEMA_VERSION};
+use zenoh::Wait;
+
+fn task_plan(kind: TaskKind, run_id: u64) -> Plan {
+    let mut plan = tasks::build(&Robot::reference(), kind, 2).unwrap().plan;
+    plan.run_id = run_id;
+    plan
+}
+
+/// The samples CSV as rows of numbers, with its header.
+fn read_csv(path: &str) -> (Vec<String>, Vec<Vec<f64>>) {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let header = lines.next().unwrap().split(',').map(String::from).collect();
+    let rows = lines
+        .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())
+        .collect();
+    (header, rows)
+}
+
+#[test]
+fn plan_runs_end_to_end_and_its_record_matches_the_samples() {
+    let cell = common::twin_and_controller("ctl-end-to-end");
+    let plan = task_plan(TaskKind::BShape, 11);
+    let record = cell.client().run(&plan).unwrap();
+    assert_eq!(record.outcome, RunOutcome::Completed, "{:?}", record.reason);
+    assert!((record.planned_p_tot - plan.p_tot()).abs() < 1e-9);
+    assert!(record.achieved_p_tot >= record.planned_p_tot);
+    assert_eq!(record.transitions.len(), plan.via.len());
+    assert_eq!(record.segments.len(), plan.via.len() - 1);
+    // The safe plan cruises at 30 % of S_limit, tracked closely.
+    assert!(
+        record.worst_velocity_ratio < SAFE_SPEED * 1.1,
+        "{}",
+        record.worst_velocity_ratio
+    );
+    assert!(record.worst_current_ratio < 1.0);
+    assert!(
+        record.max_error.iter().all(|e| *e < 5e-3),
+        "{:?}",
+        record.max_error
+    );
+    assert!(record.tcp_path_error.unwrap().iter().all(|e| *e < 0.05));
+
+    // The record on disk is the one published.
+    let on_disk = std::fs::read(cell.dir.join("runs/run-000011.json")).unwrap();
+    assert_eq!(RunRecord::decode(&on_disk).unwrap(), record);
+
+    // Peaks recomputed from the CSV samples equal the record's.
+    let samples = cell.dir.join(record.samples_file.as_ref().unwrap());
+    let (header, rows) = read_csv(samples.to_str().unwrap());
+    assert_eq!(rows.len() as u64, record.steps);
+    let col = |name: &str| header.iter().position(|h| h == name).unwrap();
+    let (t, i1, v1) = (col("t"), col("current1"), col("qd1"));
+    let mut via_time = plan.transition_times[0];
+    for (i, stats) in record.transitions.iter().enumerate() {
+        if i > 0 {
+            via_time += plan.segment_times[i - 1];
+        }
+        let half = plan.transition_times[i];
+        for j in 0..JOINTS {
+            let peak = rows
+                .iter()
+                .filter(|r| (r[t] - via_time).abs() <= half)
+                .map(|r| r[i1 + j].abs())
+                .fold(0.0, f64::max);
+            assert_eq!(peak, stats.peak_current[j], "transition {i} joint {j}");
+        }
+    }
+    let first_segment_end = plan.transition_times[0] + plan.segment_times[0];
+    let peak_v = rows
+        .iter()
+        .filter(|r| r[t] >= plan.transition_times[0] && r[t] < first_segment_end)
+        .map(|r| r[v1 + 1].abs())
+        .fold(0.0, f64::max);
+    assert_eq!(peak_v, record.segments[0].peak_velocity[1]);
+}
+
+#[test]
+fn invalid_plans_are_refused_with_a_reason_and_the_robot_stays_put() {
+    let cell = common::twin_and_controller("ctl-invalid");
+    let twin_step = || {
+        let replies = cell
+            .session
+            .get(cell.keys.info(Component::Twin))
+            .wait()
+            .unwrap();
+        let sample = replies.recv().unwrap().into_result().unwrap();
+        ComponentInfo::decode(&sample.payload().to_bytes())
+            .unwrap()
+            .config["step"]
+            .clone()
+    };
+    let before = twin_step();
+    let good = task_plan(TaskKind::PegInHole, 21);
+    let mut short = good.clone();
+    short.segment_times[1] = 0.5 * (short.transition_times[1] + short.transition_times[2]);
+    let mut outside = good.clone();
+    outside.via[2][1] = 2.5; // shoulder beyond ±100°
+    let mut negative = good.clone();
+    negative.transition_times[0] = -0.1;
+    let cases = [
+        (short, "less than its transitions"),
+        (outside, "outside"),
+        (negative, "positive"),
+    ];
+    for (plan, why) in cases {
+        match cell.client().run(&plan) {
+            Err(SubmitError::Refused(reason)) => assert!(reason.contains(why), "{reason}"),
+            other => panic!("{why}: {other:?}"),
+        }
+    }
+    // Not even a plan: wrong joint count, unknown schema, garbage.
+    let raw = [
+        br#"{"schema":1,"run_id":5,"via":[[0,0,0],[0,0,0]],"segment_times":[1],"transition_times":[0.2,0.2]}"#.to_vec(),
+        br#"{"schema":7,"run_id":6}"#.to_vec(),
+        b"\x00\x01garbage".to_vec(),
+    ];
+    for payload in raw {
+        let replies = cell
+            .session
+            .get(cell.keys.plan())
+            .payload(payload)
+            .wait()
+            .unwrap();
+        let reply = replies.recv().unwrap();
+        let err = reply
+            .result()
+            .expect_err("a bad plan must be answered with an error");
+        let text = String::from_utf8_lossy(&err.payload().to_bytes()).into_owned();
+        assert!(text.contains("\"accepted\":false"), "{text}");
+    }
+    assert_eq!(twin_step(), before, "a refused plan moved the robot");
+}
+
+#[test]
+fn a_too_fast_plan_trips_the_monitor_and_the_record_says_why() {
+    let cell = common::twin_and_controller("ctl-trip");
+    let mut end = [0.0; JOINTS];
+    end[2] = 1.0; // left elbow 1 rad in 0.4 s: 2.5 rad/s against S_limit = 1.0 rad/s
+    let plan = Plan {
+        schema: SCHEMA_VERSION,
+        run_id: 31,
+        via: vec![[0.0; JOINTS], end],
+        segment_times: vec![0.4],
+        transition_times: vec![0.2, 0.2],
+        payload: [0.0; 2],
+        tcp_path: None,
+        label: "too fast".into(),
+    };
+    let record = cell.client().run(&plan).unwrap();
+    assert_eq!(record.outcome, RunOutcome::Tripped);
+    let trip = record.trip.as_ref().unwrap();
+    assert_eq!(trip.joint, 2, "{trip:?}");
+    assert_eq!(trip.kind, LimitKind::Velocity, "{trip:?}");
+    assert!(trip.value.abs() > trip.level && (trip.level - 1.2).abs() < 1e-12);
+    assert!(!record.within_limits());
+    // The cell is usable again afterwards.
+    let again = cell
+        .client()
+        .run(&task_plan(TaskKind::PegInHole, 32))
+        .unwrap();
+    assert_eq!(again.outcome, RunOutcome::Completed);
+}
+
+#[test]
+fn lockstep_runs_repeat_exactly() {
+    let cell = common::twin_and_controller("ctl-repeat");
+    let mut a = cell
+        .client()
+        .run(&task_plan(TaskKind::PegInHole, 41))
+        .unwrap();
+    let mut b = cell
+        .client()
+        .run(&task_plan(TaskKind::PegInHole, 42))
+        .unwrap();
+    let csv =
+        |r: &RunRecord| std::fs::read(cell.dir.join(r.samples_file.as_ref().unwrap())).unwrap();
+    assert!(csv(&a) == csv(&b), "sample files differ");
+    for r in [&mut a, &mut b] {
+        r.run_id = 0;
+        r.samples_file = None;
+    }
+    assert_eq!(a, b);
+}
+
+#[test]
+fn the_run_command_prints_a_summary_and_the_iso_report() {
+    let cell = common::twin_and_controller("ctl-run-command");
+    let mut cmd = Command::new(sibling_binary("octotwin").unwrap());
+    cmd.args([
+        "run",
+        "--task",
+        "repeatability",
+        "--cycles",
+        "2",
+        "--cell",
+        &cell.name,
+    ]);
+    for e in &cell.endpoints {
+        cmd.args(["-e", e]);
+    }
+    let out = cmd.output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("Completed"), "{stdout}");
+    assert!(stdout.contains("ISO 9283"), "{stdout}");
+    assert_eq!(
+        stdout.lines().filter(|l| l.contains(" P")).count(),
+        10,
+        "{stdout}"
+    );
+}
