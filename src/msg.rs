@@ -571,6 +571,43 @@ impl Message for ControllerStatus {
     }
 }
 
+/// Progress of the optimiser, one per iteration, on `{p}/optimizer/status`. JSON.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct OptimizerStatus {
+    /// Schema version.
+    pub schema: u16,
+    /// Iteration (runs used so far, aborted runs not counted).
+    pub iteration: u32,
+    /// Method name.
+    pub method: String,
+    /// Run id of this iteration's run.
+    pub run_id: u64,
+    /// p_tot of this iteration's plan, s.
+    pub p_tot: f64,
+    /// Best accepted p_tot so far, s (none accepted yet: absent).
+    pub best_p_tot: Option<f64>,
+    /// Step size s in use.
+    pub step: f64,
+    /// Worst current ratio of the run (|D| / D_limit).
+    pub current_ratio: f64,
+    /// Worst velocity ratio of the run (|q̇| / S_limit).
+    pub velocity_ratio: f64,
+    /// Largest tracking error of the run, rad.
+    pub max_error: f64,
+    /// Whether the run was within every limit (only such runs can become the best).
+    pub accepted: bool,
+    /// Whether the optimiser stopped after this iteration.
+    pub converged: bool,
+}
+
+impl Message for OptimizerStatus {
+    const KIND: &'static str = "OptimizerStatus";
+    const FORMAT: Format = Format::Json;
+    fn schema(&self) -> u16 {
+        self.schema
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

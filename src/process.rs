@@ -50,3 +50,45 @@ pub fn free_loopback_port() -> std::io::Result<u16> {
         .local_addr()?
         .port())
 }
+
+/// Component processes started on one host on private loopback ports.
+#[derive(Debug)]
+pub struct LocalCell {
+    /// The processes, killed when this is dropped.
+    pub children: Vec<ChildGuard>,
+    /// The endpoint each one listens on, in start order.
+    pub endpoints: Vec<String>,
+}
+
+/// Starts `components` (binary name, extra arguments) of cell `cell` in directory `dir`,
+/// each listening on a fresh loopback port and connected to the ones started before it, so
+/// that the group never meets other processes on the host. With `quiet`, their stderr is
+/// discarded.
+pub fn spawn_local(
+    cell: &str,
+    components: &[(&str, Vec<String>)],
+    dir: &std::path::Path,
+    quiet: bool,
+) -> anyhow::Result<LocalCell> {
+    let mut local = LocalCell {
+        children: Vec::new(),
+        endpoints: Vec::new(),
+    };
+    for (binary, extra) in components {
+        let endpoint = format!("tcp/127.0.0.1:{}", free_loopback_port()?);
+        let mut cmd = std::process::Command::new(sibling_binary(binary)?);
+        cmd.args(["--cell", cell, "-l", &endpoint]);
+        for e in &local.endpoints {
+            cmd.args(["-e", e]);
+        }
+        cmd.args(extra)
+            .current_dir(dir)
+            .stdin(std::process::Stdio::null());
+        if quiet {
+            cmd.stderr(std::process::Stdio::null());
+        }
+        local.children.push(ChildGuard(cmd.spawn()?));
+        local.endpoints.push(endpoint);
+    }
+    Ok(local)
+}

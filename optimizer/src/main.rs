@@ -1,1 +1,155 @@
-fn main() {}
+//! `octotwin-optimizer`: iterative minimum-time tuning of a path (see the crate docs).
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use clap::{Args, Parser, Subcommand};
+use octotwin::client::{CellClient, fresh_run_id};
+use octotwin::session::{ZenohArgs, init_logging};
+use octotwin::tasks::{self, TaskKind};
+use octotwin::{Component, Robot};
+use octotwin_optimizer::compare;
+use octotwin_optimizer::node::{LoopOptions, optimize, print_table};
+use octotwin_optimizer::tuner::{Method, Settings};
+
+/// Run-after-run minimum-time optimiser of the octotwin dual-arm robot.
+#[derive(Parser, Debug)]
+#[command(version, about, args_conflicts_with_subcommands = true)]
+struct Cli {
+    #[command(flatten)]
+    run: OptimizeArgs,
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Every method on the B-shaped and peg-in-hole tasks against a private lockstep twin:
+    /// runs used, p_tot, limit margins, trips (a Markdown table).
+    Compare {
+        /// Most runs per method.
+        #[arg(long, default_value_t = 30)]
+        max_runs: u32,
+        /// Safety margin below the limits.
+        #[arg(long, default_value_t = 0.05)]
+        margin: f64,
+        /// Methods to compare (default: all).
+        #[arg(long, value_enum, value_delimiter = ',')]
+        methods: Vec<Method>,
+    },
+}
+
+#[derive(Args, Debug)]
+struct OptimizeArgs {
+    #[command(flatten)]
+    zenoh: ZenohArgs,
+    /// Directory with `octotwin.urdf` and `drives.toml` (default: the reference robot).
+    #[arg(long)]
+    robot: Option<PathBuf>,
+    /// The task to optimise.
+    #[arg(long, value_enum, default_value = "b-shape", conflicts_with = "path")]
+    task: TaskKind,
+    /// A joint-space path file instead of a task: `{"via": [[8]…]}`.
+    #[arg(long)]
+    path: Option<PathBuf>,
+    /// Update rule.
+    #[arg(long, value_enum, default_value = "paper")]
+    method: Method,
+    /// Step size s (default per method: paper 0.5, sqrt 0.7, model 0.8).
+    #[arg(long)]
+    step: Option<f64>,
+    /// Safety margin: plans aim at (1 − margin) of the current and velocity limits.
+    #[arg(long, default_value_t = 0.05)]
+    margin: f64,
+    /// Most runs.
+    #[arg(long, default_value_t = 30)]
+    max_runs: u32,
+    /// Accepted runs in a row without improvement before stopping.
+    #[arg(long, default_value_t = 2)]
+    patience: u32,
+    /// Journal (JSON lines), written before each next plan is sent.
+    #[arg(long, default_value = "optimizer-journal.jsonl")]
+    journal: PathBuf,
+    /// Continue from the journal.
+    #[arg(long)]
+    resume: bool,
+    /// Where to write the best plan (JSON, the `{p}/plan` format).
+    #[arg(long, default_value = "best-plan.json")]
+    out: PathBuf,
+    /// How long to wait for an absent twin or controller, s.
+    #[arg(long, default_value_t = 30.0)]
+    wait: f64,
+}
+
+fn main() -> anyhow::Result<()> {
+    init_logging();
+    let cli = Cli::parse();
+    let args = cli.run;
+    let robot = Robot::load_or_reference(args.robot.as_deref())?;
+    anyhow::ensure!(
+        (0.0..0.5).contains(&args.margin),
+        "the margin must be in [0, 0.5)"
+    );
+    if let Some(Command::Compare {
+        max_runs,
+        margin,
+        methods,
+    }) = cli.command
+    {
+        let methods = if methods.is_empty() {
+            Method::ALL.to_vec()
+        } else {
+            methods
+        };
+        let rows = compare::compare(
+            &robot,
+            &[TaskKind::BShape, TaskKind::PegInHole],
+            &methods,
+            max_runs,
+            margin,
+        )?;
+        compare::print(&rows);
+        return Ok(());
+    }
+    let step = args.step.unwrap_or(args.method.default_step());
+    anyhow::ensure!(step > 0.0 && step <= 1.0, "the step size must be in (0, 1]");
+    let mut start = match &args.path {
+        Some(file) => tasks::from_json(&robot, &std::fs::read_to_string(file)?)?.plan,
+        None => tasks::build(&robot, args.task, 2)?.plan,
+    };
+    start.run_id = fresh_run_id() * 1000;
+    let settings = Settings {
+        method: args.method,
+        step,
+        margin: args.margin,
+        max_runs: args.max_runs,
+        patience: args.patience,
+        tolerance: 1e-3,
+    };
+    let keys = args.zenoh.keys()?;
+    let session = args.zenoh.open(Component::Optimizer)?;
+    let _alive = zenoh::Wait::wait(
+        session
+            .liveliness()
+            .declare_token(keys.alive(Component::Optimizer)),
+    )
+    .map_err(|e| anyhow::anyhow!("liveliness token: {e}"))?;
+    let client = CellClient {
+        session: &session,
+        keys: &keys,
+    };
+    let options = LoopOptions {
+        journal: Some(&args.journal),
+        resume: args.resume,
+        wait: Duration::from_secs_f64(args.wait),
+        progress: true,
+    };
+    let outcome = optimize(&client, &robot, start, settings, &options)?;
+    print_table(&outcome);
+    if let Some((plan, _)) = &outcome.best {
+        std::fs::write(&args.out, serde_json::to_vec_pretty(plan)?)?;
+        println!("  best plan written to {}", args.out.display());
+    }
+    let _ = zenoh::Wait::wait(session.close());
+    Ok(())
+}

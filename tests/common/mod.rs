@@ -4,10 +4,9 @@
 #![allow(dead_code)] // each test file uses its own subset
 
 use std::path::PathBuf;
-use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use octotwin::process::{ChildGuard, free_loopback_port, sibling_binary};
+use octotwin::process::{ChildGuard, spawn_local};
 use octotwin::session::ZenohArgs;
 use octotwin::{Component, Keys};
 use zenoh::Session;
@@ -42,32 +41,20 @@ pub fn scratch(name: &str) -> PathBuf {
     dir
 }
 
-/// Starts `components` (binary name, extra args) on their own loopback ports, each
-/// connected to the ones before it, and a test session connected to all of them.
+/// Starts `components` (binary name, extra args) on their own loopback ports and a test
+/// session connected to all of them.
 pub fn start(name: &str, components: &[(&str, Vec<String>)]) -> Cell {
     let dir = scratch(name);
-    let mut endpoints: Vec<String> = Vec::new();
-    let mut children = Vec::new();
-    for (binary, extra) in components {
-        let endpoint = format!("tcp/127.0.0.1:{}", free_loopback_port().expect("free port"));
-        let mut cmd = Command::new(sibling_binary(binary).expect("component binary"));
-        cmd.args(["--cell", name, "-l", &endpoint]);
-        for e in &endpoints {
-            cmd.args(["-e", e]);
-        }
-        cmd.args(extra).current_dir(&dir).stdin(Stdio::null());
-        children.push(ChildGuard(cmd.spawn().expect("spawn component")));
-        endpoints.push(endpoint);
-    }
-    let args = ZenohArgs::endpoints(name, &[], &endpoints);
+    let local = spawn_local(name, components, &dir, false).expect("spawn components");
+    let args = ZenohArgs::endpoints(name, &[], &local.endpoints);
     let session = args.open(Component::Launcher).expect("test session");
     let keys = args.keys().expect("keys");
     Cell {
-        children,
+        children: local.children,
         session,
         keys,
         name: name.into(),
-        endpoints,
+        endpoints: local.endpoints,
         dir,
     }
 }

@@ -1,0 +1,125 @@
+//! The comparison bench: every method on every task, on a private twin + controller started
+//! on this host in lockstep, one table.
+
+use std::time::Duration;
+
+use octotwin::client::{CellClient, fresh_run_id};
+use octotwin::process::spawn_local;
+use octotwin::session::ZenohArgs;
+use octotwin::tasks::{self, TaskKind};
+use octotwin::{Component, Robot};
+
+use crate::node::{LoopOptions, Outcome, optimize};
+use crate::tuner::{Method, Settings};
+
+/// One line of the comparison.
+pub struct Row {
+    /// Task.
+    pub task: TaskKind,
+    /// The optimisation's result.
+    pub outcome: Outcome,
+}
+
+/// Runs every method on every task and returns the rows (task-major).
+pub fn compare(
+    robot: &Robot,
+    tasks_: &[TaskKind],
+    methods: &[Method],
+    max_runs: u32,
+    margin: f64,
+) -> anyhow::Result<Vec<Row>> {
+    let dir = std::env::temp_dir().join(format!("octotwin-compare-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let cell = format!("compare{}", std::process::id());
+    let local = spawn_local(
+        &cell,
+        &[
+            ("octotwin-twin", vec![]),
+            (
+                "octotwin-controller",
+                vec!["--runs-dir".into(), "runs".into()],
+            ),
+        ],
+        &dir,
+        true,
+    )?;
+    let args = ZenohArgs::endpoints(&cell, &[], &local.endpoints);
+    let session = args.open(Component::Launcher)?;
+    let keys = args.keys()?;
+    let client = CellClient {
+        session: &session,
+        keys: &keys,
+    };
+    let mut rows = Vec::new();
+    for &task in tasks_ {
+        for &method in methods {
+            let mut start = tasks::build(robot, task, 2)?.plan;
+            start.run_id = fresh_run_id() * 1000;
+            let settings = Settings {
+                method,
+                step: method.default_step(),
+                margin,
+                max_runs,
+                patience: 2,
+                tolerance: 5e-3,
+            };
+            let options = LoopOptions {
+                journal: None,
+                resume: false,
+                wait: Duration::from_secs(20),
+                progress: false,
+            };
+            let outcome = optimize(&client, robot, start, settings, &options)?;
+            eprintln!(
+                "{:?} {}: {} runs, best p_tot {:?}",
+                task,
+                method.name(),
+                outcome.history.len(),
+                outcome.best.as_ref().map(|(p, _)| p.p_tot())
+            );
+            rows.push(Row { task, outcome });
+        }
+    }
+    let _ = zenoh::Wait::wait(session.close());
+    drop(local);
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(rows)
+}
+
+/// Prints the comparison as a Markdown table.
+pub fn print(rows: &[Row]) {
+    println!(
+        "| task | method | runs | start p_tot [s] | best p_tot [s] | best of any method [s] | current margin | velocity margin | runs over a limit | trips | wall [s] |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    for row in rows {
+        let best_any = rows
+            .iter()
+            .filter(|r| r.task == row.task)
+            .filter_map(|r| r.outcome.best.as_ref().map(|(p, _)| p.p_tot()))
+            .fold(f64::INFINITY, f64::min);
+        let o = &row.outcome;
+        let (best, cm, vm) = match &o.best {
+            Some((p, r)) => (
+                format!("{:.3}", p.p_tot()),
+                format!("{:.1} %", 100.0 * (1.0 - r.worst_current_ratio)),
+                format!("{:.1} %", 100.0 * (1.0 - r.worst_velocity_ratio)),
+            ),
+            None => ("–".into(), "–".into(), "–".into()),
+        };
+        println!(
+            "| {:?} | {} | {} | {:.3} | {} | {:.3} | {} | {} | {} | {} | {:.1} |",
+            row.task,
+            o.settings.method.name(),
+            o.history.len(),
+            o.start_p_tot,
+            best,
+            best_any,
+            cm,
+            vm,
+            o.history.iter().filter(|i| !i.accepted).count(),
+            o.history.iter().filter(|i| i.tripped).count(),
+            o.wall.as_secs_f64()
+        );
+    }
+}

@@ -1,0 +1,249 @@
+//! The optimisation loop over Zenoh: send a plan, wait for its record, journal it, publish
+//! progress, decide the next plan; until the tuner stops.
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use indicatif::{ProgressBar, ProgressStyle};
+use octotwin::client::{CellClient, SubmitError};
+use octotwin::msg::{OptimizerStatus, Plan, RunOutcome, RunRecord};
+use octotwin::{Component, Message, Robot, SCHEMA_VERSION};
+use zenoh::Wait;
+
+use crate::journal::{Journal, Line};
+use crate::tuner::{Iteration, Next, Settings, Tuner};
+
+/// How an optimisation ended.
+pub struct Outcome {
+    /// Settings used.
+    pub settings: Settings,
+    /// p_tot of the safe start, s.
+    pub start_p_tot: f64,
+    /// Every iteration.
+    pub history: Vec<Iteration>,
+    /// Best accepted plan and its record.
+    pub best: Option<(Plan, RunRecord)>,
+    /// Why it stopped.
+    pub reason: String,
+    /// Runs aborted (twin or controller gone) and retried; not counted as data.
+    pub aborted: u32,
+    /// Wall time of the loop.
+    pub wall: Duration,
+    /// Simulated time of all runs, s.
+    pub simulated: f64,
+}
+
+/// Options of the loop itself.
+pub struct LoopOptions<'a> {
+    /// Journal file; with `resume`, continue from it.
+    pub journal: Option<&'a Path>,
+    /// Continue from the journal instead of starting over.
+    pub resume: bool,
+    /// How long to wait for an absent twin or controller before giving up, s.
+    pub wait: Duration,
+    /// Show a progress bar.
+    pub progress: bool,
+}
+
+/// Runs the search from `start` (ignored when resuming) until the tuner stops.
+pub fn optimize(
+    client: &CellClient,
+    robot: &Robot,
+    start: Plan,
+    settings: Settings,
+    options: &LoopOptions,
+) -> anyhow::Result<Outcome> {
+    let began = Instant::now();
+    let (mut journal, settings, start, done) = match (options.journal, options.resume) {
+        (Some(path), true) if path.exists() => {
+            let (j, s, p, done) = Journal::resume(path)?;
+            tracing::info!(
+                "resuming from {} after {} iterations",
+                path.display(),
+                done.len()
+            );
+            (Some(j), s, p, done)
+        }
+        (Some(path), _) => (
+            Some(Journal::create(path, &settings, &start)?),
+            settings,
+            start,
+            Vec::new(),
+        ),
+        (None, _) => (None, settings, start, Vec::new()),
+    };
+    let mut tuner = Tuner::new(start.clone(), robot, settings.clone());
+    let mut plan = tuner.first();
+    let mut stopped = None;
+    // Replay: the journal must be exactly what this tuner would have done.
+    for (logged, record) in &done {
+        anyhow::ensure!(
+            logged == &plan,
+            "the journal does not match this search (plan {})",
+            logged.run_id
+        );
+        match tuner.observe(logged, record) {
+            Next::Run(p) => plan = p,
+            Next::Done(why) => {
+                stopped = Some(why.to_string());
+                break;
+            }
+        }
+    }
+    let bar = options.progress.then(|| {
+        let bar = ProgressBar::new(u64::from(settings.max_runs));
+        bar.set_style(
+            ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} runs  {msg}")
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        bar.set_prefix(format!("{} {}", settings.method.name(), start.label));
+        bar.set_position(done.len() as u64);
+        bar
+    });
+    let mut aborted = 0;
+    let mut simulated: f64 = done.iter().map(|(_, r)| r.achieved_p_tot).sum();
+    while stopped.is_none() {
+        let record = run_with_retries(client, &plan, options.wait, &mut aborted)?;
+        simulated += record.achieved_p_tot;
+        let run = tuner.history().len() as u32 + 1;
+        if let Some(j) = &mut journal {
+            j.append(&Line::Iteration {
+                run,
+                plan: plan.clone(),
+                record: record.clone(),
+            })?;
+        }
+        let next = tuner.observe(&plan, &record);
+        let last = tuner.history().last().cloned();
+        if let Some(it) = &last {
+            publish_status(
+                client,
+                &settings,
+                &tuner,
+                &plan,
+                it,
+                matches!(next, Next::Done(_)),
+            );
+            if let Some(bar) = &bar {
+                bar.set_position(u64::from(it.run));
+                bar.set_message(format!(
+                    "p_tot {:.3} s  current {:.2}  velocity {:.2}{}",
+                    it.p_tot,
+                    it.current_ratio,
+                    it.velocity_ratio,
+                    if it.accepted {
+                        ""
+                    } else {
+                        "  (over a limit: backed off)"
+                    }
+                ));
+            }
+        }
+        match next {
+            Next::Run(p) => plan = p,
+            Next::Done(why) => stopped = Some(why.to_string()),
+        }
+    }
+    if let Some(bar) = bar {
+        bar.finish();
+    }
+    Ok(Outcome {
+        start_p_tot: start.p_tot(),
+        history: tuner.history().to_vec(),
+        best: tuner.best().cloned(),
+        reason: stopped.unwrap_or_default(),
+        aborted,
+        wall: began.elapsed(),
+        simulated,
+        settings,
+    })
+}
+
+/// Runs a plan; an aborted run (twin or controller gone) is not data: wait for both to be
+/// back and run the same plan again.
+fn run_with_retries(
+    client: &CellClient,
+    plan: &Plan,
+    wait: Duration,
+    aborted: &mut u32,
+) -> anyhow::Result<RunRecord> {
+    for _ in 0..10 {
+        client.wait_for(Component::Twin, wait)?;
+        client.wait_for(Component::Controller, wait)?;
+        match client.run(plan) {
+            Ok(record) if record.outcome != RunOutcome::Aborted => return Ok(record),
+            Ok(record) => {
+                *aborted += 1;
+                tracing::warn!(run = plan.run_id, reason = ?record.reason, "run aborted: retrying");
+            }
+            Err(SubmitError::Refused(reason)) => {
+                anyhow::bail!("the controller refused plan {}: {reason}", plan.run_id)
+            }
+            Err(SubmitError::Unavailable(why)) => {
+                *aborted += 1;
+                tracing::warn!(run = plan.run_id, "no record ({why}): retrying");
+            }
+        }
+        std::thread::sleep(Duration::from_millis(500));
+    }
+    anyhow::bail!("run {} failed ten times", plan.run_id)
+}
+
+fn publish_status(
+    client: &CellClient,
+    settings: &Settings,
+    tuner: &Tuner,
+    plan: &Plan,
+    it: &Iteration,
+    converged: bool,
+) {
+    let status = OptimizerStatus {
+        schema: SCHEMA_VERSION,
+        iteration: it.run,
+        method: settings.method.name().into(),
+        run_id: plan.run_id,
+        p_tot: it.p_tot,
+        best_p_tot: tuner.best().map(|(p, _)| p.p_tot()),
+        step: it.step,
+        current_ratio: it.current_ratio,
+        velocity_ratio: it.velocity_ratio,
+        max_error: it.max_error,
+        accepted: it.accepted,
+        converged,
+    };
+    let put = client
+        .session
+        .put(client.keys.optimizer_status(), status.encode())
+        .encoding(OptimizerStatus::encoding())
+        .wait();
+    if let Err(e) = put {
+        tracing::warn!("publishing optimiser status: {e}");
+    }
+}
+
+/// The per-iteration table.
+pub fn print_table(outcome: &Outcome) {
+    println!("  run   p_tot [s]  current  velocity  max err [rad]  trip  accepted");
+    for it in &outcome.history {
+        println!(
+            "  {:>3}  {:>10.3}  {:>7.3}  {:>8.3}  {:>13.5}  {:>4}  {}",
+            it.run,
+            it.p_tot,
+            it.current_ratio,
+            it.velocity_ratio,
+            it.max_error,
+            if it.tripped { "yes" } else { "" },
+            if it.accepted { "yes" } else { "no" }
+        );
+    }
+    match &outcome.best {
+        Some((plan, _)) => println!(
+            "  best p_tot {:.3} s (from {:.3} s: ×{:.2}); stopped: {}",
+            plan.p_tot(),
+            outcome.start_p_tot,
+            outcome.start_p_tot / plan.p_tot(),
+            outcome.reason
+        ),
+        None => println!("  no run within the limits; stopped: {}", outcome.reason),
+    }
+}

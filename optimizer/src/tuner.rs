@@ -1,0 +1,425 @@
+//! The iterative search: which plan to run next given the runs so far, with the safety rules
+//! (a run over a limit is never accepted, the next plan backs off and the step shrinks) and
+//! the paper's stopping rule (stop when neither p_tot nor accuracy improves).
+//!
+//! [`Tuner::observe`] is a pure function of the records it is fed, so a journal of records
+//! replays to exactly the same state (that is how `--resume` works).
+
+use octotwin::Robot;
+use octotwin::msg::{Plan, RunOutcome, RunRecord};
+use serde::{Deserialize, Serialize};
+
+use crate::methods::{self, Limits, with_transitions};
+
+/// Which update rule.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    /// The paper's (2.13)–(2.16), β dropped.
+    Paper,
+    /// Square root of the gravity/friction-compensated current ratio.
+    Sqrt,
+    /// Least-squares fits of D = α·q̈ + β per transition and joint, then (2.12b) solved.
+    Model,
+    /// Black-box Nelder–Mead on the log transition times (the paper's foil).
+    Search,
+}
+
+impl Method {
+    /// Every method, in table order.
+    pub const ALL: [Method; 4] = [Method::Paper, Method::Sqrt, Method::Model, Method::Search];
+
+    /// Name as on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Paper => "paper",
+            Method::Sqrt => "sqrt",
+            Method::Model => "model",
+            Method::Search => "search",
+        }
+    }
+
+    /// Default step size s.
+    pub fn default_step(self) -> f64 {
+        match self {
+            Method::Paper => 0.5,
+            Method::Sqrt => 0.7,
+            Method::Model => 0.8,
+            Method::Search => 1.0,
+        }
+    }
+}
+
+/// Options of a search.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Settings {
+    /// Update rule.
+    pub method: Method,
+    /// Step size s (0 < s ≤ 1).
+    pub step: f64,
+    /// Safety margin: plans aim at (1 − margin) of the current and velocity limits.
+    pub margin: f64,
+    /// Most runs to use.
+    pub max_runs: u32,
+    /// Stop after this many accepted runs in a row that improve neither p_tot nor accuracy.
+    pub patience: u32,
+    /// Relative change that counts as an improvement.
+    pub tolerance: f64,
+}
+
+/// One iteration as the summary table shows it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Iteration {
+    /// 1-based run count.
+    pub run: u32,
+    /// p_tot of the plan, s.
+    pub p_tot: f64,
+    /// Worst |current| / D_limit.
+    pub current_ratio: f64,
+    /// Worst |q̇| / S_limit.
+    pub velocity_ratio: f64,
+    /// Largest tracking error, rad.
+    pub max_error: f64,
+    /// Tripped by the limit monitor.
+    pub tripped: bool,
+    /// Within every limit (eligible as best).
+    pub accepted: bool,
+    /// Step size after this iteration.
+    pub step: f64,
+}
+
+/// What to do after a run.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Next {
+    /// Run this plan.
+    Run(Plan),
+    /// Stop: converged, out of runs, or the step vanished.
+    Done(&'static str),
+}
+
+/// Step sizes below this end the search.
+const MIN_STEP: f64 = 1e-3;
+
+/// The search state.
+pub struct Tuner {
+    settings: Settings,
+    limits: Limits,
+    start: Plan,
+    step: f64,
+    best: Option<(Plan, RunRecord)>,
+    base: Option<(Plan, RunRecord)>,
+    stall: u32,
+    history: Vec<Iteration>,
+    simplex: Option<NelderMead>,
+}
+
+fn max_error(record: &RunRecord) -> f64 {
+    record.max_error.iter().fold(0.0, |a, b| a.max(*b))
+}
+
+impl Tuner {
+    /// A search from the safe plan `start` for `robot`'s current and velocity limits.
+    pub fn new(start: Plan, robot: &Robot, settings: Settings) -> Tuner {
+        let keep = 1.0 - settings.margin;
+        let limits = Limits {
+            current: robot.current_limits().map(|l| l * keep),
+            velocity: robot.velocity_limits().map(|l| l * keep),
+        };
+        let simplex = (settings.method == Method::Search).then(|| {
+            NelderMead::new(
+                start.transition_times.iter().map(|t| t.ln()).collect(),
+                0.35,
+            )
+        });
+        Tuner {
+            step: settings.step,
+            settings,
+            limits,
+            start,
+            best: None,
+            base: None,
+            stall: 0,
+            history: Vec::new(),
+            simplex,
+        }
+    }
+
+    /// The first plan to run.
+    pub fn first(&mut self) -> Plan {
+        match &mut self.simplex {
+            Some(nm) => {
+                let x = nm.ask();
+                self.plan_at(&x, 1)
+            }
+            None => self.start.clone(),
+        }
+    }
+
+    fn plan_at(&self, log_t: &[f64], run: u32) -> Plan {
+        let t = log_t.iter().map(|x| x.exp()).collect();
+        let mut plan = with_transitions(&self.start, t, &self.limits);
+        plan.run_id = self.start.run_id + u64::from(run) - 1;
+        plan
+    }
+
+    /// The best accepted run so far.
+    pub fn best(&self) -> Option<&(Plan, RunRecord)> {
+        self.best.as_ref()
+    }
+
+    /// The iterations so far.
+    pub fn history(&self) -> &[Iteration] {
+        &self.history
+    }
+
+    /// Takes the record of the last plan and decides the next one.
+    pub fn observe(&mut self, plan: &Plan, record: &RunRecord) -> Next {
+        let accepted = record.within_limits();
+        let run = self.history.len() as u32 + 1;
+        if accepted {
+            let improved_time = self
+                .best
+                .as_ref()
+                .is_none_or(|(b, _)| plan.p_tot() < b.p_tot() * (1.0 - self.settings.tolerance));
+            let improved_accuracy = self.best.as_ref().is_none_or(|(_, r)| {
+                max_error(record) < max_error(r) * (1.0 - self.settings.tolerance)
+            });
+            if improved_time {
+                self.best = Some((plan.clone(), record.clone()));
+            }
+            self.stall = if improved_time || improved_accuracy {
+                0
+            } else {
+                self.stall + 1
+            };
+            self.base = Some((plan.clone(), record.clone()));
+        } else if self.simplex.is_none() {
+            // Over a limit: never accepted. Back off to the last good run with half the step.
+            self.step *= 0.5;
+            self.base = self.best.clone();
+        }
+        self.history.push(Iteration {
+            run,
+            p_tot: plan.p_tot(),
+            current_ratio: record.worst_current_ratio,
+            velocity_ratio: record.worst_velocity_ratio,
+            max_error: max_error(record),
+            tripped: record.outcome == RunOutcome::Tripped,
+            accepted,
+            step: self.step,
+        });
+        if run >= self.settings.max_runs {
+            return Next::Done("run budget used");
+        }
+        // The paper's stopping rule; the black-box search stops on its simplex instead
+        // (most of its evaluations improve nothing by design).
+        if self.simplex.is_none() && self.stall >= self.settings.patience {
+            return Next::Done("converged: neither p_tot nor accuracy improves");
+        }
+        if self.step < MIN_STEP {
+            return Next::Done("step size vanished");
+        }
+        let mut next = match &mut self.simplex {
+            Some(nm) => {
+                nm.tell(search_cost(plan, record));
+                if nm.size() < 1e-3 {
+                    return Next::Done("simplex collapsed");
+                }
+                let x = nm.ask();
+                return Next::Run(self.plan_at(&x, run + 1));
+            }
+            None => match &self.base {
+                Some((p, r)) => self.update(p, r),
+                // Even the safe start failed: slow everything down by half again.
+                None => {
+                    let slower = plan.transition_times.iter().map(|t| t * 1.5).collect();
+                    with_transitions(plan, slower, &self.limits)
+                }
+            },
+        };
+        next.run_id = self.start.run_id + u64::from(run);
+        Next::Run(next)
+    }
+
+    fn update(&self, plan: &Plan, record: &RunRecord) -> Plan {
+        let (l, s) = (&self.limits, self.step);
+        match self.settings.method {
+            Method::Paper => methods::paper(plan, record, l, s),
+            Method::Sqrt => methods::sqrt(plan, record, l, s),
+            Method::Model => methods::model(plan, record, l, s),
+            Method::Search => unreachable!("the search method proposes through its simplex"),
+        }
+    }
+}
+
+/// Objective of the black-box search: p_tot, penalised beyond the limits and for trips.
+fn search_cost(plan: &Plan, record: &RunRecord) -> f64 {
+    let over = (record.worst_current_ratio.max(record.worst_velocity_ratio) - 1.0).max(0.0);
+    let trip = if record.usable() { 0.0 } else { 1.0 };
+    plan.p_tot() * (1.0 + 5.0 * over + trip)
+}
+
+/// Nelder–Mead as an ask/tell state machine (one function value per run).
+/// Standard coefficients: reflection 1, expansion 2, contraction ½, shrink ½.
+struct NelderMead {
+    simplex: Vec<(Vec<f64>, f64)>,
+    queue: Vec<Vec<f64>>,
+    phase: Phase,
+    pending: Option<Vec<f64>>,
+}
+
+#[derive(Clone, Debug)]
+enum Phase {
+    /// Evaluating queued vertices (the initial simplex, or after a shrink).
+    Fill,
+    Reflect,
+    Expand {
+        reflected: (Vec<f64>, f64),
+    },
+    Contract {
+        reflected: (Vec<f64>, f64),
+    },
+}
+
+impl NelderMead {
+    fn new(x0: Vec<f64>, spread: f64) -> NelderMead {
+        let mut queue = vec![x0.clone()];
+        for i in 0..x0.len() {
+            let mut x = x0.clone();
+            x[i] -= spread; // shorter transitions: towards faster plans
+            queue.push(x);
+        }
+        queue.reverse();
+        NelderMead {
+            simplex: Vec::new(),
+            queue,
+            phase: Phase::Fill,
+            pending: None,
+        }
+    }
+
+    fn size(&self) -> f64 {
+        let Some((best, _)) = self.simplex.first() else {
+            return f64::INFINITY;
+        };
+        if self.simplex.len() < best.len() + 1 {
+            return f64::INFINITY;
+        }
+        self.simplex
+            .iter()
+            .flat_map(|(x, _)| x.iter().zip(best).map(|(a, b)| (a - b).abs()))
+            .fold(0.0, f64::max)
+    }
+
+    fn centroid(&self) -> Vec<f64> {
+        let n = self.simplex.len() - 1;
+        let dim = self.simplex[0].0.len();
+        (0..dim)
+            .map(|d| self.simplex[..n].iter().map(|(x, _)| x[d]).sum::<f64>() / n as f64)
+            .collect()
+    }
+
+    fn along(&self, coef: f64) -> Vec<f64> {
+        let c = self.centroid();
+        let worst = &self.simplex[self.simplex.len() - 1].0;
+        c.iter()
+            .zip(worst)
+            .map(|(c, w)| c + coef * (c - w))
+            .collect()
+    }
+
+    fn sort(&mut self) {
+        self.simplex.sort_by(|a, b| a.1.total_cmp(&b.1));
+    }
+
+    fn ask(&mut self) -> Vec<f64> {
+        let x = match self.phase {
+            Phase::Fill => self.queue.pop().unwrap_or_else(|| self.along(1.0)),
+            Phase::Reflect => self.along(1.0),
+            Phase::Expand { .. } => self.along(2.0),
+            Phase::Contract { ref reflected } => {
+                let worst = self.simplex[self.simplex.len() - 1].1;
+                self.along(if reflected.1 < worst { 0.5 } else { -0.5 })
+            }
+        };
+        self.pending = Some(x.clone());
+        x
+    }
+
+    fn tell(&mut self, f: f64) {
+        let Some(x) = self.pending.take() else { return };
+        let last = self.simplex.len().saturating_sub(1);
+        self.phase = match std::mem::replace(&mut self.phase, Phase::Reflect) {
+            Phase::Fill => {
+                self.simplex.push((x, f));
+                if self.queue.is_empty() {
+                    self.sort();
+                    Phase::Reflect
+                } else {
+                    Phase::Fill
+                }
+            }
+            Phase::Reflect => {
+                let (best, second_worst) = (self.simplex[0].1, self.simplex[last - 1].1);
+                if f < best {
+                    Phase::Expand { reflected: (x, f) }
+                } else if f < second_worst {
+                    self.simplex[last] = (x, f);
+                    self.sort();
+                    Phase::Reflect
+                } else {
+                    Phase::Contract { reflected: (x, f) }
+                }
+            }
+            Phase::Expand { reflected } => {
+                self.simplex[last] = if f < reflected.1 { (x, f) } else { reflected };
+                self.sort();
+                Phase::Reflect
+            }
+            Phase::Contract { reflected } => {
+                let bound = reflected.1.min(self.simplex[last].1);
+                if f < bound {
+                    self.simplex[last] = (x, f);
+                    self.sort();
+                    Phase::Reflect
+                } else {
+                    // Shrink every vertex towards the best; re-evaluate them.
+                    let best = self.simplex[0].clone();
+                    let others: Vec<Vec<f64>> = self.simplex[1..]
+                        .iter()
+                        .map(|(v, _)| {
+                            v.iter()
+                                .zip(&best.0)
+                                .map(|(a, b)| b + 0.5 * (a - b))
+                                .collect()
+                        })
+                        .collect();
+                    self.simplex = vec![best];
+                    self.queue = others.into_iter().rev().collect();
+                    Phase::Fill
+                }
+            }
+        };
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nelder_mead_minimises_a_quadratic_by_ask_and_tell() {
+        let f = |x: &[f64]| (x[0] - 1.0).powi(2) + 3.0 * (x[1] + 0.5).powi(2) + 0.5 * x[0] * x[1];
+        let mut nm = NelderMead::new(vec![3.0, 2.0], 0.5);
+        for _ in 0..200 {
+            let x = nm.ask();
+            nm.tell(f(&x));
+        }
+        let (x, _) = &nm.simplex[0];
+        // Minimum of the quadratic: ∇f = 0 → x₁ = −3.5/5.875, x₀ = 1 − x₁/4 (by hand).
+        assert!(
+            (x[0] - 1.1489).abs() < 1e-2 && (x[1] + 0.5957).abs() < 1e-2,
+            "{x:?}"
+        );
+    }
+}
