@@ -25,6 +25,9 @@ pub enum SubmitError {
     /// The controller refused the plan (the robot did not move).
     #[error("plan refused: {0}")]
     Refused(String),
+    /// The controller is busy with another run: send the plan again later.
+    #[error("controller busy: {0}")]
+    Busy(String),
     /// A component is missing or silent.
     #[error("{0}")]
     Unavailable(String),
@@ -88,6 +91,7 @@ impl CellClient<'_> {
         };
         match answer {
             Ok(r) if r.accepted => {}
+            Ok(r) if r.retry => return Err(SubmitError::Busy(r.reason.unwrap_or_default())),
             Ok(r) => return Err(SubmitError::Refused(r.reason.unwrap_or_default())),
             Err(e) => {
                 return Err(SubmitError::Unavailable(format!(

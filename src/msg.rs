@@ -376,6 +376,9 @@ pub struct PlanReply {
     pub accepted: bool,
     /// Why not, when refused.
     pub reason: Option<String>,
+    /// Refused only for now (the controller is busy): send the same plan again later.
+    #[serde(default)]
+    pub retry: bool,
 }
 
 impl Message for PlanReply {

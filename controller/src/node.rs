@@ -282,14 +282,16 @@ impl Node<'_> {
                 self.rejected.reject(&self.keys.plan(), &e);
                 e.to_string()
             })
-            .and_then(|p| p.check_limits(self.robot).map(|_| p))
-            .and_then(|p| {
-                if busy {
-                    Err(format!("busy with another run; run {} refused", p.run_id))
-                } else {
-                    Ok(p)
-                }
-            });
+            .and_then(|p| p.check_limits(self.robot).map(|_| p));
+        // A valid plan that arrives during a run is refused for now only.
+        let retry = busy && result.is_ok();
+        let result = result.and_then(|p| {
+            if busy {
+                Err(format!("busy with another run; run {} refused", p.run_id))
+            } else {
+                Ok(p)
+            }
+        });
         let run_id = match &result {
             Ok(p) => p.run_id,
             Err(_) => serde_json::from_slice::<serde_json::Value>(bytes)
@@ -304,6 +306,7 @@ impl Node<'_> {
                     run_id,
                     accepted: true,
                     reason: None,
+                    retry: false,
                 },
                 Some(plan),
             ),
@@ -315,6 +318,7 @@ impl Node<'_> {
                         run_id,
                         accepted: false,
                         reason: Some(reason),
+                        retry,
                     },
                     None,
                 )

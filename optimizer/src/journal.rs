@@ -14,6 +14,7 @@ use serde::{Deserialize, Serialize};
 use crate::tuner::Settings;
 
 /// One line of the journal.
+#[allow(clippy::large_enum_variant)] // one value per line read or written, never stored en masse
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum Line {
@@ -35,6 +36,18 @@ pub enum Line {
     },
 }
 
+/// A journal read back for `--resume`.
+pub struct Resumed {
+    /// The journal, open for appending.
+    pub journal: Journal,
+    /// The settings of its header.
+    pub settings: Settings,
+    /// The starting plan of its header.
+    pub start: Plan,
+    /// The iterations done: plan and record.
+    pub done: Vec<(Plan, RunRecord)>,
+}
+
 /// An open journal.
 pub struct Journal {
     file: File,
@@ -53,9 +66,7 @@ impl Journal {
     }
 
     /// Reads an existing journal: its header and iterations; opens it for appending.
-    pub fn resume(
-        path: &Path,
-    ) -> anyhow::Result<(Journal, Settings, Plan, Vec<(Plan, RunRecord)>)> {
+    pub fn resume(path: &Path) -> anyhow::Result<Resumed> {
         let reader = BufReader::new(
             File::open(path).with_context(|| format!("opening {}", path.display()))?,
         );
@@ -92,7 +103,12 @@ impl Journal {
             done.push((plan, record));
         }
         let file = OpenOptions::new().append(true).open(path)?;
-        Ok((Journal { file }, settings, start, done))
+        Ok(Resumed {
+            journal: Journal { file },
+            settings,
+            start,
+            done,
+        })
     }
 
     /// Appends one line and forces it to disk.

@@ -56,13 +56,13 @@ pub fn optimize(
     let began = Instant::now();
     let (mut journal, settings, start, done) = match (options.journal, options.resume) {
         (Some(path), true) if path.exists() => {
-            let (j, s, p, done) = Journal::resume(path)?;
+            let r = Journal::resume(path)?;
             tracing::info!(
                 "resuming from {} after {} iterations",
                 path.display(),
-                done.len()
+                r.done.len()
             );
-            (Some(j), s, p, done)
+            (Some(r.journal), r.settings, r.start, r.done)
         }
         (Some(path), _) => (
             Some(Journal::create(path, &settings, &start)?),
@@ -178,6 +178,12 @@ fn run_with_retries(
             }
             Err(SubmitError::Refused(reason)) => {
                 anyhow::bail!("the controller refused plan {}: {reason}", plan.run_id)
+            }
+            Err(SubmitError::Busy(why)) => {
+                // E.g. the run this optimiser sent before it was restarted is still going.
+                tracing::info!(run = plan.run_id, "{why}: waiting");
+                std::thread::sleep(Duration::from_secs(1));
+                continue;
             }
             Err(SubmitError::Unavailable(why)) => {
                 *aborted += 1;

@@ -1,0 +1,206 @@
+//! The optimiser against the real twin and controller over Zenoh: every method shortens the
+//! path by a stated factor without accepting a run over a limit, and a killed optimiser
+//! resumed from its journal ends with the same plan as an uninterrupted one.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use octotwin::client::CellClient;
+use octotwin::msg::Plan;
+use octotwin::process::{ChildGuard, LocalCell, spawn_local};
+use octotwin::session::ZenohArgs;
+use octotwin::tasks::{self, TaskKind};
+use octotwin::{Component, Message, Robot};
+use octotwin_optimizer::node::{LoopOptions, optimize};
+use octotwin_optimizer::tuner::{Method, Settings};
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("octotwin-opt-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn cell(name: &str, dir: &Path) -> LocalCell {
+    let controller = vec!["--runs-dir".to_string(), "runs".to_string()];
+    spawn_local(
+        name,
+        &[
+            ("octotwin-twin", vec![]),
+            ("octotwin-controller", controller),
+        ],
+        dir,
+        true,
+    )
+    .unwrap()
+}
+
+fn settings(method: Method, max_runs: u32) -> Settings {
+    Settings {
+        method,
+        step: method.default_step(),
+        margin: 0.05,
+        max_runs,
+        patience: 2,
+        tolerance: 5e-3,
+    }
+}
+
+/// Optimises the peg-in-hole task with `method` and checks the gain and the safety rule.
+fn shortens(method: Method, max_runs: u32, factor: f64) {
+    let name = format!("opt-{}", method.name());
+    let dir = scratch(&name);
+    let local = cell(&name, &dir);
+    let args = ZenohArgs::endpoints(&name, &[], &local.endpoints);
+    let session = args.open(Component::Launcher).unwrap();
+    let keys = args.keys().unwrap();
+    let client = CellClient {
+        session: &session,
+        keys: &keys,
+    };
+    let robot = Robot::reference();
+    let mut start = tasks::build(&robot, TaskKind::PegInHole, 2).unwrap().plan;
+    start.run_id = 1000;
+    let options = LoopOptions {
+        journal: None,
+        resume: false,
+        wait: Duration::from_secs(20),
+        progress: false,
+    };
+    let outcome = optimize(
+        &client,
+        &robot,
+        start.clone(),
+        settings(method, max_runs),
+        &options,
+    )
+    .unwrap();
+    let (best, record) = outcome.best.clone().expect("an accepted run");
+    let gain = start.p_tot() / best.p_tot();
+    assert!(
+        gain >= factor,
+        "{}: p_tot {:.3} → {:.3} s, ×{gain:.2} < ×{factor}",
+        method.name(),
+        start.p_tot(),
+        best.p_tot()
+    );
+    assert!(record.within_limits(), "the best run is over a limit");
+    for it in &outcome.history {
+        if it.accepted {
+            assert!(
+                it.current_ratio <= 1.0 && it.velocity_ratio <= 1.0 && !it.tripped,
+                "{it:?}"
+            );
+        }
+    }
+    // Every plan sent was consistent and within the velocity limits by construction.
+    best.validate().unwrap();
+    let speed = robot.velocity_limits();
+    for i in 1..best.via.len() {
+        let dq = best.displacement(i);
+        for j in 0..dq.len() {
+            assert!(dq[j].abs() / best.segment_times[i - 1] <= speed[j] + 1e-9);
+        }
+    }
+}
+
+// Stated factors, measured here (peg-in-hole, safe start 4.38 s): after 8 runs paper ×3.9,
+// sqrt ×3.9, model ×3.8; the black-box search gains far less in 12 runs.
+#[test]
+fn paper_method_shortens_the_path() {
+    shortens(Method::Paper, 8, 3.0);
+}
+
+#[test]
+fn sqrt_method_shortens_the_path() {
+    shortens(Method::Sqrt, 8, 3.0);
+}
+
+#[test]
+fn model_method_shortens_the_path() {
+    shortens(Method::Model, 8, 3.0);
+}
+
+#[test]
+fn black_box_search_shortens_the_path() {
+    shortens(Method::Search, 12, 1.05);
+}
+
+fn journal_lines(path: &Path) -> usize {
+    std::fs::read_to_string(path).map_or(0, |t| t.lines().count())
+}
+
+fn optimizer(
+    local: &LocalCell,
+    name: &str,
+    dir: &Path,
+    journal: &str,
+    out: &str,
+    resume: bool,
+) -> Command {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_octotwin-optimizer"));
+    cmd.args([
+        "--cell",
+        name,
+        "--task",
+        "peg-in-hole",
+        "--max-runs",
+        "6",
+        "--journal",
+        journal,
+        "--out",
+        out,
+    ]);
+    for e in &local.endpoints {
+        cmd.args(["-e", e]);
+    }
+    if resume {
+        cmd.arg("--resume");
+    }
+    cmd.current_dir(dir);
+    cmd
+}
+
+fn read_plan(path: &Path) -> Plan {
+    let mut plan = Plan::decode(&std::fs::read(path).unwrap()).unwrap();
+    plan.run_id = 0;
+    plan
+}
+
+#[test]
+fn resume_after_a_killed_optimizer_gives_the_same_final_plan() {
+    let name = "opt-resume";
+    let dir = scratch(name);
+    let local = cell(name, &dir);
+    // Uninterrupted.
+    let status = optimizer(&local, name, &dir, "a.jsonl", "a.json", false)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    // Killed after its third iteration was journaled, then resumed.
+    let child = ChildGuard(
+        optimizer(&local, name, &dir, "b.jsonl", "b.json", false)
+            .spawn()
+            .unwrap(),
+    );
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while journal_lines(&dir.join("b.jsonl")) < 4 {
+        assert!(Instant::now() < deadline, "the optimiser made no progress");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    drop(child); // SIGKILL
+    let status = optimizer(&local, name, &dir, "b.jsonl", "b.json", true)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    assert_eq!(
+        read_plan(&dir.join("a.json")),
+        read_plan(&dir.join("b.json"))
+    );
+    // Nothing lost, nothing repeated: the same number of iterations in both journals.
+    assert_eq!(
+        journal_lines(&dir.join("a.jsonl")),
+        journal_lines(&dir.join("b.jsonl"))
+    );
+}
