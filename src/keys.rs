@@ -102,6 +102,12 @@ impl Keys {
         self.key("run/*/record")
     }
 
+    /// Controller → viewer: the plan it is executing (plans arrive as queries, which only
+    /// the controller sees).
+    pub fn active_plan(&self) -> String {
+        self.key("controller/active_plan")
+    }
+
     /// Controller → anyone: plan accepted/rejected, run started/ended.
     pub fn controller_status(&self) -> String {
         self.key("controller/status")

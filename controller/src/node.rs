@@ -352,6 +352,14 @@ impl Node<'_> {
 
     /// Brings the robot to rest at P_0: reset in simulation, else a slow move.
     fn start(&mut self, plan: Plan) -> Option<Phase> {
+        let shown = self
+            .session
+            .put(self.keys.active_plan(), plan.encode())
+            .encoding(Plan::encoding())
+            .wait();
+        if let Err(e) = shown {
+            tracing::warn!("publishing the active plan: {e}");
+        }
         self.controllers.reset();
         self.last_command = None;
         self.runs += 1;

@@ -1,0 +1,141 @@
+//! The viewer on Zenoh: subscribes to the whole cell, queues what arrives and logs it.
+//!
+//! Callbacks only copy bytes into a bounded queue, so a slow sink never stalls the robot's
+//! loop; if the queue is ever full the message is dropped and counted, and the count is
+//! logged (it has not happened at lockstep full speed on this machine: see the README).
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{self, RecvTimeoutError, SyncSender};
+use std::time::Duration;
+
+use octotwin::codec::RejectCounter;
+use octotwin::msg::{JointState, OptimizerStatus, Plan, RunRecord, Setpoint};
+use octotwin::{Component, Keys, Message, Robot};
+use zenoh::sample::SampleKind;
+use zenoh::{Session, Wait};
+
+use crate::bridge::Bridge;
+
+/// Capacity of the queue between Zenoh's callbacks and the logger.
+const QUEUE: usize = 200_000;
+
+enum Event {
+    State(Vec<u8>),
+    Setpoint(Vec<u8>),
+    Plan(Vec<u8>),
+    Record(Vec<u8>),
+    Status(Vec<u8>),
+    Exit,
+}
+
+/// Counters reported when the viewer stops.
+#[derive(Debug, Default)]
+pub struct ViewerStats {
+    /// States logged.
+    pub states: u64,
+    /// Messages dropped because the queue was full.
+    pub dropped: u64,
+    /// Payloads that did not decode.
+    pub rejected: u64,
+}
+
+/// Logs the cell's traffic into `bridge` until `stop` is set or, with `exit_with`, until
+/// that component's liveliness token disappears.
+pub fn run(
+    session: &Session,
+    keys: &Keys,
+    robot: &Robot,
+    mut bridge: Bridge,
+    stop: Arc<AtomicBool>,
+    exit_with: Option<Component>,
+) -> anyhow::Result<ViewerStats> {
+    let _ = robot;
+    let (tx, rx) = mpsc::sync_channel(QUEUE);
+    let dropped = Arc::new(AtomicU64::new(0));
+    let subscribe = |key: String, wrap: fn(Vec<u8>) -> Event| {
+        let (tx, dropped): (SyncSender<Event>, _) = (tx.clone(), dropped.clone());
+        session
+            .declare_subscriber(key.clone())
+            .callback(move |s| {
+                if tx.try_send(wrap(s.payload().to_bytes().into_owned())).is_err() {
+                    dropped.fetch_add(1, Ordering::Relaxed);
+                }
+            })
+            .wait()
+            .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))
+    };
+    let _subs = [
+        subscribe(keys.twin_state(), Event::State)?,
+        subscribe(keys.setpoint(), Event::Setpoint)?,
+        subscribe(keys.active_plan(), Event::Plan)?,
+        subscribe(keys.run_records(), Event::Record)?,
+        subscribe(keys.optimizer_status(), Event::Status)?,
+    ];
+    let _exit = match exit_with {
+        Some(component) => {
+            let tx = tx.clone();
+            Some(
+                session
+                    .liveliness()
+                    .declare_subscriber(keys.alive(component))
+                    .callback(move |s| {
+                        if s.kind() == SampleKind::Delete {
+                            let _ = tx.send(Event::Exit);
+                        }
+                    })
+                    .wait()
+                    .map_err(|e| anyhow::anyhow!("liveliness subscriber: {e}"))?,
+            )
+        }
+        None => None,
+    };
+    let _alive = session
+        .liveliness()
+        .declare_token(keys.alive(Component::Viewer))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("liveliness token: {e}"))?;
+    drop(tx);
+    tracing::info!(cell = keys.prefix(), "viewer logging");
+    let rejected = RejectCounter::default();
+    let mut reported_drops = 0;
+    while !stop.load(Ordering::Relaxed) {
+        let event = match rx.recv_timeout(Duration::from_millis(100)) {
+            Ok(e) => e,
+            Err(RecvTimeoutError::Timeout) => continue,
+            Err(RecvTimeoutError::Disconnected) => break,
+        };
+        let result = match event {
+            Event::State(b) => decode(&b, &keys.twin_state(), &rejected).map(|s: JointState| bridge.state(&s)),
+            Event::Setpoint(b) => decode(&b, &keys.setpoint(), &rejected).map(|s: Setpoint| {
+                bridge.setpoint(&s);
+                Ok(())
+            }),
+            Event::Plan(b) => decode(&b, &keys.active_plan(), &rejected).map(|p: Plan| bridge.plan(&p)),
+            Event::Record(b) => decode(&b, &keys.run_records(), &rejected).map(|r: RunRecord| bridge.record(&r)),
+            Event::Status(b) => {
+                decode(&b, &keys.optimizer_status(), &rejected).map(|s: OptimizerStatus| bridge.optimizer(&s))
+            }
+            Event::Exit => break,
+        };
+        if let Some(Err(e)) = result {
+            tracing::warn!("{e}");
+        }
+        let now = dropped.load(Ordering::Relaxed);
+        if now > reported_drops {
+            tracing::warn!(dropped = now, "viewer queue full: messages dropped");
+            reported_drops = now;
+        }
+    }
+    let states = bridge.logged_states;
+    bridge.finish()?;
+    Ok(ViewerStats {
+        states,
+        dropped: dropped.load(Ordering::Relaxed),
+        rejected: rejected.count(),
+    })
+}
+
+fn decode<T: Message>(bytes: &[u8], key: &str, rejected: &RejectCounter) -> Option<T> {
+    T::decode(bytes).map_err(|e| rejected.reject(key, &e)).ok()
+}

@@ -1,0 +1,92 @@
+//! The viewer saving a real short run to `.rrd`, read back with rerun's own decoder: the
+//! expected entities are there with the expected sample counts.
+
+use std::collections::HashMap;
+use std::path::Path;
+use std::process::Command;
+use std::time::Duration;
+
+use octotwin::client::CellClient;
+use octotwin::msg::RunOutcome;
+use octotwin::process::spawn_local;
+use octotwin::session::ZenohArgs;
+use octotwin::tasks::{self, TaskKind};
+use octotwin::{Component, Robot};
+
+/// Rows per entity path in an `.rrd` file.
+fn rows_per_entity(path: &Path) -> HashMap<String, usize> {
+    let file = std::io::BufReader::new(std::fs::File::open(path).unwrap());
+    let mut rows = HashMap::new();
+    for msg in re_log_encoding::DecoderApp::decode_eager(file).unwrap() {
+        if let re_log_types::LogMsg::ArrowMsg(_, arrow) = msg.unwrap() {
+            let chunk = re_chunk::Chunk::from_arrow_msg(&arrow).unwrap();
+            let name = chunk.entity_path().to_string();
+            *rows.entry(name.trim_start_matches('/').to_string()).or_default() += chunk.num_rows();
+        }
+    }
+    rows
+}
+
+#[test]
+fn a_saved_run_reads_back_with_both_arms_and_the_track_records() {
+    let name = "viewer-rrd";
+    let dir = std::env::temp_dir().join(format!("octotwin-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut local = spawn_local(
+        name,
+        &[
+            ("octotwin-twin", vec![]),
+            ("octotwin-controller", vec!["--runs-dir".into(), "runs".into()]),
+            ("octotwin-viewer", vec!["--save".into(), "run.rrd".into()]),
+        ],
+        &dir,
+        false,
+    )
+    .unwrap();
+    let args = ZenohArgs::endpoints(name, &[], &local.endpoints);
+    let session = args.open(Component::Launcher).unwrap();
+    let keys = args.keys().unwrap();
+    let client = CellClient {
+        session: &session,
+        keys: &keys,
+    };
+    for c in [Component::Twin, Component::Controller, Component::Viewer] {
+        client.wait_for(c, Duration::from_secs(30)).unwrap();
+    }
+    let mut plan = tasks::build(&Robot::reference(), TaskKind::PegInHole, 2).unwrap().plan;
+    plan.run_id = 7;
+    let record = client.run(&plan).unwrap();
+    assert_eq!(record.outcome, RunOutcome::Completed);
+    std::thread::sleep(Duration::from_millis(500)); // let the viewer drain its queue
+    // Stop the viewer the way an operator does (SIGTERM); it finishes the file.
+    let viewer = &mut local.children[2].0;
+    let killed = Command::new("kill").args(["-TERM", &viewer.id().to_string()]).status().unwrap();
+    assert!(killed.success());
+    assert!(viewer.wait().unwrap().success(), "the viewer did not exit cleanly");
+
+    let rows = rows_per_entity(&dir.join("run.rrd"));
+    let count = |e: &str| rows.get(e).copied().unwrap_or(0);
+    // Every state of the run (plus the ones around it) is on the track record.
+    let steps = record.steps as usize;
+    for joint in ["left_1", "left_4", "right_2", "right_4"] {
+        for q in ["position", "velocity", "torque", "current"] {
+            let n = count(&format!("track/{joint}/{q}/actual"));
+            assert!(n >= steps && n <= steps + 50, "track/{joint}/{q}/actual: {n} rows for {steps} steps");
+        }
+        let desired = count(&format!("track/{joint}/position/desired"));
+        assert!(desired + 5 >= steps, "desired: {desired} rows for {steps} steps");
+        assert!(count(&format!("track/{joint}/current/limit+")) >= 2);
+    }
+    // Both arms posed in 3D at 50 Hz, with TCP trail, planned path and payload.
+    for arm in ["left", "right"] {
+        for k in 1..=4 {
+            let n = count(&format!("world/{arm}/link{k}"));
+            assert!(n >= steps / 20, "world/{arm}/link{k}: {n} rows");
+        }
+        assert!(count(&format!("world/{arm}/tcp/path")) >= steps / 20);
+        assert!(count(&format!("world/{arm}/plan")) >= 1);
+        assert!(count(&format!("world/{arm}/link4/payload")) >= 1);
+    }
+    assert_eq!(count("runs/p_tot"), 1);
+}
