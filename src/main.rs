@@ -6,7 +6,7 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use clap::{Args, Parser, Subcommand};
+use clap::{Args, Parser, Subcommand, ValueEnum};
 use octotwin::client::{CellClient, fresh_run_id, read_plan};
 use octotwin::msg::{RunOutcome, RunRecord};
 use octotwin::session::{ZenohArgs, init_logging};
@@ -25,6 +25,31 @@ struct Cli {
 enum Command {
     /// Run one plan on a running twin + controller and print its record's summary.
     Run(RunArgs),
+    /// Start twin, controller, viewer and optimiser on this host, optimise a task to
+    /// convergence and save the recording (`octotwin-demo.rrd`).
+    Demo(DemoArgs),
+}
+
+#[derive(Args, Debug)]
+struct DemoArgs {
+    /// Task: b-shape and peg-in-hole are optimised; repeatability runs its ISO 9283 test.
+    #[arg(long, value_enum, default_value = "b-shape")]
+    task: TaskKind,
+    /// Optimiser method.
+    #[arg(long, default_value = "model")]
+    method: String,
+    /// Most optimiser runs.
+    #[arg(long, default_value_t = 30)]
+    max_runs: u32,
+    /// Cycles of the repeatability task.
+    #[arg(long, default_value_t = 30)]
+    cycles: usize,
+    /// Where to save the recording.
+    #[arg(long, default_value = "octotwin-demo.rrd")]
+    save: PathBuf,
+    /// Watch live in a spawned rerun viewer instead of saving.
+    #[arg(long)]
+    spawn: bool,
 }
 
 #[derive(Args, Debug)]
@@ -58,7 +83,89 @@ fn main() -> anyhow::Result<()> {
     init_logging();
     match Cli::parse().command {
         Command::Run(args) => run(args),
+        Command::Demo(args) => demo(args),
     }
+}
+
+fn demo(args: DemoArgs) -> anyhow::Result<()> {
+    let cell = format!("demo{}", std::process::id());
+    let dir = std::env::current_dir()?;
+    let sink = if args.spawn {
+        vec!["--spawn".to_string()]
+    } else {
+        vec!["--save".to_string(), args.save.display().to_string()]
+    };
+    let viewer_args = [sink, vec!["--exit-with".into(), "controller".into()]].concat();
+    // Twin with seeded sensor noise, so repeatability figures mean something.
+    let components = [
+        (
+            "octotwin-twin",
+            vec!["--noise-seed".to_string(), "1".to_string()],
+        ),
+        (
+            "octotwin-controller",
+            vec!["--runs-dir".into(), "runs".into()],
+        ),
+        ("octotwin-viewer", viewer_args),
+    ];
+    let mut local = octotwin::process::spawn_local(&cell, &components, &dir, false)?;
+    let zenoh = ZenohArgs::endpoints(&cell, &[], &local.endpoints);
+    let keys = zenoh.keys()?;
+    let session = zenoh.open(Component::Launcher)?;
+    let client = CellClient {
+        session: &session,
+        keys: &keys,
+    };
+    for c in [Component::Twin, Component::Controller, Component::Viewer] {
+        client.wait_for(c, Duration::from_secs(30))?;
+    }
+    let robot = Robot::reference();
+    if args.task == TaskKind::Repeatability {
+        let mut task = tasks::build(&robot, args.task, args.cycles)?;
+        task.plan.run_id = fresh_run_id();
+        let record = client.run(&task.plan)?;
+        print_summary(&record);
+        if let Some(layout) = &task.iso {
+            print_iso(&tasks::iso9283_report(&robot, layout, &record)?);
+        }
+    } else {
+        let task = args
+            .task
+            .to_possible_value()
+            .map(|v| v.get_name().to_string())
+            .unwrap_or_default();
+        let optimizer = octotwin::process::sibling_binary("octotwin-optimizer")?;
+        let mut cmd = std::process::Command::new(optimizer);
+        cmd.args(["--cell", &cell, "--task", &task, "--method", &args.method])
+            .args(["--max-runs", &args.max_runs.to_string()])
+            .args([
+                "--journal",
+                "octotwin-demo-journal.jsonl",
+                "--out",
+                "octotwin-demo-best-plan.json",
+            ]);
+        for e in &local.endpoints {
+            cmd.args(["-e", e]);
+        }
+        let status = cmd.status()?;
+        anyhow::ensure!(status.success(), "the optimiser failed");
+    }
+    // Stop the controller: the viewer (--exit-with controller) then finishes the file.
+    local.children.remove(1);
+    let viewer = &mut local.children[1].0;
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    while viewer.try_wait()?.is_none() && std::time::Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let _ = zenoh::Wait::wait(session.close());
+    if !args.spawn {
+        println!(
+            "recording saved to {} (open it with `rerun {}`, rerun 0.36.3)",
+            args.save.display(),
+            args.save.display()
+        );
+    }
+    Ok(())
 }
 
 fn run(args: RunArgs) -> anyhow::Result<()> {

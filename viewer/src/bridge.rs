@@ -5,7 +5,7 @@
 //!   measured joint angles; `world/{arm}/tcp` the TCP point, `world/{arm}/tcp/path` its
 //!   trail during the current run, `world/{arm}/plan` the commanded Cartesian path and its
 //!   via points, `world/{arm}/payload` the payload at the TCP.
-//! - `track/{joint}/{position,velocity,torque,current}/{actual,desired,limit+,limit-}`:
+//! - `track/{joint}/{position,velocity,torque,current}/{actual,desired,limit_max,limit_min}`:
 //!   the track record (the paper's Figs 6–8), sent in columns of [`BATCH`] periods.
 //! - `optimizer/{p_tot,current_ratio,velocity_ratio}` and `runs/{p_tot,…}` on the `run`
 //!   timeline.
@@ -67,7 +67,8 @@ fn err(e: impl std::fmt::Display) -> anyhow::Error {
 impl Bridge {
     /// A bridge logging into `rec`; logs the static geometry, limits' styles and blueprint.
     pub fn new(rec: RecordingStream, robot: &Robot, period: f64) -> anyhow::Result<Bridge> {
-        rec.log_static("world", &rerun::ViewCoordinates::RIGHT_HAND_Z_UP()).map_err(err)?;
+        rec.log_static("world", &rerun::ViewCoordinates::RIGHT_HAND_Z_UP())
+            .map_err(err)?;
         for arm in Arm::BOTH {
             let chain = robot.arm(arm);
             for k in 0..ARM_JOINTS {
@@ -82,16 +83,29 @@ impl Bridge {
                     [[end.x as f32, end.y as f32, end.z as f32]],
                     [0.04 - 0.006 * k as f32],
                 )
-                .with_colors([if arm == Arm::Left { 0x4C9BE8FF } else { 0xE8804CFF }]);
-                rec.log_static(format!("world/{}/link{}", arm.name(), k + 1), &capsule).map_err(err)?;
+                .with_colors([if arm == Arm::Left {
+                    0x4C9BE8FF
+                } else {
+                    0xE8804CFF
+                }]);
+                rec.log_static(format!("world/{}/link{}", arm.name(), k + 1), &capsule)
+                    .map_err(err)?;
             }
         }
         for j in 0..JOINTS {
             let name = joint_name(j);
             for q in QUANTITIES {
-                for (series, colour) in [("actual", 0x2B6CB0FF), ("desired", 0x9AA5B1FF), ("limit+", 0xD64545FF), ("limit-", 0xD64545FF)] {
-                    let style = rerun::SeriesLines::new().with_colors([colour]).with_names([series]);
-                    rec.log_static(format!("track/{name}/{q}/{series}"), &style).map_err(err)?;
+                for (series, colour) in [
+                    ("actual", 0x2B6CB0FF),
+                    ("desired", 0x9AA5B1FF),
+                    ("limit_max", 0xD64545FF),
+                    ("limit_min", 0xD64545FF),
+                ] {
+                    let style = rerun::SeriesLines::new()
+                        .with_colors([colour])
+                        .with_names([series]);
+                    rec.log_static(format!("track/{name}/{q}/{series}"), &style)
+                        .map_err(err)?;
                 }
             }
         }
@@ -158,7 +172,9 @@ impl Bridge {
                     [p.x as f32, p.y as f32, p.z as f32],
                     rerun::Quaternion::from_xyzw([q.i as f32, q.j as f32, q.k as f32, q.w as f32]),
                 );
-                self.rec.log(format!("world/{}/link{}", arm.name(), k + 1), &transform).map_err(err)?;
+                self.rec
+                    .log(format!("world/{}/link{}", arm.name(), k + 1), &transform)
+                    .map_err(err)?;
             }
             let tcp = pose.tcp.translation;
             let point = [tcp.x as f32, tcp.y as f32, tcp.z as f32];
@@ -169,10 +185,16 @@ impl Bridge {
             trail.push(point);
             let name = arm.name();
             self.rec
-                .log(format!("world/{name}/tcp"), &rerun::Points3D::new([point]).with_radii([0.012]))
+                .log(
+                    format!("world/{name}/tcp"),
+                    &rerun::Points3D::new([point]).with_radii([0.012]),
+                )
                 .map_err(err)?;
             self.rec
-                .log(format!("world/{name}/tcp/path"), &rerun::LineStrips3D::new([trail.clone()]).with_radii([0.003]))
+                .log(
+                    format!("world/{name}/tcp/path"),
+                    &rerun::LineStrips3D::new([trail.clone()]).with_radii([0.003]),
+                )
                 .map_err(err)?;
         }
         Ok(())
@@ -184,7 +206,10 @@ impl Bridge {
         for j in 0..JOINTS {
             let name = joint_name(j);
             for (qi, q) in QUANTITIES.iter().enumerate() {
-                for (kind, series) in [("actual", &mut self.actual[j][qi]), ("desired", &mut self.desired[j][qi])] {
+                for (kind, series) in [
+                    ("actual", &mut self.actual[j][qi]),
+                    ("desired", &mut self.desired[j][qi]),
+                ] {
                     if series.times.is_empty() {
                         continue;
                     }
@@ -195,7 +220,9 @@ impl Bridge {
                         .send_columns(
                             format!("track/{name}/{q}/{kind}"),
                             [TimeColumn::new_duration_secs("sim_time", times)],
-                            rerun::Scalars::new(values).columns_of_unit_batches().map_err(err)?,
+                            rerun::Scalars::new(values)
+                                .columns_of_unit_batches()
+                                .map_err(err)?,
                         )
                         .map_err(err)?;
                     let limit = match (*q, kind) {
@@ -204,12 +231,14 @@ impl Bridge {
                         _ => None,
                     };
                     if let Some(l) = limit {
-                        for (sign, label) in [(1.0, "limit+"), (-1.0, "limit-")] {
+                        for (sign, label) in [(1.0, "limit_max"), (-1.0, "limit_min")] {
                             self.rec
                                 .send_columns(
                                     format!("track/{name}/{q}/{label}"),
                                     [TimeColumn::new_duration_secs("sim_time", [first, last])],
-                                    rerun::Scalars::new([sign * l, sign * l]).columns_of_unit_batches().map_err(err)?,
+                                    rerun::Scalars::new([sign * l, sign * l])
+                                        .columns_of_unit_batches()
+                                        .map_err(err)?,
                                 )
                                 .map_err(err)?;
                         }
@@ -226,22 +255,36 @@ impl Bridge {
         self.rec.reset_time();
         if let Some(path) = &plan.tcp_path {
             for arm in Arm::BOTH {
-                let points: Vec<[f32; 3]> = path.iter().map(|p| p[arm.index()].map(|x| x as f32)).collect();
+                let points: Vec<[f32; 3]> = path
+                    .iter()
+                    .map(|p| p[arm.index()].map(|x| x as f32))
+                    .collect();
                 let name = arm.name();
                 self.rec
-                    .log_static(format!("world/{name}/plan"), &rerun::LineStrips3D::new([points.clone()]).with_radii([0.002]).with_colors([0x8A8A8AFF]))
+                    .log_static(
+                        format!("world/{name}/plan"),
+                        &rerun::LineStrips3D::new([points.clone()])
+                            .with_radii([0.002])
+                            .with_colors([0x8A8A8AFF]),
+                    )
                     .map_err(err)?;
                 self.rec
-                    .log_static(format!("world/{name}/plan/via"), &rerun::Points3D::new(points).with_radii([0.008]))
+                    .log_static(
+                        format!("world/{name}/plan/via"),
+                        &rerun::Points3D::new(points).with_radii([0.008]),
+                    )
                     .map_err(err)?;
             }
         }
         for arm in Arm::BOTH {
             let m = plan.payload[arm.index()] as f32;
             let end = self.robot.arm(arm).tcp.translation;
-            let payload = rerun::Points3D::new([[end.x as f32, end.y as f32, end.z as f32]]).with_radii([0.02 + 0.02 * m.min(5.0)]);
+            let payload = rerun::Points3D::new([[end.x as f32, end.y as f32, end.z as f32]])
+                .with_radii([0.02 + 0.02 * m.min(5.0)]);
             // In link 4's frame, so it follows the arm.
-            self.rec.log_static(format!("world/{}/link4/payload", arm.name()), &payload).map_err(err)?;
+            self.rec
+                .log_static(format!("world/{}/link4/payload", arm.name()), &payload)
+                .map_err(err)?;
         }
         Ok(())
     }
@@ -255,7 +298,9 @@ impl Bridge {
             ("runs/current_ratio", r.worst_current_ratio),
             ("runs/velocity_ratio", r.worst_velocity_ratio),
         ] {
-            self.rec.log(name, &rerun::Scalars::new([value])).map_err(err)?;
+            self.rec
+                .log(name, &rerun::Scalars::new([value]))
+                .map_err(err)?;
         }
         Ok(())
     }
@@ -269,7 +314,9 @@ impl Bridge {
             ("optimizer/current_ratio", s.current_ratio),
             ("optimizer/velocity_ratio", s.velocity_ratio),
         ] {
-            self.rec.log(name, &rerun::Scalars::new([value])).map_err(err)?;
+            self.rec
+                .log(name, &rerun::Scalars::new([value]))
+                .map_err(err)?;
         }
         Ok(())
     }
@@ -285,7 +332,9 @@ impl Bridge {
 /// The layout the recording opens with: the arms in 3D on the left, the track records of
 /// position, velocity, torque and current on the right, the optimiser below.
 fn blueprint(rec: &RecordingStream) -> anyhow::Result<()> {
-    use rerun::blueprint::{Blueprint, BlueprintActivation, Horizontal, Spatial3DView, TimeSeriesView, Vertical};
+    use rerun::blueprint::{
+        Blueprint, BlueprintActivation, Horizontal, Spatial3DView, TimeSeriesView, Vertical,
+    };
     let plots = QUANTITIES.map(|q| {
         TimeSeriesView::new(q)
             .with_origin("track")
@@ -294,7 +343,9 @@ fn blueprint(rec: &RecordingStream) -> anyhow::Result<()> {
     });
     let left = Vertical::new([
         Spatial3DView::new("dual arm").with_origin("world").into(),
-        TimeSeriesView::new("optimiser").with_origin("optimizer").into(),
+        TimeSeriesView::new("optimiser")
+            .with_origin("optimizer")
+            .into(),
     ]);
     let root = Horizontal::new([left.into(), Vertical::new(plots).into()]);
     Blueprint::new(root)

@@ -25,8 +25,8 @@ struct Cli {
     #[arg(long)]
     spawn: bool,
     /// Stream to a remote viewer, e.g. `rerun+http://10.0.0.9:9876/proxy`.
-    #[arg(long)]
-    connect: Option<String>,
+    #[arg(long = "viewer-url")]
+    viewer_url: Option<String>,
     /// Control period of the twin, s.
     #[arg(long, default_value_t = 1e-3)]
     period: f64,
@@ -47,12 +47,14 @@ fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     let robot = Robot::load_or_reference(cli.robot.as_deref())?;
     let builder = rerun::RecordingStreamBuilder::new("octotwin");
-    let rec = match (&cli.save, cli.spawn, &cli.connect) {
+    let rec = match (&cli.save, cli.spawn, &cli.viewer_url) {
         (Some(path), false, None) => builder.save(path)?,
         (None, true, None) => builder.spawn()?,
         (None, false, Some(url)) => builder.connect_grpc_opts(url.clone())?,
-        (None, false, None) => anyhow::bail!("choose a sink: --save FILE.rrd, --spawn or --connect URL"),
-        _ => anyhow::bail!("choose one sink: --save, --spawn or --connect"),
+        (None, false, None) => {
+            anyhow::bail!("choose a sink: --save FILE.rrd, --spawn or --viewer-url URL")
+        }
+        _ => anyhow::bail!("choose one sink: --save, --spawn or --viewer-url"),
     };
     let bridge = Bridge::new(rec, &robot, cli.period)?;
     let stop = Arc::new(AtomicBool::new(false));
@@ -70,7 +72,10 @@ fn main() -> anyhow::Result<()> {
     let stats = octotwin_viewer::node::run(&session, &keys, &robot, bridge, stop, exit_with)?;
     tracing::info!(?stats, "viewer stopped");
     if stats.dropped > 0 {
-        tracing::warn!("{} messages were dropped: the recording has gaps", stats.dropped);
+        tracing::warn!(
+            "{} messages were dropped: the recording has gaps",
+            stats.dropped
+        );
     }
     let _ = zenoh::Wait::wait(session.close());
     Ok(())

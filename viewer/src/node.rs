@@ -58,7 +58,10 @@ pub fn run(
         session
             .declare_subscriber(key.clone())
             .callback(move |s| {
-                if tx.try_send(wrap(s.payload().to_bytes().into_owned())).is_err() {
+                if tx
+                    .try_send(wrap(s.payload().to_bytes().into_owned()))
+                    .is_err()
+                {
                     dropped.fetch_add(1, Ordering::Relaxed);
                 }
             })
@@ -106,16 +109,21 @@ pub fn run(
             Err(RecvTimeoutError::Disconnected) => break,
         };
         let result = match event {
-            Event::State(b) => decode(&b, &keys.twin_state(), &rejected).map(|s: JointState| bridge.state(&s)),
+            Event::State(b) => {
+                decode(&b, &keys.twin_state(), &rejected).map(|s: JointState| bridge.state(&s))
+            }
             Event::Setpoint(b) => decode(&b, &keys.setpoint(), &rejected).map(|s: Setpoint| {
                 bridge.setpoint(&s);
                 Ok(())
             }),
-            Event::Plan(b) => decode(&b, &keys.active_plan(), &rejected).map(|p: Plan| bridge.plan(&p)),
-            Event::Record(b) => decode(&b, &keys.run_records(), &rejected).map(|r: RunRecord| bridge.record(&r)),
-            Event::Status(b) => {
-                decode(&b, &keys.optimizer_status(), &rejected).map(|s: OptimizerStatus| bridge.optimizer(&s))
+            Event::Plan(b) => {
+                decode(&b, &keys.active_plan(), &rejected).map(|p: Plan| bridge.plan(&p))
             }
+            Event::Record(b) => {
+                decode(&b, &keys.run_records(), &rejected).map(|r: RunRecord| bridge.record(&r))
+            }
+            Event::Status(b) => decode(&b, &keys.optimizer_status(), &rejected)
+                .map(|s: OptimizerStatus| bridge.optimizer(&s)),
             Event::Exit => break,
         };
         if let Some(Err(e)) = result {

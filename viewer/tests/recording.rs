@@ -21,7 +21,9 @@ fn rows_per_entity(path: &Path) -> HashMap<String, usize> {
         if let re_log_types::LogMsg::ArrowMsg(_, arrow) = msg.unwrap() {
             let chunk = re_chunk::Chunk::from_arrow_msg(&arrow).unwrap();
             let name = chunk.entity_path().to_string();
-            *rows.entry(name.trim_start_matches('/').to_string()).or_default() += chunk.num_rows();
+            *rows
+                .entry(name.trim_start_matches('/').to_string())
+                .or_default() += chunk.num_rows();
         }
     }
     rows
@@ -37,7 +39,10 @@ fn a_saved_run_reads_back_with_both_arms_and_the_track_records() {
         name,
         &[
             ("octotwin-twin", vec![]),
-            ("octotwin-controller", vec!["--runs-dir".into(), "runs".into()]),
+            (
+                "octotwin-controller",
+                vec!["--runs-dir".into(), "runs".into()],
+            ),
             ("octotwin-viewer", vec!["--save".into(), "run.rrd".into()]),
         ],
         &dir,
@@ -54,16 +59,24 @@ fn a_saved_run_reads_back_with_both_arms_and_the_track_records() {
     for c in [Component::Twin, Component::Controller, Component::Viewer] {
         client.wait_for(c, Duration::from_secs(30)).unwrap();
     }
-    let mut plan = tasks::build(&Robot::reference(), TaskKind::PegInHole, 2).unwrap().plan;
+    let mut plan = tasks::build(&Robot::reference(), TaskKind::PegInHole, 2)
+        .unwrap()
+        .plan;
     plan.run_id = 7;
     let record = client.run(&plan).unwrap();
     assert_eq!(record.outcome, RunOutcome::Completed);
     std::thread::sleep(Duration::from_millis(500)); // let the viewer drain its queue
     // Stop the viewer the way an operator does (SIGTERM); it finishes the file.
     let viewer = &mut local.children[2].0;
-    let killed = Command::new("kill").args(["-TERM", &viewer.id().to_string()]).status().unwrap();
+    let killed = Command::new("kill")
+        .args(["-TERM", &viewer.id().to_string()])
+        .status()
+        .unwrap();
     assert!(killed.success());
-    assert!(viewer.wait().unwrap().success(), "the viewer did not exit cleanly");
+    assert!(
+        viewer.wait().unwrap().success(),
+        "the viewer did not exit cleanly"
+    );
 
     let rows = rows_per_entity(&dir.join("run.rrd"));
     let count = |e: &str| rows.get(e).copied().unwrap_or(0);
@@ -72,11 +85,17 @@ fn a_saved_run_reads_back_with_both_arms_and_the_track_records() {
     for joint in ["left_1", "left_4", "right_2", "right_4"] {
         for q in ["position", "velocity", "torque", "current"] {
             let n = count(&format!("track/{joint}/{q}/actual"));
-            assert!(n >= steps && n <= steps + 50, "track/{joint}/{q}/actual: {n} rows for {steps} steps");
+            assert!(
+                n >= steps && n <= steps + 50,
+                "track/{joint}/{q}/actual: {n} rows for {steps} steps"
+            );
         }
         let desired = count(&format!("track/{joint}/position/desired"));
-        assert!(desired + 5 >= steps, "desired: {desired} rows for {steps} steps");
-        assert!(count(&format!("track/{joint}/current/limit+")) >= 2);
+        assert!(
+            desired + 5 >= steps,
+            "desired: {desired} rows for {steps} steps"
+        );
+        assert!(count(&format!("track/{joint}/current/limit_max")) >= 2);
     }
     // Both arms posed in 3D at 50 Hz, with TCP trail, planned path and payload.
     for arm in ["left", "right"] {
