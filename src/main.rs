@@ -96,12 +96,15 @@ fn demo(args: DemoArgs) -> anyhow::Result<()> {
         vec!["--save".to_string(), args.save.display().to_string()]
     };
     let viewer_args = [sink, vec!["--exit-with".into(), "controller".into()]].concat();
-    // Twin with seeded sensor noise, so repeatability figures mean something.
+    // Seeded sensor noise for the repeatability test, so its figures mean something; the
+    // optimisation demo runs noise-free so that its convergence is reproducible.
+    let twin_args = if args.task == TaskKind::Repeatability {
+        vec!["--noise-seed".to_string(), "1".to_string()]
+    } else {
+        vec![]
+    };
     let components = [
-        (
-            "octotwin-twin",
-            vec!["--noise-seed".to_string(), "1".to_string()],
-        ),
+        ("octotwin-twin", twin_args),
         (
             "octotwin-controller",
             vec!["--runs-dir".into(), "runs".into()],

@@ -107,6 +107,8 @@ pub struct Tuner {
     start: Plan,
     step: f64,
     best: Option<(Plan, RunRecord)>,
+    /// Lowest tracking error of any accepted run, rad.
+    best_error: f64,
     base: Option<(Plan, RunRecord)>,
     stall: u32,
     history: Vec<Iteration>,
@@ -137,6 +139,7 @@ impl Tuner {
             limits,
             start,
             best: None,
+            best_error: f64::INFINITY,
             base: None,
             stall: 0,
             history: Vec::new(),
@@ -181,9 +184,10 @@ impl Tuner {
                 .best
                 .as_ref()
                 .is_none_or(|(b, _)| plan.p_tot() < b.p_tot() * (1.0 - self.settings.tolerance));
-            let improved_accuracy = self.best.as_ref().is_none_or(|(_, r)| {
-                max_error(record) < max_error(r) * (1.0 - self.settings.tolerance)
-            });
+            // Accuracy improves only on the lowest tracking error of any accepted run.
+            let improved_accuracy =
+                max_error(record) < self.best_error * (1.0 - self.settings.tolerance);
+            self.best_error = self.best_error.min(max_error(record));
             if improved_time {
                 self.best = Some((plan.clone(), record.clone()));
             }

@@ -1,0 +1,40 @@
+//! `octotwin demo`: the README's first command, end to end with every binary.
+
+mod common;
+
+use std::process::Command;
+
+use octotwin::Message;
+use octotwin::msg::Plan;
+use octotwin::process::sibling_binary;
+use octotwin::tasks::{self, TaskKind};
+
+#[test]
+fn the_demo_converges_and_writes_a_recording() {
+    let dir = common::scratch("demo");
+    let out = Command::new(sibling_binary("octotwin").unwrap())
+        .args(["demo", "--method", "model", "--max-runs", "15"])
+        .current_dir(&dir)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("converged"), "{stdout}");
+    let best =
+        Plan::decode(&std::fs::read(dir.join("octotwin-demo-best-plan.json")).unwrap()).unwrap();
+    let start = tasks::build(&octotwin::Robot::reference(), TaskKind::BShape, 2)
+        .unwrap()
+        .plan;
+    assert!(
+        best.p_tot() < 0.5 * start.p_tot(),
+        "{} vs {}",
+        best.p_tot(),
+        start.p_tot()
+    );
+    let rrd = std::fs::metadata(dir.join("octotwin-demo.rrd")).unwrap();
+    assert!(rrd.len() > 1_000_000, "recording of {} bytes", rrd.len());
+}
