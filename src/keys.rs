@@ -133,6 +133,11 @@ impl Keys {
         self.key(&format!("alive/{}", component.name()))
     }
 
+    /// `octotwin bench`: ping and pong of the bare Zenoh round trip.
+    pub fn bench(&self, leg: &str) -> String {
+        self.key(&format!("bench/{leg}"))
+    }
+
     /// Every key of the cell (for the viewer).
     pub fn all(&self) -> String {
         self.key("**")

@@ -3,6 +3,8 @@
 //! `octotwin run` submits one plan (a task's safe plan, a plan file, or a joint-space path
 //! file) to a running controller, waits for its record and prints a summary.
 
+mod launcher;
+
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -25,6 +27,26 @@ struct Cli {
 enum Command {
     /// Run one plan on a running twin + controller and print its record's summary.
     Run(RunArgs),
+    /// Measure loop latency, real-time jitter, physics speed, end-to-end time and scaling
+    /// on this host; prints a Markdown table.
+    Bench {
+        /// Duration of the real-time run, s.
+        #[arg(long, default_value_t = 60.0)]
+        realtime_secs: f64,
+        /// Round trips of the bare Zenoh ping-pong.
+        #[arg(long, default_value_t = 5000)]
+        pings: usize,
+    },
+    /// Echo peer of the bench's Zenoh ping-pong (internal).
+    #[command(hide = true)]
+    Echo {
+        /// Cell name.
+        #[arg(long)]
+        cell: String,
+        /// Endpoint to listen on.
+        #[arg(long)]
+        listen: String,
+    },
     /// Start twin, controller, viewer and optimiser on this host, optimise a task to
     /// convergence and save the recording (`octotwin-demo.rrd`).
     Demo(DemoArgs),
@@ -84,6 +106,14 @@ fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Run(args) => run(args),
         Command::Demo(args) => demo(args),
+        Command::Bench {
+            realtime_secs,
+            pings,
+        } => launcher::bench::bench(&launcher::bench::BenchOptions {
+            realtime_secs,
+            pings,
+        }),
+        Command::Echo { cell, listen } => launcher::bench::echo(&cell, &listen),
     }
 }
 

@@ -49,12 +49,19 @@ struct Cli {
 enum Command {
     /// JSON lines on stdin → mass matrix, gravity, inverse dynamics on stdout.
     Model,
+    /// Time the physics (median of 50 batches) and print JSON: ns per forward dynamics,
+    /// per substep, per control period.
+    Bench,
 }
 
 fn main() -> anyhow::Result<()> {
     init_logging();
     let cli = Cli::parse();
     let robot = Robot::load_or_reference(cli.robot.as_deref())?;
+    if let Some(Command::Bench) = cli.command {
+        println!("{}", octotwin_twin::plant::time_physics(&robot));
+        return Ok(());
+    }
     if let Some(Command::Model) = cli.command {
         let model = RobotModel::new(&robot);
         return octotwin_twin::model::filter(

@@ -78,12 +78,19 @@ pub struct NodeStats {
     pub deadline_misses: u64,
     /// Real time: watchdog stops.
     pub watchdog_stops: u64,
-    /// Real time: median state → command latency, µs.
+    /// Median state → command latency (publication of state k to arrival of command k), µs.
     pub latency_p50_us: f64,
-    /// Real time: 99th percentile state → command latency, µs.
+    /// 99th percentile state → command latency, µs.
     pub latency_p99_us: f64,
-    /// Real time: maximum state → command latency, µs.
+    /// Maximum state → command latency, µs.
     pub latency_max_us: f64,
+    /// Median interval between consecutive state publications (lockstep: one whole loop;
+    /// real time: the period plus jitter), µs.
+    pub period_p50_us: f64,
+    /// 99th percentile of that interval, µs.
+    pub period_p99_us: f64,
+    /// Maximum of that interval, µs.
+    pub period_max_us: f64,
 }
 
 enum Event {
@@ -162,6 +169,7 @@ pub fn run(
         rejected,
         stats: NodeStats::default(),
         latencies: LatencyHistogram::default(),
+        periods: LatencyHistogram::default(),
     };
     sim.set_realtime(config.clock == Clock::Realtime);
     tracing::info!(cell = keys.prefix(), clock = ?config.clock, "twin running");
@@ -186,6 +194,7 @@ struct Node<'a> {
     rejected: Arc<RejectCounter>,
     stats: NodeStats,
     latencies: LatencyHistogram,
+    periods: LatencyHistogram,
 }
 
 impl Node<'_> {
@@ -196,26 +205,39 @@ impl Node<'_> {
     fn lockstep(&mut self, sim: &mut Sim, rx: &Receiver<Event>, publish: impl Fn(&[u8])) {
         let mut pending = sim.state().encode();
         publish(&pending);
+        let mut published_at = Instant::now();
+        // Whether the last state was published right after a command (loop periods are
+        // measured only between two such states, not across idle gaps).
+        let mut streaming = false;
         while !self.done(sim) {
             match rx.recv_timeout(self.config.republish) {
-                Ok(Event::Command(cmd, _)) if cmd.step == sim.step() => {
+                Ok(Event::Command(cmd, arrived)) if cmd.step == sim.step() => {
+                    self.latencies
+                        .record(micros(arrived.saturating_duration_since(published_at)));
                     sim.command(&cmd);
                     sim.advance();
                     self.stats.steps += 1;
                     pending = sim.state().encode();
                     publish(&pending);
+                    let now = Instant::now();
+                    if streaming {
+                        self.periods.record(micros(now - published_at));
+                    }
+                    (published_at, streaming) = (now, true);
                 }
                 Ok(Event::Command(..)) => self.stats.stale_commands += 1,
                 Ok(Event::Reset(query)) => {
                     if self.reset(sim, &query) {
                         pending = sim.state().encode();
                         publish(&pending);
+                        (published_at, streaming) = (Instant::now(), false);
                     }
                 }
                 Ok(Event::Info(query)) => self.info(sim, &query),
                 Err(RecvTimeoutError::Timeout) => {
                     self.stats.republished += 1;
                     publish(&pending);
+                    (published_at, streaming) = (Instant::now(), false);
                 }
                 Err(RecvTimeoutError::Disconnected) => break,
             }
@@ -234,8 +256,8 @@ impl Node<'_> {
                 match event {
                     Event::Command(cmd, arrived) => {
                         if cmd.step == sim.step() {
-                            let us = arrived.duration_since(published_at).as_secs_f64() * 1e6;
-                            self.latencies.record(us);
+                            self.latencies
+                                .record(micros(arrived.duration_since(published_at)));
                         } else if cmd.step < sim.step() {
                             self.stats.stale_commands += 1;
                         }
@@ -261,7 +283,9 @@ impl Node<'_> {
             let state = sim.state().encode();
             sleep_until(deadline);
             publish(&state);
-            published_at = Instant::now();
+            let now = Instant::now();
+            self.periods.record(micros(now - published_at));
+            published_at = now;
             if published_at > deadline + period / 2 {
                 self.stats.deadline_misses += 1;
                 if published_at > deadline + 10 * period {
@@ -342,13 +366,14 @@ impl Node<'_> {
 
     fn finish_stats(&mut self) {
         self.stats.rejected = self.rejected.count();
-        if self.latencies.count == 0 {
-            return;
-        }
-        self.stats.latency_p50_us = self.latencies.quantile(0.5);
-        self.stats.latency_p99_us = self.latencies.quantile(0.99);
-        self.stats.latency_max_us = self.latencies.max;
+        let s = &mut self.stats;
+        (s.latency_p50_us, s.latency_p99_us, s.latency_max_us) = self.latencies.summary();
+        (s.period_p50_us, s.period_p99_us, s.period_max_us) = self.periods.summary();
     }
+}
+
+fn micros(d: Duration) -> f64 {
+    d.as_secs_f64() * 1e6
 }
 
 /// Latency histogram with 1 µs bins up to 10 ms (the last bin collects the rest): fixed
@@ -377,6 +402,14 @@ impl LatencyHistogram {
         self.bins[bin] += 1;
         self.count += 1;
         self.max = self.max.max(us);
+    }
+
+    /// (p50, p99, max), zeros when empty.
+    fn summary(&self) -> (f64, f64, f64) {
+        if self.count == 0 {
+            return (0.0, 0.0, 0.0);
+        }
+        (self.quantile(0.5), self.quantile(0.99), self.max)
     }
 
     /// Upper edge of the bin holding quantile `p`, µs.

@@ -1,0 +1,431 @@
+//! `octotwin bench`: loop latency against Zenoh's own round trip, real-time jitter, physics
+//! speed, end-to-end optimisation time and scaling, measured in one run on this host and
+//! printed as one Markdown table. Every process is started here on private loopback ports.
+
+use std::path::Path;
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use octotwin::client::CellClient;
+use octotwin::msg::{ComponentInfo, JointState, StateFlags};
+use octotwin::process::{ChildGuard, LocalCell, sibling_binary, spawn_local};
+use octotwin::session::ZenohArgs;
+use octotwin::tasks::{self, TaskKind};
+use octotwin::{Component, JOINTS, Message, Robot, SCHEMA_VERSION};
+use serde_json::Value;
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::{Session, Wait};
+
+/// Options of the bench.
+pub struct BenchOptions {
+    /// Duration of the real-time run, s.
+    pub realtime_secs: f64,
+    /// Round trips of the bare Zenoh ping-pong.
+    pub pings: usize,
+}
+
+struct Table(Vec<[String; 3]>);
+
+impl Table {
+    fn row(&mut self, what: &str, value: String, note: &str) {
+        println!("| {what} | {value} | {note} |");
+        self.0.push([what.into(), value, note.into()]);
+    }
+}
+
+fn open(cell: &str, local: &LocalCell) -> anyhow::Result<(Session, octotwin::Keys)> {
+    let args = ZenohArgs::endpoints(cell, &[], &local.endpoints);
+    Ok((args.open(Component::Launcher)?, args.keys()?))
+}
+
+fn twin_stats(session: &Session, keys: &octotwin::Keys) -> anyhow::Result<Value> {
+    let replies = session
+        .get(keys.info(Component::Twin))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let reply = replies
+        .recv()
+        .map_err(|_| anyhow::anyhow!("no twin info"))?;
+    let sample = reply
+        .into_result()
+        .map_err(|_| anyhow::anyhow!("twin info error"))?;
+    Ok(ComponentInfo::decode(&sample.payload().to_bytes())?.config["stats"].clone())
+}
+
+fn f(v: &Value, key: &str) -> f64 {
+    v[key].as_f64().unwrap_or(f64::NAN)
+}
+
+/// `octotwin echo`: answers every ping with the same bytes from the callback.
+pub fn echo(cell: &str, listen: &str) -> anyhow::Result<()> {
+    let args = ZenohArgs::endpoints(cell, &[listen.to_string()], &[]);
+    let session = args.open(Component::Launcher)?;
+    let keys = args.keys()?;
+    let pong = session
+        .declare_publisher(keys.bench("pong"))
+        .express(true)
+        .priority(Priority::RealTime)
+        .congestion_control(CongestionControl::Block)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let _sub = session
+        .declare_subscriber(keys.bench("ping"))
+        .callback(move |s| {
+            let _ = pong.put(s.payload().clone()).wait();
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    loop {
+        std::thread::park();
+    }
+}
+
+fn quantiles(mut v: Vec<f64>) -> (f64, f64) {
+    v.sort_by(f64::total_cmp);
+    let at = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+    (at(0.5), at(0.99))
+}
+
+/// Bare Zenoh round trip between two processes with the loop's payload, session settings
+/// and API style (callback into a channel, blocking receive; express, RealTime, Block).
+fn ping_pong(dir: &Path, pings: usize) -> anyhow::Result<(f64, f64)> {
+    let cell = format!("benchping{}", std::process::id());
+    let port = octotwin::process::free_loopback_port()?;
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let _echo = ChildGuard(
+        std::process::Command::new(sibling_binary("octotwin")?)
+            .args(["echo", "--cell", &cell, "--listen", &endpoint])
+            .current_dir(dir)
+            .stderr(std::process::Stdio::null())
+            .spawn()?,
+    );
+    let args = ZenohArgs::endpoints(&cell, &[], &[endpoint]);
+    let session = args.open(Component::Launcher)?;
+    let keys = args.keys()?;
+    let (tx, rx) = mpsc::channel();
+    let _sub = session
+        .declare_subscriber(keys.bench("pong"))
+        .callback(move |s| {
+            let _ = tx.send(s.payload().to_bytes().len());
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let ping = session
+        .declare_publisher(keys.bench("ping"))
+        .express(true)
+        .priority(Priority::RealTime)
+        .congestion_control(CongestionControl::Block)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let payload = JointState {
+        schema: SCHEMA_VERSION,
+        step: 123_456,
+        sim_time: 123.456,
+        q: [0.1; JOINTS],
+        qd: [0.2; JOINTS],
+        current: [0.3; JOINTS],
+        torque: [0.4; JOINTS],
+        flags: StateFlags::ENABLED,
+    }
+    .encode();
+    // Wait until the echo answers.
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        ping.put(payload.clone())
+            .wait()
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        if rx.recv_timeout(Duration::from_millis(100)).is_ok() {
+            break;
+        }
+        anyhow::ensure!(
+            Instant::now() < deadline,
+            "the echo process does not answer"
+        );
+    }
+    while rx.try_recv().is_ok() {}
+    let mut rtt = Vec::with_capacity(pings);
+    for _ in 0..pings {
+        let t = Instant::now();
+        ping.put(payload.clone())
+            .wait()
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        rx.recv_timeout(Duration::from_secs(1))?;
+        rtt.push(t.elapsed().as_secs_f64() * 1e6);
+    }
+    Ok(quantiles(rtt))
+}
+
+fn cell_of(
+    dir: &Path,
+    cell: &str,
+    twin: Vec<String>,
+    extra_connect: &[String],
+) -> anyhow::Result<LocalCell> {
+    let connect: Vec<String> = extra_connect
+        .iter()
+        .flat_map(|e| ["-e".to_string(), e.clone()])
+        .collect();
+    let controller = [vec!["--runs-dir".into(), "runs".into()], connect.clone()].concat();
+    spawn_local(
+        cell,
+        &[
+            ("octotwin-twin", [twin, connect].concat()),
+            ("octotwin-controller", controller),
+        ],
+        dir,
+        true,
+    )
+}
+
+fn run_task(
+    session: &Session,
+    keys: &octotwin::Keys,
+    kind: TaskKind,
+    id: u64,
+) -> anyhow::Result<f64> {
+    let client = CellClient { session, keys };
+    client.wait_for(Component::Twin, Duration::from_secs(30))?;
+    client.wait_for(Component::Controller, Duration::from_secs(30))?;
+    let mut plan = tasks::build(&Robot::reference(), kind, 2)?.plan;
+    plan.run_id = id;
+    let record = client.run(&plan)?;
+    Ok(record.achieved_p_tot)
+}
+
+/// Runs the whole bench and prints the table.
+pub fn bench(options: &BenchOptions) -> anyhow::Result<()> {
+    let dir = std::env::temp_dir().join(format!("octotwin-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let mut t = Table(Vec::new());
+    println!("| measurement | median / value | note |");
+    println!("|---|---|---|");
+
+    let (rtt50, rtt99) = ping_pong(&dir, options.pings)?;
+    t.row(
+        "Zenoh ping-pong round trip, 2 processes",
+        format!("{rtt50:.0} µs (p99 {rtt99:.0})"),
+        "JointState payload, callback + blocking receive",
+    );
+
+    // One lockstep control period across processes.
+    let cell = format!("benchlock{}", std::process::id());
+    let local = cell_of(&dir, &cell, vec![], &[])?;
+    let (session, keys) = open(&cell, &local)?;
+    let started = Instant::now();
+    let simulated = run_task(&session, &keys, TaskKind::BShape, 1)?;
+    let wall = started.elapsed().as_secs_f64();
+    let s = twin_stats(&session, &keys)?;
+    let period = f(&s, "period_p50_us");
+    t.row(
+        "lockstep control period (state → controller → command → twin step → state)",
+        format!("{period:.0} µs (p99 {:.0})", f(&s, "period_p99_us")),
+        "measured by the twin",
+    );
+    t.row(
+        "lockstep state → command latency",
+        format!(
+            "{:.0} µs (p99 {:.0})",
+            f(&s, "latency_p50_us"),
+            f(&s, "latency_p99_us")
+        ),
+        "",
+    );
+    t.row(
+        "ratio lockstep period / Zenoh round trip",
+        format!("{:.2}", period / rtt50),
+        "goal ≤ 1.25",
+    );
+    t.row(
+        "lockstep speed-up over real time",
+        format!("{:.1}×", simulated / wall),
+        "B-shape, one run incl. reset",
+    );
+    drop((session, local));
+
+    // Real time at 1 kHz across processes.
+    let cell = format!("benchrt{}", std::process::id());
+    let local = cell_of(&dir, &cell, vec!["--realtime".into()], &[])?;
+    let (session, keys) = open(&cell, &local)?;
+    let until = Instant::now() + Duration::from_secs_f64(options.realtime_secs);
+    let mut id = 10;
+    while Instant::now() < until {
+        run_task(&session, &keys, TaskKind::BShape, id)?;
+        id += 1;
+    }
+    let s = twin_stats(&session, &keys)?;
+    let steps = f(&s, "steps");
+    let misses = f(&s, "deadline_misses");
+    t.row(
+        &format!(
+            "real time 1 kHz, {:.0} s: deadline misses",
+            options.realtime_secs
+        ),
+        format!(
+            "{misses:.0} of {steps:.0} ({:.3} %)",
+            100.0 * misses / steps
+        ),
+        "goal ≤ 0.1 %",
+    );
+    t.row(
+        "real time state → command latency",
+        format!(
+            "{:.0} µs (p99 {:.0}, max {:.0})",
+            f(&s, "latency_p50_us"),
+            f(&s, "latency_p99_us"),
+            f(&s, "latency_max_us")
+        ),
+        "goal p99 ≤ 200 µs",
+    );
+    t.row(
+        "real time period",
+        format!(
+            "{:.0} µs (p99 {:.0}, max {:.0})",
+            f(&s, "period_p50_us"),
+            f(&s, "period_p99_us"),
+            f(&s, "period_max_us")
+        ),
+        "nominal 1000 µs",
+    );
+    drop((session, local));
+
+    // Physics.
+    let out = std::process::Command::new(sibling_binary("octotwin-twin")?)
+        .arg("bench")
+        .output()?;
+    let p: Value = serde_json::from_slice(&out.stdout)?;
+    t.row(
+        "physics: forward dynamics, both arms",
+        format!("{:.2} µs", f(&p, "forward_dynamics_ns") / 1e3),
+        "",
+    );
+    t.row(
+        "physics: one substep",
+        format!("{:.2} µs", f(&p, "substep_ns") / 1e3),
+        "goal ≤ 2 µs",
+    );
+    t.row(
+        "physics: one control period (10 substeps)",
+        format!("{:.1} µs", f(&p, "period_ns") / 1e3),
+        "goal ≤ 25 µs",
+    );
+
+    // End to end: optimise the B-shape (10 via points, both arms).
+    let cell = format!("benchopt{}", std::process::id());
+    let local = cell_of(&dir, &cell, vec![], &[])?;
+    let (runs, wall, simulated) = optimise(&dir, &cell, &local, None, 20)?;
+    t.row(
+        "full optimisation of the B-shape (model, ≤ 20 runs)",
+        format!("{runs} runs, {wall:.1} s wall"),
+        &format!(
+            "{:.1}× faster than the {simulated:.1} s simulated; goal ≤ 15 s",
+            simulated / wall
+        ),
+    );
+
+    // Scaling: optimiser wall time per run against via points.
+    for n in [5, 10, 20, 40] {
+        let path = dir.join(format!("path{n}.json"));
+        std::fs::write(&path, wave_path(n).to_string())?;
+        let (runs, wall, simulated) = optimise(&dir, &cell, &local, Some(&path), 10)?;
+        t.row(
+            &format!("optimiser, {n} via points (paper, 10 runs)"),
+            format!("{:.2} s wall per run", wall / runs as f64),
+            &format!("{:.1} s simulated per run", simulated / runs as f64),
+        );
+    }
+    drop(local);
+
+    // Scaling: loop period against cells sharing one Zenoh network.
+    for cells in [1usize, 2, 4, 8] {
+        let mut locals = Vec::new();
+        let mut first: Vec<String> = Vec::new();
+        for c in 0..cells {
+            let name = format!("benchscale{}x{c}", std::process::id());
+            let local = cell_of(&dir, &name, vec![], &first)?;
+            if first.is_empty() {
+                first = vec![local.endpoints[0].clone()];
+            }
+            locals.push((name, local));
+        }
+        let periods: Vec<f64> = std::thread::scope(|scope| {
+            let handles: Vec<_> = locals
+                .iter()
+                .map(|(name, local)| {
+                    scope.spawn(move || -> anyhow::Result<f64> {
+                        let (session, keys) = open(name, local)?;
+                        run_task(&session, &keys, TaskKind::PegInHole, 1)?;
+                        Ok(f(&twin_stats(&session, &keys)?, "period_p50_us"))
+                    })
+                })
+                .collect();
+            handles
+                .into_iter()
+                .filter_map(|h| h.join().ok().and_then(|r| r.ok()))
+                .collect()
+        });
+        anyhow::ensure!(periods.len() == cells, "a cell failed in the scaling run");
+        let mean = periods.iter().sum::<f64>() / cells as f64;
+        t.row(
+            &format!("lockstep period with {cells} cells running at once"),
+            format!("{mean:.0} µs"),
+            "median per twin, mean over cells",
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(())
+}
+
+/// A joint-space path of `n` via points: each joint swings on its own phase.
+fn wave_path(n: usize) -> Value {
+    let via: Vec<Vec<f64>> = (0..n)
+        .map(|k| {
+            (0..JOINTS)
+                .map(|j| {
+                    0.4 * ((k as f64 * 0.9) + j as f64).sin() * if j % 4 == 1 { 0.5 } else { 1.0 }
+                })
+                .collect()
+        })
+        .collect();
+    serde_json::json!({ "via": via })
+}
+
+/// Runs the optimiser binary against `local`; returns (runs, wall s, simulated s).
+fn optimise(
+    dir: &Path,
+    cell: &str,
+    local: &LocalCell,
+    path: Option<&Path>,
+    runs: u32,
+) -> anyhow::Result<(usize, f64, f64)> {
+    let journal = dir.join("bench-journal.jsonl");
+    let mut cmd = std::process::Command::new(sibling_binary("octotwin-optimizer")?);
+    cmd.args(["--cell", cell, "--max-runs", &runs.to_string(), "--journal"])
+        .arg(&journal);
+    match path {
+        Some(p) => cmd.args(["--method", "paper", "--path"]).arg(p),
+        None => cmd.args(["--method", "model", "--task", "b-shape"]),
+    };
+    for e in &local.endpoints {
+        cmd.args(["-e", e]);
+    }
+    cmd.arg("--out")
+        .arg(dir.join("bench-best.json"))
+        .current_dir(dir);
+    cmd.stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null());
+    let started = Instant::now();
+    let status = cmd.status()?;
+    let wall = started.elapsed().as_secs_f64();
+    anyhow::ensure!(status.success(), "the optimiser failed");
+    let text = std::fs::read_to_string(&journal)?;
+    let iterations: Vec<Value> = text
+        .lines()
+        .skip(1)
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect();
+    let simulated = iterations
+        .iter()
+        .map(|l| f(&l["record"], "achieved_p_tot"))
+        .sum();
+    Ok((iterations.len(), wall, simulated))
+}

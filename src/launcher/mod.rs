@@ -1,0 +1,3 @@
+//! Parts of the `octotwin` launcher binary (not of the shared library).
+
+pub mod bench;
