@@ -1,7 +1,6 @@
 //! `octotwin-twin`: the plant twin node (see the crate docs).
 
 use std::path::PathBuf;
-use std::time::Duration;
 
 use clap::{Parser, Subcommand};
 use octotwin::session::{ZenohArgs, init_logging};
@@ -41,6 +40,12 @@ struct Cli {
     /// Exit after this many control periods.
     #[arg(long)]
     steps: Option<u64>,
+    /// Fault injection (tests of lossy links): drop this fraction of arriving commands.
+    #[arg(long, default_value_t = 0.0)]
+    drop_commands: f64,
+    /// Seed of the injected command loss.
+    #[arg(long, default_value_t = 0)]
+    drop_seed: u64,
     #[command(subcommand)]
     command: Option<Command>,
 }
@@ -89,8 +94,10 @@ fn main() -> anyhow::Result<()> {
             Clock::Lockstep
         },
         watchdog_periods: cli.watchdog,
-        republish: Duration::from_millis(100),
         max_steps: cli.steps,
+        drop_commands: cli.drop_commands,
+        drop_seed: cli.drop_seed,
+        ..NodeConfig::default()
     };
     let keys = cli.zenoh.keys()?;
     let session = cli.zenoh.open(Component::Twin)?;

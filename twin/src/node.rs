@@ -16,6 +16,10 @@ use zenoh::qos::{CongestionControl, Priority};
 use zenoh::query::Query;
 use zenoh::{Session, Wait};
 
+use rand_chacha::ChaCha8Rng;
+use rand_chacha::rand_core::SeedableRng;
+use rand_distr::{Distribution, StandardUniform};
+
 use crate::sim::{Sim, StopCause};
 
 /// How the twin advances time.
@@ -41,6 +45,11 @@ pub struct NodeConfig {
     pub republish: Duration,
     /// Stop after this many control periods (None: run until killed).
     pub max_steps: Option<u64>,
+    /// Fault injection for tests of lossy links: drop this fraction of the arriving
+    /// commands, chosen by a generator seeded with `drop_seed`.
+    pub drop_commands: f64,
+    /// Seed of the command-drop generator.
+    pub drop_seed: u64,
 }
 
 mod secs {
@@ -57,8 +66,10 @@ impl Default for NodeConfig {
         NodeConfig {
             clock: Clock::Lockstep,
             watchdog_periods: 5,
-            republish: Duration::from_millis(100),
+            republish: Duration::from_millis(20),
             max_steps: None,
+            drop_commands: 0.0,
+            drop_seed: 0,
         }
     }
 }
@@ -70,7 +81,8 @@ pub struct NodeStats {
     pub steps: u64,
     /// Commands that did not decode or validate.
     pub rejected: u64,
-    /// Commands for another step than the pending one (lockstep) or late (real time).
+    /// Commands for another step than the pending one (lockstep), or older than the last
+    /// two states (real time).
     pub stale_commands: u64,
     /// Lockstep: states republished after the timeout.
     pub republished: u64,
@@ -113,10 +125,19 @@ pub fn run(
     let command_key = keys.command();
     let _commands = {
         let (tx, rejected, key) = (tx.clone(), rejected.clone(), command_key.clone());
+        let drop_rate = config.drop_commands;
+        let lossy = std::sync::Mutex::new(ChaCha8Rng::seed_from_u64(config.drop_seed));
         session
             .declare_subscriber(&command_key)
             .callback(move |sample| {
                 let arrived = Instant::now();
+                if drop_rate > 0.0
+                    && lossy.lock().map_or(1.0, |mut rng| {
+                        Distribution::<f64>::sample(&StandardUniform, &mut *rng)
+                    }) < drop_rate
+                {
+                    return; // injected loss
+                }
                 match JointCommand::decode(&sample.payload().to_bytes()) {
                     Ok(cmd) => {
                         let _ = tx.send(Event::Command(cmd, arrived));
@@ -246,8 +267,10 @@ impl Node<'_> {
 
     fn realtime(&mut self, sim: &mut Sim, rx: &Receiver<Event>, publish: impl Fn(&[u8])) {
         let period = Duration::from_secs_f64(self.config_period(sim));
-        let mut published_at = Instant::now();
         publish(&sim.state().encode());
+        // Publication instants of the last two states: a command answers the state published
+        // one tick ago (it arrived while the twin slept) and is applied from this tick on.
+        let mut published = [(sim.step(), Instant::now()); 2];
         let mut last_command_step = sim.step();
         let mut deadline = Instant::now() + period;
         while !self.done(sim) {
@@ -255,13 +278,14 @@ impl Node<'_> {
             while let Ok(event) = rx.try_recv() {
                 match event {
                     Event::Command(cmd, arrived) => {
-                        if cmd.step == sim.step() {
+                        if let Some((_, at)) = published.iter().find(|(k, _)| *k == cmd.step) {
                             self.latencies
-                                .record(micros(arrived.duration_since(published_at)));
-                        } else if cmd.step < sim.step() {
+                                .record(micros(arrived.saturating_duration_since(*at)));
+                        }
+                        if cmd.step + 1 < sim.step() {
                             self.stats.stale_commands += 1;
                         }
-                        last_command_step = cmd.step;
+                        last_command_step = last_command_step.max(cmd.step);
                         sim.command(&cmd);
                     }
                     Event::Reset(query) => {
@@ -284,12 +308,12 @@ impl Node<'_> {
             sleep_until(deadline);
             publish(&state);
             let now = Instant::now();
-            self.periods.record(micros(now - published_at));
-            published_at = now;
-            if published_at > deadline + period / 2 {
+            self.periods.record(micros(now - published[1].1));
+            published = [published[1], (sim.step(), now)];
+            if now > deadline + period / 2 {
                 self.stats.deadline_misses += 1;
-                if published_at > deadline + 10 * period {
-                    deadline = published_at; // far behind: resynchronise, do not burst
+                if now > deadline + 10 * period {
+                    deadline = now; // far behind: resynchronise, do not burst
                 }
             }
             deadline += period;

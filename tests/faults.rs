@@ -1,0 +1,215 @@
+//! Faults with real processes: a controller killed during a real-time run, a twin killed
+//! during a run, and a lossy link in lockstep.
+
+mod common;
+
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use octotwin::Message;
+use octotwin::msg::{JointCommand, JointState, RunOutcome, StateFlags};
+use octotwin::tasks::{self, TaskKind};
+use octotwin::{JOINTS, Robot};
+use zenoh::Wait;
+
+fn plan(kind: TaskKind, run_id: u64) -> octotwin::msg::Plan {
+    let mut plan = tasks::build(&Robot::reference(), kind, 3).unwrap().plan;
+    plan.run_id = run_id;
+    plan
+}
+
+#[test]
+fn a_killed_controller_makes_the_realtime_twin_stop_and_hold() {
+    // The tests run debug builds on a 2-core machine, where the controller's loop sometimes
+    // stalls for more than the default 5 periods; the test therefore runs the twin with a
+    // watchdog of WATCHDOG periods (release builds hold the default: see the README bench).
+    const WATCHDOG: u64 = 25;
+    let mut cell = common::start(
+        "fault-controller-killed",
+        &[
+            (
+                "octotwin-twin",
+                vec![
+                    "--realtime".into(),
+                    "--watchdog".into(),
+                    WATCHDOG.to_string(),
+                ],
+            ),
+            (
+                "octotwin-controller",
+                vec!["--runs-dir".into(), "runs".into()],
+            ),
+        ],
+    );
+    let client = cell.client();
+    client
+        .wait_for(octotwin::Component::Controller, Duration::from_secs(20))
+        .unwrap();
+    let (states_tx, states) = mpsc::channel();
+    let _s = cell
+        .session
+        .declare_subscriber(cell.keys.twin_state())
+        .callback(move |s| {
+            let _ = states_tx.send(JointState::decode(&s.payload().to_bytes()).unwrap());
+        })
+        .wait()
+        .unwrap();
+    let (commands_tx, commands) = mpsc::channel();
+    let _c = cell
+        .session
+        .declare_subscriber(cell.keys.command())
+        .callback(move |s| {
+            let _ = commands_tx.send(JointCommand::decode(&s.payload().to_bytes()).unwrap().step);
+        })
+        .wait()
+        .unwrap();
+    // Start a run, without waiting for its record: the controller dies in the middle.
+    let replies = cell
+        .session
+        .get(cell.keys.plan())
+        .payload(plan(TaskKind::BShape, 1).encode())
+        .wait()
+        .unwrap();
+    assert!(replies.recv().unwrap().result().is_ok());
+    let moving = Instant::now() + Duration::from_secs(2);
+    while Instant::now() < moving {
+        let _ = states.recv_timeout(Duration::from_millis(100));
+    }
+    cell.children.remove(1); // SIGKILL the controller
+    let killed = Instant::now();
+    std::thread::sleep(Duration::from_millis(50));
+    let last_command = commands
+        .try_iter()
+        .max()
+        .expect("the controller was commanding");
+    let stop = loop {
+        let s = states
+            .recv_timeout(Duration::from_secs(2))
+            .expect("state stream");
+        if s.flags.contains(StateFlags::PROTECTIVE_STOP) {
+            break s;
+        }
+        assert!(
+            killed.elapsed() < Duration::from_secs(2),
+            "no protective stop"
+        );
+    };
+    // The watchdog's periods after the last command, +1 period of command latency, +1 for
+    // the period in which the stop is applied.
+    assert!(
+        stop.step <= last_command + WATCHDOG + 2,
+        "stop at step {}, last command {last_command}",
+        stop.step
+    );
+    assert!(stop.flags.contains(StateFlags::WATCHDOG) && stop.flags.contains(StateFlags::BRAKES));
+    // The brakes hold: after 50 ms of braking nothing moves any more (stated tolerance:
+    // one encoder count), and the stopping distance stays below 0.01 rad.
+    let mut after = Vec::new();
+    let until = Instant::now() + Duration::from_millis(600);
+    while Instant::now() < until {
+        if let Ok(s) = states.recv_timeout(Duration::from_millis(100)) {
+            after.push(s);
+        }
+    }
+    let settled = after
+        .iter()
+        .find(|s| s.step >= stop.step + 50)
+        .expect("states after the stop");
+    let last = after.last().unwrap();
+    let robot = Robot::reference();
+    for j in 0..JOINTS {
+        let count = robot.drives[j].encoder_resolution(robot.electronics.encoder_counts_per_rev);
+        assert!(
+            (last.q[j] - settled.q[j]).abs() <= count * 1.01,
+            "joint {j} drifts under the brakes"
+        );
+        assert!(
+            (last.q[j] - stop.q[j]).abs() < 0.01,
+            "joint {j} stopping distance"
+        );
+    }
+}
+
+#[test]
+fn a_killed_twin_aborts_the_run_with_a_record() {
+    let mut cell = common::twin_and_controller("fault-twin-killed");
+    let (tx, rx) = mpsc::channel();
+    let plan = plan(TaskKind::Repeatability, 2);
+    let key = cell.keys.run_record(2);
+    let _r = cell
+        .session
+        .declare_subscriber(&key)
+        .callback(move |s| {
+            let _ = tx.send((
+                Instant::now(),
+                octotwin::msg::RunRecord::decode(&s.payload().to_bytes()).unwrap(),
+            ));
+        })
+        .wait()
+        .unwrap();
+    let replies = cell
+        .session
+        .get(cell.keys.plan())
+        .payload(plan.encode())
+        .wait()
+        .unwrap();
+    assert!(replies.recv().unwrap().result().is_ok());
+    std::thread::sleep(Duration::from_secs(1));
+    cell.children.remove(0); // SIGKILL the twin
+    let killed = Instant::now();
+    let (at, record) = rx
+        .recv_timeout(Duration::from_secs(10))
+        .expect("an aborted record");
+    assert_eq!(record.outcome, RunOutcome::Aborted, "{record:?}");
+    assert!(!record.usable());
+    // Liveliness notices a killed process when its socket closes: well under the 2 s
+    // state timeout.
+    assert!(
+        at - killed < Duration::from_secs(3),
+        "aborted after {:?}",
+        at - killed
+    );
+    assert!(
+        record.reason.as_deref().unwrap_or("").contains("twin"),
+        "{:?}",
+        record.reason
+    );
+    // The aborted run is on disk too.
+    assert!(cell.dir.join("runs/run-000002.json").exists());
+}
+
+#[test]
+fn lockstep_completes_over_a_lossy_link_with_the_same_record() {
+    let run = |name: &str, drop: &str| {
+        let cell = common::start(
+            name,
+            &[
+                (
+                    "octotwin-twin",
+                    vec![
+                        "--drop-commands".into(),
+                        drop.into(),
+                        "--drop-seed".into(),
+                        "3".into(),
+                    ],
+                ),
+                (
+                    "octotwin-controller",
+                    vec!["--runs-dir".into(), "runs".into()],
+                ),
+            ],
+        );
+        cell.client()
+            .wait_for(octotwin::Component::Controller, Duration::from_secs(20))
+            .unwrap();
+        let mut record = cell.client().run(&plan(TaskKind::PegInHole, 5)).unwrap();
+        record.samples_file = None;
+        record
+    };
+    let clean = run("fault-lossless", "0");
+    let lossy = run("fault-lossy", "0.05");
+    assert_eq!(lossy.outcome, RunOutcome::Completed);
+    // A lost command is answered by a republished state and the same command again, so the
+    // deterministic lockstep run is unchanged.
+    assert_eq!(clean, lossy);
+}
