@@ -167,6 +167,25 @@ fn insert(config: &mut Config, key: &str, value: &str) -> anyhow::Result<()> {
         .map_err(|e| anyhow!("Zenoh config {key} = {value}: {e}"))
 }
 
+/// Answers a query with a message in its wire encoding (a failed reply is logged: the
+/// asker times out, nothing else breaks).
+pub fn reply<T: crate::Message>(query: &zenoh::query::Query, msg: &T) {
+    let sent = query
+        .reply(query.key_expr().clone(), msg.encode())
+        .encoding(T::encoding())
+        .wait();
+    if let Err(e) = sent {
+        tracing::warn!("replying to {}: {e}", query.key_expr());
+    }
+}
+
+/// Answers a query with an error carrying a message (e.g. a refusal with its reason).
+pub fn reply_err<T: crate::Message>(query: &zenoh::query::Query, msg: &T) {
+    if let Err(e) = query.reply_err(msg.encode()).encoding(T::encoding()).wait() {
+        tracing::warn!("replying to {}: {e}", query.key_expr());
+    }
+}
+
 /// Logging to stderr, filtered by `RUST_LOG` (default `info`).
 pub fn init_logging() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()

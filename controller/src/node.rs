@@ -239,19 +239,10 @@ impl Node<'_> {
                         .map(|p| p.to_bytes().into_owned())
                         .unwrap_or_default();
                     let (reply, plan) = self.check_plan(&bytes, phase.is_some());
-                    let sent = if reply.accepted {
-                        query
-                            .reply(query.key_expr().clone(), reply.encode())
-                            .encoding(PlanReply::encoding())
-                            .wait()
+                    if reply.accepted {
+                        octotwin::session::reply(&query, &reply);
                     } else {
-                        query
-                            .reply_err(reply.encode())
-                            .encoding(PlanReply::encoding())
-                            .wait()
-                    };
-                    if let Err(e) = sent {
-                        tracing::warn!("replying to plan: {e}");
+                        octotwin::session::reply_err(&query, &reply);
                     }
                     if let Some(plan) = plan {
                         phase = self.start(plan);
@@ -578,13 +569,7 @@ impl Node<'_> {
             self.robot,
             config,
         );
-        if let Err(e) = query
-            .reply(query.key_expr().clone(), info.encode())
-            .encoding(ComponentInfo::encoding())
-            .wait()
-        {
-            tracing::warn!("replying to info: {e}");
-        }
+        octotwin::session::reply(query, &info);
     }
 }
 

@@ -7,7 +7,7 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use octotwin::client::CellClient;
-use octotwin::msg::{ComponentInfo, JointState, StateFlags};
+use octotwin::msg::{ComponentInfo, JointState, RunOutcome, RunRecord, StateFlags};
 use octotwin::process::{ChildGuard, LocalCell, sibling_binary, spawn_local};
 use octotwin::session::ZenohArgs;
 use octotwin::tasks::{self, TaskKind};
@@ -177,19 +177,19 @@ fn cell_of(
     )
 }
 
+/// Runs a task's safe plan; returns its record.
 fn run_task(
     session: &Session,
     keys: &octotwin::Keys,
     kind: TaskKind,
     id: u64,
-) -> anyhow::Result<f64> {
+) -> anyhow::Result<RunRecord> {
     let client = CellClient { session, keys };
     client.wait_for(Component::Twin, Duration::from_secs(30))?;
     client.wait_for(Component::Controller, Duration::from_secs(30))?;
     let mut plan = tasks::build(&Robot::reference(), kind, 2)?.plan;
     plan.run_id = id;
-    let record = client.run(&plan)?;
-    Ok(record.achieved_p_tot)
+    Ok(client.run(&plan)?)
 }
 
 /// Runs the whole bench and prints the table.
@@ -212,7 +212,7 @@ pub fn bench(options: &BenchOptions) -> anyhow::Result<()> {
     let local = cell_of(&dir, &cell, vec![], &[])?;
     let (session, keys) = open(&cell, &local)?;
     let started = Instant::now();
-    let simulated = run_task(&session, &keys, TaskKind::BShape, 1)?;
+    let simulated = run_task(&session, &keys, TaskKind::BShape, 1)?.achieved_p_tot;
     let wall = started.elapsed().as_secs_f64();
     let s = twin_stats(&session, &keys)?;
     let period = f(&s, "period_p50_us");
@@ -247,9 +247,10 @@ pub fn bench(options: &BenchOptions) -> anyhow::Result<()> {
     let local = cell_of(&dir, &cell, vec!["--realtime".into()], &[])?;
     let (session, keys) = open(&cell, &local)?;
     let until = Instant::now() + Duration::from_secs_f64(options.realtime_secs);
-    let mut id = 10;
+    let (mut id, mut completed) = (10, 0);
     while Instant::now() < until {
-        run_task(&session, &keys, TaskKind::BShape, id)?;
+        let record = run_task(&session, &keys, TaskKind::BShape, id)?;
+        completed += usize::from(record.outcome == RunOutcome::Completed);
         id += 1;
     }
     let s = twin_stats(&session, &keys)?;
@@ -275,6 +276,11 @@ pub fn bench(options: &BenchOptions) -> anyhow::Result<()> {
             f(&s, "latency_max_us")
         ),
         "goal p99 ≤ 200 µs",
+    );
+    t.row(
+        "real time runs completed (B-shape, back to back)",
+        format!("{completed} of {}", id - 10),
+        "a watchdog stop aborts a run",
     );
     t.row(
         "real time period",

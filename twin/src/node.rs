@@ -343,21 +343,17 @@ impl Node<'_> {
         };
         let reply = result.and_then(|req| sim.reset(&req));
         let changed = reply.is_ok();
-        let sent = match reply {
+        match reply {
             Ok(r) => {
                 tracing::info!(step = r.step, q = ?r.q, payload = ?r.payload, "reset");
-                query
-                    .reply(query.key_expr().clone(), r.encode())
-                    .encoding(octotwin::msg::ResetReply::encoding())
-                    .wait()
+                octotwin::session::reply(query, &r);
             }
             Err(reason) => {
                 tracing::warn!("reset refused: {reason}");
-                query.reply_err(reason).wait()
+                if let Err(e) = query.reply_err(reason).wait() {
+                    tracing::warn!("replying to reset: {e}");
+                }
             }
-        };
-        if let Err(e) = sent {
-            tracing::warn!("replying to reset: {e}");
         }
         changed
     }
@@ -379,13 +375,7 @@ impl Node<'_> {
             self.robot,
             config,
         );
-        if let Err(e) = query
-            .reply(query.key_expr().clone(), info.encode())
-            .encoding(ComponentInfo::encoding())
-            .wait()
-        {
-            tracing::warn!("replying to info: {e}");
-        }
+        octotwin::session::reply(query, &info);
     }
 
     fn finish_stats(&mut self) {

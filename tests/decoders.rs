@@ -1,0 +1,109 @@
+//! Bad input never crashes anything: every decoder is fed random bytes and mutated valid
+//! payloads, and must answer with a value or an error, never a panic. CI runs proptest's
+//! default number of cases; the fuzz run of the README sets `PROPTEST_CASES=1000000`.
+
+use octotwin::msg::{
+    ControllerStatus, JointCommand, JointState, OptimizerStatus, Plan, PlanReply, ResetRequest,
+    RunRecord, Setpoint, StateFlags,
+};
+use octotwin::tasks::{self, TaskKind};
+use octotwin::{JOINTS, Message, Robot, SCHEMA_VERSION};
+use proptest::prelude::*;
+
+fn state() -> Vec<u8> {
+    JointState {
+        schema: SCHEMA_VERSION,
+        step: 77,
+        sim_time: 0.077,
+        q: [0.1; JOINTS],
+        qd: [-0.2; JOINTS],
+        current: [1.5; JOINTS],
+        torque: [20.0; JOINTS],
+        flags: StateFlags::ENABLED,
+    }
+    .encode()
+}
+
+fn command() -> Vec<u8> {
+    JointCommand {
+        schema: SCHEMA_VERSION,
+        step: 77,
+        current: [0.5; JOINTS],
+        enable: true,
+    }
+    .encode()
+}
+
+fn plan() -> Vec<u8> {
+    tasks::build(&Robot::reference(), TaskKind::PegInHole, 2)
+        .unwrap()
+        .plan
+        .encode()
+}
+
+/// A valid payload with `n` random byte edits (replace, insert or delete).
+fn mutate(valid: Vec<u8>) -> impl Strategy<Value = Vec<u8>> {
+    prop::collection::vec((any::<prop::sample::Index>(), any::<u8>(), 0u8..3), 1..8).prop_map(
+        move |edits| {
+            let mut bytes = valid.clone();
+            for (at, byte, kind) in edits {
+                if bytes.is_empty() {
+                    bytes.push(byte);
+                    continue;
+                }
+                let i = at.index(bytes.len());
+                match kind {
+                    0 => bytes[i] = byte,
+                    1 => bytes.insert(i, byte),
+                    _ => {
+                        bytes.remove(i);
+                    }
+                }
+            }
+            bytes
+        },
+    )
+}
+
+/// Decodes with every decoder; a decoded plan also goes through the robot checks.
+fn decode_all(bytes: &[u8]) {
+    let _ = JointState::decode(bytes);
+    let _ = JointCommand::decode(bytes);
+    let _ = Setpoint::decode(bytes);
+    let _ = ResetRequest::decode(bytes);
+    let _ = RunRecord::decode(bytes);
+    let _ = OptimizerStatus::decode(bytes);
+    let _ = ControllerStatus::decode(bytes);
+    let _ = PlanReply::decode(bytes);
+    if let Ok(p) = Plan::decode(bytes) {
+        let _ = p.check_limits(&Robot::reference());
+        let _ = p.p_tot();
+    }
+}
+
+proptest! {
+    #[test]
+    fn random_bytes_never_panic(bytes in prop::collection::vec(any::<u8>(), 0..600)) {
+        decode_all(&bytes);
+    }
+
+    #[test]
+    fn mutated_states_and_commands_never_panic(bytes in mutate(state()), cmd in mutate(command())) {
+        decode_all(&bytes);
+        decode_all(&cmd);
+        // A decoded command is always finite: NaN never reaches the drives.
+        if let Ok(c) = JointCommand::decode(&cmd) {
+            prop_assert!(c.current.iter().all(|i| i.is_finite()));
+        }
+    }
+
+    #[test]
+    fn mutated_plans_never_panic_and_accepted_ones_are_consistent(bytes in mutate(plan())) {
+        decode_all(&bytes);
+        if let Ok(p) = Plan::decode(&bytes) {
+            for (i, tau) in p.segment_times.iter().enumerate() {
+                prop_assert!(*tau > 0.0 && *tau >= (p.transition_times[i] + p.transition_times[i + 1]) * (1.0 - 1e-12));
+            }
+        }
+    }
+}
