@@ -46,6 +46,9 @@ enum Command {
         /// Endpoint to listen on.
         #[arg(long)]
         listen: String,
+        /// Low-latency transport.
+        #[arg(long)]
+        low_latency: bool,
     },
     /// Start twin, controller, viewer and optimiser on this host, optimise a task to
     /// convergence and save the recording (`octotwin-demo.rrd`).
@@ -113,7 +116,11 @@ fn main() -> anyhow::Result<()> {
             realtime_secs,
             pings,
         }),
-        Command::Echo { cell, listen } => launcher::bench::echo(&cell, &listen),
+        Command::Echo {
+            cell,
+            listen,
+            low_latency,
+        } => launcher::bench::echo(&cell, &listen, low_latency),
     }
 }
 

@@ -54,6 +54,11 @@ pub struct ZenohArgs {
     /// Endpoint to listen on, e.g. `tcp/0.0.0.0:7451` (repeatable).
     #[arg(short = 'l', long = "listen")]
     pub listen: Vec<String>,
+    /// Ask for Zenoh's low-latency unicast transport (QoS off). Used when the peer wants it
+    /// too; it cannot fragment, so only for twin ↔ controller links, never for sessions that
+    /// carry run records (optimiser, viewer).
+    #[arg(long, env = "OCTOTWIN_LOW_LATENCY")]
+    pub low_latency: bool,
     /// Robot cell name: the key prefix is `octotwin/{cell}`.
     #[arg(long, env = "OCTOTWIN_CELL", default_value = crate::keys::DEFAULT_CELL)]
     pub cell: String,
@@ -105,6 +110,10 @@ impl ZenohArgs {
                 c
             }
         };
+        if self.low_latency {
+            insert(&mut config, "transport/unicast/lowlatency", "true")?;
+            insert(&mut config, "transport/unicast/qos/enabled", "false")?;
+        }
         if let Some(mode) = self.mode {
             insert(&mut config, "mode", &format!("\"{}\"", mode.name()))?;
         }

@@ -57,8 +57,9 @@ fn f(v: &Value, key: &str) -> f64 {
 }
 
 /// `octotwin echo`: answers every ping with the same bytes from the callback.
-pub fn echo(cell: &str, listen: &str) -> anyhow::Result<()> {
-    let args = ZenohArgs::endpoints(cell, &[listen.to_string()], &[]);
+pub fn echo(cell: &str, listen: &str, low_latency: bool) -> anyhow::Result<()> {
+    let mut args = ZenohArgs::endpoints(cell, &[listen.to_string()], &[]);
+    args.low_latency = low_latency;
     let session = args.open(Component::Launcher)?;
     let keys = args.keys()?;
     let pong = session
@@ -88,18 +89,20 @@ fn quantiles(mut v: Vec<f64>) -> (f64, f64) {
 
 /// Bare Zenoh round trip between two processes with the loop's payload, session settings
 /// and API style (callback into a channel, blocking receive; express, RealTime, Block).
-fn ping_pong(dir: &Path, pings: usize) -> anyhow::Result<(f64, f64)> {
+fn ping_pong(dir: &Path, pings: usize, low_latency: bool) -> anyhow::Result<(f64, f64)> {
     let cell = format!("benchping{}", std::process::id());
     let port = octotwin::process::free_loopback_port()?;
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let _echo = ChildGuard(
         std::process::Command::new(sibling_binary("octotwin")?)
             .args(["echo", "--cell", &cell, "--listen", &endpoint])
+            .args(low_latency.then_some("--low-latency"))
             .current_dir(dir)
             .stderr(std::process::Stdio::null())
             .spawn()?,
     );
-    let args = ZenohArgs::endpoints(&cell, &[], &[endpoint]);
+    let mut args = ZenohArgs::endpoints(&cell, &[], &[endpoint]);
+    args.low_latency = low_latency;
     let session = args.open(Component::Launcher)?;
     let keys = args.keys()?;
     let (tx, rx) = mpsc::channel();
@@ -155,21 +158,28 @@ fn ping_pong(dir: &Path, pings: usize) -> anyhow::Result<(f64, f64)> {
     Ok(quantiles(rtt))
 }
 
+/// Twin + controller; `twin` extra arguments for the twin, `both` for both of them.
 fn cell_of(
     dir: &Path,
     cell: &str,
     twin: Vec<String>,
+    both: Vec<String>,
     extra_connect: &[String],
 ) -> anyhow::Result<LocalCell> {
     let connect: Vec<String> = extra_connect
         .iter()
         .flat_map(|e| ["-e".to_string(), e.clone()])
         .collect();
-    let controller = [vec!["--runs-dir".into(), "runs".into()], connect.clone()].concat();
+    let controller = [
+        vec!["--runs-dir".into(), "runs".into()],
+        connect.clone(),
+        both.clone(),
+    ]
+    .concat();
     spawn_local(
         cell,
         &[
-            ("octotwin-twin", [twin, connect].concat()),
+            ("octotwin-twin", [twin, connect, both].concat()),
             ("octotwin-controller", controller),
         ],
         dir,
@@ -200,51 +210,61 @@ pub fn bench(options: &BenchOptions) -> anyhow::Result<()> {
     println!("| measurement | median / value | note |");
     println!("|---|---|---|");
 
-    let (rtt50, rtt99) = ping_pong(&dir, options.pings)?;
-    t.row(
-        "Zenoh ping-pong round trip, 2 processes",
-        format!("{rtt50:.0} µs (p99 {rtt99:.0})"),
-        "JointState payload, callback + blocking receive",
-    );
-
-    // One lockstep control period across processes.
-    let cell = format!("benchlock{}", std::process::id());
-    let local = cell_of(&dir, &cell, vec![], &[])?;
-    let (session, keys) = open(&cell, &local)?;
-    let started = Instant::now();
-    let simulated = run_task(&session, &keys, TaskKind::BShape, 1)?.achieved_p_tot;
-    let wall = started.elapsed().as_secs_f64();
-    let s = twin_stats(&session, &keys)?;
-    let period = f(&s, "period_p50_us");
-    t.row(
-        "lockstep control period (state → controller → command → twin step → state)",
-        format!("{period:.0} µs (p99 {:.0})", f(&s, "period_p99_us")),
-        "measured by the twin",
-    );
-    t.row(
-        "lockstep state → command latency",
-        format!(
-            "{:.0} µs (p99 {:.0})",
-            f(&s, "latency_p50_us"),
-            f(&s, "latency_p99_us")
-        ),
-        "",
-    );
-    t.row(
-        "ratio lockstep period / Zenoh round trip",
-        format!("{:.2}", period / rtt50),
-        "goal ≤ 1.25",
-    );
-    t.row(
-        "lockstep speed-up over real time",
-        format!("{:.1}×", simulated / wall),
-        "B-shape, one run incl. reset",
-    );
-    drop((session, local));
+    for low_latency in [false, true] {
+        let mode = if low_latency {
+            " (low-latency transport)"
+        } else {
+            ""
+        };
+        let (rtt50, rtt99) = ping_pong(&dir, options.pings, low_latency)?;
+        t.row(
+            &format!("Zenoh ping-pong round trip, 2 processes{mode}"),
+            format!("{rtt50:.0} µs (p99 {rtt99:.0})"),
+            "JointState payload, callback + blocking receive",
+        );
+        // One lockstep control period across processes.
+        let cell = format!("benchlock{}{low_latency}", std::process::id());
+        let both: Vec<String> = low_latency
+            .then(|| "--low-latency".to_string())
+            .into_iter()
+            .collect();
+        let local = cell_of(&dir, &cell, vec![], both, &[])?;
+        let (session, keys) = open(&cell, &local)?;
+        let started = Instant::now();
+        let simulated = run_task(&session, &keys, TaskKind::BShape, 1)?.achieved_p_tot;
+        let wall = started.elapsed().as_secs_f64();
+        let s = twin_stats(&session, &keys)?;
+        let period = f(&s, "period_p50_us");
+        t.row(
+            &format!("lockstep control period{mode}"),
+            format!("{period:.0} µs (p99 {:.0})", f(&s, "period_p99_us")),
+            "state → controller → command → twin step → state, measured by the twin",
+        );
+        t.row(
+            &format!("lockstep state → command latency{mode}"),
+            format!(
+                "{:.0} µs (p99 {:.0})",
+                f(&s, "latency_p50_us"),
+                f(&s, "latency_p99_us")
+            ),
+            "",
+        );
+        t.row(
+            &format!("ratio lockstep period / Zenoh round trip{mode}"),
+            format!("{:.2}", period / rtt50),
+            "goal ≤ 1.25",
+        );
+        t.row(
+            &format!("lockstep speed-up over real time{mode}"),
+            format!("{:.1}×", simulated / wall),
+            "B-shape, one run incl. reset",
+        );
+        drop((session, local));
+    }
 
     // Real time at 1 kHz across processes.
     let cell = format!("benchrt{}", std::process::id());
-    let local = cell_of(&dir, &cell, vec!["--realtime".into()], &[])?;
+    let local = cell_of(&dir, &cell, vec!["--realtime".into()], vec![], &[])?;
     let (session, keys) = open(&cell, &local)?;
     let until = Instant::now() + Duration::from_secs_f64(options.realtime_secs);
     let (mut id, mut completed) = (10, 0);
@@ -317,7 +337,7 @@ pub fn bench(options: &BenchOptions) -> anyhow::Result<()> {
 
     // End to end: optimise the B-shape (10 via points, both arms).
     let cell = format!("benchopt{}", std::process::id());
-    let local = cell_of(&dir, &cell, vec![], &[])?;
+    let local = cell_of(&dir, &cell, vec![], vec![], &[])?;
     let (runs, wall, simulated) = optimise(&dir, &cell, &local, None, 20)?;
     t.row(
         "full optimisation of the B-shape (model, ≤ 20 runs)",
@@ -347,7 +367,7 @@ pub fn bench(options: &BenchOptions) -> anyhow::Result<()> {
         let mut first: Vec<String> = Vec::new();
         for c in 0..cells {
             let name = format!("benchscale{}x{c}", std::process::id());
-            let local = cell_of(&dir, &name, vec![], &first)?;
+            let local = cell_of(&dir, &name, vec![], vec![], &first)?;
             if first.is_empty() {
                 first = vec![local.endpoints[0].clone()];
             }
