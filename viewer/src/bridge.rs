@@ -54,6 +54,7 @@ pub struct Bridge {
     pending: usize,
     trail: [Vec<[f32; 3]>; 2],
     last_run: Option<u64>,
+    last_step: Option<u64>,
     /// Records and states logged.
     pub logged_states: u64,
 }
@@ -119,12 +120,19 @@ impl Bridge {
             pending: 0,
             trail: [Vec::new(), Vec::new()],
             last_run: None,
+            last_step: None,
             logged_states: 0,
         })
     }
 
     /// One twin state: track record columns, and every [`POSE_EVERY`] periods the 3D pose.
+    /// A state the twin republished (same step, while it waits in lockstep) is logged once;
+    /// a smaller step is a restarted twin and is logged.
     pub fn state(&mut self, s: &JointState) -> anyhow::Result<()> {
+        if self.last_step == Some(s.step) {
+            return Ok(());
+        }
+        self.last_step = Some(s.step);
         let t = s.sim_time;
         for j in 0..JOINTS {
             let a = &mut self.actual[j];
