@@ -11,7 +11,7 @@ use std::time::Duration;
 
 use octotwin::codec::RejectCounter;
 use octotwin::msg::{JointState, OptimizerStatus, Plan, RunRecord, Setpoint};
-use octotwin::{Component, Keys, Message, Robot};
+use octotwin::{Component, Keys, Message};
 use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
@@ -45,12 +45,10 @@ pub struct ViewerStats {
 pub fn run(
     session: &Session,
     keys: &Keys,
-    robot: &Robot,
     mut bridge: Bridge,
     stop: Arc<AtomicBool>,
     exit_with: Option<Component>,
 ) -> anyhow::Result<ViewerStats> {
-    let _ = robot;
     let (tx, rx) = mpsc::sync_channel(QUEUE);
     let dropped = Arc::new(AtomicU64::new(0));
     let subscribe = |key: String, wrap: fn(Vec<u8>) -> Event| {
