@@ -104,7 +104,15 @@ impl CellClient<'_> {
         loop {
             let left = deadline.saturating_duration_since(Instant::now());
             match rx.recv_timeout(left) {
-                Ok(Ok(record)) => return Ok(record),
+                Ok(Ok(record)) if record.run_id == plan.run_id && matches_plan(&record, plan) => {
+                    return Ok(record);
+                }
+                Ok(Ok(record)) => {
+                    tracing::warn!(
+                        run = record.run_id,
+                        "ignoring a record that does not fit its plan"
+                    )
+                }
                 Ok(Err(e)) => log_bad_record(&e),
                 Err(_) => {
                     return Err(SubmitError::Unavailable(format!(
@@ -116,6 +124,17 @@ impl CellClient<'_> {
             }
         }
     }
+}
+
+/// Whether a record has one entry per transition and segment of `plan` (what the
+/// optimiser indexes) and finite ratios.
+fn matches_plan(record: &RunRecord, plan: &Plan) -> bool {
+    let n = plan.via.len();
+    record.transitions.len() == n
+        && record.segments.len() + 1 == n
+        && record.worst_current_ratio.is_finite()
+        && record.worst_velocity_ratio.is_finite()
+        && record.achieved_p_tot.is_finite()
 }
 
 fn log_bad_record(e: &DecodeError) {

@@ -16,5 +16,8 @@ pub mod statics;
 pub mod tasks;
 
 pub use codec::{DecodeError, Message, RejectCounter, SCHEMA_VERSION};
+
+/// Control period of the cell, s (1 kHz, DESIGN.md §4): the default of every component.
+pub const CONTROL_PERIOD: f64 = 1e-3;
 pub use keys::{Component, Keys};
 pub use robot::{ARM_JOINTS, Arm, JOINTS, JointVec, Robot};

@@ -104,6 +104,17 @@ impl Message for JointCommand {
     }
 }
 
+/// Checks point-mass payloads (left, right TCP): finite and ≥ 0 kg.
+pub fn check_payload(payload: &[f64; 2]) -> Result<(), String> {
+    if payload.iter().all(|m| m.is_finite() && *m >= 0.0) {
+        Ok(())
+    } else {
+        Err(format!(
+            "payload masses must be finite and ≥ 0 kg, got {payload:?}"
+        ))
+    }
+}
+
 /// Reset request to the twin's `reset` queryable (simulation only). JSON.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -128,13 +139,7 @@ impl Message for ResetRequest {
         if self.q.is_some_and(|q| !all_finite(&q)) {
             return Err("non-finite rest position".into());
         }
-        if self
-            .payload
-            .is_some_and(|p| p.iter().any(|m| !m.is_finite() || *m < 0.0))
-        {
-            return Err("payload masses must be finite and ≥ 0".into());
-        }
-        Ok(())
+        self.payload.as_ref().map_or(Ok(()), check_payload)
     }
 }
 
@@ -347,9 +352,7 @@ impl Message for Plan {
                 self.p_tot()
             ));
         }
-        if self.payload.iter().any(|m| !m.is_finite() || *m < 0.0) {
-            return Err("payload masses must be finite and ≥ 0".into());
-        }
+        check_payload(&self.payload)?;
         if let Some(path) = &self.tcp_path {
             if path.len() != n {
                 return Err(format!(

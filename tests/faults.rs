@@ -20,10 +20,10 @@ fn plan(kind: TaskKind, run_id: u64) -> octotwin::msg::Plan {
 
 #[test]
 fn a_killed_controller_makes_the_realtime_twin_stop_and_hold() {
-    // The tests run debug builds on a 2-core machine, where the controller's loop sometimes
-    // stalls for more than the default 5 periods; the test therefore runs the twin with a
-    // watchdog of WATCHDOG periods (release builds hold the default: see the README bench).
-    const WATCHDOG: u64 = 25;
+    // The tests run debug builds, in parallel, on a 2-core machine, where the controller's
+    // loop stalls now and then for tens of periods; the test therefore runs the twin with a
+    // watchdog of WATCHDOG periods (what the default of 5 does in release: README bench).
+    const WATCHDOG: u64 = 200;
     let mut cell = common::start(
         "fault-controller-killed",
         &[
@@ -63,18 +63,38 @@ fn a_killed_controller_makes_the_realtime_twin_stop_and_hold() {
         })
         .wait()
         .unwrap();
-    // Start a run, without waiting for its record: the controller dies in the middle.
+    // Start a run, without waiting for its record: the controller dies in the middle. The
+    // run holds a pose for 10 s (no motion: a slow debug-build controller skipping states
+    // must not trip the limit monitor before the fault under test).
+    let pose = plan(TaskKind::PegInHole, 1).via[1];
+    let hold = octotwin::msg::Plan {
+        via: vec![pose, pose],
+        segment_times: vec![10.0],
+        transition_times: vec![0.2, 0.2],
+        tcp_path: None,
+        ..plan(TaskKind::PegInHole, 1)
+    };
     let replies = cell
         .session
         .get(cell.keys.plan())
-        .payload(plan(TaskKind::BShape, 1).encode())
+        .payload(hold.encode())
         .wait()
         .unwrap();
     assert!(replies.recv().unwrap().result().is_ok());
     let moving = Instant::now() + Duration::from_secs(2);
+    let mut before = None;
     while Instant::now() < moving {
-        let _ = states.recv_timeout(Duration::from_millis(100));
+        if let Ok(s) = states.recv_timeout(Duration::from_millis(100)) {
+            before = Some(s);
+        }
     }
+    let before = before.expect("states during the run");
+    assert!(
+        before.flags.contains(StateFlags::ENABLED)
+            && !before.flags.contains(StateFlags::PROTECTIVE_STOP),
+        "the run was not going when the controller was killed: {:?}",
+        before.flags
+    );
     cell.children.remove(1); // SIGKILL the controller
     let killed = Instant::now();
     std::thread::sleep(Duration::from_millis(50));
@@ -95,9 +115,10 @@ fn a_killed_controller_makes_the_realtime_twin_stop_and_hold() {
         );
     };
     // The watchdog's periods after the last command, +1 period of command latency, +1 for
-    // the period in which the stop is applied.
+    // the period in which the stop is applied, +10 for commands still in flight to this
+    // test's subscriber when it looked.
     assert!(
-        stop.step <= last_command + WATCHDOG + 2,
+        stop.step <= last_command + WATCHDOG + 12,
         "stop at step {}, last command {last_command}",
         stop.step
     );

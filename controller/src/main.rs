@@ -30,7 +30,7 @@ struct Cli {
     #[arg(long, default_value_t = 0.2)]
     following_limit: f64,
     /// Control period of the twin, s.
-    #[arg(long, default_value_t = 1e-3)]
+    #[arg(long, default_value_t = octotwin::CONTROL_PERIOD)]
     period: f64,
     /// Where run records (JSON) and samples (CSV) are written.
     #[arg(long, default_value = "runs")]

@@ -203,24 +203,40 @@ impl Node<'_> {
         let mut phase: Option<Phase> = None;
         let timeout = Duration::from_secs_f64(self.config.twin_timeout);
         let mut last_progress = Instant::now();
+        // Events taken out of the channel while looking for the newest state.
+        let mut backlog = std::collections::VecDeque::new();
         loop {
-            let event = match rx.recv_timeout(if phase.is_some() {
-                timeout
-            } else {
-                Duration::from_secs(3600)
-            }) {
-                Ok(e) => e,
-                Err(RecvTimeoutError::Timeout) => {
-                    if phase.is_some() && last_progress.elapsed() >= timeout {
-                        phase =
-                            self.abort(phase.take(), "no state from the twin within the timeout");
-                    }
-                    continue;
-                }
+            let next = backlog.pop_front().map(Ok).unwrap_or_else(|| {
+                rx.recv_timeout(if phase.is_some() {
+                    timeout
+                } else {
+                    Duration::from_secs(3600)
+                })
+            });
+            let event = match next {
+                Ok(e) => Some(e),
+                Err(RecvTimeoutError::Timeout) => None,
                 Err(RecvTimeoutError::Disconnected) => return,
             };
+            // No new state step for the timeout (silence, or the twin repeating a state
+            // whose command it keeps refusing): the run cannot go on.
+            if phase.is_some() && last_progress.elapsed() >= timeout {
+                phase = self.abort(
+                    phase.take(),
+                    "no new state from the twin within the timeout",
+                );
+            }
+            let Some(event) = event else { continue };
             match event {
-                Event::State(state) => {
+                Event::State(mut state) => {
+                    // Act on the newest state only: when the loop falls behind a real-time
+                    // twin, older states are history (their commands would be stale).
+                    while let Ok(ev) = rx.try_recv() {
+                        match ev {
+                            Event::State(newer) => state = newer,
+                            other => backlog.push_back(other),
+                        }
+                    }
                     let new_step = self
                         .last_state
                         .as_ref()
@@ -466,7 +482,7 @@ impl Node<'_> {
                         plan,
                         self.robot,
                         self.config.run.clone(),
-                        state.step + 1,
+                        state.step.saturating_add(1),
                     )))
                 }
                 Some(plan) => {

@@ -40,7 +40,7 @@ pub struct RunConfig {
 impl Default for RunConfig {
     fn default() -> Self {
         RunConfig {
-            period: 1e-3,
+            period: octotwin::CONTROL_PERIOD,
             trip_factor: 1.2,
             position_margin: 0.01,
             following_limit: 0.2,
@@ -98,7 +98,9 @@ impl Run {
     /// A run of a validated plan starting at state `start_step`.
     pub fn new(plan: Plan, robot: &Robot, config: RunConfig, start_step: u64) -> Run {
         let traj = Trajectory::new(&plan);
-        let capacity = ((traj.duration() + config.settle_timeout) / config.period) as usize + 2;
+        // Reserve for a typical run; longer ones grow the vector once in a while.
+        let expected = ((traj.duration() + config.settle_timeout) / config.period) as usize + 2;
+        let capacity = expected.min(1 << 16);
         Run {
             plan,
             traj,
@@ -118,7 +120,7 @@ impl Run {
 
     /// Time since the start of the state `state`.
     pub fn time_of(&self, state: &JointState) -> f64 {
-        (state.step - self.start_step) as f64 * self.config.period
+        state.step.saturating_sub(self.start_step) as f64 * self.config.period
     }
 
     /// One control period: monitor the limits, compute the currents, record.
@@ -174,22 +176,24 @@ impl Run {
         for j in 0..JOINTS {
             let lim = &self.robot.limits[j];
             let q = state.q[j];
-            if q < lim.lower - c.position_margin || q > lim.upper + c.position_margin {
-                let level = if q < lim.lower { lim.lower } else { lim.upper };
+            // NaN trips too (`contains` and `exceeds` treat it as out of range).
+            let (low, high) = (lim.lower - c.position_margin, lim.upper + c.position_margin);
+            if !(low..=high).contains(&q) {
+                let level = if q < lim.lower { low } else { high };
                 return Some(trip(j, LimitKind::Position, q, level));
             }
             let v_level = c.trip_factor * lim.velocity;
-            if state.qd[j].abs() > v_level {
+            if exceeds(state.qd[j], v_level) {
                 return Some(trip(j, LimitKind::Velocity, state.qd[j], v_level));
             }
             let i_level = c.trip_factor * self.robot.drives[j].current_limit;
             for value in [state.current[j], out.demand[j]] {
-                if value.abs() > i_level {
+                if exceeds(value, i_level) {
                     return Some(trip(j, LimitKind::Current, value, i_level));
                 }
             }
             let e = desired.q[j] - q;
-            if e.abs() > c.following_limit {
+            if exceeds(e, c.following_limit) {
                 return Some(trip(j, LimitKind::Following, e, c.following_limit));
             }
         }
@@ -205,7 +209,12 @@ impl Run {
     pub fn record(&self, outcome: RunOutcome, reason: Option<String>) -> RunRecord {
         let n = self.traj.segments();
         let rows = &self.rows;
-        let within = |(a, b): (f64, f64)| rows.iter().filter(move |r| r.t >= a && r.t <= b);
+        // Rows are in time order: a window is a slice found by binary search.
+        let within = |(a, b): (f64, f64)| {
+            let from = rows.partition_point(|r| r.t < a);
+            let to = rows.partition_point(|r| r.t <= b);
+            rows[from..to.max(from)].iter()
+        };
         let transitions = (0..=n)
             .map(|i| {
                 let window: Vec<&Row> = within(self.traj.transition_window(i)).collect();
@@ -355,6 +364,11 @@ impl Run {
         out.flush()?;
         Ok(path)
     }
+}
+
+/// |value| above `level`, or not a number.
+fn exceeds(value: f64, level: f64) -> bool {
+    value.is_nan() || value.abs() > level
 }
 
 fn joint_diff(a: &JointVec, b: &JointVec) -> JointVec {

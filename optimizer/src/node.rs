@@ -167,26 +167,30 @@ fn run_with_retries(
     wait: Duration,
     aborted: &mut u32,
 ) -> anyhow::Result<RunRecord> {
-    for _ in 0..10 {
+    let mut failures = 0;
+    while failures < 10 {
         client.wait_for(Component::Twin, wait)?;
         client.wait_for(Component::Controller, wait)?;
         match client.run(plan) {
             Ok(record) if record.outcome != RunOutcome::Aborted => return Ok(record),
             Ok(record) => {
                 *aborted += 1;
+                failures += 1;
                 tracing::warn!(run = plan.run_id, reason = ?record.reason, "run aborted: retrying");
             }
             Err(SubmitError::Refused(reason)) => {
                 anyhow::bail!("the controller refused plan {}: {reason}", plan.run_id)
             }
             Err(SubmitError::Busy(why)) => {
-                // E.g. the run this optimiser sent before it was restarted is still going.
+                // E.g. the run this optimiser sent before it was restarted is still going:
+                // not a failure, wait as long as it takes.
                 tracing::info!(run = plan.run_id, "{why}: waiting");
                 std::thread::sleep(Duration::from_secs(1));
                 continue;
             }
             Err(SubmitError::Unavailable(why)) => {
                 *aborted += 1;
+                failures += 1;
                 tracing::warn!(run = plan.run_id, "no record ({why}): retrying");
             }
         }

@@ -23,7 +23,7 @@ struct Cli {
     #[arg(long)]
     realtime: bool,
     /// Control period, s.
-    #[arg(long, default_value_t = 1e-3)]
+    #[arg(long, default_value_t = octotwin::CONTROL_PERIOD)]
     period: f64,
     /// Integration substep, s.
     #[arg(long, default_value_t = 1e-4)]

@@ -45,9 +45,7 @@ pub fn answer(model: &RobotModel, line: &str) -> Result<String, String> {
     if !all_finite(numbers) {
         return Err("non-finite number".into());
     }
-    if req.payload.iter().any(|m| *m < 0.0) {
-        return Err("payload masses must be ≥ 0".into());
-    }
+    octotwin::msg::check_payload(&req.payload)?;
     let t = model.terms(&req.q, &req.qd, &req.qdd, req.payload);
     let mass_matrix = (0..t.mass_matrix.nrows())
         .map(|r| std::array::from_fn(|c| t.mass_matrix[(r, c)]))

@@ -81,8 +81,8 @@ pub struct NodeStats {
     pub steps: u64,
     /// Commands that did not decode or validate.
     pub rejected: u64,
-    /// Commands for another step than the pending one (lockstep), or older than the last
-    /// two states (real time).
+    /// Commands not applied: for another step than the pending one (lockstep), or older
+    /// than the last applied one or for a future state (real time).
     pub stale_commands: u64,
     /// Lockstep: states republished after the timeout.
     pub republished: u64,
@@ -278,12 +278,15 @@ impl Node<'_> {
             while let Ok(event) = rx.try_recv() {
                 match event {
                     Event::Command(cmd, arrived) => {
+                        // The newest command wins: one older than the last applied, or for
+                        // a state not yet published, is not applied.
+                        if cmd.step > sim.step() || cmd.step < last_command_step {
+                            self.stats.stale_commands += 1;
+                            continue;
+                        }
                         if let Some((_, at)) = published.iter().find(|(k, _)| *k == cmd.step) {
                             self.latencies
                                 .record(micros(arrived.saturating_duration_since(*at)));
-                        }
-                        if cmd.step + 1 < sim.step() {
-                            self.stats.stale_commands += 1;
                         }
                         last_command_step = last_command_step.max(cmd.step);
                         sim.command(&cmd);

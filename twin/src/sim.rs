@@ -29,7 +29,7 @@ pub struct SimConfig {
 impl Default for SimConfig {
     fn default() -> Self {
         SimConfig {
-            period: 1e-3,
+            period: octotwin::CONTROL_PERIOD,
             plant: PlantConfig::default(),
             noise_seed: None,
             initial_q: [0.0; JOINTS],
@@ -267,9 +267,7 @@ impl Sim {
             return Err(format!("rest position {q:?} is outside the joint limits"));
         }
         let payload = req.payload.unwrap_or(self.plant.payload);
-        if payload.iter().any(|m| !m.is_finite() || *m < 0.0) {
-            return Err("payload masses must be finite and ≥ 0".into());
-        }
+        octotwin::msg::check_payload(&payload)?;
         self.plant.state = PlantState::at_rest(q);
         self.plant.payload = payload;
         self.sensors.rest_at(&q);

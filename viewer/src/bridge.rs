@@ -7,8 +7,8 @@
 //!   via points, `world/{arm}/payload` the payload at the TCP.
 //! - `track/{joint}/{position,velocity,torque,current}/{actual,desired,limit_max,limit_min}`:
 //!   the track record (the paper's Figs 6–8), sent in columns of [`BATCH`] periods.
-//! - `optimizer/{p_tot,current_ratio,velocity_ratio}` and `runs/{p_tot,…}` on the `run`
-//!   timeline.
+//! - `optimizer/{p_tot,current_ratio,velocity_ratio}` on the `run` timeline (iteration) and
+//!   `runs/{p_tot,…}` on the `run_id` timeline.
 
 use nalgebra::UnitQuaternion;
 use octotwin::kinematics::arm_q;
@@ -297,10 +297,12 @@ impl Bridge {
         Ok(())
     }
 
-    /// A run record on the `run` timeline.
+    /// A run record on the `run_id` timeline (the `run` timeline counts optimiser
+    /// iterations; run ids are the optimiser's or the launcher's and need not be small).
     pub fn record(&mut self, r: &RunRecord) -> anyhow::Result<()> {
         self.rec.reset_time();
-        self.rec.set_time_sequence("run", r.run_id as i64);
+        self.rec
+            .set_time_sequence("run_id", i64::try_from(r.run_id).unwrap_or(i64::MAX));
         for (name, value) in [
             ("runs/p_tot", r.planned_p_tot),
             ("runs/current_ratio", r.worst_current_ratio),

@@ -28,7 +28,7 @@ struct Cli {
     #[arg(long = "viewer-url")]
     viewer_url: Option<String>,
     /// Control period of the twin, s.
-    #[arg(long, default_value_t = 1e-3)]
+    #[arg(long, default_value_t = octotwin::CONTROL_PERIOD)]
     period: f64,
     /// Stop (and finish the file) when this component's liveliness token disappears.
     #[arg(long, value_enum)]
