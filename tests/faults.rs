@@ -234,3 +234,72 @@ fn lockstep_completes_over_a_lossy_link_with_the_same_record() {
     // deterministic lockstep run is unchanged.
     assert_eq!(clean, lossy);
 }
+
+#[test]
+fn after_a_watchdog_stop_only_an_explicit_re_enable_restarts_the_drives() {
+    // A real-time twin and a stand-in for a restarted controller (this test's session).
+    let cell = common::start(
+        "fault-re-enable",
+        &[(
+            "octotwin-twin",
+            vec!["--realtime".into(), "--watchdog".into(), "20".into()],
+        )],
+    );
+    let (tx, states) = mpsc::channel();
+    let _s = cell
+        .session
+        .declare_subscriber(cell.keys.twin_state())
+        .callback(move |s| {
+            let _ = tx.send(JointState::decode(&s.payload().to_bytes()).unwrap());
+        })
+        .wait()
+        .unwrap();
+    let publisher = cell
+        .session
+        .declare_publisher(cell.keys.command())
+        .wait()
+        .unwrap();
+    let send = |step: u64, enable: bool| {
+        let cmd = JointCommand {
+            schema: octotwin::SCHEMA_VERSION,
+            step,
+            current: [0.3; JOINTS],
+            enable,
+        };
+        publisher.put(cmd.encode()).wait().unwrap();
+    };
+    // Wait for the newest state satisfying `pred`, answering every state with `enable`.
+    let drive = |enable: bool, pred: &dyn Fn(&JointState) -> bool| -> JointState {
+        let deadline = Instant::now() + Duration::from_secs(10);
+        loop {
+            assert!(
+                Instant::now() < deadline,
+                "the twin never reached the expected state"
+            );
+            let s = states
+                .recv_timeout(Duration::from_secs(2))
+                .expect("state stream");
+            if pred(&s) {
+                return s;
+            }
+            send(s.step, enable);
+        }
+    };
+    // Enable, then fall silent: the watchdog stops the twin.
+    drive(true, &|s| s.flags.contains(StateFlags::ENABLED));
+    std::thread::sleep(Duration::from_millis(200));
+    let stopped = drive(true, &|s| s.flags.contains(StateFlags::PROTECTIVE_STOP));
+    // The "restarted controller" resumes with enable = true: ignored for a while…
+    let mut still = stopped.clone();
+    for _ in 0..200 {
+        still = states.recv_timeout(Duration::from_secs(2)).unwrap();
+        send(still.step, true);
+    }
+    assert!(
+        still.flags.contains(StateFlags::PROTECTIVE_STOP)
+            && !still.flags.contains(StateFlags::ENABLED)
+    );
+    // …until it first says enable = false, then enable = true.
+    drive(false, &|s| !s.flags.contains(StateFlags::PROTECTIVE_STOP));
+    drive(true, &|s| s.flags.contains(StateFlags::ENABLED));
+}
