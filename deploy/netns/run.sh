@@ -20,6 +20,9 @@ cleanup() {
   rm -rf "$work"
 }
 trap cleanup EXIT
+# Leftovers of an earlier run that was killed before its clean-up.
+for h in "${hosts[@]}" sw; do ip netns del "octo$tag-$h" 2>/dev/null || true; done
+for h in "${hosts[@]}"; do ip link del "v$tag$h" 2>/dev/null || true; done
 
 ip netns add "octo$tag-sw"
 ip -n "octo$tag-sw" link add br0 type bridge
