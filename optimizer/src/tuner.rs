@@ -188,7 +188,13 @@ impl Tuner {
             let improved_accuracy =
                 max_error(record) < self.best_error * (1.0 - self.settings.tolerance);
             self.best_error = self.best_error.min(max_error(record));
-            if improved_time {
+            // The best is the fastest accepted plan; the tolerance only decides what counts
+            // as progress for the stopping rule.
+            if self
+                .best
+                .as_ref()
+                .is_none_or(|(b, _)| plan.p_tot() < b.p_tot())
+            {
                 self.best = Some((plan.clone(), record.clone()));
             }
             self.stall = if improved_time || improved_accuracy {
