@@ -176,6 +176,18 @@ fn insert(config: &mut Config, key: &str, value: &str) -> anyhow::Result<()> {
         .map_err(|e| anyhow!("Zenoh config {key} = {value}: {e}"))
 }
 
+/// Publishes one message in its wire encoding on `key` (low-rate messages; a failed put is
+/// logged, the caller carries on).
+pub fn publish<T: crate::Message>(session: &Session, key: &str, msg: &T) {
+    if let Err(e) = session
+        .put(key, msg.encode())
+        .encoding(T::encoding())
+        .wait()
+    {
+        tracing::warn!("publishing {} on {key}: {e}", T::KIND);
+    }
+}
+
 /// Answers a query with a message in its wire encoding (a failed reply is logged: the
 /// asker times out, nothing else breaks).
 pub fn reply<T: crate::Message>(query: &zenoh::query::Query, msg: &T) {

@@ -347,26 +347,12 @@ impl Node<'_> {
             event: event.into(),
             detail,
         };
-        let put = self
-            .session
-            .put(self.keys.controller_status(), status.encode())
-            .encoding(ControllerStatus::encoding())
-            .wait();
-        if let Err(e) = put {
-            tracing::warn!("publishing status: {e}");
-        }
+        octotwin::session::publish(self.session, &self.keys.controller_status(), &status);
     }
 
     /// Brings the robot to rest at P_0: reset in simulation, else a slow move.
     fn start(&mut self, plan: Plan) -> Option<Phase> {
-        let shown = self
-            .session
-            .put(self.keys.active_plan(), plan.encode())
-            .encoding(Plan::encoding())
-            .wait();
-        if let Err(e) = shown {
-            tracing::warn!("publishing the active plan: {e}");
-        }
+        octotwin::session::publish(self.session, &self.keys.active_plan(), &plan);
         self.controllers.reset();
         self.last_command = None;
         self.runs += 1;

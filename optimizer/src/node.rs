@@ -7,8 +7,7 @@ use std::time::{Duration, Instant};
 use indicatif::{ProgressBar, ProgressStyle};
 use octotwin::client::{CellClient, SubmitError};
 use octotwin::msg::{OptimizerStatus, Plan, RunOutcome, RunRecord};
-use octotwin::{Component, Message, Robot, SCHEMA_VERSION};
-use zenoh::Wait;
+use octotwin::{Component, Robot, SCHEMA_VERSION};
 
 use crate::journal::{Journal, Line};
 use crate::tuner::{Iteration, Next, Settings, Tuner};
@@ -221,14 +220,7 @@ fn publish_status(
         accepted: it.accepted,
         converged,
     };
-    let put = client
-        .session
-        .put(client.keys.optimizer_status(), status.encode())
-        .encoding(OptimizerStatus::encoding())
-        .wait();
-    if let Err(e) = put {
-        tracing::warn!("publishing optimiser status: {e}");
-    }
+    octotwin::session::publish(client.session, &client.keys.optimizer_status(), &status);
 }
 
 /// The per-iteration table.
