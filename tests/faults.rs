@@ -303,3 +303,80 @@ fn after_a_watchdog_stop_only_an_explicit_re_enable_restarts_the_drives() {
     drive(false, &|s| !s.flags.contains(StateFlags::PROTECTIVE_STOP));
     drive(true, &|s| s.flags.contains(StateFlags::ENABLED));
 }
+
+#[test]
+fn realtime_over_a_lossy_link_counts_the_misses_and_stays_safe() {
+    // 20 % of the commands are lost on the way to a real-time twin: it holds the previous
+    // command for those periods, counts them, and the run completes within the limits. The
+    // watchdog is widened for the debug build (see the killed-controller test above).
+    let cell = common::start(
+        "fault-rt-lossy",
+        &[
+            (
+                "octotwin-twin",
+                [
+                    "--realtime",
+                    "--watchdog",
+                    "200",
+                    "--drop-commands",
+                    "0.2",
+                    "--drop-seed",
+                    "4",
+                ]
+                .map(String::from)
+                .to_vec(),
+            ),
+            (
+                "octotwin-controller",
+                vec!["--runs-dir".into(), "runs".into()],
+            ),
+        ],
+    );
+    let client = cell.client();
+    client
+        .wait_for(octotwin::Component::Controller, Duration::from_secs(20))
+        .unwrap();
+    let (tx, states) = mpsc::channel();
+    let _s = cell
+        .session
+        .declare_subscriber(cell.keys.twin_state())
+        .callback(move |s| {
+            let _ = tx.send(JointState::decode(&s.payload().to_bytes()).unwrap().flags);
+        })
+        .wait()
+        .unwrap();
+    let record = client.run(&plan(TaskKind::PegInHole, 9)).unwrap();
+    assert_eq!(record.outcome, RunOutcome::Completed, "{record:?}");
+    assert!(record.trip.is_none());
+    assert!(
+        record.worst_velocity_ratio <= 1.0 && record.worst_current_ratio <= 1.0,
+        "velocity {:.2}, current {:.2} of the limits",
+        record.worst_velocity_ratio,
+        record.worst_current_ratio
+    );
+    let max_error = record.max_error.iter().fold(0.0f64, |m, e| m.max(e.abs()));
+    assert!(max_error < 0.01, "tracking error {max_error} rad");
+    assert!(
+        states
+            .try_iter()
+            .all(|f| !f.contains(StateFlags::PROTECTIVE_STOP)),
+        "the twin stopped"
+    );
+    let stats = common::twin_stats(&cell.session, &cell.keys);
+    let dropped = stats["dropped_commands"].as_u64().unwrap();
+    let missed = stats["missed_commands"].as_u64().unwrap();
+    let steps = stats["steps"].as_u64().unwrap();
+    println!(
+        "real time, 20 % loss: {steps} periods, {dropped} commands dropped, {missed} periods without a new command"
+    );
+    // About one command per period arrives, a fifth of them is dropped; a drop leaves its
+    // period without a new command unless the next command came in the same period.
+    assert!(
+        dropped as f64 > 0.1 * record.steps as f64,
+        "{dropped} drops"
+    );
+    assert!(
+        missed >= dropped / 2,
+        "{missed} missed for {dropped} dropped"
+    );
+}

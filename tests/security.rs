@@ -1,143 +1,291 @@
-//! The secure deployment of `deploy/secure/`: user/password authentication and the twin's
-//! access-control list, with the real twin binary. A peer without credentials cannot
-//! connect; an authenticated peer that may watch may not command; the controller may.
+//! The two secure deployments of `deploy/`, with the real twin and controller binaries:
+//! `usrpwd/` (user/password authentication) and `tls/` (mutual TLS, certificates made by
+//! `deploy/tls/make-certs.sh` for this test), each with the access-control lists of the twin
+//! and the controller. In both: a peer without credentials (or with wrong ones) cannot
+//! connect; an authenticated viewer may watch but its commands and plans are dropped; the
+//! optimiser's plan runs, so the controller's commands and the twin's states pass.
 
 mod common;
 
+use std::path::{Path, PathBuf};
+use std::process::Command;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use octotwin::msg::{ComponentInfo, JointCommand, JointState};
+use octotwin::client::CellClient;
+use octotwin::msg::{JointCommand, JointState, RunOutcome};
 use octotwin::process::{ChildGuard, free_loopback_port, sibling_binary};
-use octotwin::{Component, JOINTS, Keys, Message, SCHEMA_VERSION};
+use octotwin::tasks::{self, TaskKind};
+use octotwin::{JOINTS, Keys, Message, Robot, SCHEMA_VERSION};
 use zenoh::{Config, Session, Wait};
 
-const SECURE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/deploy/secure");
+const DEPLOY: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/deploy");
 
-fn session(endpoint: &str, user: Option<(&str, &str)>) -> Session {
-    let mut config = Config::from_file(format!("{SECURE}/controller.json5")).unwrap();
-    config
-        .insert_json5("connect/endpoints", &format!("[\"{endpoint}\"]"))
-        .unwrap();
-    config
-        .insert_json5("listen/endpoints", "[\"tcp/127.0.0.1:0\"]")
-        .unwrap();
-    match user {
-        Some((u, p)) => {
-            config
-                .insert_json5("transport/auth/usrpwd/user", &format!("\"{u}\""))
-                .unwrap();
-            config
-                .insert_json5("transport/auth/usrpwd/password", &format!("\"{p}\""))
-                .unwrap();
-        }
-        None => {
-            config
-                .insert_json5("transport/auth/usrpwd/user", "null")
-                .unwrap();
-            config
-                .insert_json5("transport/auth/usrpwd/password", "null")
-                .unwrap();
-        }
-    }
-    zenoh::open(config).wait().unwrap()
+/// Who a test peer claims to be.
+#[derive(Clone, Copy)]
+enum Peer {
+    /// No credentials at all.
+    Nobody,
+    /// Credentials of a role the cell does not trust: a wrong password, or a certificate
+    /// named `controller` but signed by another CA.
+    Impostor,
+    /// A role with valid credentials.
+    Role(&'static str),
 }
 
-fn connected(s: &Session) -> bool {
+/// One deployment under test: its folder, link scheme and where its secrets are.
+struct Deployment {
+    name: &'static str,
+    scheme: &'static str,
+    dir: PathBuf,
+}
+
+impl Deployment {
+    /// Prepares the working directories `twin/` and `controller/` with their secrets.
+    fn new(name: &'static str) -> Deployment {
+        let dir = common::scratch(&format!("security-{name}"));
+        for role in ["twin", "controller"] {
+            std::fs::create_dir_all(dir.join(role)).unwrap();
+        }
+        let scheme = match name {
+            "usrpwd" => {
+                for role in ["twin", "controller"] {
+                    std::fs::copy(
+                        format!("{DEPLOY}/usrpwd/credentials.example.txt"),
+                        dir.join(role).join("credentials.txt"),
+                    )
+                    .unwrap();
+                }
+                "tcp"
+            }
+            _ => {
+                let make = |out: &Path, roles: &[&str]| {
+                    let status = Command::new(format!("{DEPLOY}/tls/make-certs.sh"))
+                        .arg(out)
+                        .args(roles)
+                        .stdout(std::process::Stdio::null())
+                        .status()
+                        .expect("deploy/tls/make-certs.sh runs (needs openssl)");
+                    assert!(status.success(), "make-certs.sh failed");
+                };
+                make(
+                    &dir.join("pki"),
+                    &[
+                        "twin=127.0.0.1",
+                        "controller=127.0.0.1",
+                        "optimizer",
+                        "viewer",
+                    ],
+                );
+                make(&dir.join("rogue-pki"), &["controller"]);
+                for role in ["twin", "controller"] {
+                    copy_dir(&dir.join("pki").join(role), &dir.join(role).join("certs"));
+                }
+                "tls"
+            }
+        };
+        Deployment { name, scheme, dir }
+    }
+
+    fn endpoint(&self) -> String {
+        format!(
+            "{}/127.0.0.1:{}",
+            self.scheme,
+            free_loopback_port().unwrap()
+        )
+    }
+
+    /// Starts `binary` with the deployment's config for `role` in `role`'s directory.
+    fn spawn(&self, binary: &str, role: &str, args: &[&str]) -> ChildGuard {
+        ChildGuard(
+            Command::new(sibling_binary(binary).unwrap())
+                .args(["-c", &format!("{DEPLOY}/{}/{role}.json5", self.name)])
+                .args(["--cell", self.name])
+                .args(args)
+                .current_dir(self.dir.join(role))
+                .spawn()
+                .unwrap(),
+        )
+    }
+
+    /// A test session as `peer`, connected to `endpoints`.
+    fn session(&self, peer: Peer, endpoints: &[&str]) -> Session {
+        let (file, settings): (&str, Vec<(&str, String)>) = match self.name {
+            "usrpwd" => {
+                let (user, password) = match peer {
+                    Peer::Nobody => ("null".into(), "null".into()),
+                    Peer::Impostor => ("\"controller\"".into(), "\"guessed\"".into()),
+                    Peer::Role(r) => (format!("\"{r}\""), format!("\"{r}-secret\"")),
+                };
+                (
+                    "viewer",
+                    vec![
+                        ("transport/auth/usrpwd/user", user),
+                        ("transport/auth/usrpwd/password", password),
+                    ],
+                )
+            }
+            _ => {
+                let ca = self.dir.join("pki/ca/ca.pem");
+                let certs = match peer {
+                    Peer::Nobody => None,
+                    Peer::Impostor => Some(self.dir.join("rogue-pki/controller")),
+                    Peer::Role(r) => Some(self.dir.join("pki").join(r)),
+                };
+                let path = |p: Option<PathBuf>| {
+                    p.map_or("null".into(), |p| format!("{:?}", p.display().to_string()))
+                };
+                let mtls = certs.is_some().to_string();
+                (
+                    "peer",
+                    vec![
+                        ("transport/link/tls/root_ca_certificate", path(Some(ca))),
+                        ("transport/link/tls/enable_mtls", mtls),
+                        (
+                            "transport/link/tls/connect_certificate",
+                            path(certs.as_ref().map(|c| c.join("node.pem"))),
+                        ),
+                        (
+                            "transport/link/tls/connect_private_key",
+                            path(certs.as_ref().map(|c| c.join("node-key.pem"))),
+                        ),
+                    ],
+                )
+            }
+        };
+        let mut config = Config::from_file(format!("{DEPLOY}/{}/{file}.json5", self.name)).unwrap();
+        for (key, value) in settings {
+            config.insert_json5(key, &value).unwrap();
+        }
+        config
+            .insert_json5(
+                "connect/endpoints",
+                &serde_json::to_string(endpoints).unwrap(),
+            )
+            .unwrap();
+        zenoh::open(config).wait().unwrap()
+    }
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        std::fs::copy(entry.path(), to.join(entry.file_name())).unwrap();
+    }
+}
+
+/// The number of peers `s` is connected to after up to 3 s of trying for `want`.
+fn peers(s: &Session, want: usize) -> usize {
     let deadline = Instant::now() + Duration::from_secs(3);
-    while Instant::now() < deadline {
-        if s.info().peers_zid().wait().next().is_some() {
-            return true;
+    loop {
+        let n = s.info().peers_zid().wait().count();
+        if n >= want || Instant::now() >= deadline {
+            return n;
         }
         std::thread::sleep(Duration::from_millis(50));
     }
-    false
 }
 
-fn states(s: &Session, keys: &Keys) -> (mpsc::Receiver<JointState>, zenoh::pubsub::Subscriber<()>) {
-    let (tx, rx) = mpsc::channel();
-    let sub = s
+fn twin_steps(s: &Session, keys: &Keys) -> u64 {
+    common::twin_stats(s, keys)["steps"].as_u64().unwrap()
+}
+
+fn the_cell_obeys_only_its_roles(name: &'static str) {
+    let deployment = Deployment::new(name);
+    let (twin_ep, controller_ep) = (deployment.endpoint(), deployment.endpoint());
+    let _twin = deployment.spawn("octotwin-twin", "twin", &["-l", &twin_ep]);
+    let _controller = deployment.spawn(
+        "octotwin-controller",
+        "controller",
+        &["-e", &twin_ep, "-l", &controller_ep, "--runs-dir", "runs"],
+    );
+    let keys = Keys::new(name).unwrap();
+    let both = [twin_ep.as_str(), controller_ep.as_str()];
+
+    // Without valid credentials nobody connects, to either component.
+    for (peer, what) in [
+        (Peer::Nobody, "without credentials"),
+        (Peer::Impostor, "with forged credentials"),
+    ] {
+        let s = deployment.session(peer, &both);
+        assert_eq!(peers(&s, 1), 0, "{name}: a peer {what} connected");
+    }
+
+    // A viewer may watch the twin, but its commands and plans are dropped.
+    let viewer = deployment.session(Peer::Role("viewer"), &both);
+    assert_eq!(peers(&viewer, 2), 2, "{name}: the viewer did not connect");
+    let (tx, states) = mpsc::channel();
+    let _sub = viewer
         .declare_subscriber(keys.twin_state())
         .callback(move |x| {
             let _ = tx.send(JointState::decode(&x.payload().to_bytes()).unwrap());
         })
         .wait()
         .unwrap();
-    (rx, sub)
-}
-
-fn twin_steps(s: &Session, keys: &Keys) -> u64 {
-    let replies = s.get(keys.info(Component::Twin)).wait().unwrap();
-    let sample = replies.recv().unwrap().into_result().unwrap();
-    let info = ComponentInfo::decode(&sample.payload().to_bytes()).unwrap();
-    info.config["stats"]["steps"].as_u64().unwrap()
-}
-
-fn command(s: &Session, keys: &Keys, step: u64) {
-    let cmd = JointCommand {
-        schema: SCHEMA_VERSION,
-        step,
-        current: [0.0; JOINTS],
-        enable: false,
-    };
-    s.put(keys.command(), cmd.encode()).wait().unwrap();
-}
-
-#[test]
-fn only_the_authenticated_controller_may_command_the_twin() {
-    let dir = common::scratch("security");
-    std::fs::copy(
-        format!("{SECURE}/credentials.example.txt"),
-        dir.join("credentials.txt"),
-    )
-    .unwrap();
-    let endpoint = format!("tcp/127.0.0.1:{}", free_loopback_port().unwrap());
-    let _twin = ChildGuard(
-        std::process::Command::new(sibling_binary("octotwin-twin").unwrap())
-            .args([
-                "-c",
-                &format!("{SECURE}/twin.json5"),
-                "-l",
-                &endpoint,
-                "--cell",
-                "secure",
-            ])
-            .current_dir(&dir)
-            .spawn()
-            .unwrap(),
-    );
-    let keys = Keys::new("secure").unwrap();
-
-    // No credentials: the twin refuses the connection.
-    let nobody = session(&endpoint, None);
-    assert!(!connected(&nobody), "a peer without credentials connected");
-    let wrong = session(&endpoint, Some(("viewer", "guessed")));
-    assert!(!connected(&wrong), "a peer with a wrong password connected");
-
-    // A viewer may watch and ask, but its commands are dropped by the ACL.
-    let viewer = session(&endpoint, Some(("viewer", "viewer-secret")));
-    assert!(connected(&viewer));
-    let (rx, _sub) = states(&viewer, &keys);
-    let first = rx
+    let first = states
         .recv_timeout(Duration::from_secs(10))
         .expect("the viewer sees states");
     for _ in 0..20 {
-        command(&viewer, &keys, first.step);
+        let cmd = JointCommand {
+            schema: SCHEMA_VERSION,
+            step: first.step,
+            current: [0.0; JOINTS],
+            enable: false,
+        };
+        viewer.put(keys.command(), cmd.encode()).wait().unwrap();
         std::thread::sleep(Duration::from_millis(10));
     }
-    assert_eq!(twin_steps(&viewer, &keys), 0, "the twin obeyed a viewer");
+    assert_eq!(
+        twin_steps(&viewer, &keys),
+        0,
+        "{name}: the twin obeyed a viewer"
+    );
+    let mut plan = tasks::build(&Robot::reference(), TaskKind::PegInHole, 3)
+        .unwrap()
+        .plan;
+    plan.run_id = 7;
+    let replies = viewer
+        .get(keys.plan())
+        .payload(plan.encode())
+        .timeout(Duration::from_secs(3))
+        .wait()
+        .unwrap();
+    assert!(
+        replies.recv().is_err(),
+        "{name}: the controller answered a viewer's plan"
+    );
+    viewer.put(keys.plan(), plan.encode()).wait().unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+    assert_eq!(
+        twin_steps(&viewer, &keys),
+        0,
+        "{name}: a viewer's plan moved the robot"
+    );
 
-    // The controller's command for the pending step advances the twin.
-    let controller = session(&endpoint, Some(("controller", "controller-secret")));
-    assert!(connected(&controller));
-    std::thread::sleep(Duration::from_millis(300));
-    command(&controller, &keys, first.step);
-    let deadline = Instant::now() + Duration::from_secs(5);
-    while twin_steps(&controller, &keys) == 0 {
-        assert!(
-            Instant::now() < deadline,
-            "the controller's command did not reach the twin"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    // The optimiser's plan runs: its plan passes the controller's ACL, the controller's
+    // commands the twin's, the twin's states the controller's.
+    let optimizer = deployment.session(Peer::Role("optimizer"), &both);
+    assert_eq!(
+        peers(&optimizer, 2),
+        2,
+        "{name}: the optimiser did not connect"
+    );
+    let client = CellClient {
+        session: &optimizer,
+        keys: &keys,
+    };
+    let record = client.run(&plan).expect("the optimiser's plan runs");
+    assert_eq!(record.outcome, RunOutcome::Completed, "{name}: {record:?}");
+    assert!(twin_steps(&viewer, &keys) > 1000);
+}
+
+#[test]
+fn usrpwd_cell_obeys_only_its_roles() {
+    the_cell_obeys_only_its_roles("usrpwd");
+}
+
+#[test]
+fn mutual_tls_cell_obeys_only_its_roles() {
+    the_cell_obeys_only_its_roles("tls");
 }

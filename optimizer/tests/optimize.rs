@@ -1,19 +1,21 @@
 //! The optimiser against the real twin and controller over Zenoh: every method shortens the
 //! path by a stated factor without accepting a run over a limit, and a killed optimiser
-//! resumed from its journal ends with the same plan as an uninterrupted one.
+//! resumed from its journal ends with the same plan as an uninterrupted one, and so does one
+//! whose twin is killed and restarted in the middle of a run.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use octotwin::client::CellClient;
-use octotwin::msg::Plan;
-use octotwin::process::{ChildGuard, LocalCell, spawn_local};
+use octotwin::msg::{Plan, RunOutcome, RunRecord};
+use octotwin::process::{ChildGuard, LocalCell, free_loopback_port, sibling_binary, spawn_local};
 use octotwin::session::ZenohArgs;
 use octotwin::tasks::{self, TaskKind};
 use octotwin::{Component, Message, Robot};
 use octotwin_optimizer::node::{LoopOptions, optimize};
 use octotwin_optimizer::tuner::{Method, Settings};
+use zenoh::Wait;
 
 fn scratch(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("octotwin-opt-{name}-{}", std::process::id()));
@@ -202,5 +204,90 @@ fn resume_after_a_killed_optimizer_gives_the_same_final_plan() {
     assert_eq!(
         journal_lines(&dir.join("a.jsonl")),
         journal_lines(&dir.join("b.jsonl"))
+    );
+}
+
+#[test]
+fn a_twin_killed_mid_run_is_waited_for_and_its_aborted_run_not_counted() {
+    let name = "opt-twin-killed";
+    let dir = scratch(name);
+    let endpoint = || format!("tcp/127.0.0.1:{}", free_loopback_port().unwrap());
+    let (twin_ep, controller_ep) = (endpoint(), endpoint());
+    let twin = || {
+        ChildGuard(
+            Command::new(sibling_binary("octotwin-twin").unwrap())
+                .args(["--cell", name, "-l", &twin_ep])
+                .current_dir(&dir)
+                .stderr(Stdio::null())
+                .spawn()
+                .unwrap(),
+        )
+    };
+    let mut running_twin = Some(twin());
+    let _controller = ChildGuard(
+        Command::new(sibling_binary("octotwin-controller").unwrap())
+            .args(["--cell", name, "-l", &controller_ep, "-e", &twin_ep])
+            .args(["--runs-dir", "runs"])
+            .current_dir(&dir)
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let local = LocalCell {
+        children: Vec::new(),
+        endpoints: vec![twin_ep.clone(), controller_ep.clone()],
+    };
+    // Every record the controller publishes, as the optimiser sees them.
+    let args = ZenohArgs::endpoints(name, &[], &local.endpoints);
+    let session = args.open(Component::Launcher).unwrap();
+    let keys = args.keys().unwrap();
+    let (tx, records) = std::sync::mpsc::channel();
+    let _records = session
+        .declare_subscriber(keys.run_records())
+        .callback(move |s| {
+            let _ = tx.send(RunRecord::decode(&s.payload().to_bytes()).unwrap());
+        })
+        .wait()
+        .unwrap();
+
+    // Uninterrupted.
+    let status = optimizer(&local, name, &dir, "a.jsonl", "a.json", false)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let _ = records.try_iter().count();
+    // The twin is killed during the optimiser's second run and restarted 2 s later.
+    let child = ChildGuard(
+        optimizer(&local, name, &dir, "b.jsonl", "b.json", false)
+            .spawn()
+            .unwrap(),
+    );
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while journal_lines(&dir.join("b.jsonl")) < 2 {
+        assert!(Instant::now() < deadline, "the optimiser made no progress");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    running_twin.take(); // SIGKILL
+    std::thread::sleep(Duration::from_secs(2));
+    running_twin = Some(twin());
+    let mut child = child;
+    let status = child.0.wait().unwrap();
+    assert!(status.success());
+    drop(running_twin);
+
+    let outcomes: Vec<RunOutcome> = records.try_iter().map(|r| r.outcome).collect();
+    assert!(
+        outcomes.contains(&RunOutcome::Aborted),
+        "no run was aborted: {outcomes:?}"
+    );
+    // The aborted run was run again and not counted: the same iterations, the same plan.
+    assert_eq!(
+        journal_lines(&dir.join("a.jsonl")),
+        journal_lines(&dir.join("b.jsonl"))
+    );
+    assert_eq!(
+        read_plan(&dir.join("a.json")),
+        read_plan(&dir.join("b.json"))
     );
 }

@@ -90,3 +90,22 @@ impl Cell {
         }
     }
 }
+
+/// The twin's counters (`NodeStats`), read from its `info` queryable.
+pub fn twin_stats(session: &Session, keys: &Keys) -> serde_json::Value {
+    use octotwin::Message;
+    use zenoh::Wait;
+    let replies = session
+        .get(keys.info(Component::Twin))
+        .wait()
+        .expect("info query");
+    let sample = replies
+        .recv()
+        .expect("the twin answers info")
+        .into_result()
+        .expect("an info reply");
+    octotwin::msg::ComponentInfo::decode(&sample.payload().to_bytes())
+        .expect("a valid info reply")
+        .config["stats"]
+        .clone()
+}

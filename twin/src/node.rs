@@ -5,6 +5,7 @@
 //! blocking receive wakes the loop as soon as a command lands.
 
 use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
 use std::time::{Duration, Instant};
 
@@ -90,6 +91,11 @@ pub struct NodeStats {
     pub deadline_misses: u64,
     /// Real time: watchdog stops.
     pub watchdog_stops: u64,
+    /// Real time: periods, with the drives enabled, that began without a new command (the
+    /// previous one was held): lost, late or bunched commands.
+    pub missed_commands: u64,
+    /// Commands discarded by the `drop_commands` fault injection.
+    pub dropped_commands: u64,
     /// Median state → command latency (publication of state k to arrival of command k), µs.
     pub latency_p50_us: f64,
     /// 99th percentile state → command latency, µs.
@@ -121,10 +127,12 @@ pub fn run(
 ) -> anyhow::Result<NodeStats> {
     let (tx, rx) = mpsc::channel();
     let rejected = Arc::new(RejectCounter::default());
+    let dropped = Arc::new(AtomicU64::new(0));
 
     let command_key = keys.command();
     let _commands = {
         let (tx, rejected, key) = (tx.clone(), rejected.clone(), command_key.clone());
+        let dropped = dropped.clone();
         let drop_rate = config.drop_commands;
         let lossy = std::sync::Mutex::new(ChaCha8Rng::seed_from_u64(config.drop_seed));
         session
@@ -136,6 +144,7 @@ pub fn run(
                         Distribution::<f64>::sample(&StandardUniform, &mut *rng)
                     }) < drop_rate
                 {
+                    dropped.fetch_add(1, Ordering::Relaxed);
                     return; // injected loss
                 }
                 match JointCommand::decode(&sample.payload().to_bytes()) {
@@ -188,6 +197,7 @@ pub fn run(
         robot,
         config,
         rejected,
+        dropped,
         stats: NodeStats::default(),
         latencies: LatencyHistogram::default(),
         periods: LatencyHistogram::default(),
@@ -213,6 +223,7 @@ struct Node<'a> {
     robot: &'a Robot,
     config: &'a NodeConfig,
     rejected: Arc<RejectCounter>,
+    dropped: Arc<AtomicU64>,
     stats: NodeStats,
     latencies: LatencyHistogram,
     periods: LatencyHistogram,
@@ -275,6 +286,7 @@ impl Node<'_> {
         let mut deadline = Instant::now() + period;
         while !self.done(sim) {
             // Take everything that arrived during the period; the newest command wins.
+            let mut fresh = false;
             while let Ok(event) = rx.try_recv() {
                 match event {
                     Event::Command(cmd, arrived) => {
@@ -290,6 +302,7 @@ impl Node<'_> {
                         }
                         last_command_step = last_command_step.max(cmd.step);
                         sim.command(&cmd);
+                        fresh = true;
                     }
                     Event::Reset(query) => {
                         if self.reset(sim, &query) {
@@ -298,6 +311,9 @@ impl Node<'_> {
                     }
                     Event::Info(query) => self.info(sim, &query),
                 }
+            }
+            if !fresh && sim.enabled() {
+                self.stats.missed_commands += 1;
             }
             let age = sim.step().saturating_sub(last_command_step);
             if sim.enabled() && age > self.config.watchdog_periods {
@@ -383,6 +399,7 @@ impl Node<'_> {
 
     fn finish_stats(&mut self) {
         self.stats.rejected = self.rejected.count();
+        self.stats.dropped_commands = self.dropped.load(Ordering::Relaxed);
         let s = &mut self.stats;
         (s.latency_p50_us, s.latency_p99_us, s.latency_max_us) = self.latencies.summary();
         (s.period_p50_us, s.period_p99_us, s.period_max_us) = self.periods.summary();
