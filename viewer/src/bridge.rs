@@ -8,7 +8,8 @@
 //! - `track/{joint}/{position,velocity,torque,current}/{actual,desired,limit_max,limit_min}`:
 //!   the track record (the paper's Figs 6–8), sent in columns of [`BATCH`] periods.
 //! - `optimizer/{p_tot,current_ratio,velocity_ratio}` on the `run` timeline (iteration) and
-//!   `runs/{p_tot,…}` on the `run_id` timeline.
+//!   `runs/{p_tot,…}` on the `run_id` timeline; both also on `sim_time`, at the end of the
+//!   run they report, so the layout's plots all work on the timeline the viewer opens with.
 
 use nalgebra::UnitQuaternion;
 use octotwin::kinematics::arm_q;
@@ -55,6 +56,8 @@ pub struct Bridge {
     trail: [Vec<[f32; 3]>; 2],
     last_run: Option<u64>,
     last_step: Option<u64>,
+    /// Simulated time of the newest state.
+    last_time: Option<f64>,
     /// Records and states logged.
     pub logged_states: u64,
 }
@@ -121,6 +124,7 @@ impl Bridge {
             trail: [Vec::new(), Vec::new()],
             last_run: None,
             last_step: None,
+            last_time: None,
             logged_states: 0,
         })
     }
@@ -133,6 +137,7 @@ impl Bridge {
             return Ok(());
         }
         self.last_step = Some(s.step);
+        self.last_time = Some(s.sim_time);
         let t = s.sim_time;
         for j in 0..JOINTS {
             let a = &mut self.actual[j];
@@ -303,6 +308,7 @@ impl Bridge {
         self.rec.reset_time();
         self.rec
             .set_time_sequence("run_id", i64::try_from(r.run_id).unwrap_or(i64::MAX));
+        self.at_last_state();
         for (name, value) in [
             ("runs/p_tot", r.planned_p_tot),
             ("runs/current_ratio", r.worst_current_ratio),
@@ -319,6 +325,7 @@ impl Bridge {
     pub fn optimizer(&mut self, s: &OptimizerStatus) -> anyhow::Result<()> {
         self.rec.reset_time();
         self.rec.set_time_sequence("run", i64::from(s.iteration));
+        self.at_last_state();
         for (name, value) in [
             ("optimizer/p_tot", s.p_tot),
             ("optimizer/current_ratio", s.current_ratio),
@@ -331,12 +338,27 @@ impl Bridge {
         Ok(())
     }
 
+    /// Also stamps the next log calls with the newest state's simulated time.
+    fn at_last_state(&self) {
+        if let Some(t) = self.last_time {
+            self.rec.set_duration_secs("sim_time", t);
+        }
+    }
+
     /// Sends what is pending and flushes the sinks.
     pub fn finish(mut self) -> anyhow::Result<()> {
         self.flush_series()?;
         self.rec.flush_blocking().map_err(err)?;
         Ok(())
     }
+}
+
+/// The entity filter of the plot of quantity `q` for all joints. Rerun's filters take `**`
+/// only as a whole last component (no `track/*/…`), hence one rule per joint.
+fn plot_contents(q: &str) -> Vec<String> {
+    (0..JOINTS)
+        .map(|j| format!("+ track/{}/{q}/**", joint_name(j)))
+        .collect()
 }
 
 /// The layout the recording opens with: the arms in 3D on the left, the track records of
@@ -348,7 +370,7 @@ fn blueprint(rec: &RecordingStream) -> anyhow::Result<()> {
     let plots = QUANTITIES.map(|q| {
         TimeSeriesView::new(q)
             .with_origin("track")
-            .with_contents([format!("track/*/{q}/**")])
+            .with_contents(plot_contents(q))
             .into()
     });
     let left = Vertical::new([
@@ -367,4 +389,30 @@ fn blueprint(rec: &RecordingStream) -> anyhow::Result<()> {
             },
         )
         .map_err(err)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use re_log_types::{EntityPath, EntityPathFilter, EntityPathSubs};
+
+    /// Each plot shows, by rerun's own filter semantics, its quantity of every joint and
+    /// nothing else.
+    #[test]
+    fn each_plot_matches_its_quantity_of_every_joint() {
+        for q in QUANTITIES {
+            let rules = plot_contents(q);
+            let filter = EntityPathFilter::from_query_expressions(rules.iter().map(|r| r.as_str()))
+                .resolve_forgiving(&EntityPathSubs::new_with_origin(&EntityPath::from("track")));
+            for j in 0..JOINTS {
+                for other in QUANTITIES {
+                    for series in ["actual", "desired", "limit_max"] {
+                        let path =
+                            EntityPath::from(format!("track/{}/{other}/{series}", joint_name(j)));
+                        assert_eq!(filter.matches(&path), other == q, "{q} plot, {path}");
+                    }
+                }
+            }
+        }
+    }
 }
