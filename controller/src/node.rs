@@ -289,7 +289,17 @@ impl Node<'_> {
                 self.rejected.reject(&self.keys.plan(), &e);
                 e.to_string()
             })
-            .and_then(|p| p.check_limits(self.robot).map(|_| p));
+            .and_then(|p| {
+                // Outside this robot's limits: as much a rejected payload as a malformed one.
+                p.check_limits(self.robot).map(|_| p).map_err(|reason| {
+                    let e = octotwin::DecodeError::Invalid {
+                        kind: Plan::KIND,
+                        reason,
+                    };
+                    self.rejected.reject(&self.keys.plan(), &e);
+                    e.to_string()
+                })
+            });
         // A valid plan that arrives during a run is refused for now only.
         let retry = busy && result.is_ok();
         let result = result.and_then(|p| {

@@ -69,7 +69,7 @@ fn main() -> anyhow::Result<()> {
         ExitWith::Controller => Component::Controller,
         ExitWith::Twin => Component::Twin,
     });
-    let stats = octotwin_viewer::node::run(&session, &keys, bridge, stop, exit_with)?;
+    let stats = octotwin_viewer::node::run(&session, &keys, &robot, bridge, stop, exit_with)?;
     tracing::info!(?stats, "viewer stopped");
     if stats.dropped > 0 {
         tracing::warn!(

@@ -11,7 +11,8 @@ use std::time::Duration;
 
 use octotwin::codec::RejectCounter;
 use octotwin::msg::{JointState, OptimizerStatus, Plan, RunRecord, Setpoint};
-use octotwin::{Component, Keys, Message};
+use octotwin::{Component, Keys, Message, Robot};
+use zenoh::query::Query;
 use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
@@ -26,11 +27,12 @@ enum Event {
     Plan(Vec<u8>),
     Record(Vec<u8>),
     Status(Vec<u8>),
+    Info(Query),
     Exit,
 }
 
-/// Counters reported when the viewer stops.
-#[derive(Debug, Default)]
+/// Counters reported in `{p}/viewer/info` and when the viewer stops.
+#[derive(Debug, Default, serde::Serialize)]
 pub struct ViewerStats {
     /// States logged.
     pub states: u64,
@@ -45,6 +47,7 @@ pub struct ViewerStats {
 pub fn run(
     session: &Session,
     keys: &Keys,
+    robot: &Robot,
     mut bridge: Bridge,
     stop: Arc<AtomicBool>,
     exit_with: Option<Component>,
@@ -73,6 +76,18 @@ pub fn run(
         subscribe(keys.run_records(), Event::Record)?,
         subscribe(keys.optimizer_status(), Event::Status)?,
     ];
+    let _info = {
+        let (tx, dropped) = (tx.clone(), dropped.clone());
+        session
+            .declare_queryable(keys.info(Component::Viewer))
+            .callback(move |q| {
+                if tx.try_send(Event::Info(q)).is_err() {
+                    dropped.fetch_add(1, Ordering::Relaxed);
+                }
+            })
+            .wait()
+            .map_err(|e| anyhow::anyhow!("info queryable: {e}"))?
+    };
     let _exit = match exit_with {
         Some(component) => {
             let tx = tx.clone();
@@ -114,14 +129,34 @@ pub fn run(
                 bridge.setpoint(&s);
                 Ok(())
             }),
-            Event::Plan(b) => {
-                decode(&b, &keys.active_plan(), &rejected).map(|p: Plan| bridge.plan(&p))
-            }
+            Event::Plan(b) => decode(&b, &keys.active_plan(), &rejected)
+                .filter(|p: &Plan| {
+                    // Drawn only if this robot can reach it (the controller checks the same).
+                    p.check_limits(robot)
+                        .map_err(|reason| {
+                            let e = octotwin::DecodeError::Invalid {
+                                kind: Plan::KIND,
+                                reason,
+                            };
+                            rejected.reject(&keys.active_plan(), &e)
+                        })
+                        .is_ok()
+                })
+                .map(|p| bridge.plan(&p)),
             Event::Record(b) => {
                 decode(&b, &keys.run_records(), &rejected).map(|r: RunRecord| bridge.record(&r))
             }
             Event::Status(b) => decode(&b, &keys.optimizer_status(), &rejected)
                 .map(|s: OptimizerStatus| bridge.optimizer(&s)),
+            Event::Info(query) => {
+                let stats = ViewerStats {
+                    states: bridge.logged_states,
+                    dropped: dropped.load(Ordering::Relaxed),
+                    rejected: rejected.count(),
+                };
+                info(&query, keys, robot, &stats);
+                None
+            }
             Event::Exit => break,
         };
         if let Some(Err(e)) = result {
@@ -140,6 +175,13 @@ pub fn run(
         dropped: dropped.load(Ordering::Relaxed),
         rejected: rejected.count(),
     })
+}
+
+fn info(query: &Query, keys: &Keys, robot: &Robot, stats: &ViewerStats) {
+    let config = serde_json::json!({ "stats": stats });
+    let info =
+        octotwin::msg::ComponentInfo::new(Component::Viewer.name(), keys.prefix(), robot, config);
+    octotwin::session::reply(query, &info);
 }
 
 fn decode<T: Message>(bytes: &[u8], key: &str, rejected: &RejectCounter) -> Option<T> {
