@@ -5,7 +5,7 @@
 //! All inputs are decoded in Zenoh's callbacks and handed to one loop thread through one
 //! channel; the loop owns the controllers and the run.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
 use std::time::{Duration, Instant};
@@ -533,12 +533,14 @@ impl Node<'_> {
     fn finish(&mut self, run: &Run, outcome: RunOutcome, reason: Option<String>) {
         let mut record = run.record(outcome, reason.clone());
         let dir = &self.config.runs_dir;
-        match run.write_samples(dir) {
-            Ok(path) => record.samples_file = Some(path.display().to_string()),
+        let stem = record_stem(dir, record.run_id);
+        let csv = dir.join(format!("{stem}.csv"));
+        match run.write_samples(&csv) {
+            Ok(()) => record.samples_file = Some(csv.display().to_string()),
             Err(e) => tracing::error!("writing samples of run {}: {e}", record.run_id),
         }
         let bytes = record.encode();
-        let json = dir.join(format!("run-{:06}.json", record.run_id));
+        let json = dir.join(format!("{stem}.json"));
         if let Err(e) = std::fs::write(&json, &bytes) {
             tracing::error!("writing {}: {e}", json.display());
         }
@@ -583,6 +585,17 @@ impl Node<'_> {
         );
         octotwin::session::reply(query, &info);
     }
+}
+
+/// File stem of the record and samples of run `id` in `dir`: `run-000042`, or when that
+/// record exists (the optimiser runs an aborted plan again under its id) `run-000042.2`,
+/// `.3`, …, so that no record on disk is ever overwritten.
+fn record_stem(dir: &Path, id: u64) -> String {
+    let base = format!("run-{id:06}");
+    std::iter::once(base.clone())
+        .chain((2..).map(|k| format!("{base}.{k}")))
+        .find(|stem| !dir.join(format!("{stem}.json")).exists())
+        .unwrap_or(base)
 }
 
 /// The slow safe move from `from` to the plan's P_0 (rest to rest, safe timing).

@@ -2,7 +2,7 @@
 //! samples, and the run record computed from them.
 
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use nalgebra::Vector3;
 use octotwin::kinematics::arm_q;
@@ -323,10 +323,9 @@ impl Run {
         Some(worst)
     }
 
-    /// Writes the samples as CSV into `dir`; returns the file's path.
-    pub fn write_samples(&self, dir: &Path) -> std::io::Result<PathBuf> {
-        let path = dir.join(format!("run-{:06}.csv", self.plan.run_id));
-        let mut out = std::io::BufWriter::new(std::fs::File::create(&path)?);
+    /// Writes the samples as CSV to `path`.
+    pub fn write_samples(&self, path: &Path) -> std::io::Result<()> {
+        let mut out = std::io::BufWriter::new(std::fs::File::create(path)?);
         let cols = [
             "q_des",
             "q",
@@ -362,7 +361,7 @@ impl Run {
             writeln!(out)?;
         }
         out.flush()?;
-        Ok(path)
+        Ok(())
     }
 }
 

@@ -281,6 +281,17 @@ fn a_twin_killed_mid_run_is_waited_for_and_its_aborted_run_not_counted() {
         outcomes.contains(&RunOutcome::Aborted),
         "no run was aborted: {outcomes:?}"
     );
+    // On disk the aborted attempt is kept beside its rerun under the same run id.
+    let runs = dir.join("runs");
+    let rerun = std::fs::read_dir(&runs)
+        .unwrap()
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .find(|n| n.ends_with(".2.json"))
+        .expect("a rerun record run-N.2.json");
+    let first = runs.join(rerun.replace(".2.json", ".json"));
+    let outcome = |p: &Path| RunRecord::decode(&std::fs::read(p).unwrap()).unwrap().outcome;
+    assert_eq!(outcome(&first), RunOutcome::Aborted);
+    assert_eq!(outcome(&runs.join(&rerun)), RunOutcome::Completed);
     // The aborted run was run again and not counted: the same iterations, the same plan.
     assert_eq!(
         journal_lines(&dir.join("a.jsonl")),

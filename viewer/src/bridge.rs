@@ -62,6 +62,11 @@ pub struct Bridge {
     pub logged_states: u64,
 }
 
+/// Plot colour (RGBA) of each joint: left arm cool hues, right arm warm ones.
+const JOINT_COLOURS: [u32; JOINTS] = [
+    0x1F77B4FF, 0x2CA02CFF, 0x9467BDFF, 0x17BECFFF, 0xFF7F0EFF, 0x8C564BFF, 0xE377C2FF, 0xBCBD22FF,
+];
+
 const QUANTITIES: [&str; 4] = ["position", "velocity", "torque", "current"];
 
 fn err(e: impl std::fmt::Display) -> anyhow::Error {
@@ -98,16 +103,23 @@ impl Bridge {
         }
         for j in 0..JOINTS {
             let name = joint_name(j);
+            // One hue per joint (no red: red is the limits); the setpoint is the same hue,
+            // half transparent.
+            let hue = JOINT_COLOURS[j];
             for q in QUANTITIES {
-                for (series, colour) in [
-                    ("actual", 0x2B6CB0FF),
-                    ("desired", 0x9AA5B1FF),
-                    ("limit_max", 0xD64545FF),
-                    ("limit_min", 0xD64545FF),
+                for (series, colour, label) in [
+                    ("actual", hue, name.clone()),
+                    (
+                        "desired",
+                        hue & 0xFFFF_FF00 | 0x70,
+                        format!("{name} desired"),
+                    ),
+                    ("limit_max", 0xD64545FF, format!("{name} limit")),
+                    ("limit_min", 0xD64545FF, format!("{name} limit")),
                 ] {
                     let style = rerun::SeriesLines::new()
                         .with_colors([colour])
-                        .with_names([series]);
+                        .with_names([label]);
                     rec.log_static(format!("track/{name}/{q}/{series}"), &style)
                         .map_err(err)?;
                 }
