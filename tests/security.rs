@@ -1,9 +1,10 @@
 //! The two secure deployments of `deploy/`, with the real twin and controller binaries:
 //! `usrpwd/` (user/password authentication) and `tls/` (mutual TLS, certificates made by
-//! `deploy/tls/make-certs.sh` for this test), each with the access-control lists of the twin
-//! and the controller. In both: a peer without credentials (or with wrong ones) cannot
-//! connect; an authenticated viewer may watch but its commands and plans are dropped; the
-//! optimiser's plan runs, so the controller's commands and the twin's states pass.
+//! `deploy/tls/make-certs.sh` for this test), each with its access-control lists. In both: a
+//! peer without credentials (or with wrong ones) cannot connect; an authenticated viewer may
+//! watch but its commands and plans are dropped; the optimiser's plan runs, so plans,
+//! commands, states and records pass where they should. Under TLS the optimiser also ignores
+//! a record forged by the viewer.
 
 mod common;
 
@@ -13,7 +14,7 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use octotwin::client::CellClient;
-use octotwin::msg::{JointCommand, JointState, RunOutcome};
+use octotwin::msg::{JointCommand, JointState, RunOutcome, RunRecord};
 use octotwin::process::{ChildGuard, free_loopback_port, sibling_binary};
 use octotwin::tasks::{self, TaskKind};
 use octotwin::{JOINTS, Keys, Message, Robot, SCHEMA_VERSION};
@@ -74,7 +75,7 @@ impl Deployment {
                         "twin=127.0.0.1",
                         "controller=127.0.0.1",
                         "optimizer",
-                        "viewer",
+                        "viewer=127.0.0.1",
                     ],
                 );
                 make(&dir.join("rogue-pki"), &["controller"]);
@@ -108,22 +109,32 @@ impl Deployment {
         )
     }
 
-    /// A test session as `peer`, connected to `endpoints`.
-    fn session(&self, peer: Peer, endpoints: &[&str]) -> Session {
-        let (file, settings): (&str, Vec<(&str, String)>) = match self.name {
+    /// A test session as `peer` with that role's config (an operator's for the impostors),
+    /// connected to `connect`, listening on `listen` if given.
+    fn session(&self, peer: Peer, connect: &[&str], listen: Option<&str>) -> Session {
+        let file = match peer {
+            Peer::Role(r) => r,
+            Peer::Nobody | Peer::Impostor => "operator",
+        };
+        let path = |p: Option<PathBuf>| {
+            p.map_or("null".into(), |p| format!("{:?}", p.display().to_string()))
+        };
+        let settings: Vec<(&str, String)> = match self.name {
             "usrpwd" => {
                 let (user, password) = match peer {
                     Peer::Nobody => ("null".into(), "null".into()),
                     Peer::Impostor => ("\"controller\"".into(), "\"guessed\"".into()),
                     Peer::Role(r) => (format!("\"{r}\""), format!("\"{r}-secret\"")),
                 };
-                (
-                    "viewer",
-                    vec![
-                        ("transport/auth/usrpwd/user", user),
-                        ("transport/auth/usrpwd/password", password),
-                    ],
-                )
+                let dictionary = self.dir.join("twin/credentials.txt");
+                vec![
+                    ("transport/auth/usrpwd/user", user),
+                    ("transport/auth/usrpwd/password", password),
+                    (
+                        "transport/auth/usrpwd/dictionary_file",
+                        path(Some(dictionary)),
+                    ),
+                ]
             }
             _ => {
                 let ca = self.dir.join("pki/ca/ca.pem");
@@ -132,35 +143,33 @@ impl Deployment {
                     Peer::Impostor => Some(self.dir.join("rogue-pki/controller")),
                     Peer::Role(r) => Some(self.dir.join("pki").join(r)),
                 };
-                let path = |p: Option<PathBuf>| {
-                    p.map_or("null".into(), |p| format!("{:?}", p.display().to_string()))
-                };
-                let mtls = certs.is_some().to_string();
-                (
-                    "peer",
-                    vec![
-                        ("transport/link/tls/root_ca_certificate", path(Some(ca))),
-                        ("transport/link/tls/enable_mtls", mtls),
-                        (
-                            "transport/link/tls/connect_certificate",
-                            path(certs.as_ref().map(|c| c.join("node.pem"))),
-                        ),
-                        (
-                            "transport/link/tls/connect_private_key",
-                            path(certs.as_ref().map(|c| c.join("node-key.pem"))),
-                        ),
-                    ],
-                )
+                let cert = path(certs.as_ref().map(|c| c.join("node.pem")));
+                let key = path(certs.as_ref().map(|c| c.join("node-key.pem")));
+                vec![
+                    ("transport/link/tls/root_ca_certificate", path(Some(ca))),
+                    (
+                        "transport/link/tls/enable_mtls",
+                        certs.is_some().to_string(),
+                    ),
+                    ("transport/link/tls/connect_certificate", cert.clone()),
+                    ("transport/link/tls/connect_private_key", key.clone()),
+                    ("transport/link/tls/listen_certificate", cert),
+                    ("transport/link/tls/listen_private_key", key),
+                ]
             }
         };
         let mut config = Config::from_file(format!("{DEPLOY}/{}/{file}.json5", self.name)).unwrap();
         for (key, value) in settings {
             config.insert_json5(key, &value).unwrap();
         }
+        let json = |e: &[&str]| serde_json::to_string(e).unwrap();
+        config
+            .insert_json5("connect/endpoints", &json(connect))
+            .unwrap();
         config
             .insert_json5(
-                "connect/endpoints",
-                &serde_json::to_string(endpoints).unwrap(),
+                "listen/endpoints",
+                &json(&listen.into_iter().collect::<Vec<_>>()),
             )
             .unwrap();
         zenoh::open(config).wait().unwrap()
@@ -203,17 +212,10 @@ fn the_cell_obeys_only_its_roles(name: &'static str) {
     let keys = Keys::new(name).unwrap();
     let both = [twin_ep.as_str(), controller_ep.as_str()];
 
-    // Without valid credentials nobody connects, to either component.
-    for (peer, what) in [
-        (Peer::Nobody, "without credentials"),
-        (Peer::Impostor, "with forged credentials"),
-    ] {
-        let s = deployment.session(peer, &both);
-        assert_eq!(peers(&s, 1), 0, "{name}: a peer {what} connected");
-    }
-
-    // A viewer may watch the twin, but its commands and plans are dropped.
-    let viewer = deployment.session(Peer::Role("viewer"), &both);
+    // A viewer may watch the twin, but its commands and plans are dropped. (It listens, as
+    // in the deployment, so that the optimiser below connects to it.)
+    let viewer_ep = deployment.endpoint();
+    let viewer = deployment.session(Peer::Role("viewer"), &both, Some(&viewer_ep));
     assert_eq!(peers(&viewer, 2), 2, "{name}: the viewer did not connect");
     let (tx, states) = mpsc::channel();
     let _sub = viewer
@@ -226,6 +228,16 @@ fn the_cell_obeys_only_its_roles(name: &'static str) {
     let first = states
         .recv_timeout(Duration::from_secs(10))
         .expect("the viewer sees states");
+
+    // Both components are up: without valid credentials nobody connects to either.
+    for (peer, what) in [
+        (Peer::Nobody, "without credentials"),
+        (Peer::Impostor, "with forged credentials"),
+    ] {
+        let s = deployment.session(peer, &both, None);
+        assert_eq!(peers(&s, 1), 0, "{name}: a peer {what} connected");
+    }
+
     for _ in 0..20 {
         let cmd = JointCommand {
             schema: SCHEMA_VERSION,
@@ -256,28 +268,77 @@ fn the_cell_obeys_only_its_roles(name: &'static str) {
         "{name}: the controller answered a viewer's plan"
     );
     viewer.put(keys.plan(), plan.encode()).wait().unwrap();
-    std::thread::sleep(Duration::from_millis(500));
-    assert_eq!(
-        twin_steps(&viewer, &keys),
-        0,
-        "{name}: a viewer's plan moved the robot"
-    );
 
-    // The optimiser's plan runs: its plan passes the controller's ACL, the controller's
-    // commands the twin's, the twin's states the controller's.
-    let optimizer = deployment.session(Peer::Role("optimizer"), &both);
+    // The optimiser's plans run: they pass the controller's ACL, the controller's commands
+    // the twin's, the twin's states the controller's, the records the optimiser's.
+    let optimizer = deployment.session(
+        Peer::Role("optimizer"),
+        &[&twin_ep, &controller_ep, &viewer_ep],
+        None,
+    );
     assert_eq!(
-        peers(&optimizer, 2),
-        2,
+        peers(&optimizer, 3),
+        3,
         "{name}: the optimiser did not connect"
     );
     let client = CellClient {
         session: &optimizer,
         keys: &keys,
     };
-    let record = client.run(&plan).expect("the optimiser's plan runs");
-    assert_eq!(record.outcome, RunOutcome::Completed, "{name}: {record:?}");
+    plan.run_id = 8;
+    let genuine = client.run(&plan).expect("the optimiser's plan runs");
+    assert_eq!(
+        genuine.outcome,
+        RunOutcome::Completed,
+        "{name}: {genuine:?}"
+    );
     assert!(twin_steps(&viewer, &keys) > 1000);
+    let on_disk = |id: u64| {
+        let path = deployment
+            .dir
+            .join(format!("controller/runs/run-{id:06}.json"));
+        RunRecord::decode(&std::fs::read(path).unwrap()).unwrap()
+    };
+    assert!(
+        !deployment
+            .dir
+            .join("controller/runs/run-000007.json")
+            .exists(),
+        "{name}: the viewer's plan ran"
+    );
+    assert_eq!(genuine, on_disk(8));
+
+    // Under TLS the optimiser takes records from the controller only: a viewer forging
+    // the next run's record (a run that seems to take no time) is not believed. With
+    // user/password the optimiser cannot tell who is on the links it opened (README).
+    if name == "tls" {
+        plan.run_id = 9;
+        let forged = RunRecord {
+            run_id: 9,
+            achieved_p_tot: 0.001,
+            ..genuine.clone()
+        };
+        let stop = std::sync::atomic::AtomicBool::new(false);
+        std::thread::scope(|scope| {
+            scope.spawn(|| {
+                while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    viewer
+                        .put(keys.run_record(9), forged.encode())
+                        .wait()
+                        .unwrap();
+                    std::thread::sleep(Duration::from_millis(5));
+                }
+            });
+            let record = client.run(&plan);
+            stop.store(true, std::sync::atomic::Ordering::Relaxed);
+            let record = record.expect("run 9");
+            assert_ne!(
+                record.achieved_p_tot, forged.achieved_p_tot,
+                "a forged record was believed"
+            );
+            assert_eq!(record, on_disk(9));
+        });
+    }
 }
 
 #[test]

@@ -594,8 +594,10 @@ fn record_stem(dir: &Path, id: u64) -> String {
     let base = format!("run-{id:06}");
     std::iter::once(base.clone())
         .chain((2..).map(|k| format!("{base}.{k}")))
-        .find(|stem| !dir.join(format!("{stem}.json")).exists())
-        .unwrap_or(base)
+        .find(|stem| {
+            !dir.join(format!("{stem}.json")).exists() && !dir.join(format!("{stem}.csv")).exists()
+        })
+        .unwrap_or(base) // unreachable: the candidates never end
 }
 
 /// The slow safe move from `from` to the plan's P_0 (rest to rest, safe timing).

@@ -8,7 +8,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use octotwin::client::CellClient;
-use octotwin::msg::{Plan, RunOutcome, RunRecord};
+use octotwin::msg::{ControllerStatus, Plan, RunOutcome, RunRecord};
 use octotwin::process::{ChildGuard, LocalCell, free_loopback_port, sibling_binary, spawn_local};
 use octotwin::session::ZenohArgs;
 use octotwin::tasks::{self, TaskKind};
@@ -257,17 +257,44 @@ fn a_twin_killed_mid_run_is_waited_for_and_its_aborted_run_not_counted() {
     assert!(status.success());
     let _ = records.try_iter().count();
     // The twin is killed during the optimiser's second run and restarted 2 s later.
+    let (tx, status) = std::sync::mpsc::channel();
+    let _status = session
+        .declare_subscriber(keys.controller_status())
+        .callback(move |s| {
+            if let Ok(st) = ControllerStatus::decode(&s.payload().to_bytes()) {
+                let _ = tx.send(st.event);
+            }
+        })
+        .wait()
+        .unwrap();
+    let (tx, steps) = std::sync::mpsc::channel();
+    let _states = session
+        .declare_subscriber(keys.twin_state())
+        .callback(move |_| {
+            let _ = tx.send(());
+        })
+        .wait()
+        .unwrap();
     let child = ChildGuard(
         optimizer(&local, name, &dir, "b.jsonl", "b.json", false)
             .spawn()
             .unwrap(),
     );
+    // Kill when the second run has started and 300 periods of it went by.
     let deadline = Instant::now() + Duration::from_secs(120);
-    while journal_lines(&dir.join("b.jsonl")) < 2 {
+    let mut started = 0;
+    while started < 2 {
         assert!(Instant::now() < deadline, "the optimiser made no progress");
-        std::thread::sleep(Duration::from_millis(20));
+        if let Ok(event) = status.recv_timeout(Duration::from_millis(100)) {
+            started += usize::from(event == "started");
+        }
     }
-    std::thread::sleep(Duration::from_millis(300));
+    let _ = steps.try_iter().count();
+    for _ in 0..300 {
+        steps
+            .recv_timeout(Duration::from_secs(10))
+            .expect("the second run goes on");
+    }
     running_twin.take(); // SIGKILL
     std::thread::sleep(Duration::from_secs(2));
     running_twin = Some(twin());
@@ -289,7 +316,11 @@ fn a_twin_killed_mid_run_is_waited_for_and_its_aborted_run_not_counted() {
         .find(|n| n.ends_with(".2.json"))
         .expect("a rerun record run-N.2.json");
     let first = runs.join(rerun.replace(".2.json", ".json"));
-    let outcome = |p: &Path| RunRecord::decode(&std::fs::read(p).unwrap()).unwrap().outcome;
+    let outcome = |p: &Path| {
+        RunRecord::decode(&std::fs::read(p).unwrap())
+            .unwrap()
+            .outcome
+    };
     assert_eq!(outcome(&first), RunOutcome::Aborted);
     assert_eq!(outcome(&runs.join(&rerun)), RunOutcome::Completed);
     // The aborted run was run again and not counted: the same iterations, the same plan.

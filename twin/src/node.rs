@@ -94,7 +94,7 @@ pub struct NodeStats {
     /// Real time: periods, with the drives enabled, that began without a new command (the
     /// previous one was held): lost, late or bunched commands.
     pub missed_commands: u64,
-    /// Commands discarded by the `drop_commands` fault injection.
+    /// Valid commands discarded by the `drop_commands` fault injection.
     pub dropped_commands: u64,
     /// Median state → command latency (publication of state k to arrival of command k), µs.
     pub latency_p50_us: f64,
@@ -139,15 +139,16 @@ pub fn run(
             .declare_subscriber(&command_key)
             .callback(move |sample| {
                 let arrived = Instant::now();
-                if drop_rate > 0.0
-                    && lossy.lock().map_or(1.0, |mut rng| {
-                        Distribution::<f64>::sample(&StandardUniform, &mut *rng)
-                    }) < drop_rate
-                {
-                    dropped.fetch_add(1, Ordering::Relaxed);
-                    return; // injected loss
-                }
                 match JointCommand::decode(&sample.payload().to_bytes()) {
+                    // Injected loss of valid commands (garbage stays counted as rejected).
+                    Ok(_)
+                        if drop_rate > 0.0
+                            && lossy.lock().map_or(1.0, |mut rng| {
+                                Distribution::<f64>::sample(&StandardUniform, &mut *rng)
+                            }) < drop_rate =>
+                    {
+                        dropped.fetch_add(1, Ordering::Relaxed);
+                    }
                     Ok(cmd) => {
                         let _ = tx.send(Event::Command(cmd, arrived));
                     }

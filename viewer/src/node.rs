@@ -36,9 +36,9 @@ enum Event {
 pub struct ViewerStats {
     /// States logged.
     pub states: u64,
-    /// Messages dropped because the queue was full.
+    /// Messages (and info queries) dropped because the queue was full.
     pub dropped: u64,
-    /// Payloads that did not decode.
+    /// Payloads that did not decode or validate (a plan outside the robot's range included).
     pub rejected: u64,
 }
 
