@@ -28,6 +28,34 @@ fn plan(kind: TaskKind, run_id: u64) -> octotwin::msg::Plan {
     plan
 }
 
+/// A run that holds the peg-in-hole task's second pose for `seconds`: no motion, so a slow
+/// debug-build controller skipping states cannot trip the limit monitor before the fault
+/// under test.
+fn hold(run_id: u64, seconds: f64) -> octotwin::msg::Plan {
+    let pose = plan(TaskKind::PegInHole, run_id).via[1];
+    octotwin::msg::Plan {
+        via: vec![pose, pose],
+        segment_times: vec![seconds],
+        transition_times: vec![0.2, 0.2],
+        tcp_path: None,
+        ..plan(TaskKind::PegInHole, run_id)
+    }
+}
+
+/// The twin's states as this test's session receives them.
+fn states(cell: &common::Cell) -> (mpsc::Receiver<JointState>, zenoh::pubsub::Subscriber<()>) {
+    let (tx, rx) = mpsc::channel();
+    let sub = cell
+        .session
+        .declare_subscriber(cell.keys.twin_state())
+        .callback(move |s| {
+            let _ = tx.send(JointState::decode(&s.payload().to_bytes()).unwrap());
+        })
+        .wait()
+        .unwrap();
+    (rx, sub)
+}
+
 #[test]
 fn a_killed_controller_makes_the_realtime_twin_stop_and_hold() {
     let _turn = realtime_turn();
@@ -56,15 +84,7 @@ fn a_killed_controller_makes_the_realtime_twin_stop_and_hold() {
     client
         .wait_for(octotwin::Component::Controller, Duration::from_secs(20))
         .unwrap();
-    let (states_tx, states) = mpsc::channel();
-    let _s = cell
-        .session
-        .declare_subscriber(cell.keys.twin_state())
-        .callback(move |s| {
-            let _ = states_tx.send(JointState::decode(&s.payload().to_bytes()).unwrap());
-        })
-        .wait()
-        .unwrap();
+    let (states, _s) = states(&cell);
     let (commands_tx, commands) = mpsc::channel();
     let _c = cell
         .session
@@ -74,17 +94,8 @@ fn a_killed_controller_makes_the_realtime_twin_stop_and_hold() {
         })
         .wait()
         .unwrap();
-    // Start a run, without waiting for its record: the controller dies in the middle. The
-    // run holds a pose for 10 s (no motion: a slow debug-build controller skipping states
-    // must not trip the limit monitor before the fault under test).
-    let pose = plan(TaskKind::PegInHole, 1).via[1];
-    let hold = octotwin::msg::Plan {
-        via: vec![pose, pose],
-        segment_times: vec![10.0],
-        transition_times: vec![0.2, 0.2],
-        tcp_path: None,
-        ..plan(TaskKind::PegInHole, 1)
-    };
+    // Start a run of 10 s, without waiting for its record: the controller dies in the middle.
+    let hold = hold(1, 10.0);
     let replies = cell
         .session
         .get(cell.keys.plan())
@@ -262,15 +273,7 @@ fn after_a_watchdog_stop_only_an_explicit_re_enable_restarts_the_drives() {
             vec!["--realtime".into(), "--watchdog".into(), "20".into()],
         )],
     );
-    let (tx, states) = mpsc::channel();
-    let _s = cell
-        .session
-        .declare_subscriber(cell.keys.twin_state())
-        .callback(move |s| {
-            let _ = tx.send(JointState::decode(&s.payload().to_bytes()).unwrap());
-        })
-        .wait()
-        .unwrap();
+    let (states, _s) = states(&cell);
     let publisher = cell
         .session
         .declare_publisher(cell.keys.command())
@@ -355,27 +358,9 @@ fn realtime_over_a_lossy_link_counts_the_misses_and_stays_safe() {
     client
         .wait_for(octotwin::Component::Controller, Duration::from_secs(20))
         .unwrap();
-    let (tx, states) = mpsc::channel();
-    let _s = cell
-        .session
-        .declare_subscriber(cell.keys.twin_state())
-        .callback(move |s| {
-            let _ = tx.send(JointState::decode(&s.payload().to_bytes()).unwrap().flags);
-        })
-        .wait()
-        .unwrap();
-    // Holding a pose against gravity (as in the killed-controller test: the debug build's
-    // stalls must not be mistaken for the fault under test); the held commands are what a
-    // lost one leaves in place.
-    let pose = plan(TaskKind::PegInHole, 9).via[1];
-    let hold = octotwin::msg::Plan {
-        via: vec![pose, pose],
-        segment_times: vec![4.0],
-        transition_times: vec![0.2, 0.2],
-        tcp_path: None,
-        ..plan(TaskKind::PegInHole, 9)
-    };
-    let record = client.run(&hold).unwrap();
+    let (states, _s) = states(&cell);
+    // Holding a pose against gravity: the held commands are what a lost one leaves in place.
+    let record = client.run(&hold(9, 4.0)).unwrap();
     assert_eq!(record.outcome, RunOutcome::Completed, "{record:?}");
     assert!(record.trip.is_none());
     assert!(
@@ -389,7 +374,7 @@ fn realtime_over_a_lossy_link_counts_the_misses_and_stays_safe() {
     assert!(
         states
             .try_iter()
-            .all(|f| !f.contains(StateFlags::PROTECTIVE_STOP)),
+            .all(|s| !s.flags.contains(StateFlags::PROTECTIVE_STOP)),
         "the twin stopped"
     );
     let stats = common::twin_stats(&cell.session, &cell.keys);

@@ -2,6 +2,8 @@
 //! network namespaces joined by a bridge and runs the optimiser across them. Where the
 //! machine cannot make namespaces (not root, no iproute2), the test says so and skips.
 
+mod common;
+
 use std::process::Command;
 
 use octotwin::process::sibling_binary;
@@ -27,7 +29,7 @@ fn the_optimiser_runs_across_four_network_namespaces() {
     }
     let twin = sibling_binary("octotwin-twin").unwrap();
     let bin = twin.parent().unwrap();
-    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/deploy/netns/run.sh");
+    let script = common::repo_path("deploy/netns/run.sh");
     let out = Command::new("bash")
         .arg(script)
         .arg(bin)

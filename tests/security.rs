@@ -20,7 +20,9 @@ use octotwin::tasks::{self, TaskKind};
 use octotwin::{JOINTS, Keys, Message, Robot, SCHEMA_VERSION};
 use zenoh::{Config, Session, Wait};
 
-const DEPLOY: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/deploy");
+fn deploy(rel: &str) -> PathBuf {
+    common::repo_path("deploy").join(rel)
+}
 
 /// Who a test peer claims to be.
 #[derive(Clone, Copy)]
@@ -52,7 +54,7 @@ impl Deployment {
             "usrpwd" => {
                 for role in ["twin", "controller"] {
                     std::fs::copy(
-                        format!("{DEPLOY}/usrpwd/credentials.example.txt"),
+                        deploy("usrpwd/credentials.example.txt"),
                         dir.join(role).join("credentials.txt"),
                     )
                     .unwrap();
@@ -61,7 +63,7 @@ impl Deployment {
             }
             _ => {
                 let make = |out: &Path, roles: &[&str]| {
-                    let status = Command::new(format!("{DEPLOY}/tls/make-certs.sh"))
+                    let status = Command::new(deploy("tls/make-certs.sh"))
                         .arg(out)
                         .args(roles)
                         .stdout(std::process::Stdio::null())
@@ -100,7 +102,8 @@ impl Deployment {
     fn spawn(&self, binary: &str, role: &str, args: &[&str]) -> ChildGuard {
         ChildGuard(
             Command::new(sibling_binary(binary).unwrap())
-                .args(["-c", &format!("{DEPLOY}/{}/{role}.json5", self.name)])
+                .arg("-c")
+                .arg(deploy(&format!("{}/{role}.json5", self.name)))
                 .args(["--cell", self.name])
                 .args(args)
                 .current_dir(self.dir.join(role))
@@ -158,7 +161,7 @@ impl Deployment {
                 ]
             }
         };
-        let mut config = Config::from_file(format!("{DEPLOY}/{}/{file}.json5", self.name)).unwrap();
+        let mut config = Config::from_file(deploy(&format!("{}/{file}.json5", self.name))).unwrap();
         for (key, value) in settings {
             config.insert_json5(key, &value).unwrap();
         }

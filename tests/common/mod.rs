@@ -109,3 +109,12 @@ pub fn twin_stats(session: &Session, keys: &Keys) -> serde_json::Value {
         .config["stats"]
         .clone()
 }
+
+/// `rel` inside this repository. The directory comes from the environment cargo sets when it
+/// runs a test (a test binary built in another checkout sharing the target directory would
+/// otherwise carry that checkout's path), with the compile-time value as fallback.
+pub fn repo_path(rel: &str) -> PathBuf {
+    std::env::var_os("CARGO_MANIFEST_DIR")
+        .map_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")), PathBuf::from)
+        .join(rel)
+}
