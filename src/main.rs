@@ -36,6 +36,9 @@ enum Command {
         /// Round trips of the bare Zenoh ping-pong.
         #[arg(long, default_value_t = 5000)]
         pings: usize,
+        /// Measure only real time (default scheduler and SCHED_FIFO), then stop.
+        #[arg(long)]
+        realtime_only: bool,
     },
     /// Echo peer of the bench's Zenoh ping-pong (internal).
     #[command(hide = true)]
@@ -112,9 +115,11 @@ fn main() -> anyhow::Result<()> {
         Command::Bench {
             realtime_secs,
             pings,
+            realtime_only,
         } => launcher::bench::bench(&launcher::bench::BenchOptions {
             realtime_secs,
             pings,
+            realtime_only,
         }),
         Command::Echo {
             cell,

@@ -25,6 +25,34 @@ pub fn sibling_binary(name: &str) -> anyhow::Result<PathBuf> {
     )
 }
 
+/// Runs the calling thread, and every thread it starts from then on, under the SCHED_FIFO
+/// real-time policy at `priority` (1 = lowest … 99). Called before the Zenoh session opens,
+/// so that Zenoh's threads inherit it. Needs CAP_SYS_NICE (root, or `setcap
+/// cap_sys_nice+ep` on the binary); the kernel still leaves 5 % of every second to other
+/// tasks (`/proc/sys/kernel/sched_rt_runtime_us`).
+#[cfg(target_os = "linux")]
+pub fn set_realtime_priority(priority: u8) -> anyhow::Result<()> {
+    let param = libc::sched_param {
+        sched_priority: i32::from(priority),
+    };
+    // SAFETY: `param` is a valid sched_param that the call only reads; pid 0 means the
+    // calling thread.
+    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+    if rc != 0 {
+        anyhow::bail!(
+            "real-time priority {priority} (SCHED_FIFO): {}",
+            std::io::Error::last_os_error()
+        );
+    }
+    Ok(())
+}
+
+/// Real-time scheduling is implemented for Linux only.
+#[cfg(not(target_os = "linux"))]
+pub fn set_realtime_priority(priority: u8) -> anyhow::Result<()> {
+    anyhow::bail!("real-time priority {priority}: only on Linux")
+}
+
 /// A child process that is killed and reaped when dropped.
 #[derive(Debug)]
 pub struct ChildGuard(pub Child);

@@ -22,6 +22,8 @@ pub struct BenchOptions {
     pub realtime_secs: f64,
     /// Round trips of the bare Zenoh ping-pong.
     pub pings: usize,
+    /// Measure real time only (both scheduling modes) and stop.
+    pub realtime_only: bool,
 }
 
 struct Table(Vec<[String; 3]>);
@@ -211,6 +213,9 @@ pub fn bench(options: &BenchOptions) -> anyhow::Result<()> {
     println!("|---|---|---|");
 
     for low_latency in [false, true] {
+        if options.realtime_only {
+            break;
+        }
         let mode = if low_latency {
             " (low-latency transport)"
         } else {
@@ -262,57 +267,24 @@ pub fn bench(options: &BenchOptions) -> anyhow::Result<()> {
         drop((session, local));
     }
 
-    // Real time at 1 kHz across processes.
-    let cell = format!("benchrt{}", std::process::id());
-    let local = cell_of(&dir, &cell, vec!["--realtime".into()], vec![], &[])?;
-    let (session, keys) = open(&cell, &local)?;
-    let until = Instant::now() + Duration::from_secs_f64(options.realtime_secs);
-    let (mut id, mut completed) = (10, 0);
-    while Instant::now() < until {
-        let record = run_task(&session, &keys, TaskKind::BShape, id)?;
-        completed += usize::from(record.outcome == RunOutcome::Completed);
-        id += 1;
+    // Real time at 1 kHz across processes, with the default scheduler and under SCHED_FIFO.
+    for priority in [None, Some(RT_PRIORITY)] {
+        if let Some(p) = priority
+            && let Err(e) = realtime_allowed(p)
+        {
+            t.row(
+                &format!("real time under SCHED_FIFO {p}"),
+                "not measured".into(),
+                &format!("{e}"),
+            );
+            continue;
+        }
+        realtime(&dir, &mut t, options.realtime_secs, priority)?;
     }
-    let s = twin_stats(&session, &keys)?;
-    let steps = f(&s, "steps");
-    let misses = f(&s, "deadline_misses");
-    t.row(
-        &format!(
-            "real time 1 kHz, {:.0} s: deadline misses",
-            options.realtime_secs
-        ),
-        format!(
-            "{misses:.0} of {steps:.0} ({:.3} %)",
-            100.0 * misses / steps
-        ),
-        "goal ≤ 0.1 %",
-    );
-    t.row(
-        "real time state → command latency",
-        format!(
-            "{:.0} µs (p99 {:.0}, max {:.0})",
-            f(&s, "latency_p50_us"),
-            f(&s, "latency_p99_us"),
-            f(&s, "latency_max_us")
-        ),
-        "goal p99 ≤ 200 µs",
-    );
-    t.row(
-        "real time runs completed (B-shape, back to back)",
-        format!("{completed} of {}", id - 10),
-        "a watchdog stop aborts a run",
-    );
-    t.row(
-        "real time period",
-        format!(
-            "{:.0} µs (p99 {:.0}, max {:.0})",
-            f(&s, "period_p50_us"),
-            f(&s, "period_p99_us"),
-            f(&s, "period_max_us")
-        ),
-        "nominal 1000 µs",
-    );
-    drop((session, local));
+    if options.realtime_only {
+        let _ = std::fs::remove_dir_all(&dir);
+        return Ok(());
+    }
 
     // Physics.
     let out = std::process::Command::new(sibling_binary("octotwin-twin")?)
@@ -398,6 +370,73 @@ pub fn bench(options: &BenchOptions) -> anyhow::Result<()> {
         );
     }
     let _ = std::fs::remove_dir_all(&dir);
+    Ok(())
+}
+
+/// Priority of the bench's SCHED_FIFO real-time run.
+const RT_PRIORITY: u8 = 50;
+
+/// Whether this process may use SCHED_FIFO at `priority` (tried on a throwaway thread).
+fn realtime_allowed(priority: u8) -> anyhow::Result<()> {
+    std::thread::spawn(move || octotwin::process::set_realtime_priority(priority))
+        .join()
+        .map_err(|_| anyhow::anyhow!("probe thread panicked"))?
+}
+
+/// B-shape runs back to back for `secs` on a real-time twin and controller (under
+/// SCHED_FIFO at `priority` if given); adds the twin's counters to the table.
+fn realtime(dir: &Path, t: &mut Table, secs: f64, priority: Option<u8>) -> anyhow::Result<()> {
+    let cell = format!("benchrt{}{}", std::process::id(), priority.unwrap_or(0));
+    let mode = priority.map_or(String::new(), |p| format!(" (SCHED_FIFO {p})"));
+    let both: Vec<String> = priority
+        .map(|p| vec!["--rt-priority".to_string(), p.to_string()])
+        .unwrap_or_default();
+    let local = cell_of(dir, &cell, vec!["--realtime".into()], both, &[])?;
+    let (session, keys) = open(&cell, &local)?;
+    let until = Instant::now() + Duration::from_secs_f64(secs);
+    let (mut id, mut completed) = (10, 0);
+    while Instant::now() < until {
+        let record = run_task(&session, &keys, TaskKind::BShape, id)?;
+        completed += usize::from(record.outcome == RunOutcome::Completed);
+        id += 1;
+    }
+    let s = twin_stats(&session, &keys)?;
+    let steps = f(&s, "steps");
+    let misses = f(&s, "deadline_misses");
+    t.row(
+        &format!("real time 1 kHz, {secs:.0} s: deadline misses{mode}"),
+        format!(
+            "{misses:.0} of {steps:.0} ({:.3} %)",
+            100.0 * misses / steps
+        ),
+        "goal ≤ 0.1 %",
+    );
+    t.row(
+        &format!("real time state → command latency{mode}"),
+        format!(
+            "{:.0} µs (p99 {:.0}, max {:.0})",
+            f(&s, "latency_p50_us"),
+            f(&s, "latency_p99_us"),
+            f(&s, "latency_max_us")
+        ),
+        "goal p99 ≤ 200 µs",
+    );
+    t.row(
+        &format!("real time runs completed (B-shape, back to back){mode}"),
+        format!("{completed} of {}", id - 10),
+        "a watchdog stop aborts a run",
+    );
+    t.row(
+        &format!("real time period{mode}"),
+        format!(
+            "{:.0} µs (p99 {:.0}, max {:.0})",
+            f(&s, "period_p50_us"),
+            f(&s, "period_p99_us"),
+            f(&s, "period_max_us")
+        ),
+        "nominal 1000 µs",
+    );
+
     Ok(())
 }
 

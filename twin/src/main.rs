@@ -1,6 +1,7 @@
 //! `octotwin-twin`: the plant twin node (see the crate docs).
 
 use std::path::PathBuf;
+use std::time::Duration;
 
 use clap::{Parser, Subcommand};
 use octotwin::session::{ZenohArgs, init_logging};
@@ -97,6 +98,11 @@ fn main() -> anyhow::Result<()> {
         max_steps: cli.steps,
         drop_commands: cli.drop_commands,
         drop_seed: cli.drop_seed,
+        spin: if cli.zenoh.rt_priority.is_some() {
+            Duration::ZERO
+        } else {
+            NodeConfig::default().spin
+        },
         ..NodeConfig::default()
     };
     let keys = cli.zenoh.keys()?;

@@ -51,6 +51,12 @@ pub struct NodeConfig {
     pub drop_commands: f64,
     /// Seed of the command-drop generator.
     pub drop_seed: u64,
+    /// Real time: the last part of each period is waited for by spinning instead of
+    /// sleeping, against late wake-ups under the default scheduler. Under SCHED_FIFO the
+    /// wake-up is prompt and a spinning thread would keep Zenoh's threads (same priority,
+    /// same core) from delivering the command, so it is zero there.
+    #[serde(with = "secs")]
+    pub spin: Duration,
 }
 
 mod secs {
@@ -71,6 +77,7 @@ impl Default for NodeConfig {
             max_steps: None,
             drop_commands: 0.0,
             drop_seed: 0,
+            spin: Duration::from_micros(200),
         }
     }
 }
@@ -325,7 +332,7 @@ impl Node<'_> {
             sim.advance();
             self.stats.steps += 1;
             let state = sim.state().encode();
-            sleep_until(deadline);
+            sleep_until(deadline, self.config.spin);
             publish(&state);
             let now = Instant::now();
             self.periods.record(micros(now - published[1].1));
@@ -461,10 +468,9 @@ impl LatencyHistogram {
     }
 }
 
-/// Sleeps until `deadline`: the OS sleep for all but the last 200 µs, then a spin, so the
-/// period jitter stays well below the scheduler's wake-up latency.
-fn sleep_until(deadline: Instant) {
-    let spin = Duration::from_micros(200);
+/// Sleeps until `deadline`: the OS sleep for all but the last `spin`, then a spin, so the
+/// period jitter stays below the scheduler's wake-up latency.
+fn sleep_until(deadline: Instant, spin: Duration) {
     let now = Instant::now();
     if deadline > now + spin {
         std::thread::sleep(deadline - now - spin);

@@ -229,3 +229,39 @@ fn bad_input_is_counted_and_refused_without_harm() {
         info.config
     );
 }
+
+/// Scheduling policy and real-time priority of every thread of process `pid`, from
+/// `/proc/PID/task/*/stat` (fields 41 and 40, counted after the parenthesised name).
+fn thread_policies(pid: u32) -> Vec<(u32, u32)> {
+    let tasks = std::fs::read_dir(format!("/proc/{pid}/task")).unwrap();
+    tasks
+        .filter_map(|t| std::fs::read_to_string(t.ok()?.path().join("stat")).ok())
+        .map(|stat| {
+            let after = &stat[stat.rfind(')').unwrap() + 2..];
+            let fields: Vec<&str> = after.split_whitespace().collect();
+            // `after` starts at field 3 (state): field n is fields[n - 3].
+            (
+                fields[41 - 3].parse().unwrap(),
+                fields[40 - 3].parse().unwrap(),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn rt_priority_puts_every_thread_of_the_twin_under_sched_fifo() {
+    let allowed = std::thread::spawn(|| octotwin::process::set_realtime_priority(10))
+        .join()
+        .unwrap();
+    if let Err(e) = allowed {
+        eprintln!("SKIPPED the SCHED_FIFO test: not permitted here ({e})");
+        return;
+    }
+    let cell = start("lockstep-fifo", &["--rt-priority", "10"]);
+    // Once the twin answers, its session (and Zenoh's threads) exist.
+    let _: ComponentInfo = cell.query(&cell.keys.info(Component::Twin), None).unwrap();
+    let policies = thread_policies(cell._twin.id());
+    assert!(policies.len() > 2, "{policies:?}");
+    // SCHED_FIFO = 1, priority 10, on every thread: the loop and Zenoh's.
+    assert!(policies.iter().all(|p| *p == (1, 10)), "{policies:?}");
+}
