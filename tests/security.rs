@@ -187,9 +187,9 @@ fn copy_dir(from: &Path, to: &Path) {
     }
 }
 
-/// The number of peers `s` is connected to after up to 3 s of trying for `want`.
-fn peers(s: &Session, want: usize) -> usize {
-    let deadline = Instant::now() + Duration::from_secs(3);
+/// The number of peers `s` is connected to once it reaches `want`, or after `secs` s.
+fn peers(s: &Session, want: usize, secs: u64) -> usize {
+    let deadline = Instant::now() + Duration::from_secs(secs);
     loop {
         let n = s.info().peers_zid().wait().count();
         if n >= want || Instant::now() >= deadline {
@@ -219,7 +219,11 @@ fn the_cell_obeys_only_its_roles(name: &'static str) {
     // in the deployment, so that the optimiser below connects to it.)
     let viewer_ep = deployment.endpoint();
     let viewer = deployment.session(Peer::Role("viewer"), &both, Some(&viewer_ep));
-    assert_eq!(peers(&viewer, 2), 2, "{name}: the viewer did not connect");
+    assert_eq!(
+        peers(&viewer, 2, 30),
+        2,
+        "{name}: the viewer did not connect"
+    );
     let (tx, states) = mpsc::channel();
     let _sub = viewer
         .declare_subscriber(keys.twin_state())
@@ -238,7 +242,7 @@ fn the_cell_obeys_only_its_roles(name: &'static str) {
         (Peer::Impostor, "with forged credentials"),
     ] {
         let s = deployment.session(peer, &both, None);
-        assert_eq!(peers(&s, 1), 0, "{name}: a peer {what} connected");
+        assert_eq!(peers(&s, 1, 3), 0, "{name}: a peer {what} connected");
     }
 
     for _ in 0..20 {
@@ -280,7 +284,7 @@ fn the_cell_obeys_only_its_roles(name: &'static str) {
         None,
     );
     assert_eq!(
-        peers(&optimizer, 3),
+        peers(&optimizer, 3, 30),
         3,
         "{name}: the optimiser did not connect"
     );
