@@ -26,10 +26,12 @@ pub fn sibling_binary(name: &str) -> anyhow::Result<PathBuf> {
 }
 
 /// Runs the calling thread, and every thread it starts from then on, under the SCHED_FIFO
-/// real-time policy at `priority` (1 = lowest … 99). Called before the Zenoh session opens,
-/// so that Zenoh's threads inherit it. Needs CAP_SYS_NICE (root, or `setcap
-/// cap_sys_nice+ep` on the binary); the kernel still leaves 5 % of every second to other
-/// tasks (`/proc/sys/kernel/sched_rt_runtime_us`).
+/// real-time policy at `priority` (1 = lowest … 99): twin and controller call it before
+/// their Zenoh session opens, so that Zenoh's threads inherit it. Needs CAP_SYS_NICE (root,
+/// or `setcap cap_sys_nice+ep` on the binary) or an RLIMIT_RTPRIO of at least `priority`;
+/// a cgroup without real-time bandwidth refuses it even to root. The kernel still leaves 5 %
+/// of every second to other tasks (`/proc/sys/kernel/sched_rt_runtime_us`). (glibc: the
+/// call is the Linux syscall, which acts on the calling thread.)
 #[cfg(target_os = "linux")]
 pub fn set_realtime_priority(priority: u8) -> anyhow::Result<()> {
     let param = libc::sched_param {
@@ -44,6 +46,7 @@ pub fn set_realtime_priority(priority: u8) -> anyhow::Result<()> {
             std::io::Error::last_os_error()
         );
     }
+    tracing::info!(priority, "running under SCHED_FIFO");
     Ok(())
 }
 

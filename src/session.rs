@@ -59,11 +59,6 @@ pub struct ZenohArgs {
     /// carry run records (optimiser, viewer).
     #[arg(long, env = "OCTOTWIN_LOW_LATENCY")]
     pub low_latency: bool,
-    /// Run this process (its loop and Zenoh's threads) under the SCHED_FIFO real-time policy
-    /// at this priority, 1–99 (Linux, needs CAP_SYS_NICE): for twin and controller in real
-    /// time on a shared host.
-    #[arg(long, env = "OCTOTWIN_RT_PRIORITY", value_parser = clap::value_parser!(u8).range(1..=99))]
-    pub rt_priority: Option<u8>,
     /// Robot cell name: the key prefix is `octotwin/{cell}`.
     #[arg(long, env = "OCTOTWIN_CELL", default_value = crate::keys::DEFAULT_CELL)]
     pub cell: String,
@@ -156,10 +151,6 @@ impl ZenohArgs {
 
     /// Opens the session of `component` (blocking).
     pub fn open(&self, component: Component) -> anyhow::Result<Session> {
-        if let Some(priority) = self.rt_priority {
-            crate::process::set_realtime_priority(priority)?;
-            tracing::info!(priority, "{} runs under SCHED_FIFO", component.name());
-        }
         let first = zenoh::open(self.zenoh_config(component, true)?).wait();
         match first {
             Ok(session) => Ok(session),

@@ -122,11 +122,13 @@ fn a_killed_controller_makes_the_realtime_twin_stop_and_hold() {
     std::thread::sleep(Duration::from_millis(500));
     cell.children.remove(1); // SIGKILL the controller
     let killed = Instant::now();
-    std::thread::sleep(Duration::from_millis(50));
-    let last_command = commands
-        .try_iter()
-        .max()
-        .expect("the controller was commanding");
+    // The controller is dead: drain its commands until 300 ms pass without one (this test's
+    // subscriber may lag behind the stream).
+    let mut last_command = None;
+    while let Ok(step) = commands.recv_timeout(Duration::from_millis(300)) {
+        last_command = last_command.max(Some(step));
+    }
+    let last_command = last_command.expect("the controller was commanding");
     let stop = loop {
         let s = states
             .recv_timeout(Duration::from_secs(2))

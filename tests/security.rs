@@ -17,7 +17,7 @@ use octotwin::client::CellClient;
 use octotwin::msg::{JointCommand, JointState, RunOutcome, RunRecord};
 use octotwin::process::{ChildGuard, free_loopback_port, sibling_binary};
 use octotwin::tasks::{self, TaskKind};
-use octotwin::{JOINTS, Keys, Message, Robot, SCHEMA_VERSION};
+use octotwin::{Component, JOINTS, Keys, Message, Robot, SCHEMA_VERSION};
 use zenoh::{Config, Session, Wait};
 
 fn deploy(rel: &str) -> PathBuf {
@@ -52,9 +52,10 @@ impl Deployment {
         }
         let scheme = match name {
             "usrpwd" => {
-                for role in ["twin", "controller"] {
+                for role in ["twin", "controller", "viewer"] {
+                    std::fs::create_dir_all(dir.join(role)).unwrap();
                     std::fs::copy(
-                        deploy("usrpwd/credentials.example.txt"),
+                        deploy(&format!("usrpwd/{role}.credentials.example.txt")),
                         dir.join(role).join("credentials.txt"),
                     )
                     .unwrap();
@@ -129,7 +130,7 @@ impl Deployment {
                     Peer::Impostor => ("\"controller\"".into(), "\"guessed\"".into()),
                     Peer::Role(r) => (format!("\"{r}\""), format!("\"{r}-secret\"")),
                 };
-                let dictionary = self.dir.join("twin/credentials.txt");
+                let dictionary = self.dir.join("viewer/credentials.txt");
                 vec![
                     ("transport/auth/usrpwd/user", user),
                     ("transport/auth/usrpwd/password", password),
@@ -292,6 +293,13 @@ fn the_cell_obeys_only_its_roles(name: &'static str) {
         session: &optimizer,
         keys: &keys,
     };
+    // Liveliness passes the optimiser's ACL (and the controller's token follows its
+    // queryables, so the plan query has a route).
+    for component in [Component::Twin, Component::Controller] {
+        client
+            .wait_for(component, Duration::from_secs(30))
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+    }
     plan.run_id = 8;
     let genuine = client.run(&plan).expect("the optimiser's plan runs");
     assert_eq!(
@@ -299,7 +307,11 @@ fn the_cell_obeys_only_its_roles(name: &'static str) {
         RunOutcome::Completed,
         "{name}: {genuine:?}"
     );
-    assert!(twin_steps(&viewer, &keys) > 1000);
+    let stats = common::twin_stats(&viewer, &keys);
+    assert!(stats["steps"].as_u64().unwrap() > 1000);
+    // The run began with the controller's reset query and the twin's answer (without them
+    // the controller would have crept to the start pose instead).
+    assert_eq!(stats["resets"], 1, "{name}: {stats}");
     let on_disk = |id: u64| {
         let path = deployment
             .dir

@@ -15,7 +15,9 @@ set -euo pipefail
 [ $# -ge 2 ] || { sed -n '2,13p' "$0" >&2; exit 2; }
 out=$1; shift
 days=${OCTOTWIN_CERT_DAYS:-825}
-tmp=$(mktemp -d); trap 'rm -rf "$tmp"' EXIT
+mkdir -p "$out/ca"
+# Work inside OUT so that the finished files arrive by rename (same file system).
+tmp=$(mktemp -d "$out/.make-certs.XXXXXX"); trap 'rm -rf "$tmp"' EXIT
 
 # Runs openssl quietly; shows its messages only when it fails.
 ossl() {
@@ -23,7 +25,6 @@ ossl() {
   if ! log=$(openssl "$@" 2>&1); then echo "openssl $1 failed: $log" >&2; exit 1; fi
 }
 
-mkdir -p "$out/ca"
 if [ ! -f "$out/ca/ca.pem" ]; then
   ossl req -x509 -newkey ec -pkeyopt ec_paramgen_curve:P-256 -nodes -days 3650 \
     -subj "/CN=octotwin cell CA" -keyout "$tmp/ca-key.pem" -out "$tmp/ca.pem" \
@@ -51,17 +52,17 @@ for spec in "$@"; do
     echo "extendedKeyUsage=serverAuth,clientAuth"
     [ -z "$san" ] || echo "subjectAltName=$san"
   } >"$tmp/ext"
+  new="$tmp/$role"; mkdir "$new"
   ossl req -newkey ec -pkeyopt ec_paramgen_curve:P-256 -nodes -subj "/CN=$role" \
-    -keyout "$tmp/node-key.pem" -out "$tmp/node.csr"
+    -keyout "$new/node-key.pem" -out "$tmp/node.csr"
   ossl x509 -req -in "$tmp/node.csr" -CA "$out/ca/ca.pem" -CAkey "$out/ca/ca-key.pem" \
     -set_serial "0x$(openssl rand -hex 16)" -days "$days" -extfile "$tmp/ext" \
-    -out "$tmp/node.pem"
-  chmod 600 "$tmp/node-key.pem"
-  # Replace the role's files only once everything was made.
-  mkdir -p "$out/$role"
-  cp "$out/ca/ca.pem" "$tmp/role-ca.pem"
-  mv "$tmp/node-key.pem" "$out/$role/node-key.pem"
-  mv "$tmp/node.pem" "$out/$role/node.pem"
-  mv "$tmp/role-ca.pem" "$out/$role/ca.pem"
+    -out "$new/node.pem"
+  chmod 600 "$new/node-key.pem"
+  cp "$out/ca/ca.pem" "$new/ca.pem"
+  # The role's folder is swapped whole, once everything in it was made: never a new key
+  # beside an old certificate.
+  [ ! -e "$out/$role" ] || mv "$out/$role" "$tmp/$role.old"
+  mv "$new" "$out/$role"
   echo "$out/$role: CN=$role${hosts:+ for $hosts}"
 done

@@ -376,7 +376,9 @@ pub fn bench(options: &BenchOptions) -> anyhow::Result<()> {
 /// Priority of the bench's SCHED_FIFO real-time run.
 const RT_PRIORITY: u8 = 50;
 
-/// Whether this process may use SCHED_FIFO at `priority` (tried on a throwaway thread).
+/// Whether this process may use SCHED_FIFO at `priority` (tried on a throwaway thread): the
+/// twin and controller it starts run as the same user. (With `setcap` on those two binaries
+/// only, the probe says no and the bench skips the FIFO run.)
 fn realtime_allowed(priority: u8) -> anyhow::Result<()> {
     std::thread::spawn(move || octotwin::process::set_realtime_priority(priority))
         .join()

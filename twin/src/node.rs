@@ -103,6 +103,8 @@ pub struct NodeStats {
     pub missed_commands: u64,
     /// Valid commands discarded by the `drop_commands` fault injection.
     pub dropped_commands: u64,
+    /// Resets done (answered with the new state).
+    pub resets: u64,
     /// Median state → command latency (publication of state k to arrival of command k), µs.
     pub latency_p50_us: f64,
     /// 99th percentile state → command latency, µs.
@@ -370,6 +372,7 @@ impl Node<'_> {
         };
         let reply = result.and_then(|req| sim.reset(&req));
         let changed = reply.is_ok();
+        self.stats.resets += u64::from(changed);
         match reply {
             Ok(r) => {
                 tracing::info!(step = r.step, q = ?r.q, payload = ?r.payload, "reset");
