@@ -42,6 +42,28 @@ fn hold(run_id: u64, seconds: f64) -> octotwin::msg::Plan {
     }
 }
 
+/// A real-time twin (with `twin_args`) and a controller, up and answering.
+fn realtime_cell(name: &str, twin_args: &[&str]) -> common::Cell {
+    let twin = ["--realtime"]
+        .iter()
+        .chain(twin_args)
+        .map(|a| a.to_string());
+    let cell = common::start(
+        name,
+        &[
+            ("octotwin-twin", twin.collect()),
+            (
+                "octotwin-controller",
+                vec!["--runs-dir".into(), "runs".into()],
+            ),
+        ],
+    );
+    cell.client()
+        .wait_for(octotwin::Component::Controller, Duration::from_secs(20))
+        .unwrap();
+    cell
+}
+
 /// The twin's states as this test's session receives them.
 fn states(cell: &common::Cell) -> (mpsc::Receiver<JointState>, zenoh::pubsub::Subscriber<()>) {
     let (tx, rx) = mpsc::channel();
@@ -63,27 +85,10 @@ fn a_killed_controller_makes_the_realtime_twin_stop_and_hold() {
     // loop stalls now and then for tens of periods; the test therefore runs the twin with a
     // watchdog of WATCHDOG periods (what the default of 5 does in release: README bench).
     const WATCHDOG: u64 = 200;
-    let mut cell = common::start(
+    let mut cell = realtime_cell(
         "fault-controller-killed",
-        &[
-            (
-                "octotwin-twin",
-                vec![
-                    "--realtime".into(),
-                    "--watchdog".into(),
-                    WATCHDOG.to_string(),
-                ],
-            ),
-            (
-                "octotwin-controller",
-                vec!["--runs-dir".into(), "runs".into()],
-            ),
-        ],
+        &["--watchdog", &WATCHDOG.to_string()],
     );
-    let client = cell.client();
-    client
-        .wait_for(octotwin::Component::Controller, Duration::from_secs(20))
-        .unwrap();
     let (states, _s) = states(&cell);
     let (commands_tx, commands) = mpsc::channel();
     let _c = cell
@@ -333,33 +338,18 @@ fn realtime_over_a_lossy_link_counts_the_misses_and_stays_safe() {
     // command for those periods, counts them, and the run completes within the limits,
     // without a stop. The watchdog is widened for the debug build (see the killed-controller
     // test above).
-    let cell = common::start(
+    let cell = realtime_cell(
         "fault-rt-lossy",
         &[
-            (
-                "octotwin-twin",
-                [
-                    "--realtime",
-                    "--watchdog",
-                    "200",
-                    "--drop-commands",
-                    "0.2",
-                    "--drop-seed",
-                    "4",
-                ]
-                .map(String::from)
-                .to_vec(),
-            ),
-            (
-                "octotwin-controller",
-                vec!["--runs-dir".into(), "runs".into()],
-            ),
+            "--watchdog",
+            "200",
+            "--drop-commands",
+            "0.2",
+            "--drop-seed",
+            "4",
         ],
     );
     let client = cell.client();
-    client
-        .wait_for(octotwin::Component::Controller, Duration::from_secs(20))
-        .unwrap();
     let (states, _s) = states(&cell);
     // Holding a pose against gravity: the held commands are what a lost one leaves in place.
     let record = client.run(&hold(9, 4.0)).unwrap();
