@@ -378,7 +378,8 @@ const RT_PRIORITY: u8 = 50;
 
 /// Whether this process may use SCHED_FIFO at `priority` (tried on a throwaway thread): the
 /// twin and controller it starts run as the same user. (With `setcap` on those two binaries
-/// only, the probe says no and the bench skips the FIFO run.)
+/// only, the probe says no and the bench skips the FIFO run; if the children may not, the
+/// run stops with that reason.)
 fn realtime_allowed(priority: u8) -> anyhow::Result<()> {
     std::thread::spawn(move || octotwin::process::set_realtime_priority(priority))
         .join()
@@ -393,7 +394,16 @@ fn realtime(dir: &Path, t: &mut Table, secs: f64, priority: Option<u8>) -> anyho
     let both: Vec<String> = priority
         .map(|p| vec!["--rt-priority".to_string(), p.to_string()])
         .unwrap_or_default();
-    let local = cell_of(dir, &cell, vec!["--realtime".into()], both, &[])?;
+    let mut local = cell_of(dir, &cell, vec!["--realtime".into()], both, &[])?;
+    // A component that may not take the priority exits at once (its stderr is silenced).
+    std::thread::sleep(Duration::from_millis(500));
+    for child in &mut local.children {
+        if let Some(status) = child.0.try_wait()? {
+            anyhow::bail!(
+                "a real-time component exited at start ({status}): is --rt-priority permitted?"
+            );
+        }
+    }
     let (session, keys) = open(&cell, &local)?;
     let until = Instant::now() + Duration::from_secs_f64(secs);
     let (mut id, mut completed) = (10, 0);
