@@ -50,6 +50,22 @@ pub fn set_realtime_priority(priority: u8) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The real-time flag of the twin and controller.
+#[derive(Clone, Debug, Default, clap::Args)]
+pub struct RealtimeArgs {
+    /// Run under the SCHED_FIFO real-time policy at this priority, 1–99, the loop and Zenoh's
+    /// threads (Linux; needs CAP_SYS_NICE): for real time on a shared host.
+    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=99))]
+    pub rt_priority: Option<u8>,
+}
+
+impl RealtimeArgs {
+    /// Applies the priority, if one was given; call it before the Zenoh session opens.
+    pub fn apply(&self) -> anyhow::Result<()> {
+        self.rt_priority.map_or(Ok(()), set_realtime_priority)
+    }
+}
+
 /// Real-time scheduling is implemented for Linux only.
 #[cfg(not(target_os = "linux"))]
 pub fn set_realtime_priority(priority: u8) -> anyhow::Result<()> {

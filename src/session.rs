@@ -200,6 +200,18 @@ pub fn reply<T: crate::Message>(query: &zenoh::query::Query, msg: &T) {
     }
 }
 
+/// Answers an `info` query of `component` with its configuration and the robot's joints.
+pub fn reply_info(
+    query: &zenoh::query::Query,
+    component: Component,
+    keys: &Keys,
+    robot: &crate::Robot,
+    config: serde_json::Value,
+) {
+    let info = crate::msg::ComponentInfo::new(component.name(), keys.prefix(), robot, config);
+    reply(query, &info);
+}
+
 /// Answers a query with an error carrying a message (e.g. a refusal with its reason).
 pub fn reply_err<T: crate::Message>(query: &zenoh::query::Query, msg: &T) {
     if let Err(e) = query.reply_err(msg.encode()).encoding(T::encoding()).wait() {

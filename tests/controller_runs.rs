@@ -212,13 +212,7 @@ fn the_run_command_prints_a_summary_and_the_iso_report() {
     for e in &cell.endpoints {
         cmd.args(["-e", e]);
     }
-    let out = cmd.output().unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let stdout = common::stdout_of_success(&mut cmd);
     assert!(stdout.contains("Completed"), "{stdout}");
     assert!(stdout.contains("ISO 9283"), "{stdout}");
     assert_eq!(

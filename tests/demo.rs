@@ -12,16 +12,10 @@ use octotwin::tasks::{self, TaskKind};
 #[test]
 fn the_demo_converges_and_writes_a_recording() {
     let dir = common::scratch("demo");
-    let out = Command::new(sibling_binary("octotwin").unwrap())
-        .args(["demo", "--method", "model", "--max-runs", "15"])
-        .current_dir(&dir)
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
+    let stdout = common::stdout_of_success(
+        Command::new(sibling_binary("octotwin").unwrap())
+            .args(["demo", "--method", "model", "--max-runs", "15"])
+            .current_dir(&dir),
     );
     assert!(stdout.contains("converged"), "{stdout}");
     let best =

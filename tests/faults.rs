@@ -64,6 +64,17 @@ fn realtime_cell(name: &str, twin_args: &[&str]) -> common::Cell {
     cell
 }
 
+/// Sends `plan` and checks that the controller accepted it, without waiting for its record.
+fn submit(cell: &common::Cell, plan: &octotwin::msg::Plan) {
+    let replies = cell
+        .session
+        .get(cell.keys.plan())
+        .payload(plan.encode())
+        .wait()
+        .unwrap();
+    assert!(replies.recv().unwrap().result().is_ok(), "plan refused");
+}
+
 /// The twin's states as this test's session receives them.
 fn states(cell: &common::Cell) -> (mpsc::Receiver<JointState>, zenoh::pubsub::Subscriber<()>) {
     let (tx, rx) = mpsc::channel();
@@ -101,13 +112,7 @@ fn a_killed_controller_makes_the_realtime_twin_stop_and_hold() {
         .unwrap();
     // Start a run of 10 s, without waiting for its record: the controller dies in the middle.
     let hold = hold(1, 10.0);
-    let replies = cell
-        .session
-        .get(cell.keys.plan())
-        .payload(hold.encode())
-        .wait()
-        .unwrap();
-    assert!(replies.recv().unwrap().result().is_ok());
+    submit(&cell, &hold);
     // Wait for the run to enable the drives, let it go on for a while, then kill.
     let enabled = Instant::now() + Duration::from_secs(10);
     loop {
@@ -202,13 +207,7 @@ fn a_killed_twin_aborts_the_run_with_a_record() {
         })
         .wait()
         .unwrap();
-    let replies = cell
-        .session
-        .get(cell.keys.plan())
-        .payload(plan.encode())
-        .wait()
-        .unwrap();
-    assert!(replies.recv().unwrap().result().is_ok());
+    submit(&cell, &plan);
     std::thread::sleep(Duration::from_secs(1));
     cell.children.remove(0); // SIGKILL the twin
     let killed = Instant::now();

@@ -30,18 +30,12 @@ fn the_optimiser_runs_across_four_network_namespaces() {
     let twin = sibling_binary("octotwin-twin").unwrap();
     let bin = twin.parent().unwrap();
     let script = common::repo_path("deploy/netns/run.sh");
-    let out = Command::new("bash")
-        .arg(script)
-        .arg(bin)
-        .args(["peg-in-hole", "3"])
-        .env("OCTOTWIN_NETNS_TAG", (std::process::id() % 200).to_string())
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
+    let stdout = common::stdout_of_success(
+        Command::new("bash")
+            .arg(script)
+            .arg(bin)
+            .args(["peg-in-hole", "3"])
+            .env("OCTOTWIN_NETNS_TAG", (std::process::id() % 200).to_string()),
     );
     assert!(
         stdout.contains("netns: 3 run records") && stdout.contains("netns: OK"),

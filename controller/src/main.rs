@@ -14,10 +14,8 @@ use octotwin_controller::run::RunConfig;
 struct Cli {
     #[command(flatten)]
     zenoh: ZenohArgs,
-    /// Run under the SCHED_FIFO real-time policy at this priority, 1–99, the loop and Zenoh's
-    /// threads (Linux; needs CAP_SYS_NICE): for real time on a shared host.
-    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=99))]
-    rt_priority: Option<u8>,
+    #[command(flatten)]
+    realtime_args: octotwin::process::RealtimeArgs,
     /// Directory with `octotwin.urdf` and `drives.toml` (default: the reference robot).
     #[arg(long)]
     robot: Option<PathBuf>,
@@ -63,9 +61,7 @@ fn main() -> anyhow::Result<()> {
         ..NodeConfig::default()
     };
     let keys = cli.zenoh.keys()?;
-    if let Some(priority) = cli.rt_priority {
-        octotwin::process::set_realtime_priority(priority)?;
-    }
+    cli.realtime_args.apply()?;
     let session = cli.zenoh.open(Component::Controller)?;
     let result = node::run(&session, &keys, &robot, &config);
     let _ = zenoh::Wait::wait(session.close());

@@ -12,8 +12,8 @@ use std::time::{Duration, Instant};
 
 use octotwin::codec::RejectCounter;
 use octotwin::msg::{
-    ComponentInfo, ControllerStatus, JointCommand, JointState, Plan, PlanReply, ResetReply,
-    ResetRequest, RunOutcome, RunRecord, Setpoint, StateFlags,
+    ControllerStatus, JointCommand, JointState, Plan, PlanReply, ResetReply, ResetRequest,
+    RunOutcome, RunRecord, Setpoint, StateFlags,
 };
 use octotwin::tasks::safe_timing;
 use octotwin::{Component, JOINTS, JointVec, Keys, Message, Robot, SCHEMA_VERSION};
@@ -193,8 +193,8 @@ struct Node<'a> {
     setpoint: Publisher<'a>,
     rejected: Arc<RejectCounter>,
     last_state: Option<JointState>,
-    /// The step and bytes of the last command sent, resent if the twin repeats that state.
-    last_command: Option<(u64, Vec<u8>)>,
+    /// The last command sent, sent again if the twin repeats its state.
+    last_command: Option<JointCommand>,
     runs: u64,
 }
 
@@ -434,11 +434,11 @@ impl Node<'_> {
         if state.step < run.start_step {
             return Some(phase); // from before the reset
         }
-        if let Some((step, bytes)) = &self.last_command
-            && *step == state.step
+        if let Some(cmd) = &self.last_command
+            && cmd.step == state.step
         {
             // The twin repeated a state: our command was lost. Send it again.
-            let _ = self.command.put(bytes.clone()).wait();
+            let _ = self.command.put(cmd.encode()).wait();
             return Some(phase);
         }
         if state.flags.contains(StateFlags::PROTECTIVE_STOP) && state.step > run.start_step {
@@ -502,11 +502,10 @@ impl Node<'_> {
             current,
             enable,
         };
-        let bytes = cmd.encode();
-        if let Err(e) = self.command.put(bytes.clone()).wait() {
+        if let Err(e) = self.command.put(cmd.encode()).wait() {
             tracing::warn!("publishing command: {e}");
         }
-        self.last_command = Some((step, bytes));
+        self.last_command = Some(cmd);
     }
 
     fn abort(&mut self, phase: Option<Phase>, reason: &str) -> Option<Phase> {
@@ -577,13 +576,7 @@ impl Node<'_> {
             "runs": self.runs,
             "rejected": self.rejected.count(),
         });
-        let info = ComponentInfo::new(
-            Component::Controller.name(),
-            self.keys.prefix(),
-            self.robot,
-            config,
-        );
-        octotwin::session::reply(query, &info);
+        octotwin::session::reply_info(query, Component::Controller, self.keys, self.robot, config);
     }
 }
 

@@ -425,12 +425,7 @@ fn realtime(dir: &Path, t: &mut Table, secs: f64, priority: Option<u8>) -> anyho
     );
     t.row(
         &format!("real time state → command latency{mode}"),
-        format!(
-            "{:.0} µs (p99 {:.0}, max {:.0})",
-            f(&s, "latency_p50_us"),
-            f(&s, "latency_p99_us"),
-            f(&s, "latency_max_us")
-        ),
+        spread(&s, "latency"),
         "goal p99 ≤ 200 µs",
     );
     t.row(
@@ -440,16 +435,22 @@ fn realtime(dir: &Path, t: &mut Table, secs: f64, priority: Option<u8>) -> anyho
     );
     t.row(
         &format!("real time period{mode}"),
-        format!(
-            "{:.0} µs (p99 {:.0}, max {:.0})",
-            f(&s, "period_p50_us"),
-            f(&s, "period_p99_us"),
-            f(&s, "period_max_us")
-        ),
+        spread(&s, "period"),
         "nominal 1000 µs",
     );
 
     Ok(())
+}
+
+/// Median, p99 and maximum of the twin's histogram `name` (`{name}_p50_us`, …).
+fn spread(stats: &Value, name: &str) -> String {
+    let q = |k: &str| f(stats, &format!("{name}_{k}_us"));
+    format!(
+        "{:.0} µs (p99 {:.0}, max {:.0})",
+        q("p50"),
+        q("p99"),
+        q("max")
+    )
 }
 
 /// A joint-space path of `n` via points: each joint swings on its own phase.

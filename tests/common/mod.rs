@@ -118,3 +118,16 @@ pub fn repo_path(rel: &str) -> PathBuf {
         .map_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")), PathBuf::from)
         .join(rel)
 }
+
+/// Runs `cmd` to the end and returns its stdout; fails the test with stdout and stderr if
+/// it did not succeed.
+pub fn stdout_of_success(cmd: &mut std::process::Command) -> String {
+    let out = cmd.output().expect("the command starts");
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    stdout
+}

@@ -17,10 +17,8 @@ use octotwin_twin::sim::{Sim, SimConfig};
 struct Cli {
     #[command(flatten)]
     zenoh: ZenohArgs,
-    /// Run under the SCHED_FIFO real-time policy at this priority, 1–99, the loop and Zenoh's
-    /// threads (Linux; needs CAP_SYS_NICE): for real time on a shared host.
-    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=99))]
-    rt_priority: Option<u8>,
+    #[command(flatten)]
+    realtime_args: octotwin::process::RealtimeArgs,
     /// Directory with `octotwin.urdf` and `drives.toml` (default: the reference robot).
     #[arg(long, global = true)]
     robot: Option<PathBuf>,
@@ -102,7 +100,7 @@ fn main() -> anyhow::Result<()> {
         max_steps: cli.steps,
         drop_commands: cli.drop_commands,
         drop_seed: cli.drop_seed,
-        spin: if cli.rt_priority.is_some() {
+        spin: if cli.realtime_args.rt_priority.is_some() {
             Duration::ZERO
         } else {
             NodeConfig::default().spin
@@ -110,9 +108,7 @@ fn main() -> anyhow::Result<()> {
         ..NodeConfig::default()
     };
     let keys = cli.zenoh.keys()?;
-    if let Some(priority) = cli.rt_priority {
-        octotwin::process::set_realtime_priority(priority)?;
-    }
+    cli.realtime_args.apply()?;
     let session = cli.zenoh.open(Component::Twin)?;
     let result = node::run(&session, &keys, &robot, sim, &node_config);
     let _ = zenoh::Wait::wait(session.close());

@@ -10,7 +10,7 @@ use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
 use std::time::{Duration, Instant};
 
 use octotwin::codec::RejectCounter;
-use octotwin::msg::{ComponentInfo, JointCommand, ResetRequest};
+use octotwin::msg::{JointCommand, ResetRequest};
 use octotwin::{Component, Keys, Message, Robot};
 use serde::Serialize;
 use zenoh::qos::{CongestionControl, Priority};
@@ -399,13 +399,7 @@ impl Node<'_> {
             "step": sim.step(),
             "stats": self.stats,
         });
-        let info = ComponentInfo::new(
-            Component::Twin.name(),
-            self.keys.prefix(),
-            self.robot,
-            config,
-        );
-        octotwin::session::reply(query, &info);
+        octotwin::session::reply_info(query, Component::Twin, self.keys, self.robot, config);
     }
 
     fn finish_stats(&mut self) {

@@ -317,44 +317,46 @@ impl Bridge {
     /// A run record on the `run_id` timeline (the `run` timeline counts optimiser
     /// iterations; run ids are the optimiser's or the launcher's and need not be small).
     pub fn record(&mut self, r: &RunRecord) -> anyhow::Result<()> {
-        self.rec.reset_time();
-        self.rec
-            .set_time_sequence("run_id", i64::try_from(r.run_id).unwrap_or(i64::MAX));
-        self.at_last_state();
-        for (name, value) in [
-            ("runs/p_tot", r.planned_p_tot),
-            ("runs/current_ratio", r.worst_current_ratio),
-            ("runs/velocity_ratio", r.worst_velocity_ratio),
-        ] {
-            self.rec
-                .log(name, &rerun::Scalars::new([value]))
-                .map_err(err)?;
-        }
-        Ok(())
+        let id = i64::try_from(r.run_id).unwrap_or(i64::MAX);
+        self.scalars(
+            ("run_id", id),
+            [
+                ("runs/p_tot", r.planned_p_tot),
+                ("runs/current_ratio", r.worst_current_ratio),
+                ("runs/velocity_ratio", r.worst_velocity_ratio),
+            ],
+        )
     }
 
     /// An optimiser status on the `run` timeline (sequence = iteration).
     pub fn optimizer(&mut self, s: &OptimizerStatus) -> anyhow::Result<()> {
+        self.scalars(
+            ("run", i64::from(s.iteration)),
+            [
+                ("optimizer/p_tot", s.p_tot),
+                ("optimizer/current_ratio", s.current_ratio),
+                ("optimizer/velocity_ratio", s.velocity_ratio),
+            ],
+        )
+    }
+
+    /// Scalars at `sequence` of their timeline, and on `sim_time` at the newest state.
+    fn scalars(
+        &mut self,
+        (timeline, sequence): (&'static str, i64),
+        values: [(&str, f64); 3],
+    ) -> anyhow::Result<()> {
         self.rec.reset_time();
-        self.rec.set_time_sequence("run", i64::from(s.iteration));
-        self.at_last_state();
-        for (name, value) in [
-            ("optimizer/p_tot", s.p_tot),
-            ("optimizer/current_ratio", s.current_ratio),
-            ("optimizer/velocity_ratio", s.velocity_ratio),
-        ] {
+        self.rec.set_time_sequence(timeline, sequence);
+        if let Some(t) = self.last_time {
+            self.rec.set_duration_secs("sim_time", t);
+        }
+        for (name, value) in values {
             self.rec
                 .log(name, &rerun::Scalars::new([value]))
                 .map_err(err)?;
         }
         Ok(())
-    }
-
-    /// Also stamps the next log calls with the newest state's simulated time.
-    fn at_last_state(&self) {
-        if let Some(t) = self.last_time {
-            self.rec.set_duration_secs("sim_time", t);
-        }
     }
 
     /// Sends what is pending and flushes the sinks.

@@ -179,9 +179,7 @@ pub fn run(
 
 fn info(query: &Query, keys: &Keys, robot: &Robot, stats: &ViewerStats) {
     let config = serde_json::json!({ "stats": stats });
-    let info =
-        octotwin::msg::ComponentInfo::new(Component::Viewer.name(), keys.prefix(), robot, config);
-    octotwin::session::reply(query, &info);
+    octotwin::session::reply_info(query, Component::Viewer, keys, robot, config);
 }
 
 fn decode<T: Message>(bytes: &[u8], key: &str, rejected: &RejectCounter) -> Option<T> {
