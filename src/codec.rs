@@ -8,8 +8,9 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use serde::{Deserialize, Serialize, de::DeserializeOwned};
 use zenoh::bytes::Encoding;
 
-/// Version of the wire schema; bumped on any incompatible change of a message.
-pub const SCHEMA_VERSION: u16 = 1;
+/// Version of the wire schema; bumped on any incompatible change of a message (2: plans
+/// carry task constraints, records their Cartesian accuracy).
+pub const SCHEMA_VERSION: u16 = 2;
 
 /// How a message type is encoded.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

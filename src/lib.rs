@@ -4,6 +4,7 @@
 //! See DESIGN.md for the architecture; each component (twin, controller, optimizer, viewer)
 //! is its own crate and binary talking over the Zenoh key space defined in [`keys`].
 
+pub mod cartesian;
 pub mod client;
 pub mod codec;
 pub mod keys;
@@ -14,6 +15,7 @@ pub mod robot;
 pub mod session;
 pub mod statics;
 pub mod tasks;
+pub mod tuning;
 
 pub use codec::{DecodeError, Message, RejectCounter, SCHEMA_VERSION};
 

@@ -270,6 +270,17 @@ fn print_summary(r: &RunRecord) {
     if let Some([l, rt]) = r.tcp_path_error {
         println!("  TCP path error left {:.4} m, right {:.4} m", l, rt);
     }
+    if let Some(acc) = &r.tcp_accuracy {
+        println!(
+            "  TCP accuracy: worst stroke {:.3} mm over {} strokes, worst corner {:.3} mm over {} corners, lowest TCP {:.4} / {:.4} m",
+            acc.worst_stroke() * 1e3,
+            acc.strokes.len(),
+            acc.worst_corner() * 1e3,
+            acc.corners.len(),
+            acc.lowest[0],
+            acc.lowest[1]
+        );
+    }
     if let Some(t) = &r.trip {
         println!(
             "  TRIP at {:.3} s: joint {} {:?} {:.3} over {:.3}",

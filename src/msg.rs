@@ -244,6 +244,59 @@ pub const MAX_VIA_POINTS: usize = 10_000;
 /// Longest plan accepted, total time p_tot in seconds.
 pub const MAX_PLAN_SECONDS: f64 = 3600.0;
 
+/// A task constraint on the timing of one segment of a plan. Segments are numbered 1..n
+/// as in [`Plan`]; every constraint is a lower bound on a segment's time, so slowing a plan
+/// down never breaks one.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Constraint {
+    /// Segment `segment` lasts at least `seconds` (τ_i ≥ seconds).
+    MinTime {
+        /// Segment 1..n.
+        segment: usize,
+        /// Shortest segment time, s.
+        seconds: f64,
+    },
+    /// Neither TCP moves faster than `speed` along segment `segment` (at its constant
+    /// velocity, evaluated along the straight joint line by the Jacobian: see
+    /// [`crate::cartesian::tcp_speed_floor`]).
+    MaxTcpSpeed {
+        /// Segment 1..n.
+        segment: usize,
+        /// Highest TCP speed, m/s.
+        speed: f64,
+    },
+    /// Segment `segment` is an exact stop: its via points are equal, so the arms come to
+    /// rest exactly at that point, and they stay there at least `dwell` seconds
+    /// (τ_i − T_{i−1} − T_i ≥ dwell; 0 for a stop without a dwell).
+    Stop {
+        /// Segment 1..n.
+        segment: usize,
+        /// Shortest rest, s.
+        dwell: f64,
+    },
+}
+
+impl Constraint {
+    /// The segment (1..n) the constraint concerns.
+    pub fn segment(&self) -> usize {
+        match self {
+            Constraint::MinTime { segment, .. }
+            | Constraint::MaxTcpSpeed { segment, .. }
+            | Constraint::Stop { segment, .. } => *segment,
+        }
+    }
+
+    /// The constraint's value (seconds, m/s or seconds of dwell).
+    fn value(&self) -> f64 {
+        match self {
+            Constraint::MinTime { seconds, .. } => *seconds,
+            Constraint::MaxTcpSpeed { speed, .. } => *speed,
+            Constraint::Stop { dwell, .. } => *dwell,
+        }
+    }
+}
+
 /// A path through via points with RCCL timing (optimizer/user → controller). JSON.
 ///
 /// Via points P_0..P_n; segment i (1..n) runs from P_{i−1} to P_i in τ_i =
@@ -266,9 +319,14 @@ pub struct Plan {
     #[serde(default)]
     pub payload: [f64; 2],
     /// Commanded TCP positions (left, right) at each via point, when the path came from a
-    /// Cartesian task: the record then reports the TCP path error against this polyline.
+    /// Cartesian task: the record then reports the TCP path error against this polyline,
+    /// per stroke and per corner (see [`crate::cartesian`]).
     #[serde(default)]
     pub tcp_path: Option<Vec<TcpPoint>>,
+    /// Task constraints every timing of this path must keep (checked by the controller,
+    /// kept by the optimiser).
+    #[serde(default)]
+    pub constraints: Vec<Constraint>,
     /// Free text: task name, optimiser iteration, …
     #[serde(default)]
     pub label: String,
@@ -289,8 +347,82 @@ impl Plan {
         std::array::from_fn(|j| self.via[i][j] - self.via[i - 1][j])
     }
 
-    /// The checks that need the robot: every via point within the position limits.
+    /// Constant-velocity time τ_i − T_{i−1} − T_i of segment i (1-based), s.
+    pub fn cruise_time(&self, i: usize) -> f64 {
+        self.segment_times[i - 1] - self.transition_times[i - 1] - self.transition_times[i]
+    }
+
+    /// Whether segment i (1-based) has zero displacement (a stop: the arms rest there).
+    pub fn is_stop(&self, i: usize) -> bool {
+        self.via[i] == self.via[i - 1]
+    }
+
+    /// The constraint checks that need no robot: indices, values, stops that do not move,
+    /// minimum times and dwells kept (with a relative slack of 1e-12 for rounding).
+    fn check_constraints(&self) -> Result<(), String> {
+        let n = self.segment_times.len();
+        if self.constraints.len() > 3 * n {
+            return Err(format!(
+                "{} constraints for {n} segments (at most 3 per segment)",
+                self.constraints.len()
+            ));
+        }
+        for c in &self.constraints {
+            let (i, value) = (c.segment(), c.value());
+            if !(1..=n).contains(&i) {
+                return Err(format!("{c:?} names segment {i}, the plan has 1..{n}"));
+            }
+            let valid = match c {
+                Constraint::Stop { .. } => value.is_finite() && value >= 0.0,
+                _ => value.is_finite() && value > 0.0,
+            };
+            if !valid {
+                return Err(format!("{c:?} has an invalid value"));
+            }
+            let slack = 1.0 - 1e-12;
+            match c {
+                Constraint::MinTime { seconds, .. }
+                    if self.segment_times[i - 1] < seconds * slack =>
+                {
+                    return Err(format!(
+                        "segment {i} lasts {} s, its minimum time is {seconds} s",
+                        self.segment_times[i - 1]
+                    ));
+                }
+                Constraint::Stop { .. } if !self.is_stop(i) => {
+                    return Err(format!("segment {i} is a stop but its via points differ"));
+                }
+                Constraint::Stop { dwell, .. } if self.cruise_time(i) < dwell * slack - 1e-12 => {
+                    return Err(format!(
+                        "segment {i} rests {} s, its dwell is {dwell} s",
+                        self.cruise_time(i)
+                    ));
+                }
+                _ => {}
+            }
+        }
+        Ok(())
+    }
+
+    /// The checks that need the robot: every via point within the position limits, and
+    /// every TCP speed limit kept.
     pub fn check_limits(&self, robot: &Robot) -> Result<(), String> {
+        self.check_position_limits(robot)?;
+        for c in &self.constraints {
+            if let Constraint::MaxTcpSpeed { segment, speed } = c {
+                let floor = crate::cartesian::tcp_speed_floor(robot, self, *segment, *speed);
+                if self.segment_times[segment - 1] < floor * (1.0 - 1e-12) {
+                    return Err(format!(
+                        "segment {segment} lasts {} s: its TCP speed limit {speed} m/s needs {floor} s",
+                        self.segment_times[segment - 1]
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn check_position_limits(&self, robot: &Robot) -> Result<(), String> {
         for (i, p) in self.via.iter().enumerate() {
             for (j, (q, l)) in p.iter().zip(&robot.limits).enumerate() {
                 if !(l.lower..=l.upper).contains(q) {
@@ -353,6 +485,7 @@ impl Message for Plan {
             ));
         }
         check_payload(&self.payload)?;
+        self.check_constraints()?;
         if let Some(path) = &self.tcp_path {
             if path.len() != n {
                 return Err(format!(
@@ -488,6 +621,62 @@ pub struct SegmentStats {
     /// Measured position at the end of the constant-velocity part, rad (for dwell segments,
     /// where the arm rests at a via point, this is the pose measurement of ISO 9283).
     pub cruise_end_q: Option<JointVec>,
+    /// Peak measured TCP speed of each arm (left, right) over the segment's nominal span
+    /// (forward kinematics of the encoders, central difference over 10 ms), m/s.
+    #[serde(default)]
+    pub peak_tcp_speed: [f64; 2],
+}
+
+/// Largest distance of each TCP from one stroke of the commanded path.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StrokeError {
+    /// First via point of the stroke.
+    pub from: usize,
+    /// Last via point of the stroke.
+    pub to: usize,
+    /// Largest distance (left, right) from the stroke's line while on it, outside the
+    /// transitions at its corners, m.
+    pub error: [f64; 2],
+}
+
+/// How closely each TCP came to one corner of the commanded path.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CornerError {
+    /// The corner's via point (the first of a stop's two).
+    pub via: usize,
+    /// Closest approach (left, right) to the corner point during its transitions, m: the
+    /// rounding of a corner passed in motion, the shortfall of one that is not reached.
+    pub error: [f64; 2],
+}
+
+/// Cartesian accuracy of a run, by forward kinematics of the measured joint angles against
+/// the commanded TCP path (strokes and corners as in [`crate::cartesian::Outline`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TcpAccuracy {
+    /// Per stroke.
+    pub strokes: Vec<StrokeError>,
+    /// Per corner.
+    pub corners: Vec<CornerError>,
+    /// Lowest TCP height of each arm over the run, m (for an insertion: the depth reached).
+    pub lowest: [f64; 2],
+}
+
+impl TcpAccuracy {
+    /// Largest stroke error of either arm, m.
+    pub fn worst_stroke(&self) -> f64 {
+        self.strokes
+            .iter()
+            .flat_map(|s| s.error)
+            .fold(0.0, f64::max)
+    }
+
+    /// Largest corner error of either arm, m.
+    pub fn worst_corner(&self) -> f64 {
+        self.corners
+            .iter()
+            .flat_map(|c| c.error)
+            .fold(0.0, f64::max)
+    }
 }
 
 /// Everything observed in one run (controller → optimiser, viewer). JSON; also written to
@@ -526,6 +715,9 @@ pub struct RunRecord {
     pub final_error: JointVec,
     /// Largest distance of each TCP (left, right) from the commanded Cartesian polyline, m.
     pub tcp_path_error: Option<[f64; 2]>,
+    /// Per-stroke and per-corner accuracy, for plans with a commanded TCP path.
+    #[serde(default)]
+    pub tcp_accuracy: Option<TcpAccuracy>,
     /// max over the run of |current| / D_limit (measured, or demanded before clipping).
     pub worst_current_ratio: f64,
     /// max over the run of |q̇| / S_limit.
@@ -671,8 +863,109 @@ mod tests {
             transition_times: vec![0.3, 0.4, 0.3],
             payload: [0.0; 2],
             tcp_path: None,
+            constraints: Vec::new(),
             label: String::new(),
         }
+    }
+
+    /// A plan with a stop: P_1 = P_2, segment 2 rests 0.3 s between its transitions.
+    fn plan_with_stop() -> Plan {
+        Plan {
+            via: vec![[0.0; 8], [0.5; 8], [0.5; 8], [0.2; 8]],
+            segment_times: vec![1.0, 1.0, 1.0],
+            transition_times: vec![0.3, 0.4, 0.3, 0.3],
+            constraints: vec![
+                Constraint::Stop {
+                    segment: 2,
+                    dwell: 0.3,
+                },
+                Constraint::MinTime {
+                    segment: 3,
+                    seconds: 1.0,
+                },
+            ],
+            ..plan()
+        }
+    }
+
+    #[test]
+    fn constraints_are_validated_with_reasons() {
+        let ok = plan_with_stop();
+        assert_eq!(Plan::decode(&ok.encode()).unwrap(), ok);
+        let with = |c: Constraint| Plan {
+            constraints: vec![c],
+            ..plan_with_stop()
+        };
+        let cases = [
+            (
+                with(Constraint::Stop {
+                    segment: 1,
+                    dwell: 0.0,
+                }),
+                "via points differ",
+            ),
+            (
+                with(Constraint::Stop {
+                    segment: 2,
+                    dwell: 0.4,
+                }),
+                "its dwell is 0.4",
+            ),
+            (
+                with(Constraint::MinTime {
+                    segment: 1,
+                    seconds: 1.5,
+                }),
+                "minimum time is 1.5",
+            ),
+            (
+                with(Constraint::MinTime {
+                    segment: 4,
+                    seconds: 1.0,
+                }),
+                "names segment 4",
+            ),
+            (
+                with(Constraint::MaxTcpSpeed {
+                    segment: 1,
+                    speed: -1.0,
+                }),
+                "invalid value",
+            ),
+        ];
+        for (bad, why) in cases {
+            let reason = bad.validate().unwrap_err();
+            assert!(reason.contains(why), "{reason}");
+            assert!(Plan::decode(&bad.encode()).is_err());
+        }
+        // A TCP speed limit needs the robot: 0.5 rad on every joint in 1 s is far faster
+        // than 1 mm/s.
+        let fast = with(Constraint::MaxTcpSpeed {
+            segment: 1,
+            speed: 1e-3,
+        });
+        assert_eq!(fast.validate(), Ok(()));
+        let reason = fast.check_limits(&Robot::reference()).unwrap_err();
+        assert!(reason.contains("TCP speed limit"), "{reason}");
+        // An unknown kind of constraint is malformed, not ignored.
+        let unknown = br#"{"schema":2,"run_id":1,"via":[[0,0,0,0,0,0,0,0],[1,0,0,0,0,0,0,0]],"segment_times":[1],"transition_times":[0.2,0.2],"constraints":[{"kind":"max_jerk","segment":1}]}"#;
+        assert!(matches!(
+            Plan::decode(unknown),
+            Err(DecodeError::Malformed { .. })
+        ));
+    }
+
+    #[test]
+    fn a_plan_of_the_old_schema_is_refused_with_the_reason() {
+        // Schema 1 had no constraints; it would run without them, so it is refused.
+        let old = br#"{"schema":1,"run_id":1,"via":[[0,0,0,0,0,0,0,0],[1,0,0,0,0,0,0,0]],"segment_times":[1],"transition_times":[0.2,0.2]}"#;
+        let err = Plan::decode(old).unwrap_err();
+        assert!(matches!(err, DecodeError::Schema { got: 1, .. }));
+        assert!(
+            err.to_string()
+                .contains("schema version 1, this build speaks 2"),
+            "{err}"
+        );
     }
 
     #[test]
@@ -737,7 +1030,7 @@ mod tests {
         let robot = Robot::reference();
         assert!(far.check_limits(&robot).unwrap_err().contains("joint 3"));
         assert!(plan().check_limits(&robot).is_ok());
-        let seven = br#"{"schema":1,"run_id":1,"via":[[0,0,0,0,0,0,0],[0,0,0,0,0,0,0]],"segment_times":[1],"transition_times":[0.2,0.2]}"#;
+        let seven = br#"{"schema":2,"run_id":1,"via":[[0,0,0,0,0,0,0],[0,0,0,0,0,0,0]],"segment_times":[1],"transition_times":[0.2,0.2]}"#;
         assert!(matches!(
             Plan::decode(seven),
             Err(DecodeError::Malformed { .. })
@@ -746,19 +1039,19 @@ mod tests {
 
     #[test]
     fn json_reset_requests_are_checked() {
-        let ok = br#"{"schema":1,"q":[0,0,0,0,0,0,0,0],"payload":[0.5,0]}"#;
+        let ok = br#"{"schema":2,"q":[0,0,0,0,0,0,0,0],"payload":[0.5,0]}"#;
         assert_eq!(ResetRequest::decode(ok).unwrap().payload, Some([0.5, 0.0]));
-        let seven = br#"{"schema":1,"q":[0,0,0,0,0,0,0]}"#;
+        let seven = br#"{"schema":2,"q":[0,0,0,0,0,0,0]}"#;
         assert!(ResetRequest::decode(seven).is_err());
-        let negative = br#"{"schema":1,"payload":[-1,0]}"#;
+        let negative = br#"{"schema":2,"payload":[-1,0]}"#;
         assert!(matches!(
             ResetRequest::decode(negative),
             Err(DecodeError::Invalid { .. })
         ));
-        let future = br#"{"schema":2,"payload":[1,0],"extra":true}"#;
+        let future = br#"{"schema":3,"payload":[1,0],"extra":true}"#;
         assert!(matches!(
             ResetRequest::decode(future),
-            Err(DecodeError::Schema { got: 2, .. })
+            Err(DecodeError::Schema { got: 3, .. })
         ));
         assert!(ResetRequest::decode(b"\xff\x00garbage").is_err());
     }

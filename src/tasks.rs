@@ -7,16 +7,18 @@ use anyhow::{Context, bail, ensure};
 use nalgebra::Vector3;
 use serde::Deserialize;
 
+use crate::cartesian::Floors;
 use crate::kinematics::arm_q;
-use crate::msg::{Plan, RunRecord, TcpPoint};
+use crate::msg::{Constraint, Plan, RunRecord, TcpPoint};
 use crate::robot::{ARM_JOINTS, Arm, ArmChain, JOINTS, JointVec, Robot};
+use crate::tuning::{MARGIN, MIN_TRANSITION};
 
 /// Fraction of S_limit the safe timing cruises at.
 pub const SAFE_SPEED: f64 = 0.3;
 /// Safe timing: reaching full cruise speed takes at least this long, s (bounds q̈ per joint
 /// to (3/4)·S_limit·SAFE_SPEED/SAFE_BLEND without knowing the dynamics).
 pub const SAFE_BLEND: f64 = 0.4;
-/// Rest at a stop (a repeated via point) between its two transitions, s.
+/// Rest at each pose of the ISO 9283 test, s.
 pub const DWELL: f64 = 0.4;
 
 /// A Cartesian goal for one arm: TCP position (world, m) and tool pitch (rad; 0 = tool
@@ -110,47 +112,220 @@ pub fn inverse_kinematics(
     )
 }
 
-/// Joint via points and TCP points of a dual-arm Cartesian path (one goal per arm per point).
-pub fn solve_path(
-    robot: &Robot,
-    goals: &[[Goal; 2]],
-) -> anyhow::Result<(Vec<JointVec>, Vec<TcpPoint>)> {
-    let mut via = Vec::with_capacity(goals.len());
-    let mut tcp = Vec::with_capacity(goals.len());
-    for (i, pair) in goals.iter().enumerate() {
-        let mut q = [0.0; JOINTS];
-        for arm in Arm::BOTH {
-            let qa = inverse_kinematics(robot, arm, &pair[arm.index()])
-                .with_context(|| format!("point {i}"))?;
-            q[arm.offset()..arm.offset() + ARM_JOINTS].copy_from_slice(&qa);
+/// Largest distance of the TCP from a commanded straight stroke that joint-space
+/// interpolation between two consecutive inverse-kinematics points may add, m.
+pub const STROKE_SAG: f64 = 1e-4;
+/// Most pieces one stroke is split into.
+const MAX_PIECES: usize = 512;
+
+/// One point of a Cartesian task: where both TCPs go (in a straight line from the previous
+/// point), and what the task demands there.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Waypoint {
+    /// Goals of the left and right arm.
+    pub goals: [Goal; 2],
+    /// Stop exactly here and rest this long, s (`None`: pass through in motion).
+    pub stop: Option<f64>,
+    /// TCP speed limit on the stroke that ends here, m/s.
+    pub max_tcp_speed: Option<f64>,
+    /// Reach this point by a straight Cartesian stroke (densified), or by one joint-space
+    /// segment (point to point, for pose tests).
+    pub straight: bool,
+}
+
+impl Waypoint {
+    /// A point reached by a straight stroke, passed in motion.
+    pub fn line(goals: [Goal; 2]) -> Waypoint {
+        Waypoint {
+            goals,
+            stop: None,
+            max_tcp_speed: None,
+            straight: true,
         }
-        via.push(q);
-        tcp.push(pair.map(|g| [g.position.x, g.position.y, g.position.z]));
     }
-    Ok((via, tcp))
+
+    /// The same point with an exact stop and a rest of `dwell` s.
+    pub fn stop(self, dwell: f64) -> Waypoint {
+        Waypoint {
+            stop: Some(dwell),
+            ..self
+        }
+    }
+
+    /// The same point, reached at most at `speed` m/s.
+    pub fn slow(self, speed: f64) -> Waypoint {
+        Waypoint {
+            max_tcp_speed: Some(speed),
+            ..self
+        }
+    }
+
+    /// The same point reached by one joint-space segment.
+    pub fn point_to_point(self) -> Waypoint {
+        Waypoint {
+            straight: false,
+            ..self
+        }
+    }
+}
+
+/// Joint angles of both arms for a pair of goals.
+fn solve_pair(robot: &Robot, pair: &[Goal; 2]) -> anyhow::Result<JointVec> {
+    let mut q = [0.0; JOINTS];
+    for arm in Arm::BOTH {
+        let qa = inverse_kinematics(robot, arm, &pair[arm.index()])?;
+        q[arm.offset()..arm.offset() + ARM_JOINTS].copy_from_slice(&qa);
+    }
+    Ok(q)
+}
+
+fn interpolate(a: &[Goal; 2], b: &[Goal; 2], s: f64) -> [Goal; 2] {
+    std::array::from_fn(|k| Goal {
+        position: a[k].position.lerp(&b[k].position, s),
+        pitch: a[k].pitch + s * (b[k].pitch - a[k].pitch),
+    })
+}
+
+/// Largest distance from the stroke a→b of the TCPs along the joint line q0 → q1.
+fn sag(robot: &Robot, a: &[Goal; 2], b: &[Goal; 2], q0: &JointVec, q1: &JointVec) -> f64 {
+    let mut worst: f64 = 0.0;
+    for s in [0.25, 0.5, 0.75] {
+        let q: JointVec = std::array::from_fn(|j| q0[j] + s * (q1[j] - q0[j]));
+        for arm in Arm::BOTH {
+            let p = robot.arm(arm).pose(&arm_q(&q, arm)).tcp.translation;
+            let (pa, pb) = (a[arm.index()].position, b[arm.index()].position);
+            worst = worst.max(crate::cartesian::point_segment_distance(&p, &pa, &pb));
+        }
+    }
+    worst
+}
+
+/// The joint via points of the straight stroke a → b (a excluded, b included): the fewest
+/// equal pieces whose joint-space interpolation stays within [`STROKE_SAG`] of the stroke.
+fn stroke(robot: &Robot, a: &[Goal; 2], b: &[Goal; 2]) -> anyhow::Result<Vec<JointVec>> {
+    let q_a = solve_pair(robot, a)?;
+    for pieces in 1..=MAX_PIECES {
+        let mut prev = q_a;
+        let mut points = Vec::with_capacity(pieces);
+        let mut fits = true;
+        for k in 1..=pieces {
+            let q = solve_pair(robot, &interpolate(a, b, k as f64 / pieces as f64))?;
+            if sag(robot, a, b, &prev, &q) > STROKE_SAG {
+                fits = false;
+                break;
+            }
+            points.push(q);
+            prev = q;
+        }
+        if fits {
+            return Ok(points);
+        }
+    }
+    bail!("a stroke needs more than {MAX_PIECES} pieces to stay within {STROKE_SAG} m")
+}
+
+/// Via points, TCP points and constraints of a Cartesian task through `points` (the first
+/// is the start).
+fn cartesian_path(
+    robot: &Robot,
+    points: &[Waypoint],
+) -> anyhow::Result<(Vec<JointVec>, Vec<TcpPoint>, Vec<Constraint>)> {
+    let first = points.first().context("a task needs a start point")?;
+    let tcp_of = |pair: &[Goal; 2]| pair.map(|g| [g.position.x, g.position.y, g.position.z]);
+    let mut via = vec![solve_pair(robot, &first.goals).context("point 0")?];
+    let mut tcp = vec![tcp_of(&first.goals)];
+    let mut constraints = Vec::new();
+    for (i, w) in points.windows(2).enumerate() {
+        let (from, to) = (&w[0].goals, &w[1]);
+        let pieces = if to.straight {
+            stroke(robot, from, &to.goals)
+        } else {
+            solve_pair(robot, &to.goals).map(|q| vec![q])
+        }
+        .with_context(|| format!("point {}", i + 1))?;
+        let count = pieces.len();
+        for (k, q) in pieces.into_iter().enumerate() {
+            via.push(q);
+            let s = (k + 1) as f64 / count as f64;
+            tcp.push(tcp_of(&interpolate(from, &to.goals, s)));
+            if let Some(speed) = to.max_tcp_speed {
+                let segment = via.len() - 1;
+                constraints.push(Constraint::MaxTcpSpeed { segment, speed });
+            }
+        }
+        if let Some(dwell) = to.stop {
+            via.push(via[via.len() - 1]);
+            tcp.push(tcp_of(&to.goals));
+            let segment = via.len() - 1;
+            constraints.push(Constraint::Stop { segment, dwell });
+        }
+    }
+    Ok((via, tcp, constraints))
+}
+
+/// Safe acceleration of each joint: the one that reaches [`SAFE_SPEED`]·S_limit in a
+/// transition of full width [`SAFE_BLEND`] (peak (3/4)·Δv/T, T = SAFE_BLEND/2).
+fn safe_acceleration(robot: &Robot) -> JointVec {
+    robot
+        .velocity_limits()
+        .map(|s| 0.75 * SAFE_SPEED * s / (SAFE_BLEND / 2.0))
+}
+
+/// Transition half-widths for segment times `tau`: the shortest that keep every joint's
+/// peak acceleration (3/4)·|Δv|/T at its safe value, at least [`MIN_TRANSITION`].
+fn safe_transitions(robot: &Robot, via: &[JointVec], tau: &[f64]) -> Vec<f64> {
+    let accel = safe_acceleration(robot);
+    let n = tau.len();
+    let v = |i: usize| -> JointVec {
+        if i == 0 || i > n || tau[i - 1] <= 0.0 {
+            return [0.0; JOINTS];
+        }
+        std::array::from_fn(|j| (via[i][j] - via[i - 1][j]) / tau[i - 1])
+    };
+    (0..=n)
+        .map(|i| {
+            let (a, b) = (v(i), v(i + 1));
+            (0..JOINTS)
+                .map(|j| 0.75 * (b[j] - a[j]).abs() / accel[j])
+                .fold(MIN_TRANSITION, f64::max)
+        })
+        .collect()
 }
 
 /// A safe slow timing for a path, from the velocity limits alone: cruise at
-/// [`SAFE_SPEED`]·S_limit, blend over at least [`SAFE_BLEND`] s, rest [`DWELL`] s at stops;
-/// consistent (τ_i ≥ T_{i−1} + T_i) by construction. Returns (τ_1..τ_n, T_0..T_n).
-pub fn safe_timing(robot: &Robot, via: &[JointVec]) -> (Vec<f64>, Vec<f64>) {
+/// [`SAFE_SPEED`]·S_limit, accelerate at most as fast as reaching that speed from rest in
+/// [`SAFE_BLEND`] s, keep `floors` (the task constraints); consistent (τ_i ≥ T_{i−1} + T_i)
+/// by construction. The transitions depend on the segment velocities and the segment times
+/// on the transitions, so both are iterated to a fixed point with the segment times only
+/// growing. Returns (τ_1..τ_n, T_0..T_n).
+pub fn safe_timing(robot: &Robot, via: &[JointVec], floors: &Floors) -> (Vec<f64>, Vec<f64>) {
     let speed = robot.velocity_limits();
     let n = via.len().saturating_sub(1);
-    let transitions = vec![SAFE_BLEND / 2.0; n + 1];
-    let segments = (1..=n)
+    let travel: Vec<f64> = (1..=n)
         .map(|i| {
-            let travel = (0..JOINTS)
+            (0..JOINTS)
                 .map(|j| (via[i][j] - via[i - 1][j]).abs() / (SAFE_SPEED * speed[j]))
-                .fold(0.0, f64::max);
-            let floor = if travel == 0.0 {
-                DWELL + transitions[i - 1] + transitions[i]
-            } else {
-                0.0
-            };
-            travel.max(floor).max(transitions[i - 1] + transitions[i])
+                .fold(floors.time[i - 1], f64::max)
         })
         .collect();
-    (segments, transitions)
+    let mut tau = travel.clone();
+    let mut transitions = safe_transitions(robot, via, &tau);
+    for _ in 0..100 {
+        let next: Vec<f64> = (1..=n)
+            .map(|i| tau[i - 1].max(floors.segment(i, &transitions)))
+            .collect();
+        let settled = next == tau;
+        tau = next;
+        transitions = safe_transitions(robot, via, &tau);
+        if settled {
+            break;
+        }
+    }
+    // The last transitions came from the last segment times: make the pair consistent.
+    for i in 1..=n {
+        tau[i - 1] = tau[i - 1].max(floors.segment(i, &transitions));
+    }
+    (tau, transitions)
 }
 
 /// Which task.
@@ -179,7 +354,8 @@ pub struct Task {
 pub struct IsoLayout {
     /// P1–P5 per arm (left, right), world TCP positions, m.
     pub poses: [[Vector3<f64>; 5]; 2],
-    /// For each dwell segment (index into the record's segments): which pose it measures.
+    /// For each dwell segment (index into the record's segments): which pose (0..5) it
+    /// measures.
     pub measurements: Vec<(usize, usize)>,
 }
 
@@ -190,127 +366,166 @@ fn mirror(y_left: f64, arm: Arm) -> f64 {
     }
 }
 
+/// The safe plan of a Cartesian task through `points`.
 fn plan_from(
     robot: &Robot,
-    goals: &[[Goal; 2]],
+    points: &[Waypoint],
     payload: [f64; 2],
     label: &str,
 ) -> anyhow::Result<Plan> {
-    let (via, tcp) = solve_path(robot, goals)?;
-    let (segment_times, transition_times) = safe_timing(robot, &via);
-    Ok(Plan {
+    let (via, tcp, constraints) = cartesian_path(robot, points)?;
+    let n = via.len() - 1;
+    let mut plan = Plan {
         schema: crate::SCHEMA_VERSION,
         run_id: 0,
         via,
-        segment_times,
-        transition_times,
+        segment_times: vec![1.0; n],
+        transition_times: vec![0.1; n + 1],
         payload,
         tcp_path: Some(tcp),
+        constraints,
         label: label.into(),
+    };
+    let floors = Floors::of(robot, &plan, MARGIN);
+    (plan.segment_times, plan.transition_times) = safe_timing(robot, &plan.via, &floors);
+    Ok(plan)
+}
+
+/// Both arms at mirrored points: the left arm's (x, y, z), the right arm's (x, −y, z).
+fn mirrored(x: f64, y: f64, z: f64, pitch: f64) -> [Goal; 2] {
+    Arm::BOTH.map(|arm| Goal {
+        position: Vector3::new(x, mirror(y, arm), z),
+        pitch,
     })
 }
+
+/// Letter B, 0.30 m tall, 0.15 m wide, in the vertical plane x = 0.60 m; the stroke at the
+/// arm's base y, the bowls outwards (mirrored between the arms). Straight strokes, an exact
+/// stop at every corner.
+fn b_shape(robot: &Robot) -> anyhow::Result<Plan> {
+    let (h, w, x, y, z0) = (0.30, 0.15, 0.60, 0.30, 0.35);
+    let outline = [
+        (0.0, 0.0),
+        (0.0, h),
+        (0.6 * w, h),
+        (w, 0.85 * h),
+        (w, 0.65 * h),
+        (0.6 * w, 0.5 * h),
+        (w, 0.35 * h),
+        (w, 0.15 * h),
+        (0.6 * w, 0.0),
+        (0.0, 0.0),
+    ];
+    let last = outline.len() - 1;
+    let points: Vec<Waypoint> = outline
+        .iter()
+        .enumerate()
+        .map(|(k, &(dy, dz))| {
+            let point = Waypoint::line(mirrored(x, y + dy, z0 + dz, 0.0));
+            if k == 0 || k == last {
+                point
+            } else {
+                point.stop(0.0)
+            }
+        })
+        .collect();
+    plan_from(robot, &points, [0.0; 2], "b-shape")
+}
+
+/// Depth of the peg-in-hole task's hole bottom (TCP height), m.
+pub const PEG_BOTTOM: f64 = 0.22;
+/// Height of the hole's mouth (where the insertion starts), m.
+pub const PEG_MOUTH: f64 = 0.30;
+/// TCP speed limit inside the hole (insertion and extraction), m/s.
+pub const PEG_SPEED: f64 = 0.06;
+/// Rest at the bottom of the hole, s.
+pub const PEG_DWELL: f64 = 0.3;
+
+/// Above the hole at (0.55, ±0.35), tool pointing down, a 0.5 kg peg in each hand:
+/// approach, stop above the mouth, insert at most at [`PEG_SPEED`], rest [`PEG_DWELL`] s at
+/// the bottom, extract as slowly, retract.
+fn peg_in_hole(robot: &Robot) -> anyhow::Result<Plan> {
+    let (x, y, top, down) = (0.55, 0.35, 0.45, std::f64::consts::FRAC_PI_2);
+    let at = |dx: f64, z: f64| Waypoint::line(mirrored(x + dx, y, z, down));
+    let points = [
+        at(-0.15, top),
+        at(0.0, top).stop(0.0),
+        at(0.0, PEG_MOUTH).stop(0.0),
+        at(0.0, PEG_BOTTOM).slow(PEG_SPEED).stop(PEG_DWELL),
+        at(0.0, PEG_MOUTH).slow(PEG_SPEED).stop(0.0),
+        at(0.0, top),
+    ];
+    plan_from(robot, &points, [0.5, 0.5], "peg-in-hole")
+}
+
+/// The ISO 9283 pose test: a test cube of side 0.20 m centred at (0.55, ±0.30, 0.45); its
+/// diagonal plane through the edges {x min, z min} and {x max, z max}; P1 at the centre,
+/// P2–P5 at 10 % of the diagonal from the corners. Each cycle visits P1, P5, P4, P3, P2
+/// (the standard's order) point to point and rests [`DWELL`] s at each; the first cycle
+/// approaches P1 from a start pose outside the cube, so every attempt is approached.
+fn repeatability(robot: &Robot, cycles: usize) -> anyhow::Result<Task> {
+    ensure!(cycles >= 2, "ISO 9283 needs at least 2 cycles");
+    let side = 0.20;
+    let h = side / 2.0;
+    let poses = Arm::BOTH.map(|arm| {
+        let c = Vector3::new(0.55, mirror(0.30, arm), 0.45);
+        let corners = [
+            Vector3::new(-h, -h, -h),
+            Vector3::new(-h, h, -h),
+            Vector3::new(h, h, h),
+            Vector3::new(h, -h, h),
+        ];
+        let mut p = [c; 5];
+        for (k, corner) in corners.iter().enumerate() {
+            p[k + 1] = c + corner * 0.8; // 10 % of the diagonal from the corner
+        }
+        p
+    });
+    let pose = |k: usize| {
+        Waypoint::line(Arm::BOTH.map(|arm| Goal {
+            position: poses[arm.index()][k],
+            pitch: 0.0,
+        }))
+        .point_to_point()
+    };
+    let start = Waypoint::line(mirrored(0.40, 0.30, 0.60, 0.0)).point_to_point();
+    let mut points = vec![start];
+    let mut order = Vec::new();
+    for _ in 0..cycles {
+        for k in ISO_CYCLE {
+            points.push(pose(k).stop(DWELL));
+            order.push(k);
+        }
+    }
+    points.push(start);
+    let plan = plan_from(robot, &points, [0.0; 2], "repeatability")?;
+    // The dwell segments in path order are the attempts, in the order visited.
+    let stops = (1..plan.via.len()).filter(|&i| plan.is_stop(i));
+    let measurements = stops.zip(order).map(|(i, k)| (i - 1, k)).collect();
+    Ok(Task {
+        plan,
+        iso: Some(IsoLayout {
+            poses,
+            measurements,
+        }),
+    })
+}
+
+/// The pose order of one ISO 9283 cycle (0-based: P1, P5, P4, P3, P2).
+pub const ISO_CYCLE: [usize; 5] = [0, 4, 3, 2, 1];
 
 /// Builds a task. `cycles` applies to the repeatability task (ISO 9283: 30).
 pub fn build(robot: &Robot, kind: TaskKind, cycles: usize) -> anyhow::Result<Task> {
     match kind {
-        TaskKind::BShape => {
-            // Letter B, 0.30 m tall, 0.15 m wide, in the vertical plane x = 0.60 m; the
-            // stroke at the arm's base y, the bowls outwards (mirrored between the arms).
-            let (h, w, x, z0) = (0.30, 0.15, 0.60, 0.35);
-            let outline = [
-                (0.0, 0.0),
-                (0.0, h),
-                (0.6 * w, h),
-                (w, 0.85 * h),
-                (w, 0.65 * h),
-                (0.6 * w, 0.5 * h),
-                (w, 0.35 * h),
-                (w, 0.15 * h),
-                (0.6 * w, 0.0),
-                (0.0, 0.0),
-            ];
-            let goals: Vec<[Goal; 2]> = outline
-                .iter()
-                .map(|&(dy, dz)| {
-                    Arm::BOTH.map(|arm| Goal {
-                        position: Vector3::new(x, mirror(0.30 + dy, arm), z0 + dz),
-                        pitch: 0.0,
-                    })
-                })
-                .collect();
-            Ok(Task {
-                plan: plan_from(robot, &goals, [0.0; 2], "b-shape")?,
-                iso: None,
-            })
-        }
-        TaskKind::PegInHole => {
-            // Hole at (0.55, ±0.35, 0.20); tool pointing down; peg of 0.5 kg in each hand.
-            let (x, y, z_hole) = (0.55, 0.35, 0.20);
-            let heights: [f64; 6] = [0.45, 0.45, 0.30, 0.22, 0.30, 0.45];
-            let offsets = [-0.15, 0.0, 0.0, 0.0, 0.0, 0.0];
-            let goals: Vec<[Goal; 2]> = heights
-                .iter()
-                .zip(offsets)
-                .map(|(&z, dx)| {
-                    Arm::BOTH.map(|arm| Goal {
-                        position: Vector3::new(x + dx, mirror(y, arm), z.max(z_hole)),
-                        pitch: std::f64::consts::FRAC_PI_2,
-                    })
-                })
-                .collect();
-            let mut plan = plan_from(robot, &goals, [0.5, 0.5], "peg-in-hole")?;
-            // Insertion (segment 3, 0.30 → 0.22 m) at a third of the safe speed.
-            plan.segment_times[2] *= 3.0;
-            Ok(Task { plan, iso: None })
-        }
-        TaskKind::Repeatability => {
-            ensure!(cycles >= 2, "ISO 9283 needs at least 2 cycles");
-            // Test cube of side 0.20 m centred at (0.55, ±0.30, 0.45); its diagonal plane
-            // through the edges {x min, z min} and {x max, z max}; P2–P5 at 10 % of the
-            // diagonal from the corners, P1 at the centre.
-            let side = 0.20;
-            let centre = |arm: Arm| Vector3::new(0.55, mirror(0.30, arm), 0.45);
-            let poses = Arm::BOTH.map(|arm| {
-                let c = centre(arm);
-                let h = side / 2.0;
-                let corners = [
-                    Vector3::new(-h, -h, -h),
-                    Vector3::new(-h, h, -h),
-                    Vector3::new(h, h, h),
-                    Vector3::new(h, -h, h),
-                ];
-                let mut p = [c; 5];
-                for (k, corner) in corners.iter().enumerate() {
-                    p[k + 1] = c + corner * 0.8; // 10 % of the diagonal from the corner
-                }
-                p
-            });
-            let mut goals = Vec::new();
-            let mut measurements = Vec::new();
-            for _ in 0..cycles {
-                for pose in 0..5 {
-                    let pair = Arm::BOTH.map(|arm| Goal {
-                        position: poses[arm.index()][pose],
-                        pitch: 0.0,
-                    });
-                    // Each pose twice in a row: the zero-length segment between is a dwell.
-                    goals.push(pair);
-                    goals.push(pair);
-                    measurements.push((goals.len() - 2, pose));
-                }
-            }
-            // Back to P1 at the end, to rest.
-            let last = goals[0];
-            goals.push(last);
-            let plan = plan_from(robot, &goals, [0.0; 2], "repeatability")?;
-            Ok(Task {
-                plan,
-                iso: Some(IsoLayout {
-                    poses,
-                    measurements,
-                }),
-            })
-        }
+        TaskKind::BShape => Ok(Task {
+            plan: b_shape(robot)?,
+            iso: None,
+        }),
+        TaskKind::PegInHole => Ok(Task {
+            plan: peg_in_hole(robot)?,
+            iso: None,
+        }),
+        TaskKind::Repeatability => repeatability(robot, cycles),
     }
 }
 
@@ -325,19 +540,34 @@ pub fn from_json(robot: &Robot, text: &str) -> anyhow::Result<Task> {
         transition_times: Option<Vec<f64>>,
         #[serde(default)]
         payload: [f64; 2],
+        #[serde(default)]
+        constraints: Vec<Constraint>,
     }
     let file: PathFile = serde_json::from_str(text).context("parsing the path file")?;
-    let (safe_tau, safe_t) = safe_timing(robot, &file.via);
-    let plan = Plan {
+    let n = file.via.len().saturating_sub(1);
+    let mut plan = Plan {
         schema: crate::SCHEMA_VERSION,
         run_id: 0,
-        segment_times: file.segment_times.unwrap_or(safe_tau),
-        transition_times: file.transition_times.unwrap_or(safe_t),
+        segment_times: vec![1.0; n],
+        transition_times: vec![0.1; n + 1],
         via: file.via,
         payload: file.payload,
         tcp_path: None,
+        constraints: file.constraints,
         label: "json-path".into(),
     };
+    // Constraints must name existing segments before their floors can be computed.
+    let indices_ok = plan
+        .constraints
+        .iter()
+        .all(|c| (1..=n).contains(&c.segment()));
+    ensure!(
+        n >= 1 && indices_ok,
+        "a path needs 2 via points and constraints on its segments"
+    );
+    let (safe_tau, safe_t) = safe_timing(robot, &plan.via, &Floors::of(robot, &plan, MARGIN));
+    plan.segment_times = file.segment_times.unwrap_or(safe_tau);
+    plan.transition_times = file.transition_times.unwrap_or(safe_t);
     crate::Message::validate(&plan).map_err(anyhow::Error::msg)?;
     plan.check_limits(robot).map_err(anyhow::Error::msg)?;
     Ok(Task { plan, iso: None })

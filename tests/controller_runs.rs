@@ -124,7 +124,7 @@ fn invalid_plans_are_refused_with_a_reason_and_the_robot_stays_put() {
     }
     // Not even a plan: wrong joint count, unknown schema, garbage.
     let raw = [
-        br#"{"schema":1,"run_id":5,"via":[[0,0,0],[0,0,0]],"segment_times":[1],"transition_times":[0.2,0.2]}"#.to_vec(),
+        br#"{"schema":2,"run_id":5,"via":[[0,0,0],[0,0,0]],"segment_times":[1],"transition_times":[0.2,0.2]}"#.to_vec(),
         br#"{"schema":7,"run_id":6}"#.to_vec(),
         b"\x00\x01garbage".to_vec(),
     ];
@@ -158,6 +158,7 @@ fn a_too_fast_plan_trips_the_monitor_and_the_record_says_why() {
         transition_times: vec![0.2, 0.2],
         payload: [0.0; 2],
         tcp_path: None,
+        constraints: Vec::new(),
         label: "too fast".into(),
     };
     let record = cell.client().run(&plan).unwrap();

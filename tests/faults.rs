@@ -38,6 +38,7 @@ fn hold(run_id: u64, seconds: f64) -> octotwin::msg::Plan {
         segment_times: vec![seconds],
         transition_times: vec![0.2, 0.2],
         tcp_path: None,
+        constraints: Vec::new(),
         ..plan(TaskKind::PegInHole, run_id)
     }
 }

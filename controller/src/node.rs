@@ -10,6 +10,7 @@ use std::sync::Arc;
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
 use std::time::{Duration, Instant};
 
+use octotwin::cartesian::Floors;
 use octotwin::codec::RejectCounter;
 use octotwin::msg::{
     ControllerStatus, JointCommand, JointState, Plan, PlanReply, ResetReply, ResetRequest,
@@ -555,6 +556,8 @@ impl Node<'_> {
             .session
             .put(self.keys.run_record(record.run_id), bytes)
             .encoding(RunRecord::encoding())
+            // A record spans many batches: wait for room rather than drop one of them.
+            .congestion_control(CongestionControl::Block)
             .wait();
         if let Err(e) = put {
             tracing::error!("publishing record: {e}");
@@ -596,7 +599,7 @@ fn record_stem(dir: &Path, id: u64) -> String {
 /// The slow safe move from `from` to the plan's P_0 (rest to rest, safe timing).
 fn approach_plan(robot: &Robot, from: &JointVec, plan: &Plan) -> Plan {
     let via = vec![*from, plan.via[0]];
-    let (segment_times, transition_times) = safe_timing(robot, &via);
+    let (segment_times, transition_times) = safe_timing(robot, &via, &Floors::none(1));
     Plan {
         schema: SCHEMA_VERSION,
         run_id: plan.run_id,
@@ -605,6 +608,7 @@ fn approach_plan(robot: &Robot, from: &JointVec, plan: &Plan) -> Plan {
         transition_times,
         payload: plan.payload,
         tcp_path: None,
+        constraints: Vec::new(),
         label: format!("approach for run {}", plan.run_id),
     }
 }

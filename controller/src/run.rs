@@ -5,9 +5,11 @@ use std::io::Write;
 use std::path::Path;
 
 use nalgebra::Vector3;
+use octotwin::cartesian::{Corner, Outline, point_segment_distance};
 use octotwin::kinematics::arm_q;
 use octotwin::msg::{
-    JointState, LimitKind, Plan, RunOutcome, RunRecord, SegmentStats, TransitionStats, Trip,
+    CornerError, JointState, LimitKind, Plan, RunOutcome, RunRecord, SegmentStats, StrokeError,
+    TcpAccuracy, TransitionStats, Trip,
 };
 use octotwin::{Arm, JOINTS, JointVec, Robot, SCHEMA_VERSION};
 
@@ -16,6 +18,8 @@ use crate::trajectory::{Sample, Trajectory};
 
 /// (desired q̈, measured current) pairs kept per transition for α/β fits.
 const FIT_SAMPLES: usize = 25;
+/// Half-width of the central difference that gives the measured TCP speed, periods.
+const SPEED_WINDOW: usize = 5;
 
 /// Limit-monitor and settling options.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
@@ -205,19 +209,24 @@ impl Run {
         &self.rows
     }
 
-    /// The record of the run as it ended.
-    pub fn record(&self, outcome: RunOutcome, reason: Option<String>) -> RunRecord {
-        let n = self.traj.segments();
-        let rows = &self.rows;
-        // Rows are in time order: a window is a slice found by binary search.
-        let within = |(a, b): (f64, f64)| {
-            let from = rows.partition_point(|r| r.t < a);
-            let to = rows.partition_point(|r| r.t <= b);
-            rows[from..to.max(from)].iter()
-        };
-        let transitions = (0..=n)
+    /// Indices of the rows whose time lies in [a, b] (rows are in time order: found by
+    /// binary search).
+    fn range(&self, (a, b): (f64, f64)) -> std::ops::Range<usize> {
+        let from = self.rows.partition_point(|r| r.t < a);
+        let to = self.rows.partition_point(|r| r.t <= b);
+        from..to.max(from)
+    }
+
+    /// The rows whose time lies in [a, b].
+    fn within(&self, window: (f64, f64)) -> &[Row] {
+        &self.rows[self.range(window)]
+    }
+
+    /// Peaks and (q̈, current) samples of every transition.
+    fn transition_stats(&self) -> Vec<TransitionStats> {
+        (0..=self.traj.segments())
             .map(|i| {
-                let window: Vec<&Row> = within(self.traj.transition_window(i)).collect();
+                let window = self.within(self.traj.transition_window(i));
                 let every = window.len().div_ceil(FIT_SAMPLES).max(1);
                 TransitionStats {
                     peak_current: peak(window.iter().map(|r| &r.current)),
@@ -229,14 +238,19 @@ impl Run {
                         .collect(),
                 }
             })
-            .collect();
-        let segments = (1..=n)
+            .collect()
+    }
+
+    /// Peak velocities, cruise currents and TCP speeds of every segment.
+    fn segment_stats(&self, tcp: &[[(Vector3<f64>, f64); 2]]) -> Vec<SegmentStats> {
+        (1..=self.traj.segments())
             .map(|i| {
                 let span = (self.traj.via_time(i - 1), self.traj.via_time(i));
-                let (a, b) = self.traj.cruise_window(i);
-                let cruise: Vec<&Row> = within((a, b)).collect();
+                let range = self.range(span);
+                let (rows, speeds) = (&self.rows[range.clone()], &tcp[range]);
+                let cruise = self.within(self.traj.cruise_window(i));
                 SegmentStats {
-                    peak_velocity: peak(within(span).map(|r| &r.qd)),
+                    peak_velocity: peak(rows.iter().map(|r| &r.qd)),
                     cruise_current: (!cruise.is_empty()).then(|| {
                         let sum = cruise.iter().fold([0.0; JOINTS], |mut acc, r| {
                             for j in 0..JOINTS {
@@ -247,34 +261,54 @@ impl Run {
                         sum.map(|s| s / cruise.len() as f64)
                     }),
                     cruise_end_q: cruise.last().map(|r| r.q),
+                    peak_tcp_speed: std::array::from_fn(|k| {
+                        speeds.iter().map(|at| at[k].1).fold(0.0, f64::max)
+                    }),
                 }
             })
-            .collect();
-        let errors = || rows.iter().map(|r| joint_diff(&r.desired.q, &r.q));
+            .collect()
+    }
+
+    /// Maximum, RMS and final tracking error per joint.
+    fn tracking_errors(&self) -> (JointVec, JointVec, JointVec) {
+        let errors = || self.rows.iter().map(|r| joint_diff(&r.desired.q, &r.q));
         let max_error = errors().fold([0.0; JOINTS], |acc, e| max_abs(acc, &e));
-        let mut rms_error = errors().fold([0.0; JOINTS], |mut acc, e| {
+        let squares = errors().fold([0.0; JOINTS], |mut acc, e| {
             for j in 0..JOINTS {
                 acc[j] += e[j] * e[j];
             }
             acc
         });
-        let count = rows.len().max(1) as f64;
-        rms_error = rms_error.map(|s| (s / count).sqrt());
-        let final_error = rows
+        let count = self.rows.len().max(1) as f64;
+        let last_via = &self.plan.via[self.traj.segments()];
+        let final_error = self
+            .rows
             .last()
-            .map(|r| joint_diff(&self.plan.via[n], &r.q))
+            .map(|r| joint_diff(last_via, &r.q))
             .unwrap_or([0.0; JOINTS]);
+        (max_error, squares.map(|s| (s / count).sqrt()), final_error)
+    }
+
+    /// Worst |current| / D_limit (measured or demanded) and |q̇| / S_limit over the run.
+    fn worst_ratios(&self) -> (f64, f64) {
         let limits = self.robot.current_limits();
         let speeds = self.robot.velocity_limits();
-        let mut worst_current: f64 = 0.0;
-        let mut worst_velocity: f64 = 0.0;
-        for r in rows {
+        let (mut current, mut velocity) = (0.0f64, 0.0f64);
+        for r in &self.rows {
             for j in 0..JOINTS {
                 let i = r.current[j].abs().max(r.output.demand[j].abs());
-                worst_current = worst_current.max(i / limits[j]);
-                worst_velocity = worst_velocity.max(r.qd[j].abs() / speeds[j]);
+                current = current.max(i / limits[j]);
+                velocity = velocity.max(r.qd[j].abs() / speeds[j]);
             }
         }
+        (current, velocity)
+    }
+
+    /// The record of the run as it ended.
+    pub fn record(&self, outcome: RunOutcome, reason: Option<String>) -> RunRecord {
+        let tcp = self.tcp_motion();
+        let (max_error, rms_error, final_error) = self.tracking_errors();
+        let (worst_current_ratio, worst_velocity_ratio) = self.worst_ratios();
         RunRecord {
             schema: SCHEMA_VERSION,
             run_id: self.plan.run_id,
@@ -285,42 +319,146 @@ impl Run {
             planned_p_tot: self.traj.duration(),
             achieved_p_tot: self
                 .settled_at
-                .unwrap_or_else(|| rows.last().map_or(0.0, |r| r.t)),
+                .unwrap_or_else(|| self.rows.last().map_or(0.0, |r| r.t)),
             segment_times: self.plan.segment_times.clone(),
             transition_times: self.plan.transition_times.clone(),
-            transitions,
-            segments,
+            transitions: self.transition_stats(),
+            segments: self.segment_stats(&tcp),
             max_error,
             rms_error,
             final_error,
-            tcp_path_error: self.tcp_path_error(),
-            worst_current_ratio: worst_current,
-            worst_velocity_ratio: worst_velocity,
-            steps: rows.len() as u64,
+            tcp_path_error: self.tcp_path_error(&tcp),
+            tcp_accuracy: self.tcp_accuracy(&tcp),
+            worst_current_ratio,
+            worst_velocity_ratio,
+            steps: self.rows.len() as u64,
             samples_file: None,
         }
     }
 
+    /// Position and speed of each TCP at every recorded period, by forward kinematics of the
+    /// measured joints. The speed is the central difference of the TCP position over
+    /// ±[`SPEED_WINDOW`] periods: the encoders' one-period joint velocity is quantised to
+    /// one count per period, several mm/s at the TCP, while over 10 ms the quantisation
+    /// error is below 1 mm/s.
+    fn tcp_motion(&self) -> Vec<[(Vector3<f64>, f64); 2]> {
+        let positions: Vec<[Vector3<f64>; 2]> = self
+            .rows
+            .iter()
+            .map(|r| {
+                Arm::BOTH.map(|arm| self.robot.arm(arm).pose(&arm_q(&r.q, arm)).tcp.translation)
+            })
+            .collect();
+        let last = positions.len().saturating_sub(1);
+        (0..positions.len())
+            .map(|k| {
+                let (a, b) = (k.saturating_sub(SPEED_WINDOW), (k + SPEED_WINDOW).min(last));
+                let dt = self.rows[b].t - self.rows[a].t;
+                std::array::from_fn(|arm| {
+                    let speed = if dt > 0.0 {
+                        (positions[b][arm] - positions[a][arm]).norm() / dt
+                    } else {
+                        0.0
+                    };
+                    (positions[k][arm], speed)
+                })
+            })
+            .collect()
+    }
+
     /// Largest distance of each TCP from the commanded polyline through the task's points.
-    fn tcp_path_error(&self) -> Option<[f64; 2]> {
+    fn tcp_path_error(&self, tcp: &[[(Vector3<f64>, f64); 2]]) -> Option<[f64; 2]> {
         let path = self.plan.tcp_path.as_ref()?;
         let mut worst = [0.0f64; 2];
-        for r in &self.rows {
+        for at in tcp {
             for arm in Arm::BOTH {
-                let chain = self.robot.arm(arm);
-                let p = chain.pose(&arm_q(&r.q, arm)).tcp.translation;
+                let k = arm.index();
                 let d = path
                     .windows(2)
                     .map(|w| {
-                        let a = Vector3::from(w[0][arm.index()]);
-                        let b = Vector3::from(w[1][arm.index()]);
-                        point_segment_distance(&p, &a, &b)
+                        let (a, b) = (Vector3::from(w[0][k]), Vector3::from(w[1][k]));
+                        point_segment_distance(&at[k].0, &a, &b)
                     })
                     .fold(f64::INFINITY, f64::min);
-                worst[arm.index()] = worst[arm.index()].max(d);
+                worst[k] = worst[k].max(d);
             }
         }
         Some(worst)
+    }
+
+    /// Time window of a corner: from the start of its first transition to the end of its
+    /// last.
+    fn corner_window(&self, corner: &Corner) -> (f64, f64) {
+        let (first, last) = corner.transitions;
+        (
+            self.traj.transition_window(first).0,
+            self.traj.transition_window(last).1,
+        )
+    }
+
+    /// Accuracy per stroke and per corner against the commanded TCP path.
+    fn tcp_accuracy(&self, tcp: &[[(Vector3<f64>, f64); 2]]) -> Option<TcpAccuracy> {
+        let path = self.plan.tcp_path.as_ref()?;
+        let outline = Outline::of(&self.plan)?;
+        let n = self.traj.segments();
+        let point = |via: usize, k: usize| Vector3::from(path[via][k]);
+        // Corners passed in motion are rounded: their transitions count for the corner, not
+        // for the strokes on either side.
+        let rounded: Vec<(f64, f64)> = outline
+            .corners
+            .iter()
+            .filter(|c| !c.stop)
+            .map(|c| self.corner_window(c))
+            .collect();
+        let in_corner = |t: f64| rounded.iter().any(|(a, b)| (*a..=*b).contains(&t));
+        let strokes = outline
+            .strokes
+            .iter()
+            .map(|s| {
+                // Rows before the start and after the end belong to the first and last stroke.
+                let first = if s.from == 0 { 0 } else { s.from + 1 };
+                let last = if s.to == n { n + 1 } else { s.to };
+                let mut error = [0.0f64; 2];
+                for (r, at) in self.rows.iter().zip(tcp) {
+                    if !(first..=last).contains(&r.desired.segment) || in_corner(r.t) {
+                        continue;
+                    }
+                    for k in 0..2 {
+                        let d =
+                            point_segment_distance(&at[k].0, &point(s.from, k), &point(s.to, k));
+                        error[k] = error[k].max(d);
+                    }
+                }
+                StrokeError {
+                    from: s.from,
+                    to: s.to,
+                    error,
+                }
+            })
+            .collect();
+        let corners = outline
+            .corners
+            .iter()
+            .map(|c| {
+                let (a, b) = self.corner_window(c);
+                let mut error = [f64::INFINITY; 2];
+                for (r, at) in self.rows.iter().zip(tcp) {
+                    if (a..=b).contains(&r.t) {
+                        for k in 0..2 {
+                            error[k] = error[k].min((at[k].0 - point(c.via, k)).norm());
+                        }
+                    }
+                }
+                CornerError { via: c.via, error }
+            })
+            .collect();
+        let lowest =
+            std::array::from_fn(|k| tcp.iter().map(|at| at[k].0.z).fold(f64::INFINITY, f64::min));
+        Some(TcpAccuracy {
+            strokes,
+            corners,
+            lowest,
+        })
     }
 
     /// Writes the samples as CSV to `path`.
@@ -383,15 +521,4 @@ fn max_abs(mut acc: JointVec, v: &JointVec) -> JointVec {
 
 fn peak<'a>(values: impl Iterator<Item = &'a JointVec>) -> JointVec {
     values.fold([0.0; JOINTS], max_abs)
-}
-
-fn point_segment_distance(p: &Vector3<f64>, a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
-    let ab = b - a;
-    let len2 = ab.norm_squared();
-    let s = if len2 > 0.0 {
-        ((p - a).dot(&ab) / len2).clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    (p - (a + ab * s)).norm()
 }

@@ -188,6 +188,7 @@ mod tests {
             transition_times: vec![0.4, 0.3, 0.35, 0.5],
             payload: [0.0; 2],
             tcp_path: None,
+            constraints: Vec::new(),
             label: String::new(),
         }
     }

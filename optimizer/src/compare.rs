@@ -56,12 +56,9 @@ pub fn compare(
             let mut start = tasks::build(robot, task, 2)?.plan;
             start.run_id = fresh_run_id() * 1000;
             let settings = Settings {
-                method,
-                step: method.default_step(),
                 margin,
                 max_runs,
-                patience: 2,
-                tolerance: 5e-3,
+                ..Settings::new(method)
             };
             let options = LoopOptions {
                 journal: None,

@@ -7,7 +7,7 @@ use clap::{Args, Parser, Subcommand};
 use octotwin::client::{CellClient, fresh_run_id};
 use octotwin::session::{ZenohArgs, init_logging};
 use octotwin::tasks::{self, TaskKind};
-use octotwin::{Component, Robot};
+use octotwin::{Component, Robot, tuning};
 use octotwin_optimizer::compare;
 use octotwin_optimizer::node::{LoopOptions, optimize, print_table};
 use octotwin_optimizer::tuner::{Method, Settings};
@@ -28,10 +28,10 @@ enum Command {
     /// runs used, p_tot, limit margins, trips (a Markdown table).
     Compare {
         /// Most runs per method.
-        #[arg(long, default_value_t = 30)]
+        #[arg(long, default_value_t = tuning::MAX_RUNS)]
         max_runs: u32,
         /// Safety margin below the limits.
-        #[arg(long, default_value_t = 0.05)]
+        #[arg(long, default_value_t = tuning::MARGIN)]
         margin: f64,
         /// Methods to compare (default: all).
         #[arg(long, value_enum, value_delimiter = ',')]
@@ -58,15 +58,19 @@ struct OptimizeArgs {
     /// Step size s (default per method: paper 0.5, sqrt 0.7, model 0.8).
     #[arg(long)]
     step: Option<f64>,
-    /// Safety margin: plans aim at (1 − margin) of the current and velocity limits.
-    #[arg(long, default_value_t = 0.05)]
+    /// Safety margin: plans aim at (1 − margin) of the current, velocity and TCP-speed
+    /// limits.
+    #[arg(long, default_value_t = tuning::MARGIN)]
     margin: f64,
     /// Most runs.
-    #[arg(long, default_value_t = 30)]
+    #[arg(long, default_value_t = tuning::MAX_RUNS)]
     max_runs: u32,
     /// Accepted runs in a row without improvement before stopping.
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = tuning::PATIENCE)]
     patience: u32,
+    /// Relative change of p_tot or tracking error that counts as an improvement.
+    #[arg(long, default_value_t = tuning::TOLERANCE)]
+    tolerance: f64,
     /// Journal (JSON lines), written before each next plan is sent.
     #[arg(long, default_value = "optimizer-journal.jsonl")]
     journal: PathBuf,
@@ -119,12 +123,12 @@ fn main() -> anyhow::Result<()> {
     };
     start.run_id = fresh_run_id() * 1000;
     let settings = Settings {
-        method: args.method,
         step,
         margin: args.margin,
         max_runs: args.max_runs,
         patience: args.patience,
-        tolerance: 1e-3,
+        tolerance: args.tolerance,
+        ..Settings::new(args.method)
     };
     let keys = args.zenoh.keys()?;
     let session = args.zenoh.open(Component::Optimizer)?;

@@ -1,36 +1,39 @@
 //! Timing updates: from a plan and the record of its run to the next transition and segment
-//! times. Only the observations (peak currents, velocities, samples) and the current and
-//! velocity limits are used: no robot parameters.
+//! times. Only the observations (peak currents, velocities, samples), the current and
+//! velocity limits and the task's constraints are used: no robot parameters.
 //!
 //! Notation (paper §2): T_i transition half-widths (i = 0..n), τ_i segment times (1..n),
 //! D_ij,max the peak current of joint j in transition i, D_j the usable current limit,
 //! S_j the usable velocity limit, δq_ij the travel of joint j in segment i.
 
+use octotwin::cartesian::Floors;
 use octotwin::msg::{Plan, RunRecord};
+use octotwin::tuning::MIN_TRANSITION;
 use octotwin::{JOINTS, JointVec};
 
-/// Shortest transition half-width any method proposes, s (ten control periods).
-pub const MIN_TRANSITION: f64 = 0.01;
-
-/// The usable limits: the rated ones less a safety margin.
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// The usable limits: the rated ones less a safety margin, and the task's constraints.
+#[derive(Clone, Debug, PartialEq)]
 pub struct Limits {
     /// Usable current per joint, A.
     pub current: JointVec,
     /// Usable velocity per joint, rad/s.
     pub velocity: JointVec,
+    /// Segment-time floors of the task's constraints (TCP speed with the same margin).
+    pub floors: Floors,
 }
 
-/// Segment times that are consistent with `transitions` and respect the velocity limits:
-/// τ_i = max(T_{i−1} + T_i, max_j |δq_ij| / S_j) — the paper's (2.15) and (2.16).
+/// Segment times that are consistent with `transitions` and respect the velocity limits and
+/// the task's constraints: τ_i = max(T_{i−1} + T_i + dwell_i, max_j |δq_ij| / S_j,
+/// constraint floor_i) — the paper's (2.15) and (2.16), plus the task's lower bounds. Every
+/// constraint is a lower bound on τ_i, so this is the one place that keeps them all.
 pub fn consistent_segments(plan: &Plan, transitions: &[f64], limits: &Limits) -> Vec<f64> {
     (1..plan.via.len())
         .map(|i| {
             let dq = plan.displacement(i);
-            let floor = (0..JOINTS)
+            let travel = (0..JOINTS)
                 .map(|j| dq[j].abs() / limits.velocity[j])
                 .fold(0.0, f64::max);
-            (transitions[i - 1] + transitions[i]).max(floor)
+            limits.floors.segment(i, transitions).max(travel)
         })
         .collect()
 }
@@ -188,8 +191,92 @@ pub fn model(plan: &Plan, record: &RunRecord, limits: &Limits, step: f64) -> Pla
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
+    use octotwin::msg::{RunOutcome, SegmentStats, TransitionStats};
+
+    /// A one-segment plan (P_0 → P_1, joint 0 moves by `travel`) with T_0 = T_1 = `t`.
+    pub(crate) fn one_segment(travel: f64, t: f64) -> Plan {
+        let mut p1 = [0.0; JOINTS];
+        p1[0] = travel;
+        Plan {
+            schema: octotwin::SCHEMA_VERSION,
+            run_id: 1,
+            via: vec![[0.0; JOINTS], p1],
+            segment_times: vec![(2.0 * t).max(travel)],
+            transition_times: vec![t, t],
+            payload: [0.0; 2],
+            tcp_path: None,
+            constraints: Vec::new(),
+            label: String::new(),
+        }
+    }
+
+    /// Limits of 1 A and 1 rad/s on every joint, no constraints.
+    pub(crate) fn unit_limits(segments: usize) -> Limits {
+        Limits {
+            current: [1.0; JOINTS],
+            velocity: [1.0; JOINTS],
+            floors: Floors::none(segments),
+        }
+    }
+
+    /// A completed record of `plan` whose transitions carry `stats`.
+    pub(crate) fn record_of(plan: &Plan, stats: Vec<TransitionStats>) -> RunRecord {
+        let n = plan.segment_times.len();
+        RunRecord {
+            schema: octotwin::SCHEMA_VERSION,
+            run_id: plan.run_id,
+            label: String::new(),
+            outcome: RunOutcome::Completed,
+            trip: None,
+            reason: None,
+            planned_p_tot: plan.p_tot(),
+            achieved_p_tot: plan.p_tot(),
+            segment_times: plan.segment_times.clone(),
+            transition_times: plan.transition_times.clone(),
+            transitions: stats,
+            segments: vec![
+                SegmentStats {
+                    peak_velocity: [0.5; JOINTS],
+                    cruise_current: None,
+                    cruise_end_q: None,
+                    peak_tcp_speed: [0.0; 2],
+                };
+                n
+            ],
+            max_error: [1e-4; JOINTS],
+            rms_error: [1e-5; JOINTS],
+            final_error: [0.0; JOINTS],
+            tcp_path_error: None,
+            tcp_accuracy: None,
+            worst_current_ratio: 0.5,
+            worst_velocity_ratio: 0.5,
+            steps: 1000,
+            samples_file: None,
+        }
+    }
+
+    /// Transition statistics with peak current `peak` on joint 0 and samples of
+    /// D = α·q̈ + β for q̈ from 0 up to `qdd` and back.
+    fn stats(peak: f64, alpha: f64, beta: f64, qdd: f64) -> TransitionStats {
+        let samples = (0..=10)
+            .map(|k| {
+                let a = qdd * (1.0 - ((k as f64 - 5.0) / 5.0).powi(2));
+                let mut x = [0.0; JOINTS];
+                let mut y = [0.0; JOINTS];
+                (x[0], y[0]) = (a, alpha * a + beta);
+                (x, y)
+            })
+            .collect();
+        let mut peak_current = [0.0; JOINTS];
+        peak_current[0] = peak;
+        TransitionStats {
+            peak_current,
+            peak_acceleration: [0.0; JOINTS],
+            samples,
+        }
+    }
 
     #[test]
     fn fit_recovers_a_line() {
@@ -203,5 +290,79 @@ mod tests {
         assert!((a - 0.3).abs() < 1e-12 && (b - 1.5).abs() < 1e-12);
         let flat: Vec<(JointVec, JointVec)> = vec![([0.0; JOINTS], [2.0; JOINTS]); 5];
         assert_eq!(fit(&flat, 0), (0.0, 2.0));
+    }
+
+    #[test]
+    fn paper_rule_scales_by_the_peak_ratio_and_relaxes_by_the_step() {
+        // Peaks exactly 2× the limit: T_est = 2·T_old, T_new = T_old + s·(2·T_old − T_old).
+        let plan = one_segment(0.1, 0.2);
+        let record = record_of(&plan, vec![stats(2.0, 0.0, 0.0, 0.0); 2]);
+        let next = paper(&plan, &record, &unit_limits(1), 0.5);
+        for t in &next.transition_times {
+            assert!((t - (0.2 + 0.5 * (0.4 - 0.2))).abs() < 1e-12, "{t}");
+        }
+        // τ follows (2.15)/(2.16): the transitions dominate the 0.1 s travel at 1 rad/s.
+        assert!((next.segment_times[0] - 0.6).abs() < 1e-12);
+        // Half the limit: the transitions shrink by s·(T/2 − T).
+        let record = record_of(&plan, vec![stats(0.5, 0.0, 0.0, 0.0); 2]);
+        let next = paper(&plan, &record, &unit_limits(1), 1.0);
+        assert!((next.transition_times[0] - 0.1).abs() < 1e-12);
+    }
+
+    #[test]
+    fn sqrt_rule_scales_only_the_dynamic_current_by_the_square_root() {
+        // Static 0.2 A (first and last samples), peak 1.8 A: dynamic 1.6 A against 0.8 A
+        // of room → T_est = T·√2.
+        let plan = one_segment(0.1, 0.2);
+        let record = record_of(&plan, vec![stats(1.8, 1.0, 0.2, 1.6); 2]);
+        let next = sqrt(&plan, &record, &unit_limits(1), 1.0);
+        let expected = 0.2 * 2.0f64.sqrt();
+        assert!((next.transition_times[0] - expected).abs() < 1e-12);
+        // The static load alone above the usable current: the transition doubles.
+        let record = record_of(&plan, vec![stats(1.5, 0.0, 1.2, 0.0); 2]);
+        let next = sqrt(&plan, &record, &unit_limits(1), 1.0);
+        assert!((next.transition_times[0] - 0.4).abs() < 1e-12);
+    }
+
+    #[test]
+    fn model_rule_solves_the_fitted_current_for_the_limit() {
+        // 2 rad at 1 rad/s: τ = 2 s whatever the transitions, so Δv = ±1 rad/s is fixed and
+        // (3/4)·α·|Δv|/T + β = D_lim gives T = 0.75·α/(D_lim − β) = 0.75·0.4/0.7.
+        let plan = one_segment(2.0, 0.3);
+        let record = record_of(&plan, vec![stats(0.0, 0.4, 0.3, 2.0); 2]);
+        let next = model(&plan, &record, &unit_limits(1), 1.0);
+        let expected = 0.75 * 0.4 / 0.7;
+        for t in &next.transition_times {
+            assert!((t - expected).abs() < 1e-9, "{t} vs {expected}");
+        }
+        // With step 0.5 it goes half way.
+        let next = model(&plan, &record, &unit_limits(1), 0.5);
+        assert!((next.transition_times[0] - (0.3 + 0.5 * (expected - 0.3))).abs() < 1e-9);
+    }
+
+    #[test]
+    fn segment_times_keep_every_constraint_floor() {
+        let plan = one_segment(0.1, 0.05);
+        let mut limits = unit_limits(1);
+        // A minimum time of 0.7 s wins over the 0.1 s travel and the 0.1 s of transitions.
+        limits.floors.time[0] = 0.7;
+        assert_eq!(
+            consistent_segments(&plan, &[0.05, 0.05], &limits),
+            vec![0.7]
+        );
+        // A dwell of 0.9 s on top of the transitions.
+        limits.floors.cruise[0] = 0.9;
+        let tau = consistent_segments(&plan, &[0.05, 0.05], &limits)[0];
+        assert!((tau - 1.0).abs() < 1e-12);
+        // Every method's output keeps them.
+        let record = record_of(&plan, vec![stats(0.1, 0.1, 0.0, 1.0); 2]);
+        for next in [
+            paper(&plan, &record, &limits, 1.0),
+            sqrt(&plan, &record, &limits, 1.0),
+            model(&plan, &record, &limits, 1.0),
+        ] {
+            let t = &next.transition_times;
+            assert!(next.segment_times[0] >= 0.7 && next.segment_times[0] >= t[0] + t[1] + 0.9);
+        }
     }
 }

@@ -6,7 +6,9 @@
 //! replays to exactly the same state (that is how `--resume` works).
 
 use octotwin::Robot;
+use octotwin::cartesian::Floors;
 use octotwin::msg::{Plan, RunOutcome, RunRecord};
+use octotwin::tuning;
 use serde::{Deserialize, Serialize};
 
 use crate::methods::{self, Limits, with_transitions};
@@ -65,6 +67,20 @@ pub struct Settings {
     pub patience: u32,
     /// Relative change that counts as an improvement.
     pub tolerance: f64,
+}
+
+impl Settings {
+    /// The defaults of [`octotwin::tuning`] for `method`, with its default step.
+    pub fn new(method: Method) -> Settings {
+        Settings {
+            method,
+            step: method.default_step(),
+            margin: tuning::MARGIN,
+            max_runs: tuning::MAX_RUNS,
+            patience: tuning::PATIENCE,
+            tolerance: tuning::TOLERANCE,
+        }
+    }
 }
 
 /// One iteration as the summary table shows it.
@@ -126,6 +142,7 @@ impl Tuner {
         let limits = Limits {
             current: robot.current_limits().map(|l| l * keep),
             velocity: robot.velocity_limits().map(|l| l * keep),
+            floors: Floors::of(robot, &start, settings.margin),
         };
         let simplex = (settings.method == Method::Search).then(|| {
             NelderMead::new(
@@ -416,6 +433,129 @@ impl NelderMead {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::methods::tests::record_of;
+    use octotwin::msg::TransitionStats;
+    use octotwin::tasks::{self, TaskKind};
+    use proptest::prelude::*;
+
+    fn settings(method: Method, max_runs: u32) -> Settings {
+        Settings {
+            max_runs,
+            ..Settings::new(method)
+        }
+    }
+
+    fn start(kind: TaskKind) -> Plan {
+        tasks::build(&Robot::reference(), kind, 2)
+            .expect("task")
+            .plan
+    }
+
+    /// A completed record of `plan` with every peak current at `ratio` of the usable limit.
+    fn record_at(tuner: &Tuner, plan: &Plan, ratio: f64, worst: f64) -> RunRecord {
+        let stats = TransitionStats {
+            peak_current: tuner.limits.current.map(|l| ratio * l),
+            peak_acceleration: [0.0; octotwin::JOINTS],
+            samples: Vec::new(),
+        };
+        let mut record = record_of(plan, vec![stats; plan.via.len()]);
+        record.worst_current_ratio = worst;
+        record
+    }
+
+    fn run(next: Next) -> Plan {
+        match next {
+            Next::Run(plan) => plan,
+            Next::Done(why) => panic!("stopped: {why}"),
+        }
+    }
+
+    #[test]
+    fn accepted_runs_become_the_best_and_a_run_over_a_limit_backs_off_with_half_the_step() {
+        let robot = Robot::reference();
+        let mut tuner = Tuner::new(
+            start(TaskKind::PegInHole),
+            &robot,
+            settings(Method::Paper, 10),
+        );
+        let first = tuner.first();
+        assert_eq!(first, tuner.start);
+        let good = record_at(&tuner, &first, 0.5, 0.5);
+        let second = run(tuner.observe(&first, &good));
+        assert!(second.p_tot() < first.p_tot());
+        assert_eq!(tuner.best().map(|b| &b.0), Some(&first));
+        // The second run is over the current limit: not accepted, the step halves and the
+        // next plan is the paper rule applied to the best run with that step.
+        let over = record_at(&tuner, &second, 1.2, 1.1);
+        let third = run(tuner.observe(&second, &over));
+        let it = &tuner.history()[1];
+        assert!(!it.accepted && it.step == 0.25, "{it:?}");
+        assert_eq!(tuner.best().map(|b| &b.0), Some(&first));
+        let mut expected = methods::paper(&first, &good, &tuner.limits, 0.25);
+        expected.run_id = third.run_id;
+        assert_eq!(third, expected);
+        // A tripped run is never accepted either.
+        let mut tripped = record_at(&tuner, &third, 0.5, 0.5);
+        tripped.outcome = RunOutcome::Tripped;
+        let _ = tuner.observe(&third, &tripped);
+        assert!(!tuner.history()[2].accepted && tuner.history()[2].tripped);
+    }
+
+    #[test]
+    fn stops_after_patience_runs_that_improve_nothing_or_at_the_budget() {
+        let robot = Robot::reference();
+        let plan = start(TaskKind::PegInHole);
+        let mut tuner = Tuner::new(plan.clone(), &robot, settings(Method::Sqrt, 10));
+        let record = record_at(&tuner, &plan, 0.5, 0.5);
+        // The same plan and record again and again: the first is progress, then two runs
+        // without improvement end the search (patience 2).
+        assert!(matches!(tuner.observe(&plan, &record), Next::Run(_)));
+        assert!(matches!(tuner.observe(&plan, &record), Next::Run(_)));
+        assert!(matches!(
+            tuner.observe(&plan, &record),
+            Next::Done("converged: neither p_tot nor accuracy improves")
+        ));
+        let mut tuner = Tuner::new(plan.clone(), &robot, settings(Method::Sqrt, 2));
+        let _ = tuner.observe(&plan, &record);
+        let mut better = record.clone();
+        better.max_error = [1e-6; octotwin::JOINTS];
+        assert!(matches!(
+            tuner.observe(&plan, &better),
+            Next::Done("run budget used")
+        ));
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(24))]
+        /// Whatever the records say, no method proposes a plan that breaks the task's
+        /// constraints, the plan checks or the robot's limits.
+        #[test]
+        fn no_method_proposes_a_plan_that_breaks_a_constraint(
+            ratios in proptest::collection::vec((0.02f64..3.0, 0.2f64..1.4, any::<bool>()), 4),
+            peg in any::<bool>(),
+        ) {
+            let robot = Robot::reference();
+            let kind = if peg { TaskKind::PegInHole } else { TaskKind::BShape };
+            let start = start(kind);
+            for method in Method::ALL {
+                let mut tuner = Tuner::new(start.clone(), &robot, settings(method, 10));
+                let mut plan = tuner.first();
+                for &(ratio, worst, trip) in &ratios {
+                    let mut record = record_at(&tuner, &plan, ratio, worst);
+                    if trip {
+                        record.outcome = RunOutcome::Tripped;
+                    }
+                    match tuner.observe(&plan, &record) {
+                        Next::Run(next) => plan = next,
+                        Next::Done(_) => break,
+                    }
+                    prop_assert_eq!(octotwin::Message::validate(&plan), Ok(()));
+                    prop_assert_eq!(plan.check_limits(&robot), Ok(()));
+                    prop_assert_eq!(&plan.constraints, &start.constraints);
+                }
+            }
+        }
+    }
 
     #[test]
     fn nelder_mead_minimises_a_quadratic_by_ask_and_tell() {
