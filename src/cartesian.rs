@@ -152,16 +152,15 @@ pub struct Floors {
     pub time: Vec<f64>,
     /// Shortest constant-velocity time τ_i − T_{i−1} − T_i per segment, s.
     pub cruise: Vec<f64>,
+    /// Strokes `first..=last` whose pieces share one segment time.
+    pub strokes: Vec<(usize, usize)>,
 }
 
 impl Floors {
     /// The floors of `plan`'s constraints.
     pub fn of(robot: &Robot, plan: &Plan, margin: f64) -> Floors {
         let n = plan.segment_times.len();
-        let mut floors = Floors {
-            time: vec![0.0; n],
-            cruise: vec![0.0; n],
-        };
+        let mut floors = Floors::none(n);
         for c in &plan.constraints {
             let i = c.segment() - 1;
             match c {
@@ -173,6 +172,7 @@ impl Floors {
                     floors.time[i] = floors.time[i].max(t);
                 }
                 Constraint::Stop { dwell, .. } => floors.cruise[i] = floors.cruise[i].max(*dwell),
+                Constraint::SameSpeed { first, last } => floors.strokes.push((*first, *last)),
             }
         }
         floors
@@ -183,7 +183,19 @@ impl Floors {
         Floors {
             time: vec![0.0; segments],
             cruise: vec![0.0; segments],
+            strokes: Vec::new(),
         }
+    }
+
+    /// `times` with the pieces of every stroke raised to the stroke's longest time.
+    pub fn same_speed(&self, mut times: Vec<f64>) -> Vec<f64> {
+        for &(first, last) in &self.strokes {
+            let longest = times[first - 1..last]
+                .iter()
+                .fold(0.0, |a: f64, t| a.max(*t));
+            times[first - 1..last].fill(longest);
+        }
+        times
     }
 
     /// The shortest τ_i of segment i (1-based) for transitions `transitions`.

@@ -63,11 +63,11 @@ struct DemoArgs {
     /// Task: b-shape and peg-in-hole are optimised; repeatability runs its ISO 9283 test.
     #[arg(long, value_enum, default_value = "b-shape")]
     task: TaskKind,
-    /// Optimiser method.
-    #[arg(long, default_value = "model")]
+    /// Optimiser method (paper: the fewest runs to the best B-shape, see the comparison).
+    #[arg(long, default_value = "paper")]
     method: String,
     /// Most optimiser runs.
-    #[arg(long, default_value_t = 30)]
+    #[arg(long, default_value_t = octotwin::tuning::MAX_RUNS)]
     max_runs: u32,
     /// Cycles of the repeatability task.
     #[arg(long, default_value_t = 30)]

@@ -244,9 +244,10 @@ pub const MAX_VIA_POINTS: usize = 10_000;
 /// Longest plan accepted, total time p_tot in seconds.
 pub const MAX_PLAN_SECONDS: f64 = 3600.0;
 
-/// A task constraint on the timing of one segment of a plan. Segments are numbered 1..n
-/// as in [`Plan`]; every constraint is a lower bound on a segment's time, so slowing a plan
-/// down never breaks one.
+/// A task constraint on the timing of a plan's segments. Segments are numbered 1..n as in
+/// [`Plan`]. Each is kept by segment times no shorter than a bound — a minimum, or the
+/// longest time among the pieces of one stroke — so there is always a slower plan that keeps
+/// them all.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Constraint {
@@ -266,6 +267,14 @@ pub enum Constraint {
         /// Highest TCP speed, m/s.
         speed: f64,
     },
+    /// Segments `first..=last` are the equal pieces of one straight Cartesian stroke,
+    /// traversed at one speed: their times are equal (within 1e-9 relative).
+    SameSpeed {
+        /// First segment of the stroke.
+        first: usize,
+        /// Last segment of the stroke.
+        last: usize,
+    },
     /// Segment `segment` is an exact stop: its via points are equal, so the arms come to
     /// rest exactly at that point, and they stay there at least `dwell` seconds
     /// (τ_i − T_{i−1} − T_i ≥ dwell; 0 for a stop without a dwell).
@@ -284,15 +293,25 @@ impl Constraint {
             Constraint::MinTime { segment, .. }
             | Constraint::MaxTcpSpeed { segment, .. }
             | Constraint::Stop { segment, .. } => *segment,
+            Constraint::SameSpeed { first, .. } => *first,
         }
     }
 
-    /// The constraint's value (seconds, m/s or seconds of dwell).
+    /// The last segment the constraint concerns.
+    pub fn last_segment(&self) -> usize {
+        match self {
+            Constraint::SameSpeed { last, .. } => *last,
+            other => other.segment(),
+        }
+    }
+
+    /// The constraint's value (seconds, m/s or seconds of dwell; 1 for a stroke).
     fn value(&self) -> f64 {
         match self {
             Constraint::MinTime { seconds, .. } => *seconds,
             Constraint::MaxTcpSpeed { speed, .. } => *speed,
             Constraint::Stop { dwell, .. } => *dwell,
+            Constraint::SameSpeed { .. } => 1.0,
         }
     }
 }
@@ -369,8 +388,10 @@ impl Plan {
         }
         for c in &self.constraints {
             let (i, value) = (c.segment(), c.value());
-            if !(1..=n).contains(&i) {
-                return Err(format!("{c:?} names segment {i}, the plan has 1..{n}"));
+            for k in [i, c.last_segment()] {
+                if !(1..=n).contains(&k) || k < i {
+                    return Err(format!("{c:?} names segment {k}, the plan has 1..{n}"));
+                }
             }
             let valid = match c {
                 Constraint::Stop { .. } => value.is_finite() && value >= 0.0,
@@ -388,6 +409,17 @@ impl Plan {
                         "segment {i} lasts {} s, its minimum time is {seconds} s",
                         self.segment_times[i - 1]
                     ));
+                }
+                Constraint::SameSpeed { first, last } => {
+                    let times = &self.segment_times[first - 1..*last];
+                    let (lo, hi) = times
+                        .iter()
+                        .fold((f64::MAX, 0.0f64), |(lo, hi), t| (lo.min(*t), hi.max(*t)));
+                    if hi > lo * (1.0 + 1e-9) {
+                        return Err(format!(
+                            "segments {first}..={last} are one stroke but last {lo} to {hi} s"
+                        ));
+                    }
                 }
                 Constraint::Stop { .. } if !self.is_stop(i) => {
                     return Err(format!("segment {i} is a stop but its via points differ"));

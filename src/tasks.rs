@@ -244,6 +244,11 @@ fn cartesian_path(
         }
         .with_context(|| format!("point {}", i + 1))?;
         let count = pieces.len();
+        if count > 1 {
+            let first = via.len();
+            let last = first + count - 1;
+            constraints.push(Constraint::SameSpeed { first, last });
+        }
         for (k, q) in pieces.into_iter().enumerate() {
             via.push(q);
             let s = (k + 1) as f64 / count as f64;
@@ -308,12 +313,14 @@ pub fn safe_timing(robot: &Robot, via: &[JointVec], floors: &Floors) -> (Vec<f64
                 .fold(floors.time[i - 1], f64::max)
         })
         .collect();
-    let mut tau = travel.clone();
+    let mut tau = floors.same_speed(travel);
     let mut transitions = safe_transitions(robot, via, &tau);
     for _ in 0..100 {
-        let next: Vec<f64> = (1..=n)
-            .map(|i| tau[i - 1].max(floors.segment(i, &transitions)))
-            .collect();
+        let next = floors.same_speed(
+            (1..=n)
+                .map(|i| tau[i - 1].max(floors.segment(i, &transitions)))
+                .collect(),
+        );
         let settled = next == tau;
         tau = next;
         transitions = safe_transitions(robot, via, &tau);
@@ -322,10 +329,10 @@ pub fn safe_timing(robot: &Robot, via: &[JointVec], floors: &Floors) -> (Vec<f64
         }
     }
     // The last transitions came from the last segment times: make the pair consistent.
-    for i in 1..=n {
-        tau[i - 1] = tau[i - 1].max(floors.segment(i, &transitions));
-    }
-    (tau, transitions)
+    let tau = (1..=n)
+        .map(|i| tau[i - 1].max(floors.segment(i, &transitions)))
+        .collect();
+    (floors.same_speed(tau), transitions)
 }
 
 /// Which task.
@@ -560,7 +567,7 @@ pub fn from_json(robot: &Robot, text: &str) -> anyhow::Result<Task> {
     let indices_ok = plan
         .constraints
         .iter()
-        .all(|c| (1..=n).contains(&c.segment()));
+        .all(|c| (1..=n).contains(&c.segment()) && (c.segment()..=n).contains(&c.last_segment()));
     ensure!(
         n >= 1 && indices_ok,
         "a path needs 2 via points and constraints on its segments"

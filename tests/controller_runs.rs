@@ -7,10 +7,11 @@ mod common;
 use std::process::Command;
 
 use octotwin::client::SubmitError;
-use octotwin::msg::{ComponentInfo, LimitKind, Plan, RunOutcome, RunRecord};
+use octotwin::kinematics::arm_q;
+use octotwin::msg::{ComponentInfo, Constraint, LimitKind, Plan, RunOutcome, RunRecord};
 use octotwin::process::sibling_binary;
 use octotwin::tasks::{self, SAFE_SPEED, TaskKind};
-use octotwin::{Component, JOINTS, Message, Robot, SCHEMA_VERSION};
+use octotwin::{Arm, Component, JOINTS, Message, Robot, SCHEMA_VERSION};
 use zenoh::Wait;
 
 fn task_plan(kind: TaskKind, run_id: u64) -> Plan {
@@ -52,7 +53,13 @@ fn plan_runs_end_to_end_and_its_record_matches_the_samples() {
         "{:?}",
         record.max_error
     );
-    assert!(record.tcp_path_error.unwrap().iter().all(|e| *e < 0.05));
+    // Forward kinematics of the measured joints: every stroke within 1 mm of its line at
+    // the safe timing, every corner (an exact stop) reached within 1 mm.
+    let accuracy = record.tcp_accuracy.as_ref().expect("a Cartesian task");
+    assert_eq!((accuracy.strokes.len(), accuracy.corners.len()), (9, 8));
+    assert!(accuracy.worst_stroke() <= 1e-3, "{accuracy:?}");
+    assert!(accuracy.worst_corner() <= 1e-3, "{accuracy:?}");
+    assert!(record.tcp_path_error.unwrap().iter().all(|e| *e <= 1e-3));
 
     // The record on disk is the one published.
     let on_disk = std::fs::read(cell.dir.join("runs/run-000011.json")).unwrap();
@@ -89,6 +96,54 @@ fn plan_runs_end_to_end_and_its_record_matches_the_samples() {
 }
 
 #[test]
+fn the_peg_reaches_the_bottom_of_the_hole_and_rests_there() {
+    let cell = common::twin_and_controller("ctl-peg-depth");
+    let plan = task_plan(TaskKind::PegInHole, 12);
+    let record = cell.client().run(&plan).unwrap();
+    assert_eq!(record.outcome, RunOutcome::Completed, "{:?}", record.reason);
+    // The peg's depth from forward kinematics of the measured joints in the samples file.
+    let samples = cell.dir.join(record.samples_file.as_ref().unwrap());
+    let (header, rows) = read_csv(samples.to_str().unwrap());
+    let q1 = header.iter().position(|h| h == "q1").unwrap();
+    let robot = Robot::reference();
+    for arm in Arm::BOTH {
+        let height: Vec<f64> = rows
+            .iter()
+            .map(|r| {
+                let q: [f64; JOINTS] = std::array::from_fn(|j| r[q1 + j]);
+                robot.arm(arm).pose(&arm_q(&q, arm)).tcp.translation.z
+            })
+            .collect();
+        let lowest = height.iter().copied().fold(f64::INFINITY, f64::min);
+        assert!(
+            (lowest - tasks::PEG_BOTTOM).abs() <= 5e-4,
+            "{arm:?}: lowest {lowest}"
+        );
+        // It stays within 0.5 mm of the bottom for the task's dwell.
+        let at_bottom = height
+            .iter()
+            .filter(|z| (**z - tasks::PEG_BOTTOM).abs() <= 5e-4)
+            .count();
+        assert!(
+            at_bottom as f64 * octotwin::CONTROL_PERIOD >= tasks::PEG_DWELL,
+            "{arm:?}: {at_bottom} periods at the bottom"
+        );
+        let acc = record.tcp_accuracy.as_ref().unwrap();
+        assert!((acc.lowest[arm.index()] - lowest).abs() < 1e-12);
+    }
+    // Inside the hole the TCP never exceeds the task's speed limit.
+    for c in &plan.constraints {
+        if let Constraint::MaxTcpSpeed { segment, speed } = c {
+            let peak = record.segments[segment - 1].peak_tcp_speed;
+            assert!(
+                peak.iter().all(|v| v <= speed),
+                "segment {segment}: {peak:?}"
+            );
+        }
+    }
+}
+
+#[test]
 fn invalid_plans_are_refused_with_a_reason_and_the_robot_stays_put() {
     let cell = common::twin_and_controller("ctl-invalid");
     let twin_step = || {
@@ -111,10 +166,31 @@ fn invalid_plans_are_refused_with_a_reason_and_the_robot_stays_put() {
     outside.via[2][1] = 2.5; // shoulder beyond ±100°
     let mut negative = good.clone();
     negative.transition_times[0] = -0.1;
+    // Task constraints: the insertion (every piece, so it stays one speed) faster than its
+    // TCP speed limit, no rest at the bottom of the hole.
+    let mut rushed = good.clone();
+    for c in &good.constraints {
+        if let Constraint::MaxTcpSpeed { segment, .. } = c {
+            rushed.segment_times[segment - 1] *= 0.5;
+        }
+    }
+    let dwell = good
+        .constraints
+        .iter()
+        .find_map(|c| match c {
+            Constraint::Stop { segment, dwell } if *dwell > 0.0 => Some(*segment),
+            _ => None,
+        })
+        .unwrap();
+    let mut restless = good.clone();
+    restless.segment_times[dwell - 1] =
+        restless.transition_times[dwell - 1] + restless.transition_times[dwell];
     let cases = [
         (short, "less than its transitions"),
         (outside, "outside"),
         (negative, "positive"),
+        (rushed, "TCP speed limit"),
+        (restless, "its dwell is"),
     ];
     for (plan, why) in cases {
         match cell.client().run(&plan) {

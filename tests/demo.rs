@@ -14,7 +14,7 @@ fn the_demo_converges_and_writes_a_recording() {
     let dir = common::scratch("demo");
     let stdout = common::stdout_of_success(
         Command::new(sibling_binary("octotwin").unwrap())
-            .args(["demo", "--method", "model", "--max-runs", "15"])
+            .args(["demo", "--method", "paper", "--max-runs", "20"])
             .current_dir(&dir),
     );
     assert!(stdout.contains("converged"), "{stdout}");

@@ -400,6 +400,9 @@ impl Run {
     fn tcp_accuracy(&self, tcp: &[[(Vector3<f64>, f64); 2]]) -> Option<TcpAccuracy> {
         let path = self.plan.tcp_path.as_ref()?;
         let outline = Outline::of(&self.plan)?;
+        if tcp.is_empty() {
+            return None; // nothing was measured
+        }
         let n = self.traj.segments();
         let point = |via: usize, k: usize| Vector3::from(path[via][k]);
         // Corners passed in motion are rounded: their transitions count for the corner, not
@@ -436,20 +439,23 @@ impl Run {
                 }
             })
             .collect();
+        let closest = |rows: &[[(Vector3<f64>, f64); 2]], via: usize| -> [f64; 2] {
+            std::array::from_fn(|k| {
+                let d = rows.iter().map(|at| (at[k].0 - point(via, k)).norm());
+                d.fold(f64::INFINITY, f64::min)
+            })
+        };
         let corners = outline
             .corners
             .iter()
             .map(|c| {
-                let (a, b) = self.corner_window(c);
-                let mut error = [f64::INFINITY; 2];
-                for (r, at) in self.rows.iter().zip(tcp) {
-                    if (a..=b).contains(&r.t) {
-                        for k in 0..2 {
-                            error[k] = error[k].min((at[k].0 - point(c.via, k)).norm());
-                        }
-                    }
+                let range = self.range(self.corner_window(c));
+                // A run that ended before the corner: the closest approach of the whole run.
+                let rows = if range.is_empty() { tcp } else { &tcp[range] };
+                CornerError {
+                    via: c.via,
+                    error: closest(rows, c.via),
                 }
-                CornerError { via: c.via, error }
             })
             .collect();
         let lowest =
@@ -521,4 +527,94 @@ fn max_abs(mut acc: JointVec, v: &JointVec) -> JointVec {
 
 fn peak<'a>(values: impl Iterator<Item = &'a JointVec>) -> JointVec {
     values.fold([0.0; JOINTS], max_abs)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use octotwin::msg::StateFlags;
+    use octotwin::tasks::{self, TaskKind};
+    use octotwin::{CONTROL_PERIOD, Message};
+
+    /// A measured state at step `step` equal to the desired motion `d` (perfect tracking),
+    /// with every current at `current`.
+    fn measured(step: u64, d: &Sample, current: f64) -> JointState {
+        JointState {
+            schema: SCHEMA_VERSION,
+            step,
+            sim_time: step as f64 * CONTROL_PERIOD,
+            q: d.q,
+            qd: d.qd,
+            current: [current; JOINTS],
+            torque: [0.0; JOINTS],
+            flags: StateFlags::ENABLED,
+        }
+    }
+
+    /// Runs `plan` fed its own setpoints; `current(step)` is the measured current.
+    fn run_ideal(plan: Plan, current: impl Fn(u64) -> f64) -> (Run, RunOutcome) {
+        let robot = Robot::reference();
+        let mut controllers = JointControllers::new(&robot, 5.0, CONTROL_PERIOD, true);
+        let mut run = Run::new(plan, &robot, RunConfig::default(), 0);
+        for step in 0.. {
+            let desired = run.trajectory().sample(step as f64 * CONTROL_PERIOD);
+            match run.step(&measured(step, &desired, current(step)), &mut controllers) {
+                Step::Command(..) => {}
+                Step::Done(outcome) => return (run, outcome),
+            }
+        }
+        unreachable!("the step counter does not end")
+    }
+
+    #[test]
+    fn a_b_shape_followed_exactly_is_within_the_stroke_sag_and_reaches_every_corner() {
+        let plan = tasks::build(&Robot::reference(), TaskKind::BShape, 1)
+            .expect("b-shape")
+            .plan;
+        let (run, outcome) = run_ideal(plan, |_| 0.0);
+        assert_eq!(outcome, RunOutcome::Completed);
+        let acc = run
+            .record(outcome, None)
+            .tcp_accuracy
+            .expect("a Cartesian task");
+        assert_eq!((acc.strokes.len(), acc.corners.len()), (9, 8));
+        // The commanded joint trajectory itself: within the densification's sag (0.1 mm)
+        // plus the transitions between pieces; corners reached exactly (exact stops).
+        assert!(
+            acc.worst_stroke() <= tasks::STROKE_SAG * 1.5,
+            "{}",
+            acc.worst_stroke()
+        );
+        assert!(acc.worst_corner() < 1e-9, "{}", acc.worst_corner());
+        for low in acc.lowest {
+            assert!((low - 0.35).abs() <= tasks::STROKE_SAG * 1.5, "{low}");
+        }
+    }
+
+    #[test]
+    fn a_run_that_trips_early_has_a_record_that_decodes() {
+        let plan = tasks::build(&Robot::reference(), TaskKind::BShape, 1)
+            .expect("b-shape")
+            .plan;
+        // 100 A measured from step 50 on: a current trip long before any corner.
+        let (run, outcome) = run_ideal(plan, |step| if step < 50 { 0.0 } else { 100.0 });
+        assert_eq!(outcome, RunOutcome::Tripped);
+        let record = run.record(outcome, None);
+        assert_eq!(
+            record.trip.as_ref().map(|t| t.kind),
+            Some(LimitKind::Current)
+        );
+        // Corners never reached report the closest approach of the run: finite, large.
+        let acc = record.tcp_accuracy.as_ref().expect("accuracy");
+        assert!(
+            acc.corners
+                .iter()
+                .all(|c| c.error.iter().all(|e| e.is_finite()))
+        );
+        assert!(acc.worst_corner() > 0.1);
+        assert_eq!(
+            RunRecord::decode(&record.encode()).expect("decodes"),
+            record
+        );
+    }
 }

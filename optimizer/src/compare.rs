@@ -4,6 +4,7 @@
 use std::time::Duration;
 
 use octotwin::client::{CellClient, fresh_run_id};
+use octotwin::msg::RunRecord;
 use octotwin::process::spawn_local;
 use octotwin::session::ZenohArgs;
 use octotwin::tasks::{self, TaskKind};
@@ -83,12 +84,28 @@ pub fn compare(
     Ok(rows)
 }
 
+/// Cartesian accuracy of a record as the table shows it: worst stroke and corner error and
+/// the lowest TCP height reached, in mm.
+fn accuracy_cells(record: &RunRecord) -> [String; 3] {
+    match &record.tcp_accuracy {
+        Some(a) => [
+            format!("{:.2}", a.worst_stroke() * 1e3),
+            format!("{:.2}", a.worst_corner() * 1e3),
+            format!(
+                "{:.1}",
+                a.lowest.iter().fold(f64::INFINITY, |m, z| m.min(*z)) * 1e3
+            ),
+        ],
+        None => ["–".into(), "–".into(), "–".into()],
+    }
+}
+
 /// Prints the comparison as a Markdown table.
 pub fn print(rows: &[Row]) {
     println!(
-        "| task | method | runs | start p_tot [s] | best p_tot [s] | best of any method [s] | current margin | velocity margin | runs over a limit | trips | wall [s] |"
+        "| task | method | runs | start p_tot [s] | best p_tot [s] | best of any method [s] | current margin | velocity margin | worst stroke [mm] | worst corner [mm] | lowest TCP [mm] | runs over a limit | trips | wall [s] |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for row in rows {
         let best_any = rows
             .iter()
@@ -96,16 +113,18 @@ pub fn print(rows: &[Row]) {
             .filter_map(|r| r.outcome.best.as_ref().map(|(p, _)| p.p_tot()))
             .fold(f64::INFINITY, f64::min);
         let o = &row.outcome;
-        let (best, cm, vm) = match &o.best {
+        let dash = || "–".to_string();
+        let (best, cm, vm, [stroke, corner, lowest]) = match &o.best {
             Some((p, r)) => (
                 format!("{:.3}", p.p_tot()),
                 format!("{:.1} %", 100.0 * (1.0 - r.worst_current_ratio)),
                 format!("{:.1} %", 100.0 * (1.0 - r.worst_velocity_ratio)),
+                accuracy_cells(r),
             ),
-            None => ("–".into(), "–".into(), "–".into()),
+            None => (dash(), dash(), dash(), [dash(), dash(), dash()]),
         };
         println!(
-            "| {:?} | {} | {} | {:.3} | {} | {:.3} | {} | {} | {} | {} | {:.1} |",
+            "| {:?} | {} | {} | {:.3} | {} | {:.3} | {} | {} | {} | {} | {} | {} | {} | {:.1} |",
             row.task,
             o.settings.method.name(),
             o.history.len(),
@@ -114,6 +133,9 @@ pub fn print(rows: &[Row]) {
             best_any,
             cm,
             vm,
+            stroke,
+            corner,
+            lowest,
             o.history.iter().filter(|i| !i.accepted).count(),
             o.history.iter().filter(|i| i.tripped).count(),
             o.wall.as_secs_f64()

@@ -24,10 +24,11 @@ pub struct Limits {
 
 /// Segment times that are consistent with `transitions` and respect the velocity limits and
 /// the task's constraints: τ_i = max(T_{i−1} + T_i + dwell_i, max_j |δq_ij| / S_j,
-/// constraint floor_i) — the paper's (2.15) and (2.16), plus the task's lower bounds. Every
-/// constraint is a lower bound on τ_i, so this is the one place that keeps them all.
+/// constraint floor_i) — the paper's (2.15) and (2.16), plus the task's lower bounds — and
+/// then the pieces of each stroke at the stroke's longest time (one TCP speed along it).
+/// This is the one place that keeps every constraint.
 pub fn consistent_segments(plan: &Plan, transitions: &[f64], limits: &Limits) -> Vec<f64> {
-    (1..plan.via.len())
+    let own = (1..plan.via.len())
         .map(|i| {
             let dq = plan.displacement(i);
             let travel = (0..JOINTS)
@@ -35,7 +36,8 @@ pub fn consistent_segments(plan: &Plan, transitions: &[f64], limits: &Limits) ->
                 .fold(0.0, f64::max);
             limits.floors.segment(i, transitions).max(travel)
         })
-        .collect()
+        .collect();
+    limits.floors.same_speed(own)
 }
 
 /// The plan with new transition times and the segment times that follow from them.

@@ -8,12 +8,12 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use octotwin::client::CellClient;
-use octotwin::msg::{ControllerStatus, Plan, RunOutcome, RunRecord};
+use octotwin::msg::{Constraint, ControllerStatus, Plan, RunOutcome, RunRecord};
 use octotwin::process::{ChildGuard, LocalCell, free_loopback_port, sibling_binary, spawn_local};
 use octotwin::session::ZenohArgs;
 use octotwin::tasks::{self, TaskKind};
 use octotwin::{Component, Message, Robot};
-use octotwin_optimizer::node::{LoopOptions, optimize};
+use octotwin_optimizer::node::{LoopOptions, Outcome, optimize};
 use octotwin_optimizer::tuner::{Method, Settings};
 use zenoh::Wait;
 
@@ -40,18 +40,28 @@ fn cell(name: &str, dir: &Path) -> LocalCell {
 
 fn settings(method: Method, max_runs: u32) -> Settings {
     Settings {
-        method,
-        step: method.default_step(),
-        margin: 0.05,
         max_runs,
-        patience: 2,
-        tolerance: 5e-3,
+        ..Settings::new(method)
     }
 }
 
-/// Optimises the peg-in-hole task with `method` and checks the gain and the safety rule.
-fn shortens(method: Method, max_runs: u32, factor: f64) {
-    let name = format!("opt-{}", method.name());
+/// Every run record the controller wrote into `dir/runs`.
+fn records(dir: &Path) -> Vec<RunRecord> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir.join("runs"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "json"))
+        .collect();
+    files.sort();
+    files
+        .iter()
+        .map(|f| RunRecord::decode(&std::fs::read(f).unwrap()).unwrap())
+        .collect()
+}
+
+/// Optimises `kind` with `method`; returns the optimisation and its scratch directory.
+fn optimise(kind: TaskKind, method: Method, max_runs: u32) -> (Plan, Outcome, PathBuf) {
+    let name = format!("opt-{}-{kind:?}", method.name());
     let dir = scratch(&name);
     let local = cell(&name, &dir);
     let args = ZenohArgs::endpoints(&name, &[], &local.endpoints);
@@ -62,7 +72,7 @@ fn shortens(method: Method, max_runs: u32, factor: f64) {
         keys: &keys,
     };
     let robot = Robot::reference();
-    let mut start = tasks::build(&robot, TaskKind::PegInHole, 2).unwrap().plan;
+    let mut start = tasks::build(&robot, kind, 2).unwrap().plan;
     start.run_id = 1000;
     let options = LoopOptions {
         journal: None,
@@ -78,6 +88,14 @@ fn shortens(method: Method, max_runs: u32, factor: f64) {
         &options,
     )
     .unwrap();
+    (start, outcome, dir)
+}
+
+/// Optimises the peg-in-hole task with `method` and checks the gain, the safety rule and
+/// the task's constraints in every run.
+fn shortens(method: Method, max_runs: u32, factor: f64) {
+    let robot = Robot::reference();
+    let (start, outcome, dir) = optimise(TaskKind::PegInHole, method, max_runs);
     let (best, record) = outcome.best.clone().expect("an accepted run");
     let gain = start.p_tot() / best.p_tot();
     assert!(
@@ -104,6 +122,49 @@ fn shortens(method: Method, max_runs: u32, factor: f64) {
         for j in 0..dq.len() {
             assert!(dq[j].abs() / best.segment_times[i - 1] <= speed[j] + 1e-9);
         }
+    }
+    best.check_limits(&robot).unwrap();
+    // In every run of the optimisation, accepted or not, the peg moves inside the hole at
+    // most at the task's TCP speed (measured by forward kinematics of the encoders), and it
+    // reaches the bottom within 0.5 mm.
+    let runs = records(&dir);
+    assert_eq!(runs.len(), outcome.history.len());
+    for record in runs.iter().filter(|r| r.usable()) {
+        for c in &start.constraints {
+            if let Constraint::MaxTcpSpeed { segment, speed } = c {
+                let peak = record.segments[segment - 1].peak_tcp_speed;
+                assert!(
+                    peak.iter().all(|v| v <= speed),
+                    "run {} segment {segment}: {peak:?} over {speed} m/s",
+                    record.run_id
+                );
+            }
+        }
+        let lowest = record.tcp_accuracy.as_ref().unwrap().lowest;
+        assert!(
+            lowest.iter().all(|z| (z - tasks::PEG_BOTTOM).abs() <= 5e-4),
+            "{lowest:?}"
+        );
+    }
+}
+
+/// The B-shape optimised: strokes within 2 mm and corners within 3 mm in every accepted
+/// run, the optimised plan at least ×4 faster than the safe one.
+#[test]
+fn the_optimised_b_shape_still_traces_the_letter() {
+    let (start, outcome, dir) = optimise(TaskKind::BShape, Method::Paper, 12);
+    let (best, _) = outcome.best.clone().expect("an accepted run");
+    let gain = start.p_tot() / best.p_tot();
+    assert!(
+        gain >= 4.0,
+        "p_tot {:.3} → {:.3} s",
+        start.p_tot(),
+        best.p_tot()
+    );
+    for record in records(&dir).iter().filter(|r| r.within_limits()) {
+        let acc = record.tcp_accuracy.as_ref().unwrap();
+        assert!(acc.worst_stroke() <= 2e-3, "run {}: {acc:?}", record.run_id);
+        assert!(acc.worst_corner() <= 3e-3, "run {}: {acc:?}", record.run_id);
     }
 }
 
