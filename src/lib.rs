@@ -5,12 +5,14 @@
 //! is its own crate and binary talking over the Zenoh key space defined in [`keys`].
 
 pub mod client;
+pub mod journal;
 pub mod codec;
 pub mod keys;
 pub mod kinematics;
 pub mod msg;
 pub mod process;
 pub mod robot;
+pub mod samples;
 pub mod session;
 pub mod statics;
 pub mod tasks;

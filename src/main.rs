@@ -54,8 +54,27 @@ enum Command {
         low_latency: bool,
     },
     /// Start twin, controller, viewer and optimiser on this host, optimise a task to
-    /// convergence and save the recording (`octotwin-demo.rrd`).
+    /// convergence and save the recording (`octotwin-demo.rrd`) and its report beside it.
     Demo(DemoArgs),
+    /// Write an HTML report (SVG plots) of an optimisation from its runs directory and
+    /// journal: track records of the first and the best run, progress, TCP paths, table.
+    Report(ReportArgs),
+}
+
+#[derive(Args, Debug)]
+struct ReportArgs {
+    /// The controller's runs directory (`run-N.json` + `run-N.csv`).
+    #[arg(long, default_value = "runs")]
+    runs: PathBuf,
+    /// The optimiser's journal (JSON lines).
+    #[arg(long, default_value = "optimizer-journal.jsonl")]
+    journal: PathBuf,
+    /// Where to write the report.
+    #[arg(long, default_value = "octotwin-report.html")]
+    out: PathBuf,
+    /// Directory with `octotwin.urdf` and `drives.toml` (default: the reference robot).
+    #[arg(long)]
+    robot: Option<PathBuf>,
 }
 
 #[derive(Args, Debug)]
@@ -112,6 +131,10 @@ fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Run(args) => run(args),
         Command::Demo(args) => demo(args),
+        Command::Report(args) => {
+            let robot = Robot::load_or_reference(args.robot.as_deref())?;
+            report(&args.runs, &args.journal, &robot, &args.out)
+        }
         Command::Bench {
             realtime_secs,
             pings,
@@ -128,6 +151,9 @@ fn main() -> anyhow::Result<()> {
         } => launcher::bench::echo(&cell, &listen, low_latency),
     }
 }
+
+/// The demo's optimiser journal, in the working directory.
+const DEMO_JOURNAL: &str = "octotwin-demo-journal.jsonl";
 
 fn demo(args: DemoArgs) -> anyhow::Result<()> {
     let cell = format!("demo{}", std::process::id());
@@ -174,26 +200,7 @@ fn demo(args: DemoArgs) -> anyhow::Result<()> {
             print_iso(&tasks::iso9283_report(&robot, layout, &record)?);
         }
     } else {
-        let task = args
-            .task
-            .to_possible_value()
-            .map(|v| v.get_name().to_string())
-            .unwrap_or_default();
-        let optimizer = octotwin::process::sibling_binary("octotwin-optimizer")?;
-        let mut cmd = std::process::Command::new(optimizer);
-        cmd.args(["--cell", &cell, "--task", &task, "--method", &args.method])
-            .args(["--max-runs", &args.max_runs.to_string()])
-            .args([
-                "--journal",
-                "octotwin-demo-journal.jsonl",
-                "--out",
-                "octotwin-demo-best-plan.json",
-            ]);
-        for e in &local.endpoints {
-            cmd.args(["-e", e]);
-        }
-        let status = cmd.status()?;
-        anyhow::ensure!(status.success(), "the optimiser failed");
+        optimise_and_report(&args, &cell, &local.endpoints, &robot)?;
     }
     // Stop the controller: the viewer (--exit-with controller) then finishes the file.
     local.children.remove(1);
@@ -210,6 +217,58 @@ fn demo(args: DemoArgs) -> anyhow::Result<()> {
             args.save.display()
         );
     }
+    Ok(())
+}
+
+/// The demo's optimisation: the optimiser binary on the demo's cell, then the report of its
+/// runs and journal beside the recording.
+fn optimise_and_report(
+    args: &DemoArgs,
+    cell: &str,
+    endpoints: &[String],
+    robot: &Robot,
+) -> anyhow::Result<()> {
+    let task = args
+        .task
+        .to_possible_value()
+        .map(|v| v.get_name().to_string())
+        .unwrap_or_default();
+    let optimizer = octotwin::process::sibling_binary("octotwin-optimizer")?;
+    let mut cmd = std::process::Command::new(optimizer);
+    cmd.args(["--cell", cell, "--task", &task, "--method", &args.method])
+        .args(["--max-runs", &args.max_runs.to_string()])
+        .args([
+            "--journal",
+            DEMO_JOURNAL,
+            "--out",
+            "octotwin-demo-best-plan.json",
+        ]);
+    for e in endpoints {
+        cmd.args(["-e", e]);
+    }
+    let status = cmd.status()?;
+    anyhow::ensure!(status.success(), "the optimiser failed");
+    report(
+        std::path::Path::new("runs"),
+        std::path::Path::new(DEMO_JOURNAL),
+        robot,
+        &args.save.with_extension("html"),
+    )?;
+    Ok(())
+}
+
+/// Writes the report, says on stderr what could not be read and prints the report's path.
+fn report(
+    runs: &std::path::Path,
+    journal: &std::path::Path,
+    robot: &Robot,
+    out: &std::path::Path,
+) -> anyhow::Result<()> {
+    let problems = launcher::report::write_report(runs, journal, robot, out)?;
+    for p in &problems {
+        eprintln!("report: {p}");
+    }
+    println!("report written to {}", out.display());
     Ok(())
 }
 

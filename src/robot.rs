@@ -64,6 +64,12 @@ impl Arm {
     }
 }
 
+/// Name of joint `j` (0..7) in entity paths and reports: `left_1` … `right_4`.
+pub fn joint_name(j: usize) -> String {
+    let arm = if j < ARM_JOINTS { "left" } else { "right" };
+    format!("{arm}_{}", j % ARM_JOINTS + 1)
+}
+
 /// A rigid transform as rotation + translation (parent ← child).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Frame {

@@ -1,7 +1,6 @@
 //! One run of a plan: the per-period control step with the limit monitor, the recorded
 //! samples, and the run record computed from them.
 
-use std::io::Write;
 use std::path::Path;
 
 use nalgebra::Vector3;
@@ -9,6 +8,7 @@ use octotwin::kinematics::arm_q;
 use octotwin::msg::{
     JointState, LimitKind, Plan, RunOutcome, RunRecord, SegmentStats, TransitionStats, Trip,
 };
+use octotwin::samples::SampleRow;
 use octotwin::{Arm, JOINTS, JointVec, Robot, SCHEMA_VERSION};
 
 use crate::joint::{JointControllers, Output};
@@ -323,45 +323,21 @@ impl Run {
         Some(worst)
     }
 
-    /// Writes the samples as CSV to `path`.
+    /// Writes the samples as CSV to `path` (the shared [`SampleRow`] format).
     pub fn write_samples(&self, path: &Path) -> std::io::Result<()> {
-        let mut out = std::io::BufWriter::new(std::fs::File::create(path)?);
-        let cols = [
-            "q_des",
-            "q",
-            "qd_des",
-            "qd",
-            "qdd_des",
-            "current",
-            "current_cmd",
-            "torque",
-        ];
-        let mut header = vec!["t".to_string(), "segment".to_string()];
-        for c in cols {
-            header.extend((1..=JOINTS).map(|j| format!("{c}{j}")));
-        }
-        writeln!(out, "{}", header.join(","))?;
-        for r in &self.rows {
-            write!(out, "{},{}", r.t, r.desired.segment)?;
-            let d = &r.desired;
-            for v in [
-                &d.q,
-                &r.q,
-                &d.qd,
-                &r.qd,
-                &d.qdd,
-                &r.current,
-                &r.output.current,
-                &r.torque,
-            ] {
-                for x in v {
-                    write!(out, ",{x}")?;
-                }
-            }
-            writeln!(out)?;
-        }
-        out.flush()?;
-        Ok(())
+        let rows = self.rows.iter().map(|r| SampleRow {
+            t: r.t,
+            segment: r.desired.segment,
+            q_des: r.desired.q,
+            q: r.q,
+            qd_des: r.desired.qd,
+            qd: r.qd,
+            qdd_des: r.desired.qdd,
+            current: r.current,
+            current_cmd: r.output.current,
+            torque: r.torque,
+        });
+        octotwin::samples::write_csv(path, rows)
     }
 }
 

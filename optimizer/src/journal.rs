@@ -4,37 +4,16 @@
 //! iteration.
 
 use std::fs::{File, OpenOptions};
-use std::io::{BufRead, BufReader, Write};
+use std::io::Write;
 use std::path::Path;
 
 use anyhow::{Context, ensure};
 use octotwin::msg::{Plan, RunRecord};
-use serde::{Deserialize, Serialize};
 
 use crate::tuner::Settings;
 
-/// One line of the journal.
-#[allow(clippy::large_enum_variant)] // one value per line read or written, never stored en masse
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case")]
-pub enum Line {
-    /// First line: what is being optimised and how.
-    Header {
-        /// Search settings.
-        settings: Settings,
-        /// The safe starting plan.
-        start: Plan,
-    },
-    /// A finished run.
-    Iteration {
-        /// 1-based run count.
-        run: u32,
-        /// The plan that ran.
-        plan: Plan,
-        /// Its record.
-        record: RunRecord,
-    },
-}
+/// One line of the journal (the shared format with this optimiser's settings).
+pub type Line = octotwin::journal::Line<Settings>;
 
 /// A journal read back for `--resume`.
 pub struct Resumed {
@@ -67,25 +46,13 @@ impl Journal {
 
     /// Reads an existing journal: its header and iterations; opens it for appending.
     pub fn resume(path: &Path) -> anyhow::Result<Resumed> {
-        let reader = BufReader::new(
-            File::open(path).with_context(|| format!("opening {}", path.display()))?,
-        );
-        let mut lines = Vec::new();
-        for (n, line) in reader.lines().enumerate() {
-            let line = line?;
-            if line.trim().is_empty() {
-                continue;
-            }
-            match serde_json::from_str::<Line>(&line) {
-                Ok(l) => lines.push(l),
-                // A crash mid-write leaves at most a torn last line: drop it.
-                Err(e) => tracing::warn!(
-                    "{}:{}: ignoring unreadable line ({e})",
-                    path.display(),
-                    n + 1
-                ),
-            }
+        let read = octotwin::journal::read::<Settings>(path)
+            .with_context(|| format!("opening {}", path.display()))?;
+        // A crash mid-write leaves at most a torn last line: drop it.
+        for problem in &read.problems {
+            tracing::warn!("ignoring {problem}");
         }
+        let lines = read.lines;
         let mut lines = lines.into_iter();
         let Some(Line::Header { settings, start }) = lines.next() else {
             anyhow::bail!("{} does not start with a header", path.display());

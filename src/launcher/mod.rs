@@ -1,3 +1,5 @@
 //! Parts of the `octotwin` launcher binary (not of the shared library).
 
 pub mod bench;
+pub mod report;
+pub mod svg;

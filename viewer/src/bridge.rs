@@ -7,6 +7,10 @@
 //!   via points, `world/{arm}/payload` the payload at the TCP.
 //! - `track/{joint}/{position,velocity,torque,current}/{actual,desired,limit_max,limit_min}`:
 //!   the track record (the paper's Figs 6–8), sent in columns of [`BATCH`] periods.
+//! - `track/{joint}/{position,velocity,torque,current}/run/{id}`: the same per run on the
+//!   run-relative `run_time` timeline (time since the run's start; also on `sim_time`), so
+//!   that runs overlay; `…/run/{limit_max,limit_min}` the limits on `run_time`. When the
+//!   optimiser stops, the layout shows its first and best run side by side on `run_time`.
 //! - `optimizer/{p_tot,current_ratio,velocity_ratio}` on the `run` timeline (iteration) and
 //!   `runs/{p_tot,…}` on the `run_id` timeline; both also on `sim_time`, at the end of the
 //!   run they report, so the layout's plots all work on the timeline the viewer opens with.
@@ -15,6 +19,8 @@ use nalgebra::UnitQuaternion;
 use octotwin::kinematics::arm_q;
 use octotwin::msg::{JointState, OptimizerStatus, Plan, RunRecord, Setpoint};
 use octotwin::{ARM_JOINTS, Arm, JOINTS, Robot};
+use std::collections::VecDeque;
+
 use rerun::{RecordingStream, TimeColumn};
 
 /// Control periods per columnar send of the time series.
@@ -25,10 +31,7 @@ pub const POSE_EVERY: u64 = 20;
 const TRAIL: usize = 2000;
 
 /// Entity name of joint `j` (0..7): `left_1` … `right_4`.
-pub fn joint_name(j: usize) -> String {
-    let arm = if j < ARM_JOINTS { "left" } else { "right" };
-    format!("{arm}_{}", j % ARM_JOINTS + 1)
-}
+pub use octotwin::robot::joint_name;
 
 /// Columns of one quantity of one joint awaiting a send.
 #[derive(Default)]
@@ -58,8 +61,42 @@ pub struct Bridge {
     last_step: Option<u64>,
     /// Simulated time of the newest state.
     last_time: Option<f64>,
+    /// The run-relative track record (`track/{joint}/{q}/run/{id}`).
+    runs: RunSeries,
+    /// First and best run of the optimisation seen, for the comparison layout.
+    optimisation: Optimisation,
     /// Records and states logged.
     pub logged_states: u64,
+}
+
+/// The track record of the current run on the run-relative `run_time` timeline: each state
+/// paired with the controller's setpoint of the same step, which carries the run id and the
+/// time since the run's start. Either may arrive first, so the newest few of each wait.
+#[derive(Default)]
+struct RunSeries {
+    /// Run being collected and the `run_time` of its newest sample.
+    run: Option<(u64, f64)>,
+    /// Per joint: position, velocity, torque, current, with `sim_time` beside `run_time`.
+    series: Vec<[Series; 4]>,
+    sim_times: Vec<f64>,
+    /// States not yet paired with a setpoint (newest last).
+    states: VecDeque<JointState>,
+    /// Setpoints (step, run id, run time) not yet paired with a state.
+    setpoints: VecDeque<(u64, u64, f64)>,
+}
+
+/// States or setpoints kept waiting for their partner.
+const PAIRING: usize = 256;
+
+/// What the optimiser's statuses say about its runs.
+#[derive(Default)]
+struct Optimisation {
+    /// Run id of the first iteration.
+    first: Option<(u64, f64)>,
+    /// Fastest accepted run: id and p_tot.
+    best: Option<(u64, f64)>,
+    /// The (first, best) pair the comparison layout was last sent for.
+    shown: Option<(u64, u64)>,
 }
 
 /// Plot colour (RGBA) of each joint: left arm cool hues, right arm warm ones.
@@ -137,6 +174,11 @@ impl Bridge {
             last_run: None,
             last_step: None,
             last_time: None,
+            runs: RunSeries {
+                series: (0..JOINTS).map(|_| Default::default()).collect(),
+                ..Default::default()
+            },
+            optimisation: Optimisation::default(),
             logged_states: 0,
         })
     }
@@ -160,6 +202,20 @@ impl Bridge {
         }
         self.logged_states += 1;
         self.pending += 1;
+        let waiting = &mut self.runs.setpoints;
+        if let Some(k) = waiting.iter().position(|w| w.0 == s.step) {
+            let (_, run, time) = waiting.remove(k).unwrap_or_default();
+            self.run_sample(s, run, time)?;
+        } else {
+            let states = &mut self.runs.states;
+            if states.back().is_some_and(|b| b.step > s.step) {
+                states.clear(); // a restarted twin counts from 0 again
+            }
+            if states.len() >= PAIRING {
+                states.pop_front();
+            }
+            states.push_back(s.clone());
+        }
         if self.pending >= BATCH {
             self.flush_series()?;
         }
@@ -169,8 +225,19 @@ impl Bridge {
         Ok(())
     }
 
-    /// One setpoint: the desired series.
-    pub fn setpoint(&mut self, sp: &Setpoint) {
+    /// One setpoint: the desired series, and the run-relative sample of its state.
+    pub fn setpoint(&mut self, sp: &Setpoint) -> anyhow::Result<()> {
+        let states = &mut self.runs.states;
+        if let Some(k) = states.iter().position(|st| st.step == sp.step) {
+            if let Some(state) = states.remove(k) {
+                self.run_sample(&state, sp.run_id, sp.time)?;
+            }
+        } else {
+            if self.runs.setpoints.len() >= PAIRING {
+                self.runs.setpoints.pop_front();
+            }
+            self.runs.setpoints.push_back((sp.step, sp.run_id, sp.time));
+        }
         let t = sp.step as f64 * self.period;
         for j in 0..JOINTS {
             let d = &mut self.desired[j];
@@ -182,6 +249,88 @@ impl Bridge {
             self.last_run = Some(sp.run_id);
             self.trail = [Vec::new(), Vec::new()];
         }
+        Ok(())
+    }
+
+    /// State `s` at `time` since the start of run `run`, on the run-relative series. A new
+    /// run id first sends what was collected of the previous run and names the new series.
+    fn run_sample(&mut self, s: &JointState, run: u64, time: f64) -> anyhow::Result<()> {
+        match self.runs.run {
+            Some((id, _)) if id == run => {}
+            _ => {
+                self.flush_run()?;
+                for j in 0..JOINTS {
+                    let name = joint_name(j);
+                    for q in QUANTITIES {
+                        let style = rerun::SeriesLines::new()
+                            .with_colors([JOINT_COLOURS[j]])
+                            .with_names([format!("{name} run {run}")]);
+                        self.rec
+                            .log_static(format!("track/{name}/{q}/run/{run}"), &style)
+                            .map_err(err)?;
+                    }
+                }
+            }
+        }
+        self.runs.run = Some((run, time));
+        self.runs.sim_times.push(s.sim_time);
+        for j in 0..JOINTS {
+            let series = &mut self.runs.series[j];
+            for (k, v) in [s.q[j], s.qd[j], s.torque[j], s.current[j]].into_iter().enumerate() {
+                series[k].push(time, v);
+            }
+        }
+        Ok(())
+    }
+
+    /// Sends the collected run-relative columns (on `run_time` and `sim_time`), and the
+    /// velocity and current limits over the run on `run_time`.
+    fn flush_run(&mut self) -> anyhow::Result<()> {
+        let Some((run, end)) = self.runs.run else {
+            return Ok(());
+        };
+        let sim_times = std::mem::take(&mut self.runs.sim_times);
+        if sim_times.is_empty() {
+            return Ok(());
+        }
+        let limits = (self.robot.current_limits(), self.robot.velocity_limits());
+        for j in 0..JOINTS {
+            let name = joint_name(j);
+            for (qi, q) in QUANTITIES.iter().enumerate() {
+                let series = &mut self.runs.series[j][qi];
+                let times = std::mem::take(&mut series.times);
+                let values = std::mem::take(&mut series.values);
+                self.rec
+                    .send_columns(
+                        format!("track/{name}/{q}/run/{run}"),
+                        [
+                            TimeColumn::new_duration_secs("run_time", times),
+                            TimeColumn::new_duration_secs("sim_time", sim_times.clone()),
+                        ],
+                        rerun::Scalars::new(values)
+                            .columns_of_unit_batches()
+                            .map_err(err)?,
+                    )
+                    .map_err(err)?;
+                let limit = match *q {
+                    "current" => limits.0[j],
+                    "velocity" => limits.1[j],
+                    _ => continue,
+                };
+                for (sign, label) in [(1.0, "limit_max"), (-1.0, "limit_min")] {
+                    self.rec
+                        .send_columns(
+                            format!("track/{name}/{q}/run/{label}"),
+                            [TimeColumn::new_duration_secs("run_time", [0.0, end])],
+                            rerun::Scalars::new([sign * limit, sign * limit])
+                                .columns_of_unit_batches()
+                                .map_err(err)?,
+                        )
+                        .map_err(err)?;
+                }
+            }
+        }
+        Ok(())
     }
 
     fn pose(&mut self, s: &JointState) -> anyhow::Result<()> {
@@ -272,7 +421,7 @@ impl Bridge {
             }
         }
         self.pending = 0;
-        Ok(())
+        self.flush_run()
     }
 
     /// The plan being executed: its Cartesian path and payload.
@@ -328,8 +477,19 @@ impl Bridge {
         )
     }
 
-    /// An optimiser status on the `run` timeline (sequence = iteration).
+    /// An optimiser status on the `run` timeline (sequence = iteration). When the optimiser
+    /// stops, the layout switches to its first and best run side by side.
     pub fn optimizer(&mut self, s: &OptimizerStatus) -> anyhow::Result<()> {
+        let o = &mut self.optimisation;
+        if s.iteration == 1 || o.first.is_none() {
+            o.first = Some((s.run_id, s.p_tot));
+        }
+        if s.accepted && o.best.is_none_or(|(_, p)| s.p_tot < p) {
+            o.best = Some((s.run_id, s.p_tot));
+        }
+        if s.converged {
+            self.show_first_and_best()?;
+        }
         self.scalars(
             ("run", i64::from(s.iteration)),
             [
@@ -359,9 +519,24 @@ impl Bridge {
         Ok(())
     }
 
+    /// Sends the comparison layout for the optimisation's first and best run, unless it was
+    /// sent for them already.
+    fn show_first_and_best(&mut self) -> anyhow::Result<()> {
+        let o = &mut self.optimisation;
+        let (Some(first), Some(best)) = (o.first, o.best) else {
+            return Ok(());
+        };
+        if o.shown == Some((first.0, best.0)) {
+            return Ok(());
+        }
+        o.shown = Some((first.0, best.0));
+        comparison_blueprint(&self.rec, first, best)
+    }
+
     /// Sends what is pending and flushes the sinks.
     pub fn finish(mut self) -> anyhow::Result<()> {
         self.flush_series()?;
+        self.show_first_and_best()?;
         self.rec.flush_blocking().map_err(err)?;
         Ok(())
     }
@@ -375,12 +550,38 @@ fn plot_contents(q: &str) -> Vec<String> {
         .collect()
 }
 
-/// The layout the recording opens with: the arms in 3D on the left, the track records of
-/// position, velocity, torque and current on the right, the optimiser below.
-fn blueprint(rec: &RecordingStream) -> anyhow::Result<()> {
-    use rerun::blueprint::{
-        Blueprint, BlueprintActivation, Horizontal, Spatial3DView, TimeSeriesView, Vertical,
-    };
+/// The entity filter of the plot of quantity `q` of run `run` (an id, or `**` for every
+/// run), with the run-relative limits.
+fn run_plot_contents(q: &str, run: &str) -> Vec<String> {
+    (0..JOINTS)
+        .flat_map(|j| {
+            let name = joint_name(j);
+            let mut rules = vec![format!("+ track/{name}/{q}/run/{run}")];
+            if run != "**" {
+                rules.push(format!("+ track/{name}/{q}/run/limit_max"));
+                rules.push(format!("+ track/{name}/{q}/run/limit_min"));
+            }
+            rules
+        })
+        .collect()
+}
+
+/// One column of run-relative plots (position, velocity, torque, current) of `run`.
+fn run_column(title: String, run: &str) -> rerun::blueprint::ContainerLike {
+    use rerun::blueprint::{TimeSeriesView, Vertical};
+    let plots = QUANTITIES.map(|q| {
+        TimeSeriesView::new(format!("{q}, {title}"))
+            .with_origin("track")
+            .with_contents(run_plot_contents(q, run))
+            .into()
+    });
+    Vertical::new(plots).with_name(title).into()
+}
+
+/// The live layout: the arms in 3D on the left, the track records of position, velocity,
+/// torque and current on the right, the optimiser below (on `sim_time`).
+fn live_layout() -> rerun::blueprint::ContainerLike {
+    use rerun::blueprint::{Horizontal, Spatial3DView, TimeSeriesView, Vertical};
     let plots = QUANTITIES.map(|q| {
         TimeSeriesView::new(q)
             .with_origin("track")
@@ -393,22 +594,83 @@ fn blueprint(rec: &RecordingStream) -> anyhow::Result<()> {
             .with_origin("optimizer")
             .into(),
     ]);
-    let root = Horizontal::new([left.into(), Vertical::new(plots).into()]);
-    Blueprint::new(root)
-        .send(
-            rec,
-            BlueprintActivation {
-                make_active: true,
-                make_default: true,
-            },
-        )
-        .map_err(err)
+    Horizontal::new([left.into(), Vertical::new(plots).into()])
+        .with_name("live")
+        .into()
+}
+
+fn send(rec: &RecordingStream, blueprint: rerun::blueprint::Blueprint) -> anyhow::Result<()> {
+    let activation = rerun::blueprint::BlueprintActivation {
+        make_active: true,
+        make_default: true,
+    };
+    blueprint.send(rec, activation).map_err(err)
+}
+
+/// The layout the recording opens with: the live view, and a tab with every run overlaid
+/// on `run_time`.
+fn blueprint(rec: &RecordingStream) -> anyhow::Result<()> {
+    use rerun::blueprint::{Blueprint, Tabs};
+    let runs = run_column("every run".into(), "**");
+    send(rec, Blueprint::new(Tabs::new([live_layout(), runs])))
+}
+
+/// The layout after an optimisation: its first and best run side by side on `run_time`
+/// (time since each run's start), then the live view and every run overlaid.
+fn comparison_blueprint(
+    rec: &RecordingStream,
+    (first, first_p): (u64, f64),
+    (best, best_p): (u64, f64),
+) -> anyhow::Result<()> {
+    use rerun::blueprint::{Blueprint, Horizontal, Tabs, TimePanel};
+    let side_by_side = Horizontal::new([
+        run_column(
+            format!("first: run {first}, p_tot {first_p:.3} s"),
+            &first.to_string(),
+        ),
+        run_column(
+            format!("best: run {best}, p_tot {best_p:.3} s"),
+            &best.to_string(),
+        ),
+    ])
+    .with_name("first vs best");
+    let tabs = Tabs::new([
+        side_by_side.into(),
+        live_layout(),
+        run_column("every run".into(), "**"),
+    ]);
+    send(
+        rec,
+        Blueprint::new(tabs).with_time_panel(TimePanel::new().with_timeline("run_time")),
+    )
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use re_log_types::{EntityPath, EntityPathFilter, EntityPathSubs};
+
+    /// A run's plot shows that run's series of its quantity for every joint and the limits,
+    /// not another run's; the overlay shows every run.
+    #[test]
+    fn a_run_plot_matches_its_run_only() {
+        let filter = |rules: Vec<String>| {
+            EntityPathFilter::from_query_expressions(rules.iter().map(|r| r.as_str()))
+                .resolve_forgiving(&EntityPathSubs::new_with_origin(&EntityPath::from("track")))
+        };
+        let one = filter(run_plot_contents("velocity", "17"));
+        let all = filter(run_plot_contents("velocity", "**"));
+        for j in 0..JOINTS {
+            let at = |s: &str| EntityPath::from(format!("track/{}/{s}", joint_name(j)));
+            assert!(one.matches(&at("velocity/run/17")));
+            assert!(one.matches(&at("velocity/run/limit_max")));
+            assert!(!one.matches(&at("velocity/run/18")));
+            assert!(!one.matches(&at("current/run/17")));
+            assert!(!one.matches(&at("velocity/actual")));
+            assert!(all.matches(&at("velocity/run/17")) && all.matches(&at("velocity/run/18")));
+            assert!(!all.matches(&at("position/run/17")));
+        }
+    }
 
     /// Each plot shows, by rerun's own filter semantics, its quantity of every joint and
     /// nothing else.

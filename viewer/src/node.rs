@@ -125,10 +125,9 @@ pub fn run(
             Event::State(b) => {
                 decode(&b, &keys.twin_state(), &rejected).map(|s: JointState| bridge.state(&s))
             }
-            Event::Setpoint(b) => decode(&b, &keys.setpoint(), &rejected).map(|s: Setpoint| {
-                bridge.setpoint(&s);
-                Ok(())
-            }),
+            Event::Setpoint(b) => {
+                decode(&b, &keys.setpoint(), &rejected).map(|s: Setpoint| bridge.setpoint(&s))
+            }
             Event::Plan(b) => decode(&b, &keys.active_plan(), &rejected)
                 .filter(|p: &Plan| {
                     // Drawn only if this robot can reach it (the controller checks the same).

@@ -29,6 +29,27 @@ fn rows_per_entity(path: &Path) -> HashMap<String, usize> {
     rows
 }
 
+/// The times (ns) on `timeline` of every row of `entity` in an `.rrd` file, sorted.
+fn times_of(path: &Path, entity: &str, timeline: &str) -> Vec<i64> {
+    let file = std::io::BufReader::new(std::fs::File::open(path).unwrap());
+    let mut times = Vec::new();
+    for msg in re_log_encoding::DecoderApp::decode_eager(file).unwrap() {
+        if let re_log_types::LogMsg::ArrowMsg(_, arrow) = msg.unwrap() {
+            let chunk = re_chunk::Chunk::from_arrow_msg(&arrow).unwrap();
+            if chunk.entity_path().to_string().trim_start_matches('/') != entity {
+                continue;
+            }
+            for (name, column) in chunk.timelines() {
+                if name.to_string() == timeline {
+                    times.extend_from_slice(column.times_raw());
+                }
+            }
+        }
+    }
+    times.sort();
+    times
+}
+
 #[test]
 fn a_saved_run_reads_back_with_both_arms_and_the_track_records() {
     let name = "viewer-rrd";
@@ -108,4 +129,23 @@ fn a_saved_run_reads_back_with_both_arms_and_the_track_records() {
         assert!(count(&format!("world/{arm}/link4/payload")) >= 1);
     }
     assert_eq!(count("runs/p_tot"), 1);
+
+    // The run-relative track record: one row per period with a setpoint (every period but
+    // the last), on `run_time` from 0 at the run's start, one period apart.
+    for joint in ["left_1", "right_4"] {
+        for q in ["position", "velocity", "torque", "current"] {
+            let n = count(&format!("track/{joint}/{q}/run/7"));
+            assert_eq!(n, steps - 1, "track/{joint}/{q}/run/7: {n} rows, {steps} steps");
+        }
+        assert!(count(&format!("track/{joint}/current/run/limit_max")) >= 2);
+    }
+    let times = times_of(&dir.join("run.rrd"), "track/left_1/position/run/7", "run_time");
+    assert_eq!(times.len(), steps - 1);
+    let period_ns = 1_000_000;
+    for (k, t) in times.iter().enumerate() {
+        assert!(
+            (t - k as i64 * period_ns).abs() <= 1,
+            "run_time of row {k}: {t} ns"
+        );
+    }
 }
