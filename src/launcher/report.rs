@@ -305,8 +305,18 @@ fn limits(robot: &Robot, quantity: &str, j: usize) -> Vec<HLine> {
 }
 
 impl Track {
+    /// Legend text: the role (the caption of the section names the runs).
     fn label(&self) -> String {
-        format!("{}: run {}", self.role, self.iteration.record.run_id)
+        self.role.to_string()
+    }
+
+    /// `first: run 12, iteration 1, p_tot 4.609 s`.
+    fn caption(&self) -> String {
+        let r = &self.iteration.record;
+        format!(
+            "{}: run {} (iteration {}), p_tot {:.3} s",
+            self.role, r.run_id, self.iteration.run, r.planned_p_tot
+        )
     }
 
     fn colour(&self) -> &'static str {
@@ -329,7 +339,12 @@ fn track_section(tracks: &[Track], robot: &Robot) -> String {
         .iter()
         .map(|t| t.iteration.record.run_id.to_string())
         .collect();
-    s.push_str("<div class=\"grid\">");
+    let captions: Vec<String> = tracks.iter().map(Track::caption).collect();
+    let _ = write!(
+        s,
+        "<p>{}; time since each run's start, limits dashed red.</p><div class=\"grid\">",
+        escape(&captions.join("; "))
+    );
     for j in 0..JOINTS {
         let joint = octotwin::robot::joint_name(j);
         for (key, title, unit) in QUANTITIES {
@@ -390,7 +405,7 @@ fn iteration_section(iterations: &[Iteration]) -> String {
         ..Default::default()
     };
     let ratios = Plot {
-        title: "worst current and velocity ratio".into(),
+        title: "worst ratios".into(),
         x_label: "iteration".into(),
         y_label: "|value| / limit".into(),
         series: vec![
@@ -462,7 +477,7 @@ fn tcp_section(inputs: &Inputs, tracks: &[Track], robot: &Robot) -> String {
     let mut series = Vec::new();
     for arm in Arm::BOTH {
         series.push(Series {
-            name: format!("commanded ({})", arm.name()),
+            name: "commanded".into(),
             colour: "#888888",
             points: path.iter().map(|p| (p[arm.index()][a], p[arm.index()][b])).collect(),
             dashed: true,
@@ -480,7 +495,7 @@ fn tcp_section(inputs: &Inputs, tracks: &[Track], robot: &Robot) -> String {
                 })
                 .collect();
             series.push(Series {
-                name: format!("{} ({})", t.label(), arm.name()),
+                name: t.label(),
                 colour: t.colour(),
                 points,
                 run: Some(t.iteration.record.run_id),
@@ -489,7 +504,7 @@ fn tcp_section(inputs: &Inputs, tracks: &[Track], robot: &Robot) -> String {
         }
     }
     let plot = Plot {
-        title: "TCP paths, both arms".into(),
+        title: "TCP, both arms".into(),
         x_label: format!("{} [m]", name[a]),
         y_label: format!("{} [m]", name[b]),
         series,

@@ -223,20 +223,23 @@ impl Plot {
     }
 
     fn legend(&self, s: &mut String) {
-        let mut entries: Vec<(&str, &str, bool)> = self
-            .series
-            .iter()
-            .map(|x| (x.name.as_str(), x.colour, x.dashed))
-            .collect();
+        // One entry per name (both arms' "commanded" path share one).
+        let mut entries: Vec<(&str, &str, bool)> = Vec::new();
+        for x in &self.series {
+            if !entries.iter().any(|e| e.0 == x.name) {
+                entries.push((x.name.as_str(), x.colour, x.dashed));
+            }
+        }
         if let Some(first) = self.limits.first() {
             entries.push((first.label.as_str(), LIMIT_COLOUR, true));
         }
         let (l, r, _, _) = MARGIN;
         let mut x = self.size.0 - r;
-        // Right-aligned in the title row, last entry rightmost.
+        let title_end = l + 12.0 + 7.8 * self.title.chars().count() as f64;
+        // Right-aligned in the title row, last entry rightmost, as many as fit.
         for (name, colour, dashed) in entries.iter().rev() {
             x -= 26.0 + 6.2 * name.chars().count() as f64;
-            if x < l + 120.0 {
+            if x < title_end {
                 break;
             }
             let dash = if *dashed {
