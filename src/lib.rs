@@ -5,8 +5,8 @@
 //! is its own crate and binary talking over the Zenoh key space defined in [`keys`].
 
 pub mod client;
-pub mod journal;
 pub mod codec;
+pub mod journal;
 pub mod keys;
 pub mod kinematics;
 pub mod msg;

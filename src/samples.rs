@@ -196,7 +196,9 @@ mod tests {
         assert_eq!(SampleRow::parse(&line).unwrap(), row);
         assert_eq!(SampleRow::header().split(',').count(), COLUMNS);
         assert!(SampleRow::parse("1,2,3").unwrap_err().contains("3 values"));
-        let bad = line.replacen("0.1", "x", 1);
+        let mut fields: Vec<&str> = line.trim_end().split(',').collect();
+        fields[2] = "x";
+        let bad = fields.join(",");
         assert!(SampleRow::parse(&bad).unwrap_err().contains("column 3"));
     }
 }

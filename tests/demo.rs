@@ -33,7 +33,10 @@ fn the_demo_converges_and_writes_a_recording() {
     let rrd = std::fs::metadata(dir.join("octotwin-demo.rrd")).unwrap();
     assert!(rrd.len() > 1_000_000, "recording of {} bytes", rrd.len());
     // The report beside the recording, its path printed: every joint's track record.
-    assert!(stdout.contains("report written to octotwin-demo.html"), "{stdout}");
+    assert!(
+        stdout.contains("report written to octotwin-demo.html"),
+        "{stdout}"
+    );
     let html = std::fs::read_to_string(dir.join("octotwin-demo.html")).unwrap();
     assert_eq!(html.matches("data-plot=\"track\"").count(), 8 * 3);
 }

@@ -70,7 +70,10 @@ fn report(dir: &Path, runs: &Path, journal: &Path) -> (String, String) {
     assert!(out.status.success(), "report failed: {stderr}");
     assert!(!stderr.contains("panicked"), "{stderr}");
     assert!(String::from_utf8_lossy(&out.stdout).contains("report.html"));
-    (std::fs::read_to_string(dir.join("report.html")).unwrap(), stderr)
+    (
+        std::fs::read_to_string(dir.join("report.html")).unwrap(),
+        stderr,
+    )
 }
 
 /// The value of attribute `name` in the first tag of `text`.
@@ -104,7 +107,12 @@ fn track_plots(html: &str) -> Vec<(String, String, String, Vec<(u64, usize)>)> {
                 })
                 .collect();
             let get = |n| attr(svg, n).unwrap().to_string();
-            (get("data-joint"), get("data-quantity"), get("data-runs"), series)
+            (
+                get("data-joint"),
+                get("data-quantity"),
+                get("data-runs"),
+                series,
+            )
         })
         .collect()
 }
@@ -135,7 +143,10 @@ fn table(html: &str) -> Vec<(u32, Vec<f64>)> {
                         .parse()
                         .unwrap();
                     // What is shown is the exact value rounded to the digits shown.
-                    assert!((shown - exact).abs() <= 0.5e-4 * 1.0001, "{shown} vs {exact}");
+                    assert!(
+                        (shown - exact).abs() <= 0.5e-4 * 1.0001,
+                        "{shown} vs {exact}"
+                    );
                     Some(exact)
                 })
                 .collect();
@@ -149,12 +160,22 @@ fn the_report_of_a_real_optimisation_has_every_track_and_the_journals_numbers() 
     let o = optimised();
     let dir = common::scratch("report-good");
     let (html, stderr) = report(&dir, &o.runs, &o.journal);
-    assert!(!stderr.contains("report:"), "problems with good input: {stderr}");
+    assert!(
+        !stderr.contains("report:"),
+        "problems with good input: {stderr}"
+    );
     let iterations = iterations(&o.journal);
     assert_eq!(iterations.len(), 3);
     let (first, best) = first_and_best(&iterations);
     assert_ne!(first, best, "the optimisation improved nothing");
-    let steps = |id: u64| iterations.iter().find(|(_, r)| r.run_id == id).unwrap().1.steps;
+    let steps = |id: u64| {
+        iterations
+            .iter()
+            .find(|(_, r)| r.run_id == id)
+            .unwrap()
+            .1
+            .steps
+    };
     // The CSV beside each record has one row per step of the record.
     for id in [first, best] {
         let csv = std::fs::read_to_string(o.runs.join(format!("run-{id:06}.csv"))).unwrap();
@@ -203,7 +224,10 @@ fn the_report_of_a_real_optimisation_has_every_track_and_the_journals_numbers() 
         assert_eq!(cells, &expected.to_vec(), "iteration {run}");
     }
     for plot in ["p_tot", "ratios", "tcp"] {
-        assert!(html.contains(&format!("data-plot=\"{plot}\"")), "no {plot} plot");
+        assert!(
+            html.contains(&format!("data-plot=\"{plot}\"")),
+            "no {plot} plot"
+        );
     }
 }
 
@@ -223,7 +247,12 @@ fn chromium() -> Result<&'static str, String> {
 /// Headless Chromium on `page` with `args`; (stdout, stderr).
 fn headless(browser: &str, profile: &Path, page: &Path, args: &[&str]) -> (String, String) {
     let out = Command::new(browser)
-        .args(["--headless", "--no-sandbox", "--disable-gpu", "--enable-logging=stderr"])
+        .args([
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--enable-logging=stderr",
+        ])
         .args(["--v=0", "--window-size=1400,1000"])
         .arg(format!("--user-data-dir={}", profile.display()))
         .args(args)
@@ -275,7 +304,11 @@ fn headless_chromium_renders_the_report_without_console_errors() {
             .count()
     };
     let white = near([255, 255, 255]);
-    assert!(white < rgb.len() * 97 / 100, "blank: {white} of {} white", rgb.len());
+    assert!(
+        white < rgb.len() * 97 / 100,
+        "blank: {white} of {} white",
+        rgb.len()
+    );
     // The first (blue) and best (orange) run are drawn in the visible part.
     assert!(near([0x1f, 0x77, 0xb4]) > 500, "first run not drawn");
     assert!(near([0xff, 0x7f, 0x0e]) > 500, "best run not drawn");
@@ -301,11 +334,20 @@ fn bad_input_gives_a_message_and_a_report_of_what_could_be_read() {
     let text = std::fs::read_to_string(&o.journal).unwrap();
     let mut lines: Vec<&str> = text.lines().collect();
     lines[2] = "{\"kind\":\"iteration\",\"run\":2,\"plan\":"; // iteration 2, torn
-    std::fs::write(dir.join("journal.jsonl"), lines.join("\n") + "\n\u{0}\u{ff}garbage\n")
-        .unwrap();
+    std::fs::write(
+        dir.join("journal.jsonl"),
+        lines.join("\n") + "\n\u{0}\u{ff}garbage\n",
+    )
+    .unwrap();
     let (html, stderr) = report(&dir, &o.runs, &dir.join("journal.jsonl"));
-    assert!(stderr.contains("journal.jsonl:3: line does not parse"), "{stderr}");
-    assert!(stderr.contains("journal.jsonl:5: line does not parse"), "{stderr}");
+    assert!(
+        stderr.contains("journal.jsonl:3: line does not parse"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("journal.jsonl:5: line does not parse"),
+        "{stderr}"
+    );
     let runs: Vec<u32> = table(&html).iter().map(|r| r.0).collect();
     assert_eq!(runs, vec![1, 3]);
 
@@ -320,10 +362,17 @@ fn bad_input_gives_a_message_and_a_report_of_what_could_be_read() {
     let missing = format!("run-{first:06}.csv");
     std::fs::remove_file(runs_dir.join(&missing)).unwrap();
     let (html, stderr) = report(&dir, &runs_dir, &o.journal);
-    assert!(stderr.contains(&missing) && stderr.contains("missing"), "{stderr}");
+    assert!(
+        stderr.contains(&missing) && stderr.contains("missing"),
+        "{stderr}"
+    );
     let plots = track_plots(&html);
     assert_eq!(plots.len(), 24);
-    assert!(plots.iter().all(|p| p.2 == best.to_string() && p.3.len() == 1));
+    assert!(
+        plots
+            .iter()
+            .all(|p| p.2 == best.to_string() && p.3.len() == 1)
+    );
 
     // No journal at all: every record of the runs directory.
     let dir = common::scratch("report-no-journal");

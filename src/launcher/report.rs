@@ -237,7 +237,11 @@ pub fn write_report(
 fn render(inputs: &Inputs, tracks: &[Track], robot: &Robot) -> String {
     let mut body = String::new();
     let _ = write!(body, "<h1>octotwin optimisation report</h1>");
-    let _ = write!(body, "<p class=\"summary\">{}</p>", escape(&summary(inputs)));
+    let _ = write!(
+        body,
+        "<p class=\"summary\">{}</p>",
+        escape(&summary(inputs))
+    );
     if !inputs.problems.is_empty() {
         body.push_str("<section id=\"problems\"><h2>Input that could not be read</h2><ul>");
         for p in &inputs.problems {
@@ -382,7 +386,8 @@ fn track_section(tracks: &[Track], robot: &Robot) -> String {
 
 /// p_tot and the worst ratios per iteration.
 fn iteration_section(iterations: &[Iteration]) -> String {
-    let mut s = String::from("<section id=\"iterations\"><h2>Per iteration</h2><div class=\"grid\">");
+    let mut s =
+        String::from("<section id=\"iterations\"><h2>Per iteration</h2><div class=\"grid\">");
     let per = |f: fn(&RunRecord) -> f64| -> Vec<(f64, f64)> {
         iterations
             .iter()
@@ -452,9 +457,11 @@ fn commanded(inputs: &Inputs, tracks: &[Track]) -> Option<Vec<octotwin::msg::Tcp
 /// the plane the task is drawn in.
 fn plane_axes(points: &[[f64; 3]]) -> [usize; 2] {
     let spread = |a: usize| {
-        let (lo, hi) = points.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), p| {
-            (l.min(p[a]), h.max(p[a]))
-        });
+        let (lo, hi) = points
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), p| {
+                (l.min(p[a]), h.max(p[a]))
+            });
         hi - lo
     };
     let mut axes = [0, 1, 2];
@@ -479,7 +486,10 @@ fn tcp_section(inputs: &Inputs, tracks: &[Track], robot: &Robot) -> String {
         series.push(Series {
             name: "commanded".into(),
             colour: "#888888",
-            points: path.iter().map(|p| (p[arm.index()][a], p[arm.index()][b])).collect(),
+            points: path
+                .iter()
+                .map(|p| (p[arm.index()][a], p[arm.index()][b]))
+                .collect(),
             dashed: true,
             markers: true,
             ..Default::default()

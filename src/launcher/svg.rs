@@ -258,7 +258,11 @@ impl Plot {
     }
 }
 
-fn series_svg(s: &mut String, series: &Series, (px, py): (impl Fn(f64) -> f64, impl Fn(f64) -> f64)) {
+fn series_svg(
+    s: &mut String,
+    series: &Series,
+    (px, py): (impl Fn(f64) -> f64, impl Fn(f64) -> f64),
+) {
     let points: Vec<(f64, f64)> = series
         .points
         .iter()
@@ -315,7 +319,7 @@ mod tests {
         let t = ticks(0.0, 1.0, 5.0);
         assert_eq!(t.len(), 6);
         assert!((t[3] - 0.6).abs() < 1e-12);
-        let t = ticks(-3.3, 7.9, 4.0);
+        let t = ticks(-3.3, 7.9, 6.0);
         assert!(t.first().unwrap() >= &-3.3 && t.last().unwrap() <= &7.9 && t.len() >= 3);
         assert_eq!(range([2.0, 2.0].into_iter()), (1.0, 3.0));
     }

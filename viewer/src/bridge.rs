@@ -276,7 +276,10 @@ impl Bridge {
         self.runs.sim_times.push(s.sim_time);
         for j in 0..JOINTS {
             let series = &mut self.runs.series[j];
-            for (k, v) in [s.q[j], s.qd[j], s.torque[j], s.current[j]].into_iter().enumerate() {
+            for (k, v) in [s.q[j], s.qd[j], s.torque[j], s.current[j]]
+                .into_iter()
+                .enumerate()
+            {
                 series[k].push(time, v);
             }
         }

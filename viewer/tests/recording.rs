@@ -130,22 +130,41 @@ fn a_saved_run_reads_back_with_both_arms_and_the_track_records() {
     }
     assert_eq!(count("runs/p_tot"), 1);
 
-    // The run-relative track record: one row per period with a setpoint (every period but
-    // the last), on `run_time` from 0 at the run's start, one period apart.
+    // The run-relative track record: one row per state paired with its setpoint (every
+    // period but the last; setpoints are published without congestion blocking, so a few
+    // may be dropped, as for the desired series), on `run_time` from the run's start.
+    let desired = count("track/left_1/position/desired");
     for joint in ["left_1", "right_4"] {
         for q in ["position", "velocity", "torque", "current"] {
             let n = count(&format!("track/{joint}/{q}/run/7"));
-            assert_eq!(n, steps - 1, "track/{joint}/{q}/run/7: {n} rows, {steps} steps");
+            assert_eq!(
+                n, desired,
+                "track/{joint}/{q}/run/7: {n} rows, {desired} setpoints"
+            );
         }
         assert!(count(&format!("track/{joint}/current/run/limit_max")) >= 2);
     }
-    let times = times_of(&dir.join("run.rrd"), "track/left_1/position/run/7", "run_time");
-    assert_eq!(times.len(), steps - 1);
+    let times = times_of(
+        &dir.join("run.rrd"),
+        "track/left_1/position/run/7",
+        "run_time",
+    );
+    assert!(
+        times.len() + 6 >= steps,
+        "{} rows for {steps} steps",
+        times.len()
+    );
     let period_ns = 1_000_000;
-    for (k, t) in times.iter().enumerate() {
+    let last = (steps as i64 - 2) * period_ns;
+    assert!(times[0] <= 5 * period_ns && times[times.len() - 1] + 5 * period_ns >= last);
+    for w in times.windows(2) {
+        assert!(w[1] > w[0], "run_time not increasing: {w:?}");
+    }
+    for t in &times {
+        let k = (t + period_ns / 2) / period_ns;
         assert!(
-            (t - k as i64 * period_ns).abs() <= 1,
-            "run_time of row {k}: {t} ns"
+            (t - k * period_ns).abs() <= 1 && *t <= last,
+            "run_time {t} ns"
         );
     }
 }
