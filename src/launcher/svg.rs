@@ -198,7 +198,7 @@ impl Plot {
                 label(*x, step)
             );
         }
-        let yt = ticks(y0, y1, (h / 40.0).max(2.0));
+        let yt = ticks(y0, y1, (h / 28.0).max(2.0));
         let step = yt.get(1).map_or(1.0, |b| b - yt[0]);
         for y in &yt {
             let p = py(*y);
