@@ -90,8 +90,18 @@ fn elements<'a>(html: &'a str, name: &str) -> Vec<&'a str> {
         .collect()
 }
 
-/// The track plots of `html`: (joint, quantity, runs named, [(run, points)]).
-fn track_plots(html: &str) -> Vec<(String, String, String, Vec<(u64, usize)>)> {
+/// One track plot of the page.
+struct TrackPlot {
+    joint: String,
+    quantity: String,
+    /// The runs it names (`data-runs`).
+    runs: String,
+    /// Its run series: (run, points).
+    series: Vec<(u64, usize)>,
+}
+
+/// The track plots of `html`.
+fn track_plots(html: &str) -> Vec<TrackPlot> {
     elements(html, "svg")
         .into_iter()
         .filter(|svg| attr(svg, "data-plot") == Some("track"))
@@ -107,12 +117,12 @@ fn track_plots(html: &str) -> Vec<(String, String, String, Vec<(u64, usize)>)> {
                 })
                 .collect();
             let get = |n| attr(svg, n).unwrap().to_string();
-            (
-                get("data-joint"),
-                get("data-quantity"),
-                get("data-runs"),
+            TrackPlot {
+                joint: get("data-joint"),
+                quantity: get("data-quantity"),
+                runs: get("data-runs"),
                 series,
-            )
+            }
         })
         .collect()
 }
@@ -188,10 +198,10 @@ fn the_report_of_a_real_optimisation_has_every_track_and_the_journals_numbers() 
         for q in ["position", "velocity", "current"] {
             let matching: Vec<_> = plots
                 .iter()
-                .filter(|p| p.0 == joint_name(j) && p.1 == q)
+                .filter(|p| p.joint == joint_name(j) && p.quantity == q)
                 .collect();
             assert_eq!(matching.len(), 1, "{} {q}", joint_name(j));
-            let (_, _, runs, series) = matching[0];
+            let TrackPlot { runs, series, .. } = matching[0];
             assert_eq!(runs, &format!("{first} {best}"));
             let expected: Vec<(u64, usize)> = [first, best]
                 .iter()
@@ -371,7 +381,7 @@ fn bad_input_gives_a_message_and_a_report_of_what_could_be_read() {
     assert!(
         plots
             .iter()
-            .all(|p| p.2 == best.to_string() && p.3.len() == 1)
+            .all(|p| p.runs == best.to_string() && p.series.len() == 1)
     );
 
     // No journal at all: every record of the runs directory.

@@ -15,12 +15,12 @@
 //!   `runs/{p_tot,…}` on the `run_id` timeline; both also on `sim_time`, at the end of the
 //!   run they report, so the layout's plots all work on the timeline the viewer opens with.
 
+use std::collections::VecDeque;
+
 use nalgebra::UnitQuaternion;
 use octotwin::kinematics::arm_q;
 use octotwin::msg::{JointState, OptimizerStatus, Plan, RunRecord, Setpoint};
 use octotwin::{ARM_JOINTS, Arm, JOINTS, Robot};
-use std::collections::VecDeque;
-
 use rerun::{RecordingStream, TimeColumn};
 
 /// Control periods per columnar send of the time series.

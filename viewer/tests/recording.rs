@@ -6,12 +6,14 @@ use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
+use octotwin::Message;
 use octotwin::client::CellClient;
-use octotwin::msg::RunOutcome;
+use octotwin::msg::{OptimizerStatus, RunOutcome};
 use octotwin::process::spawn_local;
 use octotwin::session::ZenohArgs;
 use octotwin::tasks::{self, TaskKind};
 use octotwin::{Component, Robot};
+use zenoh::Wait;
 
 /// Rows per entity path in an `.rrd` file.
 fn rows_per_entity(path: &Path) -> HashMap<String, usize> {
@@ -40,7 +42,7 @@ fn times_of(path: &Path, entity: &str, timeline: &str) -> Vec<i64> {
                 continue;
             }
             for (name, column) in chunk.timelines() {
-                if name.to_string() == timeline {
+                if *name == timeline {
                     times.extend_from_slice(column.times_raw());
                 }
             }
@@ -48,6 +50,27 @@ fn times_of(path: &Path, entity: &str, timeline: &str) -> Vec<i64> {
     }
     times.sort();
     times
+}
+
+/// The text of every chunk outside the recording's own entities (the blueprint's views
+/// and containers) in an `.rrd` file.
+fn blueprint_text(path: &Path) -> String {
+    let file = std::io::BufReader::new(std::fs::File::open(path).unwrap());
+    let mut text = String::new();
+    for msg in re_log_encoding::DecoderApp::decode_eager(file).unwrap() {
+        if let re_log_types::LogMsg::ArrowMsg(_, arrow) = msg.unwrap() {
+            let chunk = re_chunk::Chunk::from_arrow_msg(&arrow).unwrap();
+            let entity = chunk.entity_path().to_string();
+            let data = ["track", "world", "runs", "optimizer"];
+            if !data
+                .iter()
+                .any(|d| entity.trim_start_matches('/').starts_with(d))
+            {
+                text.push_str(&chunk.to_string());
+            }
+        }
+    }
+    text
 }
 
 #[test]
@@ -86,6 +109,27 @@ fn a_saved_run_reads_back_with_both_arms_and_the_track_records() {
     plan.run_id = 7;
     let record = client.run(&plan).unwrap();
     assert_eq!(record.outcome, RunOutcome::Completed);
+    // An optimiser's progress: run 7 first, a faster run 8 best, then it stops.
+    for (iteration, run_id, p_tot, converged) in [(1, 7, plan.p_tot(), false), (2, 8, 1.0, true)] {
+        let status = OptimizerStatus {
+            schema: octotwin::SCHEMA_VERSION,
+            iteration,
+            method: "paper".into(),
+            run_id,
+            p_tot,
+            best_p_tot: Some(p_tot),
+            step: 0.5,
+            current_ratio: 0.5,
+            velocity_ratio: 0.5,
+            max_error: 1e-3,
+            accepted: true,
+            converged,
+        };
+        session
+            .put(keys.optimizer_status(), status.encode())
+            .wait()
+            .unwrap();
+    }
     std::thread::sleep(Duration::from_millis(500)); // let the viewer drain its queue
     // Stop the viewer the way an operator does (SIGTERM); it finishes the file.
     let viewer = &mut local.children[2].0;
@@ -165,6 +209,23 @@ fn a_saved_run_reads_back_with_both_arms_and_the_track_records() {
         assert!(
             (t - k * period_ns).abs() <= 1 && *t <= last,
             "run_time {t} ns"
+        );
+    }
+
+    // The optimiser stopped: the layout shows its first and best run side by side (rerun
+    // prints long lists of view contents cut short, so only the first rule is checked).
+    let blueprint = blueprint_text(&dir.join("run.rrd"));
+    for expected in [
+        "first vs best",
+        "first: run 7",
+        "best: run 8, p_tot 1.000 s",
+        "+ track/left_1/position/run/7",
+        "+ track/left_1/position/run/8",
+        "run_time",
+    ] {
+        assert!(
+            blueprint.contains(expected),
+            "no {expected:?} in the blueprint"
         );
     }
 }
