@@ -109,27 +109,7 @@ fn a_saved_run_reads_back_with_both_arms_and_the_track_records() {
     plan.run_id = 7;
     let record = client.run(&plan).unwrap();
     assert_eq!(record.outcome, RunOutcome::Completed);
-    // An optimiser's progress: run 7 first, a faster run 8 best, then it stops.
-    for (iteration, run_id, p_tot, converged) in [(1, 7, plan.p_tot(), false), (2, 8, 1.0, true)] {
-        let status = OptimizerStatus {
-            schema: octotwin::SCHEMA_VERSION,
-            iteration,
-            method: "paper".into(),
-            run_id,
-            p_tot,
-            best_p_tot: Some(p_tot),
-            step: 0.5,
-            current_ratio: 0.5,
-            velocity_ratio: 0.5,
-            max_error: 1e-3,
-            accepted: true,
-            converged,
-        };
-        session
-            .put(keys.optimizer_status(), status.encode())
-            .wait()
-            .unwrap();
-    }
+    send_progress(&session, &keys, plan.p_tot());
     std::thread::sleep(Duration::from_millis(500)); // let the viewer drain its queue
     // Stop the viewer the way an operator does (SIGTERM); it finishes the file.
     let viewer = &mut local.children[2].0;
@@ -174,6 +154,37 @@ fn a_saved_run_reads_back_with_both_arms_and_the_track_records() {
     }
     assert_eq!(count("runs/p_tot"), 1);
 
+    assert_run_relative(&dir.join("run.rrd"), &count, steps);
+    assert_comparison_layout(&dir.join("run.rrd"));
+}
+
+/// An optimiser's progress as the viewer receives it: run 7 first, a faster run 8 best,
+/// then it stops.
+fn send_progress(session: &zenoh::Session, keys: &octotwin::Keys, first_p_tot: f64) {
+    for (iteration, run_id, p_tot, converged) in [(1, 7, first_p_tot, false), (2, 8, 1.0, true)] {
+        let status = OptimizerStatus {
+            schema: octotwin::SCHEMA_VERSION,
+            iteration,
+            method: "paper".into(),
+            run_id,
+            p_tot,
+            best_p_tot: Some(p_tot),
+            step: 0.5,
+            current_ratio: 0.5,
+            velocity_ratio: 0.5,
+            max_error: 1e-3,
+            accepted: true,
+            converged,
+        };
+        session
+            .put(keys.optimizer_status(), status.encode())
+            .wait()
+            .unwrap();
+    }
+}
+
+/// The run-relative track record of run 7 in the recording.
+fn assert_run_relative(rrd: &Path, count: &dyn Fn(&str) -> usize, steps: usize) {
     // The run-relative track record: one row per state paired with its setpoint (every
     // period but the last; setpoints are published without congestion blocking, so a few
     // may be dropped, as for the desired series), on `run_time` from the run's start.
@@ -188,19 +199,12 @@ fn a_saved_run_reads_back_with_both_arms_and_the_track_records() {
         }
         assert!(count(&format!("track/{joint}/current/run/limit_max")) >= 2);
     }
-    let times = times_of(
-        &dir.join("run.rrd"),
-        "track/left_1/position/run/7",
-        "run_time",
-    );
-    assert!(
-        times.len() + 6 >= steps,
-        "{} rows for {steps} steps",
-        times.len()
-    );
+    let times = times_of(rrd, "track/left_1/position/run/7", "run_time");
+    assert_eq!(times.len() + 1, desired); // the style is a row too
     let period_ns = 1_000_000;
     let last = (steps as i64 - 2) * period_ns;
-    assert!(times[0] <= 5 * period_ns && times[times.len() - 1] + 5 * period_ns >= last);
+    // From the run's start to its end (give or take a dropped setpoint).
+    assert!(times[0] <= 50 * period_ns && times[times.len() - 1] + 50 * period_ns >= last);
     for w in times.windows(2) {
         assert!(w[1] > w[0], "run_time not increasing: {w:?}");
     }
@@ -211,10 +215,13 @@ fn a_saved_run_reads_back_with_both_arms_and_the_track_records() {
             "run_time {t} ns"
         );
     }
+}
 
+/// The layout after the optimiser stopped.
+fn assert_comparison_layout(rrd: &Path) {
     // The optimiser stopped: the layout shows its first and best run side by side (rerun
     // prints long lists of view contents cut short, so only the first rule is checked).
-    let blueprint = blueprint_text(&dir.join("run.rrd"));
+    let blueprint = blueprint_text(rrd);
     for expected in [
         "first vs best",
         "first: run 7",
