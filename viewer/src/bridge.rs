@@ -549,7 +549,14 @@ impl Bridge {
 /// only as a whole last component (no `track/*/…`), hence one rule per joint.
 fn plot_contents(q: &str) -> Vec<String> {
     (0..JOINTS)
-        .map(|j| format!("+ track/{}/{q}/**", joint_name(j)))
+        .flat_map(|j| {
+            let name = joint_name(j);
+            // The run-relative series belong to the run plots.
+            [
+                format!("+ track/{name}/{q}/**"),
+                format!("- track/{name}/{q}/run/**"),
+            ]
+        })
         .collect()
 }
 
@@ -685,10 +692,11 @@ mod tests {
                 .resolve_forgiving(&EntityPathSubs::new_with_origin(&EntityPath::from("track")));
             for j in 0..JOINTS {
                 for other in QUANTITIES {
-                    for series in ["actual", "desired", "limit_max"] {
+                    for series in ["actual", "desired", "limit_max", "run/17", "run/limit_max"] {
                         let path =
                             EntityPath::from(format!("track/{}/{other}/{series}", joint_name(j)));
-                        assert_eq!(filter.matches(&path), other == q, "{q} plot, {path}");
+                        let live = other == q && !series.starts_with("run/");
+                        assert_eq!(filter.matches(&path), live, "{q} plot, {path}");
                     }
                 }
             }
