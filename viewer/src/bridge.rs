@@ -153,6 +153,8 @@ impl Bridge {
                     ),
                     ("limit_max", 0xD64545FF, format!("{name} limit")),
                     ("limit_min", 0xD64545FF, format!("{name} limit")),
+                    ("run/limit_max", 0xD64545FF, format!("{name} limit")),
+                    ("run/limit_min", 0xD64545FF, format!("{name} limit")),
                 ] {
                     let style = rerun::SeriesLines::new()
                         .with_colors([colour])
