@@ -7,11 +7,13 @@
 pub mod cartesian;
 pub mod client;
 pub mod codec;
+pub mod journal;
 pub mod keys;
 pub mod kinematics;
 pub mod msg;
 pub mod process;
 pub mod robot;
+pub mod samples;
 pub mod session;
 pub mod statics;
 pub mod tasks;

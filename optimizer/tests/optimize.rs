@@ -168,21 +168,23 @@ fn the_optimised_b_shape_still_traces_the_letter() {
     }
 }
 
-// Stated factors, measured here (peg-in-hole, safe start 4.38 s): after 8 runs paper ×3.9,
-// sqrt ×3.9, model ×3.8; the black-box search gains far less in 12 runs.
+// Stated factors, measured here (peg-in-hole with its constraints — insertion and
+// extraction at most 0.06 m/s, 0.3 s at the bottom, exact stops — safe start 9.49 s): after 8
+// runs paper ×2.11, sqrt ×2.06, model ×2.12 (the constrained insertion alone takes 3.1 s);
+// the black-box search gains far less in 12 runs.
 #[test]
 fn paper_method_shortens_the_path() {
-    shortens(Method::Paper, 8, 3.0);
+    shortens(Method::Paper, 8, 2.0);
 }
 
 #[test]
 fn sqrt_method_shortens_the_path() {
-    shortens(Method::Sqrt, 8, 3.0);
+    shortens(Method::Sqrt, 8, 2.0);
 }
 
 #[test]
 fn model_method_shortens_the_path() {
-    shortens(Method::Model, 8, 3.0);
+    shortens(Method::Model, 8, 2.0);
 }
 
 #[test]
