@@ -1,0 +1,45 @@
+//! The minimum-time bound of an RCCL plan's geometric path.
+
+use octotwin::Robot;
+use octotwin::msg::Plan;
+use octotwin_twin::dynamics::RobotModel;
+
+use crate::path::Path;
+use crate::{Limits, ToppError, parameterize};
+
+/// The shortest time in which the twin can follow a plan's geometric path.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Bound {
+    /// Total: moving plus dwell time, s.
+    pub seconds: f64,
+    /// Time-optimal time of the moving pieces (rest to rest between stops), s.
+    pub moving_seconds: f64,
+    /// The plan's own dwell time, kept unchanged, s.
+    pub dwell_seconds: f64,
+    /// Grid points used.
+    pub grid_points: usize,
+}
+
+/// The time-optimal bound of `plan`'s path ([`Path::from_plan`] with `grid_points`) for
+/// `robot` with the plan's payload under `limits`.
+///
+/// The path is the one the RCCL generator traces with the plan's own timing; another timing
+/// traces a different path (the transitions' corner cutting depends on it), so this bounds
+/// re-timings along this path. The plan's stops stay rests and its dwells keep their
+/// duration: they are task constraints, not slack.
+pub fn plan_bound(
+    robot: &Robot,
+    plan: &Plan,
+    limits: &Limits,
+    grid_points: usize,
+) -> Result<Bound, ToppError> {
+    let path = Path::from_plan(plan, grid_points)?;
+    let model = RobotModel::new(robot);
+    let profile = parameterize(robot, &model, plan.payload, &path, limits)?;
+    Ok(Bound {
+        seconds: profile.duration,
+        moving_seconds: profile.duration - profile.dwell_seconds,
+        dwell_seconds: profile.dwell_seconds,
+        grid_points: path.len(),
+    })
+}

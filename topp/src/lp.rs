@@ -1,0 +1,163 @@
+//! The two-variable problems of one stage, solved exactly without an LP solver.
+//!
+//! With x fixed every row α·u + β·x ≤ γ bounds u from one side: u ≤ (γ − β·x)/α for α > 0,
+//! u ≥ (γ − β·x)/α for α < 0. So the admissible u is [L(x), U(x)], U the minimum of the
+//! upper lines (concave), L the maximum of the lower ones (convex), and the admissible x form
+//! the interval {x : φ(x) = U(x) − L(x) ≥ 0} (φ concave).
+
+use crate::stage::Row;
+
+/// A line u = p − r·x.
+#[derive(Clone, Copy, Debug)]
+struct Line {
+    p: f64,
+    r: f64,
+}
+
+impl Line {
+    fn at(self, x: f64) -> f64 {
+        self.p - self.r * x
+    }
+}
+
+/// The u-bounds and x-bounds of one stage.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct StageLp {
+    upper: Vec<Line>,
+    lower: Vec<Line>,
+    x_lo: f64,
+    x_hi: f64,
+}
+
+impl StageLp {
+    /// Empties the problem and sets the x range [0, x_hi].
+    pub fn reset(&mut self, x_hi: f64) {
+        self.upper.clear();
+        self.lower.clear();
+        self.x_lo = 0.0;
+        self.x_hi = x_hi;
+    }
+
+    /// Adds α·u + β·x ≤ γ.
+    pub fn add(&mut self, row: Row) {
+        let Row { alpha, beta, gamma } = row;
+        if alpha == 0.0 {
+            // A bound on x alone: β·x ≤ γ.
+            if beta > 0.0 {
+                self.x_hi = self.x_hi.min(gamma / beta);
+            } else if beta < 0.0 {
+                self.x_lo = self.x_lo.max(gamma / beta);
+            } else if gamma < 0.0 {
+                self.x_hi = f64::NEG_INFINITY;
+            }
+            return;
+        }
+        let line = Line {
+            p: gamma / alpha,
+            r: beta / alpha,
+        };
+        if alpha > 0.0 {
+            self.upper.push(line);
+        } else {
+            self.lower.push(line);
+        }
+    }
+
+    /// Adds lo ≤ x + 2Δ·u ≤ hi: the next state must lie in [lo, hi].
+    pub fn add_next(&mut self, two_delta: f64, (lo, hi): (f64, f64)) {
+        let r = 1.0 / two_delta;
+        self.upper.push(Line { p: hi * r, r });
+        self.lower.push(Line { p: lo * r, r });
+    }
+
+    /// U(x) and the slope dU/dx of its active line.
+    fn u_max_slope(&self, x: f64) -> (f64, f64) {
+        self.upper.iter().fold((f64::INFINITY, 0.0), |(v, s), l| {
+            let w = l.at(x);
+            if w < v { (w, -l.r) } else { (v, s) }
+        })
+    }
+
+    /// L(x) and the slope dL/dx of its active line.
+    fn u_min_slope(&self, x: f64) -> (f64, f64) {
+        self.lower
+            .iter()
+            .fold((f64::NEG_INFINITY, 0.0), |(v, s), l| {
+                let w = l.at(x);
+                if w > v { (w, -l.r) } else { (v, s) }
+            })
+    }
+
+    /// The admissible u interval [L(x), U(x)] at x as (U, L); U is the greedy control.
+    pub fn u_bounds(&self, x: f64) -> (f64, f64) {
+        (self.u_max_slope(x).0, self.u_min_slope(x).0)
+    }
+
+    /// φ(x) = U(x) − L(x) and a supergradient.
+    fn phi(&self, x: f64) -> (f64, f64) {
+        let (u, su) = self.u_max_slope(x);
+        let (l, sl) = self.u_min_slope(x);
+        (u - l, su - sl)
+    }
+
+    /// The admissible x interval, `None` if empty.
+    pub fn x_range(&self) -> Option<(f64, f64)> {
+        let (lo, hi) = (self.x_lo, self.x_hi);
+        if !(lo <= hi) {
+            return None;
+        }
+        if self.phi(lo).0 < 0.0 {
+            return self.x_range_pairwise();
+        }
+        if self.phi(hi).0 >= 0.0 {
+            return Some((lo, hi));
+        }
+        Some((lo, self.right_root(lo, hi)))
+    }
+
+    /// The root of φ in (feasible, infeasible): Newton from the infeasible side, which for a
+    /// concave φ stays on that side and ends on the root's linear piece in finitely many
+    /// steps; bisection when a step leaves the bracket.
+    fn right_root(&self, mut feasible: f64, mut infeasible: f64) -> f64 {
+        let mut x = infeasible;
+        for _ in 0..100 {
+            let (v, slope) = self.phi(x);
+            if v >= 0.0 {
+                feasible = x;
+                break;
+            }
+            infeasible = x;
+            let newton = x - v / slope;
+            let next = if slope < 0.0 && newton > feasible && newton < infeasible {
+                newton
+            } else {
+                0.5 * (feasible + infeasible)
+            };
+            if (x - next).abs() <= 1e-14 * x.abs().max(f64::MIN_POSITIVE) {
+                feasible = feasible.max(next);
+                break;
+            }
+            x = next;
+        }
+        feasible
+    }
+
+    /// Exact interval by pairs: L_p(x) ≤ U_q(x) for every lower p and upper q.
+    fn x_range_pairwise(&self) -> Option<(f64, f64)> {
+        let (mut lo, mut hi) = (self.x_lo, self.x_hi);
+        for up in &self.upper {
+            for low in &self.lower {
+                // p_l − r_l x ≤ p_u − r_u x  ⇔  (r_u − r_l)·x ≤ p_u − p_l.
+                let (d, e) = (up.r - low.r, up.p - low.p);
+                if d > 0.0 {
+                    hi = hi.min(e / d);
+                } else if d < 0.0 {
+                    lo = lo.max(e / d);
+                } else if e < 0.0 {
+                    return None;
+                }
+            }
+        }
+        (lo <= hi).then_some((lo, hi))
+    }
+}
