@@ -116,28 +116,29 @@ impl StageLp {
     }
 
     /// The root of φ in (feasible, infeasible): Newton from the infeasible side, which for a
-    /// concave φ stays on that side and ends on the root's linear piece in finitely many
-    /// steps; bisection when a step leaves the bracket.
+    /// concave φ stays on that side (the tangent lies above φ) and ends on the root's linear
+    /// piece in finitely many steps; bisection when a step leaves the bracket.
     fn right_root(&self, mut feasible: f64, mut infeasible: f64) -> f64 {
-        let mut x = infeasible;
-        for _ in 0..100 {
-            let (v, slope) = self.phi(x);
-            if v >= 0.0 {
-                feasible = x;
-                break;
-            }
-            infeasible = x;
-            let newton = x - v / slope;
-            let next = if slope < 0.0 && newton > feasible && newton < infeasible {
+        for _ in 0..200 {
+            let (v, slope) = self.phi(infeasible);
+            let newton = infeasible - v / slope;
+            let from_newton = slope < 0.0 && newton > feasible && newton < infeasible;
+            let next = if from_newton {
                 newton
             } else {
                 0.5 * (feasible + infeasible)
             };
-            if (x - next).abs() <= 1e-14 * x.abs().max(f64::MIN_POSITIVE) {
-                feasible = feasible.max(next);
+            if self.phi(next).0 >= 0.0 {
+                feasible = next;
+                if from_newton {
+                    break;
+                }
+            } else {
+                infeasible = next;
+            }
+            if infeasible - feasible <= 1e-13 * infeasible.abs() {
                 break;
             }
-            x = next;
         }
         feasible
     }

@@ -109,8 +109,10 @@ pub(crate) fn stages(
 
 /// Coulomb torque Fc·sign(q′_j) for the upper and the lower side of the rows at grid point
 /// `i`: where q′_j does not keep one strict sign over points i−1..i+1 the worse sign is taken
-/// for each side (+Fc upper, −Fc lower).
+/// for each side (+Fc upper, −Fc lower). So it is at the ends and at stops, where the profile
+/// rests (q̇ = 0) and the friction may take any value in [−Fc, Fc].
 fn coulomb(robot: &Robot, path: &Path, i: usize) -> (JointVec, JointVec) {
+    let rest = i == 0 || i + 1 == path.len() || path.is_stop(i);
     let near = i.saturating_sub(1)..=(i + 1).min(path.len() - 1);
     let mut hi = [0.0; JOINTS];
     let mut lo = [0.0; JOINTS];
@@ -118,7 +120,7 @@ fn coulomb(robot: &Robot, path: &Path, i: usize) -> (JointVec, JointVec) {
         let fc = robot.drives[j].coulomb;
         let signs = near.clone().map(|k| path.dq(k)[j]);
         let (pos, neg) = signs.fold((true, true), |(p, n), v| (p && v > 0.0, n && v < 0.0));
-        (hi[j], lo[j]) = match (pos, neg) {
+        (hi[j], lo[j]) = match (pos && !rest, neg && !rest) {
             (true, _) => (fc, fc),
             (_, true) => (-fc, -fc),
             _ => (fc, -fc),

@@ -207,10 +207,11 @@ fn random_paths_respect_every_limit_and_converge_with_the_grid() {
 
 #[test]
 fn voltage_aware_bound_is_longer_and_stays_within_the_bus() {
-    // The left elbow on a 60 V bus: at the velocity limit and full current the drive would
-    // need R·i + Kb·N·q̇ ≈ 11·2.85 + 48.6·0.95 ≈ 77 V.
+    // The left elbow on a 45 V bus (42.75 V with the margin): at the velocity limit and full
+    // current the drive would need R·i + Kb·N·q̇ ≈ 11·2.85 + 48.6·0.95 ≈ 77 V, and cruising at
+    // the velocity limit alone ≈ 46 V.
     let mut robot = Robot::reference();
-    robot.electronics.bus_voltage = 60.0;
+    robot.electronics.bus_voltage = 45.0;
     let model = RobotModel::new(&robot);
     let path = straight(2, 1.5, 601);
     let on = Limits::default();
@@ -350,13 +351,21 @@ fn dwells_keep_the_plan_time() {
         .plan;
     let limits = Limits::default();
     let bound = plan_bound(&robot, &plan, &limits, 800).unwrap();
-    // Rest of each zero-length segment i: τ_i − T_{i−1} − T_i.
-    let want: f64 = (1..plan.via.len())
-        .filter(|&i| plan.displacement(i).iter().all(|d| *d == 0.0))
+    // The plan is at rest on each zero-length segment i between its transitions
+    // (τ_i − T_{i−1} − T_i) and over each transition between two of them (2·T_i).
+    let n = plan.via.len() - 1;
+    let still = |i: usize| i == 0 || i > n || plan.displacement(i).iter().all(|d| *d == 0.0);
+    let segments: f64 = (1..=n)
+        .filter(|&i| still(i))
         .map(|i| {
             plan.segment_times[i - 1] - plan.transition_times[i - 1] - plan.transition_times[i]
         })
         .sum();
+    let transitions: f64 = (0..=n)
+        .filter(|&i| still(i) && still(i + 1))
+        .map(|i| 2.0 * plan.transition_times[i])
+        .sum();
+    let want = segments + transitions;
     assert!(want > 0.0);
     assert!(
         (bound.dwell_seconds - want).abs() < 1e-9,
@@ -378,15 +387,32 @@ fn the_timed_trajectory_follows_the_path_and_rests_at_both_ends() {
         assert!((first.q[j] - path.q(0)[j]).abs() < 1e-12 && first.qd[j] == 0.0);
         assert!((last.q[j] - path.q(path.len() - 1)[j]).abs() < 1e-9 && last.qd[j].abs() < 1e-9);
     }
-    // q̇ is the derivative of q (central differences, away from the singular ends).
-    for w in samples.windows(3).skip(5).take(samples.len() - 12) {
+    // At the grid times the trajectory is on the path's samples.
+    for i in (0..path.len()).step_by(7) {
+        let at = profile.sample(&path, profile.time[i]);
         for j in 0..JOINTS {
-            let fd = (w[2].q[j] - w[0].q[j]) / (w[2].t - w[0].t);
-            let scale = robot.limits[j].velocity;
             assert!(
-                (fd - w[1].qd[j]).abs() < 2e-3 * scale,
-                "t = {} joint {j}",
-                w[1].t
+                (at.q[j] - path.q(i)[j]).abs() < 1e-9,
+                "grid point {i} joint {j}"
+            );
+            assert!((at.qd[j] - path.dq(i)[j] * profile.sd[i]).abs() < 1e-6);
+        }
+    }
+    // q̇ is the derivative of q (central differences over ±1 µs: s̈ jumps between intervals,
+    // so q̈ is only piecewise continuous).
+    let h = 1e-6;
+    for w in samples.iter().skip(1).take(samples.len() - 2) {
+        let (m, p) = (
+            profile.sample(&path, w.t - h),
+            profile.sample(&path, w.t + h),
+        );
+        for j in 0..JOINTS {
+            let fd = (p.q[j] - m.q[j]) / (2.0 * h);
+            assert!(
+                (fd - w.qd[j]).abs() < 1e-3,
+                "t = {} joint {j}: {fd} vs {}",
+                w.t,
+                w.qd[j]
             );
         }
     }
