@@ -34,10 +34,15 @@
 //!   x + 2Δ_i·u ∈ K_{i+1}}, each an interval. For fixed x the admissible u is an interval
 //!   [L(x), U(x)] with L convex and U concave piecewise linear, so K_i = {x : U(x) ≥ L(x)} is
 //!   found exactly by a safeguarded Newton iteration on the concave U − L (finite on a
-//!   piecewise-linear function), with an exact pairwise enumeration when x = 0 is not
-//!   admissible. No LP solver is needed;
+//!   piecewise-linear function), with an exact pairwise enumeration of the lines when the
+//!   lower end of the x range is not admissible. No LP solver is needed;
 //! * forward pass: x_0 = 0, u_i = U(x_i) (the greedy choice, optimal for the discretised
 //!   problem); the duration is Σ 2Δ_i / (√x_i + √x_{i+1}).
+//!
+//! The constraints hold at the grid points (and, with interpolation, for each interval's
+//! control at both its ends); between grid points the margin m absorbs the discretisation
+//! error. Halving the grid spacing changes the duration by well under 1 % for smooth paths
+//! of a few hundred points (see the tests).
 //!
 //! # Non-linear terms: conservative linearisation
 //!

@@ -103,7 +103,7 @@ impl StageLp {
     /// The admissible x interval, `None` if empty.
     pub fn x_range(&self) -> Option<(f64, f64)> {
         let (lo, hi) = (self.x_lo, self.x_hi);
-        if !(lo <= hi) {
+        if lo.is_nan() || hi.is_nan() || lo > hi {
             return None;
         }
         if self.phi(lo).0 < 0.0 {
@@ -160,5 +160,50 @@ impl StageLp {
             }
         }
         (lo <= hi).then_some((lo, hi))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand_chacha::ChaCha8Rng;
+    use rand_chacha::rand_core::{Rng, SeedableRng};
+
+    #[test]
+    fn newton_interval_matches_the_pairwise_enumeration_and_a_dense_scan() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut unit = move || (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+        let mut checked = 0;
+        for _ in 0..2000 {
+            let mut lp = StageLp::default();
+            lp.reset(10.0);
+            // Rows feasible at (u, x) = (0, 0) (γ > 0), like a stage that can hold still.
+            for _ in 0..12 {
+                lp.add(Row {
+                    alpha: 4.0 * unit() - 2.0,
+                    beta: 4.0 * unit() - 2.0,
+                    gamma: 0.1 + 3.0 * unit(),
+                });
+            }
+            lp.add_next(0.2, (0.0, 5.0 * unit()));
+            let Some((lo, hi)) = lp.x_range() else {
+                panic!("(0, 0) is admissible")
+            };
+            let (plo, phi) = lp.x_range_pairwise().expect("same problem");
+            assert!(
+                (lo - plo).abs() < 1e-9 && (hi - phi).abs() < 1e-9,
+                "{lo} {hi} vs {plo} {phi}"
+            );
+            for k in 0..=200 {
+                let x = 10.0 * k as f64 / 200.0;
+                let (u, l) = lp.u_bounds(x);
+                let inside = x >= lo && x <= hi;
+                if (x - hi).abs() > 1e-6 {
+                    assert_eq!(u >= l, inside, "x = {x}, K = [{lo}, {hi}]");
+                }
+            }
+            checked += usize::from(hi < 10.0);
+        }
+        assert!(checked > 100, "the upper end binds often enough: {checked}");
     }
 }

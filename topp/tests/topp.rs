@@ -67,6 +67,10 @@ fn bang_bang_under_a_constant_current_limit_matches_the_analytic_minimum_time() 
     let a_max = limits.scale() * d.current_limit * d.torque_per_amp() / m11;
     let want = 2.0 * (length / a_max).sqrt();
     let err = (profile.duration - want).abs() / want;
+    println!(
+        "bang-bang: {} s, analytic {want} s, error {err:.2e}",
+        profile.duration
+    );
     assert!(
         err < 1e-3,
         "t = {} s, analytic {want} s ({err:.2e})",
@@ -93,6 +97,10 @@ fn velocity_limited_move_matches_the_analytic_trapezoid() {
     assert!(v * v / a < length, "the test needs a cruise phase");
     let want = length / v + v / a;
     let err = (profile.duration - want).abs() / want;
+    println!(
+        "trapezoid: {} s, analytic {want} s, error {err:.2e}",
+        profile.duration
+    );
     assert!(
         err < 1e-3,
         "t = {} s, analytic {want} s ({err:.2e})",
@@ -187,6 +195,11 @@ fn random_paths_respect_every_limit_and_converge_with_the_grid() {
         let p2 = parameterize(&robot, &model, payload, &fine, &limits).unwrap();
         for (path, profile) in [(&coarse, &p1), (&fine, &p2)] {
             let (ic, vel, volt) = worst_ratio(&robot, payload, path, profile, &limits);
+            println!(
+                "seed {seed}, {} points: {:.5} s, worst current {ic:.6}, velocity {vel:.6}, voltage {volt:.6}",
+                path.len(),
+                profile.duration
+            );
             let tol = 1.0 + 1e-9;
             assert!(
                 ic <= tol && vel <= tol && volt <= tol,
@@ -196,6 +209,10 @@ fn random_paths_respect_every_limit_and_converge_with_the_grid() {
             assert!(ic.max(vel).max(volt) > 0.99, "seed {seed}: nothing binds");
         }
         let change = (p1.duration - p2.duration).abs() / p2.duration;
+        println!(
+            "seed {seed}: grid halving changes the duration by {:.3} %",
+            100.0 * change
+        );
         assert!(
             change < 5e-3,
             "seed {seed}: {} s → {} s",
@@ -223,6 +240,10 @@ fn voltage_aware_bound_is_longer_and_stays_within_the_bus() {
     let safe = parameterize(&robot, &model, [0.0; 2], &path, &on).unwrap();
     let (_, _, volt_fast) = worst_ratio(&robot, [0.0; 2], &path, &fast, &on);
     let (ic, vel, volt) = worst_ratio(&robot, [0.0; 2], &path, &safe, &on);
+    println!(
+        "current-only {:.4} s needs {volt_fast:.3} × the bus; voltage-aware {:.4} s, worst voltage {volt:.6}",
+        fast.duration, safe.duration
+    );
     assert!(
         volt_fast > 1.05,
         "current-only profile needs {volt_fast} × the bus"
@@ -367,6 +388,10 @@ fn dwells_keep_the_plan_time() {
         .sum();
     let want = segments + transitions;
     assert!(want > 0.0);
+    println!(
+        "repeatability (2 cycles): p_tot {:.3} s, {bound:?}",
+        plan.p_tot()
+    );
     assert!(
         (bound.dwell_seconds - want).abs() < 1e-9,
         "{bound:?} vs {want}"
