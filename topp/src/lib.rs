@@ -57,7 +57,8 @@
 //!
 //! The first pass linearises at x̄ = x̂; each further pass ([`Limits::refinements`]) at the
 //! previous profile. The previous profile satisfies the new rows (the tangent is exact
-//! there), so the duration never grows from pass to pass (sequential linear programming).
+//! there), so the duration never grows from pass to pass (sequential linear programming);
+//! the passes stop early once one shortens the duration by less than 10⁻⁶ of it.
 //!
 //! Coulomb friction enters with sign(q′_j) (ṡ ≥ 0); where q′_j changes sign or vanishes at a
 //! grid point or its neighbours both signs are imposed (the worse one for each side).
@@ -93,7 +94,8 @@ pub struct Limits {
     pub margin: f64,
     /// Whether the bus-voltage constraint is imposed (off: current and velocity only).
     pub voltage: bool,
-    /// Re-linearisation passes after the first (0: linearise once at the velocity bound).
+    /// Most re-linearisation passes after the first (0: linearise once at the velocity
+    /// bound); fewer run when the duration has converged.
     pub refinements: usize,
 }
 

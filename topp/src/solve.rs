@@ -42,7 +42,7 @@ pub fn parameterize(
         let improved = best.as_ref().is_none_or(|b| profile.duration < b.duration);
         let converged = best
             .as_ref()
-            .is_some_and(|b| b.duration - profile.duration <= 1e-9 * b.duration);
+            .is_some_and(|b| b.duration - profile.duration <= 1e-6 * b.duration);
         x_bar = x
             .iter()
             .zip(&x_bar)
