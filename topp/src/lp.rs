@@ -122,6 +122,13 @@ impl StageLp {
         for _ in 0..200 {
             let (v, slope) = self.phi(infeasible);
             let newton = infeasible - v / slope;
+            if slope < 0.0 && infeasible - newton <= 1e-12 * infeasible {
+                // Newton has reached the root up to rounding: step just inside it.
+                let inside = infeasible * (1.0 - 1e-12);
+                if inside > feasible && self.phi(inside).0 >= 0.0 {
+                    return inside;
+                }
+            }
             let from_newton = slope < 0.0 && newton > feasible && newton < infeasible;
             let next = if from_newton {
                 newton
