@@ -447,17 +447,22 @@ pub const PEG_MOUTH: f64 = 0.30;
 pub const PEG_SPEED: f64 = 0.06;
 /// Rest at the bottom of the hole, s.
 pub const PEG_DWELL: f64 = 0.3;
+/// Rest above the hole's mouth before the insertion, s: the arms arrive from a fast descent,
+/// and the joint controllers' tracking lag must die out (about six time constants of their
+/// 5 Hz poles) before the peg enters at its slow speed. Without it the optimised descent ran
+/// the peg into the hole at up to 0.084 m/s.
+pub const PEG_SETTLE: f64 = 0.2;
 
 /// Above the hole at (0.55, ±0.35), tool pointing down, a 0.5 kg peg in each hand:
-/// approach, stop above the mouth, insert at most at [`PEG_SPEED`], rest [`PEG_DWELL`] s at
-/// the bottom, extract as slowly, retract.
+/// approach, stop above the mouth and settle [`PEG_SETTLE`] s, insert at most at
+/// [`PEG_SPEED`], rest [`PEG_DWELL`] s at the bottom, extract as slowly, retract.
 fn peg_in_hole(robot: &Robot) -> anyhow::Result<Plan> {
     let (x, y, top, down) = (0.55, 0.35, 0.45, std::f64::consts::FRAC_PI_2);
     let at = |dx: f64, z: f64| Waypoint::line(mirrored(x + dx, y, z, down));
     let points = [
         at(-0.15, top),
         at(0.0, top).stop(0.0),
-        at(0.0, PEG_MOUTH).stop(0.0),
+        at(0.0, PEG_MOUTH).stop(PEG_SETTLE),
         at(0.0, PEG_BOTTOM).slow(PEG_SPEED).stop(PEG_DWELL),
         at(0.0, PEG_MOUTH).slow(PEG_SPEED).stop(0.0),
         at(0.0, top),
@@ -703,6 +708,80 @@ mod tests {
         }
         let iso = build(&robot, TaskKind::Repeatability, 3).unwrap();
         assert_eq!(iso.iso.unwrap().measurements.len(), 15);
+    }
+
+    #[test]
+    fn the_iso_cycle_visits_p1_p5_p4_p3_p2_and_approaches_p1_from_outside() {
+        let robot = Robot::reference();
+        let task = build(&robot, TaskKind::Repeatability, 3).unwrap();
+        let (plan, layout) = (&task.plan, task.iso.as_ref().unwrap());
+        let order: Vec<usize> = layout.measurements.iter().map(|m| m.1).collect();
+        assert_eq!(order, [0, 4, 3, 2, 1].repeat(3));
+        for &(segment, pose) in &layout.measurements {
+            // The measured segment is a stop at the pose, entered by a move.
+            let i = segment + 1;
+            assert!(plan.is_stop(i) && !plan.is_stop(i - 1));
+            for arm in Arm::BOTH {
+                let tcp = robot
+                    .arm(arm)
+                    .pose(&arm_q(&plan.via[i], arm))
+                    .tcp
+                    .translation;
+                assert!((tcp - layout.poses[arm.index()][pose]).norm() < 1e-9);
+            }
+        }
+        // The path starts away from P1, so the first attempt at P1 is approached too.
+        let first = layout.measurements[0].0 + 1;
+        assert_ne!(plan.via[0], plan.via[first]);
+    }
+
+    #[test]
+    fn iso9283_characteristics_match_a_hand_computation() {
+        let robot = Robot::reference();
+        let task = build(&robot, TaskKind::Repeatability, 3).unwrap();
+        let layout = task.iso.unwrap();
+        // Every pose of both arms attempted three times, off along x by +1, −1 and +3 mm:
+        // barycentre +1 mm → AP_p = 1 mm; distances to it 0, 2, 2 mm → l̄ = 4/3 mm,
+        // S_l = √((16/9 + 4/9 + 4/9)/2) = √(4/3) mm, RP_l = l̄ + 3·S_l.
+        let offsets = [1e-3, -1e-3, 3e-3];
+        let mut segments = vec![
+            crate::msg::SegmentStats {
+                peak_velocity: [0.0; JOINTS],
+                cruise_current: None,
+                cruise_end_q: None,
+                peak_tcp_speed: [0.0; 2],
+            };
+            task.plan.segment_times.len()
+        ];
+        let mut seen = [0usize; 5];
+        for &(segment, pose) in &layout.measurements {
+            let dx = offsets[seen[pose]];
+            seen[pose] += 1;
+            let goals = Arm::BOTH.map(|arm| Goal {
+                position: layout.poses[arm.index()][pose] + Vector3::new(dx, 0.0, 0.0),
+                pitch: 0.0,
+            });
+            segments[segment].cruise_end_q = Some(solve_pair(&robot, &goals).unwrap());
+        }
+        let zeros = [0.0; JOINTS];
+        let record: RunRecord = serde_json::from_value(serde_json::json!({
+            "schema": crate::SCHEMA_VERSION, "run_id": 1, "label": "iso", "outcome": "completed",
+            "trip": null, "reason": null, "planned_p_tot": 1.0, "achieved_p_tot": 1.0,
+            "segment_times": [], "transition_times": [], "transitions": [],
+            "segments": segments, "max_error": zeros, "rms_error": zeros,
+            "final_error": zeros, "tcp_path_error": null, "worst_current_ratio": 0.0,
+            "worst_velocity_ratio": 0.0, "steps": 1, "samples_file": null
+        }))
+        .unwrap();
+        let reports = iso9283_report(&robot, &layout, &record).unwrap();
+        assert_eq!(reports.len(), 10);
+        let mean = 4.0 / 3.0 * 1e-3;
+        let rp = mean + 3.0 * (4.0f64 / 3.0).sqrt() * 1e-3;
+        for r in &reports {
+            assert_eq!(r.attempts, 3);
+            assert!((r.accuracy - 1e-3).abs() < 1e-9, "{r:?}");
+            assert!((r.repeatability - rp).abs() < 1e-9, "{r:?}");
+        }
     }
 
     #[test]

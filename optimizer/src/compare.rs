@@ -4,7 +4,7 @@
 use std::time::Duration;
 
 use octotwin::client::{CellClient, fresh_run_id};
-use octotwin::msg::RunRecord;
+use octotwin::msg::{Plan, RunRecord};
 use octotwin::process::spawn_local;
 use octotwin::session::ZenohArgs;
 use octotwin::tasks::{self, TaskKind};
@@ -100,12 +100,31 @@ fn accuracy_cells(record: &RunRecord) -> [String; 3] {
     }
 }
 
+/// Time-optimal bound of `plan`'s path (TOPP-RA, 1000 grid points, the optimiser's margin)
+/// and the gap p_tot / bound − 1, as table cells.
+fn bound_cells(robot: &Robot, plan: &Plan, margin: f64) -> [String; 2] {
+    let limits = octotwin_topp::Limits {
+        margin,
+        ..Default::default()
+    };
+    match octotwin_topp::plan_bound(robot, plan, &limits, 1000) {
+        Ok(b) => [
+            format!("{:.3}", b.seconds),
+            format!("{:.0} %", 100.0 * (plan.p_tot() / b.seconds - 1.0)),
+        ],
+        Err(e) => {
+            eprintln!("no bound for {}: {e}", plan.label);
+            ["–".into(), "–".into()]
+        }
+    }
+}
+
 /// Prints the comparison as a Markdown table.
-pub fn print(rows: &[Row]) {
+pub fn print(rows: &[Row], robot: &Robot, margin: f64) {
     println!(
-        "| task | method | runs | start p_tot [s] | best p_tot [s] | best of any method [s] | current margin | velocity margin | worst stroke [mm] | worst corner [mm] | lowest TCP [mm] | runs over a limit | trips | wall [s] |"
+        "| task | method | runs | start p_tot [s] | best p_tot [s] | best of any method [s] | bound [s] | gap | current margin | velocity margin | worst stroke [mm] | worst corner [mm] | lowest TCP [mm] | runs over a limit | trips | wall [s] |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for row in rows {
         let best_any = rows
             .iter()
@@ -114,23 +133,28 @@ pub fn print(rows: &[Row]) {
             .fold(f64::INFINITY, f64::min);
         let o = &row.outcome;
         let dash = || "–".to_string();
-        let (best, cm, vm, [stroke, corner, lowest]) = match &o.best {
-            Some((p, r)) => (
-                format!("{:.3}", p.p_tot()),
+        let (best, [bound, gap]) = match &o.best {
+            Some((p, _)) => (format!("{:.3}", p.p_tot()), bound_cells(robot, p, margin)),
+            None => (dash(), [dash(), dash()]),
+        };
+        let (cm, vm, [stroke, corner, lowest]) = match &o.best {
+            Some((_, r)) => (
                 format!("{:.1} %", 100.0 * (1.0 - r.worst_current_ratio)),
                 format!("{:.1} %", 100.0 * (1.0 - r.worst_velocity_ratio)),
                 accuracy_cells(r),
             ),
-            None => (dash(), dash(), dash(), [dash(), dash(), dash()]),
+            None => (dash(), dash(), [dash(), dash(), dash()]),
         };
         println!(
-            "| {:?} | {} | {} | {:.3} | {} | {:.3} | {} | {} | {} | {} | {} | {} | {} | {:.1} |",
+            "| {:?} | {} | {} | {:.3} | {} | {:.3} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1} |",
             row.task,
             o.settings.method.name(),
             o.history.len(),
             o.start_p_tot,
             best,
             best_any,
+            bound,
+            gap,
             cm,
             vm,
             stroke,

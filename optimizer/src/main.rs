@@ -112,7 +112,7 @@ fn main() -> anyhow::Result<()> {
             max_runs,
             margin,
         )?;
-        compare::print(&rows);
+        compare::print(&rows, &robot, margin);
         return Ok(());
     }
     let step = args.step.unwrap_or(args.method.default_step());

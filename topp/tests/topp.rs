@@ -348,20 +348,43 @@ fn reference_task_bounds_are_shorter_than_their_safe_plans() {
         println!("{kind:?}: p_tot {:.3} s, bound {bound:?}", plan.p_tot());
         assert!(bound.seconds.is_finite() && bound.seconds > 0.0);
         assert!(bound.seconds < plan.p_tot(), "{kind:?}: {bound:?}");
-        assert_eq!(bound.dwell_seconds, 0.0);
+        // The plan's own rests are kept unchanged.
+        let rest = plan_rest(&plan);
+        assert!(
+            (bound.dwell_seconds - rest).abs() < 1e-9,
+            "{bound:?} vs {rest}"
+        );
         assert!(bound.grid_points >= 1000);
     }
 }
 
 #[test]
-fn peg_in_hole_rests_where_it_reverses() {
-    // Descend and retract along the same line: every joint reverses at once in the
-    // transition at the bottom, an interior stop.
+fn peg_in_hole_rests_at_its_exact_stops() {
+    // Above the hole, at its mouth, at the bottom and at the mouth on the way out: the plan's
+    // four exact stops are the path's interior rests.
     let robot = Robot::reference();
     let plan = tasks::build(&robot, TaskKind::PegInHole, 1).unwrap().plan;
     let path = Path::from_plan(&plan, 500).unwrap();
     let interior = (1..path.len() - 1).filter(|&i| path.is_stop(i)).count();
-    assert_eq!(interior, 1, "one reversal");
+    let stops = (1..plan.via.len()).filter(|&i| plan.is_stop(i)).count();
+    // Each rest begins and ends at a grid point.
+    assert_eq!((interior, stops), (8, 4));
+}
+
+/// The time the plan is at rest: on each zero-length segment i between its transitions
+/// (τ_i − T_{i−1} − T_i) and over each transition between two of them (2·T_i).
+fn plan_rest(plan: &octotwin::msg::Plan) -> f64 {
+    let n = plan.via.len() - 1;
+    let still = |i: usize| i == 0 || i > n || plan.displacement(i).iter().all(|d| *d == 0.0);
+    let segments: f64 = (1..=n)
+        .filter(|&i| still(i))
+        .map(|i| plan.cruise_time(i))
+        .sum();
+    let transitions: f64 = (0..=n)
+        .filter(|&i| still(i) && still(i + 1))
+        .map(|i| 2.0 * plan.transition_times[i])
+        .sum();
+    segments + transitions
 }
 
 #[test]
@@ -372,21 +395,7 @@ fn dwells_keep_the_plan_time() {
         .plan;
     let limits = Limits::default();
     let bound = plan_bound(&robot, &plan, &limits, 800).unwrap();
-    // The plan is at rest on each zero-length segment i between its transitions
-    // (τ_i − T_{i−1} − T_i) and over each transition between two of them (2·T_i).
-    let n = plan.via.len() - 1;
-    let still = |i: usize| i == 0 || i > n || plan.displacement(i).iter().all(|d| *d == 0.0);
-    let segments: f64 = (1..=n)
-        .filter(|&i| still(i))
-        .map(|i| {
-            plan.segment_times[i - 1] - plan.transition_times[i - 1] - plan.transition_times[i]
-        })
-        .sum();
-    let transitions: f64 = (0..=n)
-        .filter(|&i| still(i) && still(i + 1))
-        .map(|i| 2.0 * plan.transition_times[i])
-        .sum();
-    let want = segments + transitions;
+    let want = plan_rest(&plan);
     assert!(want > 0.0);
     println!(
         "repeatability (2 cycles): p_tot {:.3} s, {bound:?}",
