@@ -14,6 +14,7 @@ use nalgebra::Vector3;
 use crate::kinematics::arm_q;
 use crate::msg::{Constraint, Plan, TcpPoint};
 use crate::robot::{Arm, JOINTS, Robot};
+use crate::tuning::TCP_SPEED_MARGIN;
 
 /// Consecutive stroke pieces whose directions differ by less than this are one stroke, rad.
 const STRAIGHT: f64 = 1e-6;
@@ -144,8 +145,9 @@ pub fn tcp_speed_floor(robot: &Robot, plan: &Plan, segment: usize, speed: f64) -
     worst / speed
 }
 
-/// Lower bounds the task constraints put on each segment, with the rate limits (TCP speed)
-/// taken at (1 − margin) of their value as every other limit is.
+/// Lower bounds the task constraints put on each segment. TCP speed limits are planned at
+/// (1 − max(margin, [`TCP_SPEED_MARGIN`])) of their value: see there why the margin of the
+/// current and velocity limits is not enough.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Floors {
     /// Shortest τ_i per segment, s.
@@ -168,7 +170,8 @@ impl Floors {
                     floors.time[i] = floors.time[i].max(*seconds)
                 }
                 Constraint::MaxTcpSpeed { segment, speed } => {
-                    let t = tcp_speed_floor(robot, plan, *segment, speed * (1.0 - margin));
+                    let keep = 1.0 - margin.max(TCP_SPEED_MARGIN);
+                    let t = tcp_speed_floor(robot, plan, *segment, speed * keep);
                     floors.time[i] = floors.time[i].max(t);
                 }
                 Constraint::Stop { dwell, .. } => floors.cruise[i] = floors.cruise[i].max(*dwell),

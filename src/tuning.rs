@@ -14,3 +14,8 @@ pub const PATIENCE: u32 = 2;
 pub const MAX_RUNS: u32 = 30;
 /// Shortest transition half-width any timing uses, s (ten control periods).
 pub const MIN_TRANSITION: f64 = 0.01;
+/// Smallest margin below a task's TCP speed limit. A slow stroke that starts from rest
+/// through a transition the optimiser has shortened overshoots its planned speed: measured up
+/// to 11 % (0.0601 m/s at a planned 0.054 m/s at the start of the peg's extraction), so the
+/// 5 % margin of the current and velocity limits does not cover it.
+pub const TCP_SPEED_MARGIN: f64 = 0.15;

@@ -168,23 +168,23 @@ fn the_optimised_b_shape_still_traces_the_letter() {
     }
 }
 
-// Stated factors, measured here (peg-in-hole with its constraints — insertion and
-// extraction at most 0.06 m/s, 0.3 s at the bottom, exact stops — safe start 9.49 s): after 8
-// runs paper ×2.11, sqrt ×2.06, model ×2.12 (the constrained insertion alone takes 3.1 s);
-// the black-box search gains far less in 12 runs.
+// Stated factor ×1.9 in 8 runs (peg-in-hole with its constraints — insertion and extraction
+// planned at 85 % of 0.06 m/s, 0.3 s at the bottom, 0.2 s settling above the hole, exact
+// stops): measured ×1.98–2.12 with the insertion at 90 % (the constrained insertion and
+// extraction alone take 3.5 s now); the black-box search gains far less in 12 runs.
 #[test]
 fn paper_method_shortens_the_path() {
-    shortens(Method::Paper, 8, 2.0);
+    shortens(Method::Paper, 8, 1.9);
 }
 
 #[test]
 fn sqrt_method_shortens_the_path() {
-    shortens(Method::Sqrt, 8, 2.0);
+    shortens(Method::Sqrt, 8, 1.9);
 }
 
 #[test]
 fn model_method_shortens_the_path() {
-    shortens(Method::Model, 8, 2.0);
+    shortens(Method::Model, 8, 1.9);
 }
 
 #[test]
