@@ -171,7 +171,8 @@ fn the_optimised_b_shape_still_traces_the_letter() {
 // Stated factor ×1.9 in 8 runs (peg-in-hole with its constraints — insertion and extraction
 // planned at 85 % of 0.06 m/s, 0.3 s at the bottom, 0.2 s settling above the hole, exact
 // stops): measured ×1.98–2.12 with the insertion at 90 % (the constrained insertion and
-// extraction alone take 3.5 s now); the black-box search gains far less in 12 runs.
+// extraction, 0.16 m at 0.051 m/s, alone take 3.1 s); the black-box search gains far less
+// in 12 runs.
 #[test]
 fn paper_method_shortens_the_path() {
     shortens(Method::Paper, 8, 1.9);
