@@ -474,7 +474,7 @@ mod tests {
         );
         assert_eq!(left.tcp.translation, Vector3::new(0.11, 0.0, 0.0));
         assert_eq!(left.links[1].axis, Vector3::y());
-        // Reflected rotor inertia N²·Jm (NOTES-robotics: 0.85 / 0.25 / 1.27 / 0.088).
+        // Reflected rotor inertia N²·Jm (the reference values: 0.85 / 0.25 / 1.27 / 0.088).
         let reflected: Vec<f64> = r.drives[..4]
             .iter()
             .map(|d| d.reflected_inertia())

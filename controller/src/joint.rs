@@ -4,7 +4,7 @@
 //!
 //! Gains come from each joint's nominal inertia J (its locked-joint inertia in the
 //! stretched pose plus N²·Jm) and one bandwidth ω: a triple closed-loop pole at −ω gives
-//! Kp = 3Jω², Ki = Jω³, Kd = 3Jω (NOTES-robotics). No model of the coupled dynamics is used.
+//! Kp = 3Jω², Ki = Jω³, Kd = 3Jω (a triple pole at ω). No model of the coupled dynamics is used.
 
 use octotwin::kinematics::arm_q;
 use octotwin::{ARM_JOINTS, Arm, JOINTS, JointVec, Robot};
