@@ -1,7 +1,7 @@
 <?xml version="1.0"?>
-<!-- octotwin reference robot: two identical 4-joint arms (paper Table 1, DESIGN.md section 5).
+<!-- octotwin reference robot: two identical 4-joint arms (paper Table 1).
      Links 2-4 extend along their x axis, centre of mass at mid-length, isotropic inertia about it.
-     Joint limits: position from DESIGN.md, velocity = S_limit, effort = N*Kt*D_limit (peak motor torque at the joint).
+     Joint limits: position from the reference design, velocity = S_limit, effort = N*Kt*D_limit (peak motor torque at the joint).
      Motor and drive data are in drives.toml beside this file. -->
 <robot name="octotwin_dual_arm">
   <link name="world"/>

@@ -1,4 +1,4 @@
-//! Encoding and decoding of wire messages (DESIGN.md §3): postcard for the high-rate
+//! Encoding and decoding of wire messages: postcard for the high-rate
 //! streams, JSON for the low-rate, human-facing ones. Every message carries a schema version
 //! as its first field and is validated after decoding; anything that fails is an error to
 //! count and log, never a panic.

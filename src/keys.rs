@@ -1,4 +1,4 @@
-//! Key expressions of the octotwin key space (DESIGN.md §3), built from the cell name.
+//! Key expressions of the octotwin key space, built from the cell name.
 //! Every component gets its keys from here; no key string is written anywhere else.
 
 use anyhow::ensure;

@@ -1,7 +1,7 @@
 //! octotwin shared library: wire messages and their codec, the key space, the robot
 //! description, kinematics and the Zenoh session setup shared by every component.
 //!
-//! See DESIGN.md for the architecture; each component (twin, controller, optimizer, viewer)
+//! Each component (twin, controller, optimizer, viewer)
 //! is its own crate and binary talking over the Zenoh key space defined in [`keys`].
 
 pub mod cartesian;
@@ -21,7 +21,7 @@ pub mod tuning;
 
 pub use codec::{DecodeError, Message, RejectCounter, SCHEMA_VERSION};
 
-/// Control period of the cell, s (1 kHz, DESIGN.md §4): the default of every component.
+/// Control period of the cell, s (1 kHz): the default of every component.
 pub const CONTROL_PERIOD: f64 = 1e-3;
 pub use keys::{Component, Keys};
 pub use robot::{ARM_JOINTS, Arm, JOINTS, JointVec, Robot};

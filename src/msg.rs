@@ -1,4 +1,4 @@
-//! The wire messages of DESIGN.md §3. Only this module defines wire types; every message
+//! The wire messages of the cell. Only this module defines wire types; every message
 //! carries [`SCHEMA_VERSION`](crate::SCHEMA_VERSION) in its `schema` field.
 
 use serde::{Deserialize, Serialize};

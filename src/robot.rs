@@ -1,7 +1,7 @@
 //! The robot description: geometry and inertias from a URDF, motors and drives from a TOML
 //! drive table. This is the one place that knows the robot's numbers.
 //!
-//! The reference robot (DESIGN.md §5, the paper's Tables 1 and 2) is embedded in the binary
+//! The reference robot (the paper's Tables 1 and 2) is embedded in the binary
 //! from `robot/octotwin.urdf` and `robot/drives.toml`; [`Robot::load`] reads a replacement
 //! from a directory holding files of the same names.
 //!
@@ -240,7 +240,7 @@ pub struct Robot {
 }
 
 impl Robot {
-    /// The reference robot of DESIGN.md §5, embedded at build time.
+    /// The reference robot, embedded at build time.
     pub fn reference() -> Robot {
         // The embedded files are tested; failing here is a build defect, not bad input.
         Robot::from_strs(REFERENCE_URDF, REFERENCE_DRIVES)

@@ -10,7 +10,7 @@ use nalgebra::Vector3;
 use crate::kinematics::ArmPose;
 use crate::robot::{ARM_JOINTS, ArmChain};
 
-/// Standard gravity, m/s², along −z (DESIGN.md §5).
+/// Standard gravity, m/s², along −z.
 pub const GRAVITY: f64 = 9.81;
 
 /// Mass, world centre of mass and world inertia about it of each body of an arm (links 1–4,

@@ -1,4 +1,4 @@
-//! What the bridge logs to rerun, and where (DESIGN.md §9).
+//! What the bridge logs to rerun, and where.
 //!
 //! - `world/{left,right}/link{1..4}`: a capsule per link in the link's own frame (static)
 //!   and the link's pose as a `Transform3D` on `sim_time`, by forward kinematics of the
