@@ -13,7 +13,7 @@ use nalgebra::Vector3;
 
 use crate::kinematics::arm_q;
 use crate::msg::{Constraint, Plan, TcpPoint};
-use crate::robot::{Arm, JOINTS, Robot};
+use crate::robot::{Arm, JOINTS, JointVec, Robot};
 use crate::tuning::TCP_SPEED_MARGIN;
 
 /// Consecutive stroke pieces whose directions differ by less than this are one stroke, rad.
@@ -135,14 +135,22 @@ pub fn tcp_speed_floor(robot: &Robot, plan: &Plan, segment: usize, speed: f64) -
     for k in 0..=SPEED_SAMPLES {
         let sigma = k as f64 / SPEED_SAMPLES as f64;
         let q: [f64; JOINTS] = std::array::from_fn(|j| a[j] + sigma * dq[j]);
-        for arm in Arm::BOTH {
-            let chain = robot.arm(arm);
-            let jac = chain.jacobian(&chain.pose(&arm_q(&q, arm)));
-            let rate = nalgebra::Vector4::from(arm_q(&dq, arm));
-            worst = worst.max((jac.fixed_rows::<3>(0) * rate).norm());
-        }
+        worst = worst.max(tcp_speed(robot, &q, &dq));
     }
     worst / speed
+}
+
+/// The faster of the two TCP speeds |J_v(q)·q̇| at joint position `q` and velocity `qd`, m/s.
+pub fn tcp_speed(robot: &Robot, q: &JointVec, qd: &JointVec) -> f64 {
+    Arm::BOTH
+        .iter()
+        .map(|&arm| {
+            let chain = robot.arm(arm);
+            let jac = chain.jacobian(&chain.pose(&arm_q(q, arm)));
+            let rate = nalgebra::Vector4::from(arm_q(qd, arm));
+            (jac.fixed_rows::<3>(0) * rate).norm()
+        })
+        .fold(0.0, f64::max)
 }
 
 /// Lower bounds the task constraints put on each segment. TCP speed limits are planned at

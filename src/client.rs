@@ -99,7 +99,7 @@ impl CellClient<'_> {
                 )));
             }
         }
-        let wait = Duration::from_secs_f64(30.0 + 3.0 * plan.p_tot());
+        let wait = Duration::from_secs_f64(30.0 + 3.0 * plan.duration());
         let deadline = Instant::now() + wait;
         loop {
             let left = deadline.saturating_duration_since(Instant::now());

@@ -9,8 +9,9 @@ use serde::{Deserialize, Serialize, de::DeserializeOwned};
 use zenoh::bytes::Encoding;
 
 /// Version of the wire schema; bumped on any incompatible change of a message (2: plans
-/// carry task constraints, records their Cartesian accuracy).
-pub const SCHEMA_VERSION: u16 = 2;
+/// carry task constraints, records their Cartesian accuracy; 3: plans may carry their own
+/// timing, records the time-optimal bound).
+pub const SCHEMA_VERSION: u16 = 3;
 
 /// How a message type is encoded.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -10,6 +10,7 @@ pub mod codec;
 pub mod journal;
 pub mod keys;
 pub mod kinematics;
+pub mod motion;
 pub mod msg;
 pub mod process;
 pub mod robot;
@@ -17,6 +18,7 @@ pub mod samples;
 pub mod session;
 pub mod statics;
 pub mod tasks;
+pub mod trajectory;
 pub mod tuning;
 
 pub use codec::{DecodeError, Message, RejectCounter, SCHEMA_VERSION};

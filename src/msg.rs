@@ -346,12 +346,36 @@ pub struct Plan {
     /// kept by the optimiser).
     #[serde(default)]
     pub constraints: Vec<Constraint>,
+    /// A re-timing of the path these segment times trace (e.g. a time-optimal one): when
+    /// present the controller follows it instead of the segment times (see
+    /// [`crate::motion`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub timing: Option<PathTiming>,
     /// Free text: task name, optimiser iteration, …
     #[serde(default)]
     pub label: String,
 }
 
+/// A time parameterisation of a plan's geometric path: the path speed ṡ at grid points of
+/// the path parameter s (the plan's own RCCL time), with s̈ constant between them.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PathTiming {
+    /// Grid s_0 = 0 < … < s_N = p_tot of the plan's own timing, s.
+    pub s: Vec<f64>,
+    /// Path speed ṡ_k ≥ 0 at each grid point (0 at both ends), dimensionless.
+    pub sd: Vec<f64>,
+}
+
 impl Plan {
+    /// Executed duration: the timing's when the plan carries one, else p_tot.
+    pub fn duration(&self) -> f64 {
+        if self.timing.is_some() {
+            crate::motion::Motion::new(self).duration()
+        } else {
+            self.p_tot()
+        }
+    }
+
     /// Total time p_tot = T_0 + Σ τ_i + T_n, s.
     pub fn p_tot(&self) -> f64 {
         let (first, last) = (
@@ -436,10 +460,14 @@ impl Plan {
         Ok(())
     }
 
-    /// The checks that need the robot: every via point within the position limits, and
-    /// every TCP speed limit kept.
+    /// The checks that need the robot: every via point within the position limits, every
+    /// TCP speed limit kept, and for a timed plan the joint velocity limits and TCP speed
+    /// limits at every grid point of its timing.
     pub fn check_limits(&self, robot: &Robot) -> Result<(), String> {
         self.check_position_limits(robot)?;
+        if let Some(timing) = &self.timing {
+            self.check_timed_speeds(robot, timing)?;
+        }
         for c in &self.constraints {
             if let Constraint::MaxTcpSpeed { segment, speed } = c {
                 let floor = crate::cartesian::tcp_speed_floor(robot, self, *segment, *speed);
@@ -447,6 +475,40 @@ impl Plan {
                     return Err(format!(
                         "segment {segment} lasts {} s: its TCP speed limit {speed} m/s needs {floor} s",
                         self.segment_times[segment - 1]
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// A timing's joint velocities and TCP speeds at its grid points, against the robot's
+    /// velocity limits and the plan's TCP speed limits.
+    fn check_timed_speeds(&self, robot: &Robot, timing: &PathTiming) -> Result<(), String> {
+        let tcp_limit = |segment: usize| {
+            self.constraints.iter().find_map(|c| match c {
+                Constraint::MaxTcpSpeed { segment: s, speed } if *s == segment => Some(*speed),
+                _ => None,
+            })
+        };
+        for (k, (segment, q, qd)) in crate::motion::grid_velocities(self, timing)
+            .iter()
+            .enumerate()
+        {
+            for (j, (v, l)) in qd.iter().zip(&robot.limits).enumerate() {
+                if v.abs() > l.velocity {
+                    return Err(format!(
+                        "timing point {k}: joint {} at {v:.4} rad/s exceeds {:.4}",
+                        j + 1,
+                        l.velocity
+                    ));
+                }
+            }
+            if let Some(limit) = tcp_limit(*segment) {
+                let speed = crate::cartesian::tcp_speed(robot, q, qd);
+                if speed > limit {
+                    return Err(format!(
+                        "timing point {k}: TCP at {speed:.4} m/s in segment {segment}, its limit is {limit} m/s"
                     ));
                 }
             }
@@ -518,6 +580,9 @@ impl Message for Plan {
         }
         check_payload(&self.payload)?;
         self.check_constraints()?;
+        if let Some(timing) = &self.timing {
+            crate::motion::check_timing(self, timing, MAX_PLAN_SECONDS)?;
+        }
         if let Some(path) = &self.tcp_path {
             if path.len() != n {
                 return Err(format!(
@@ -681,6 +746,16 @@ pub struct CornerError {
     pub error: [f64; 2],
 }
 
+/// How far a plan is from the fastest possible traversal of its geometric path.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TimeBound {
+    /// Minimum time of the path under the current, velocity and bus-voltage limits with the
+    /// optimiser's margin, the plan's stops and dwells kept, s.
+    pub seconds: f64,
+    /// The plan's executed duration over the bound, minus one.
+    pub gap: f64,
+}
+
 /// Cartesian accuracy of a run, by forward kinematics of the measured joint angles against
 /// the commanded TCP path (strokes and corners as in [`crate::cartesian::Outline`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -750,6 +825,13 @@ pub struct RunRecord {
     /// Per-stroke and per-corner accuracy, for plans with a commanded TCP path.
     #[serde(default)]
     pub tcp_accuracy: Option<TcpAccuracy>,
+    /// The time-optimal bound of the plan's geometric path under the controller's robot
+    /// description, and the plan's gap to it (absent when it could not be computed).
+    #[serde(default)]
+    pub bound: Option<TimeBound>,
+    /// Peak |current| per joint over the run (measured, or demanded before clipping), A.
+    #[serde(default)]
+    pub peak_current: JointVec,
     /// max over the run of |current| / D_limit (measured, or demanded before clipping).
     pub worst_current_ratio: f64,
     /// max over the run of |q̇| / S_limit.
@@ -824,6 +906,9 @@ pub struct OptimizerStatus {
     pub velocity_ratio: f64,
     /// Largest tracking error of the run, rad.
     pub max_error: f64,
+    /// The run's time-optimal bound and gap, when its record had one.
+    #[serde(default)]
+    pub bound: Option<TimeBound>,
     /// Whether the run was within every limit (only such runs can become the best).
     pub accepted: bool,
     /// Whether the optimiser stopped after this iteration.
@@ -896,6 +981,7 @@ mod tests {
             payload: [0.0; 2],
             tcp_path: None,
             constraints: Vec::new(),
+            timing: None,
             label: String::new(),
         }
     }
@@ -980,7 +1066,7 @@ mod tests {
         let reason = fast.check_limits(&Robot::reference()).unwrap_err();
         assert!(reason.contains("TCP speed limit"), "{reason}");
         // An unknown kind of constraint is malformed, not ignored.
-        let unknown = br#"{"schema":2,"run_id":1,"via":[[0,0,0,0,0,0,0,0],[1,0,0,0,0,0,0,0]],"segment_times":[1],"transition_times":[0.2,0.2],"constraints":[{"kind":"max_jerk","segment":1}]}"#;
+        let unknown = br#"{"schema":3,"run_id":1,"via":[[0,0,0,0,0,0,0,0],[1,0,0,0,0,0,0,0]],"segment_times":[1],"transition_times":[0.2,0.2],"constraints":[{"kind":"max_jerk","segment":1}]}"#;
         assert!(matches!(
             Plan::decode(unknown),
             Err(DecodeError::Malformed { .. })
@@ -995,7 +1081,7 @@ mod tests {
         assert!(matches!(err, DecodeError::Schema { got: 1, .. }));
         assert!(
             err.to_string()
-                .contains("schema version 1, this build speaks 2"),
+                .contains("schema version 1, this build speaks 3"),
             "{err}"
         );
     }
@@ -1062,7 +1148,7 @@ mod tests {
         let robot = Robot::reference();
         assert!(far.check_limits(&robot).unwrap_err().contains("joint 3"));
         assert!(plan().check_limits(&robot).is_ok());
-        let seven = br#"{"schema":2,"run_id":1,"via":[[0,0,0,0,0,0,0],[0,0,0,0,0,0,0]],"segment_times":[1],"transition_times":[0.2,0.2]}"#;
+        let seven = br#"{"schema":3,"run_id":1,"via":[[0,0,0,0,0,0,0],[0,0,0,0,0,0,0]],"segment_times":[1],"transition_times":[0.2,0.2]}"#;
         assert!(matches!(
             Plan::decode(seven),
             Err(DecodeError::Malformed { .. })
@@ -1071,19 +1157,19 @@ mod tests {
 
     #[test]
     fn json_reset_requests_are_checked() {
-        let ok = br#"{"schema":2,"q":[0,0,0,0,0,0,0,0],"payload":[0.5,0]}"#;
+        let ok = br#"{"schema":3,"q":[0,0,0,0,0,0,0,0],"payload":[0.5,0]}"#;
         assert_eq!(ResetRequest::decode(ok).unwrap().payload, Some([0.5, 0.0]));
-        let seven = br#"{"schema":2,"q":[0,0,0,0,0,0,0]}"#;
+        let seven = br#"{"schema":3,"q":[0,0,0,0,0,0,0]}"#;
         assert!(ResetRequest::decode(seven).is_err());
-        let negative = br#"{"schema":2,"payload":[-1,0]}"#;
+        let negative = br#"{"schema":3,"payload":[-1,0]}"#;
         assert!(matches!(
             ResetRequest::decode(negative),
             Err(DecodeError::Invalid { .. })
         ));
-        let future = br#"{"schema":3,"payload":[1,0],"extra":true}"#;
+        let future = br#"{"schema":4,"payload":[1,0],"extra":true}"#;
         assert!(matches!(
             ResetRequest::decode(future),
-            Err(DecodeError::Schema { got: 3, .. })
+            Err(DecodeError::Schema { got: 4, .. })
         ));
         assert!(ResetRequest::decode(b"\xff\x00garbage").is_err());
     }

@@ -391,6 +391,7 @@ fn plan_from(
         payload,
         tcp_path: Some(tcp),
         constraints,
+        timing: None,
         label: label.into(),
     };
     let floors = Floors::of(robot, &plan, MARGIN);
@@ -566,6 +567,7 @@ pub fn from_json(robot: &Robot, text: &str) -> anyhow::Result<Task> {
         payload: file.payload,
         tcp_path: None,
         constraints: file.constraints,
+        timing: None,
         label: "json-path".into(),
     };
     // Constraints must name existing segments before their floors can be computed.

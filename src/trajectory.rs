@@ -15,8 +15,8 @@
 //! which meets the outgoing line with equal position, velocity and (zero) acceleration at
 //! s = 1, and misses the via point by (3/16)·|Δv|·T_i at s = 0.
 
-use octotwin::msg::Plan;
-use octotwin::{JOINTS, JointVec};
+use crate::msg::Plan;
+use crate::{JOINTS, JointVec};
 
 /// Desired motion at one instant.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -46,7 +46,7 @@ pub struct Trajectory {
 }
 
 impl Trajectory {
-    /// The trajectory of a plan (which must have passed [`octotwin::Message::validate`]).
+    /// The trajectory of a plan (which must have passed [`crate::Message::validate`]).
     pub fn new(plan: &Plan) -> Trajectory {
         let n = plan.via.len() - 1;
         let mut velocity = vec![[0.0; JOINTS]; n + 2];
@@ -169,7 +169,7 @@ impl Trajectory {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use octotwin::SCHEMA_VERSION;
+    use crate::SCHEMA_VERSION;
 
     fn plan() -> Plan {
         let mut a = [0.0; JOINTS];
@@ -189,6 +189,7 @@ mod tests {
             payload: [0.0; 2],
             tcp_path: None,
             constraints: Vec::new(),
+            timing: None,
             label: String::new(),
         }
     }

@@ -58,7 +58,7 @@ fn garbage(n: usize) -> Vec<Vec<u8>> {
         nan_command[..nan_command.len() / 2].to_vec(),
         nan_state,
         bad_plan,
-        br#"{"schema": 2, "run_id": "seven"}"#.to_vec(),
+        br#"{"schema": 3, "run_id": "seven"}"#.to_vec(),
         b"null".to_vec(),
     ];
     while fixed.len() < n {

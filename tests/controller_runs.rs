@@ -8,7 +8,9 @@ use std::process::Command;
 
 use octotwin::client::SubmitError;
 use octotwin::kinematics::arm_q;
-use octotwin::msg::{ComponentInfo, Constraint, LimitKind, Plan, RunOutcome, RunRecord};
+use octotwin::msg::{
+    ComponentInfo, Constraint, LimitKind, PathTiming, Plan, RunOutcome, RunRecord,
+};
 use octotwin::process::sibling_binary;
 use octotwin::tasks::{self, SAFE_SPEED, TaskKind};
 use octotwin::{Arm, Component, JOINTS, Message, Robot, SCHEMA_VERSION};
@@ -185,12 +187,28 @@ fn invalid_plans_are_refused_with_a_reason_and_the_robot_stays_put() {
     let mut restless = good.clone();
     restless.segment_times[dwell - 1] =
         restless.transition_times[dwell - 1] + restless.transition_times[dwell];
+    // Timed plans: a timing that does not span the path, and one five times faster than
+    // the plan's own, which crosses the dwell at the bottom of the hole in a fifth of it.
+    let grid: Vec<f64> = (0..=100).map(|k| good.p_tot() * k as f64 / 100.0).collect();
+    let mut speed = vec![5.0; grid.len()];
+    (speed[0], speed[100]) = (0.0, 0.0);
+    let timed = |s: Vec<f64>| Plan {
+        timing: Some(PathTiming {
+            s,
+            sd: speed.clone(),
+        }),
+        ..good.clone()
+    };
+    let mistimed = timed(grid.iter().map(|s| 0.5 * s).collect());
+    let hasty = timed(grid);
     let cases = [
         (short, "less than its transitions"),
         (outside, "outside"),
         (negative, "positive"),
         (rushed, "TCP speed limit"),
         (restless, "its dwell is"),
+        (mistimed, "the timing's grid spans"),
+        (hasty, "timed segment"),
     ];
     for (plan, why) in cases {
         match cell.client().run(&plan) {
@@ -200,7 +218,7 @@ fn invalid_plans_are_refused_with_a_reason_and_the_robot_stays_put() {
     }
     // Not even a plan: wrong joint count, unknown schema, garbage.
     let raw = [
-        br#"{"schema":2,"run_id":5,"via":[[0,0,0],[0,0,0]],"segment_times":[1],"transition_times":[0.2,0.2]}"#.to_vec(),
+        br#"{"schema":3,"run_id":5,"via":[[0,0,0],[0,0,0]],"segment_times":[1],"transition_times":[0.2,0.2]}"#.to_vec(),
         br#"{"schema":7,"run_id":6}"#.to_vec(),
         b"\x00\x01garbage".to_vec(),
     ];
@@ -235,6 +253,7 @@ fn a_too_fast_plan_trips_the_monitor_and_the_record_says_why() {
         payload: [0.0; 2],
         tcp_path: None,
         constraints: Vec::new(),
+        timing: None,
         label: "too fast".into(),
     };
     let record = cell.client().run(&plan).unwrap();

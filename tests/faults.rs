@@ -39,6 +39,7 @@ fn hold(run_id: u64, seconds: f64) -> octotwin::msg::Plan {
         transition_times: vec![0.2, 0.2],
         tcp_path: None,
         constraints: Vec::new(),
+        timing: None,
         ..plan(TaskKind::PegInHole, run_id)
     }
 }

@@ -1,8 +1,7 @@
-//! octotwin controller: the RCCL-style trajectory generator ([`trajectory`]), eight
+//! octotwin controller: follows a plan's trajectory ([`octotwin::trajectory`]) with eight
 //! independent joint controllers ([`joint`]), the limit monitor and run recorder ([`run`]),
 //! and the Zenoh node that executes plans against the twin ([`node`]).
 
 pub mod joint;
 pub mod node;
 pub mod run;
-pub mod trajectory;

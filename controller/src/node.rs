@@ -66,7 +66,7 @@ enum Event {
 /// A plan waiting for, or in, execution.
 enum Phase {
     /// Slow safe move to P_0 of `plan` (no twin reset available).
-    Approach(Run, Plan),
+    Approach(Run, Box<Plan>),
     /// Executing the plan.
     Execute(Run),
 }
@@ -404,7 +404,7 @@ impl Node<'_> {
                 let approach = approach_plan(self.robot, &state.q, &plan);
                 Some(Phase::Approach(
                     Run::new(approach, self.robot, self.config.run.clone(), start),
-                    plan,
+                    Box::new(plan),
                 ))
             }
         }
@@ -476,7 +476,7 @@ impl Node<'_> {
                     self.send(state.step, hold_current(&run), true);
                     self.status(plan.run_id, "started", None);
                     Some(Phase::Execute(Run::new(
-                        plan,
+                        *plan,
                         self.robot,
                         self.config.run.clone(),
                         state.step.saturating_add(1),
@@ -609,6 +609,7 @@ fn approach_plan(robot: &Robot, from: &JointVec, plan: &Plan) -> Plan {
         payload: plan.payload,
         tcp_path: None,
         constraints: Vec::new(),
+        timing: None,
         label: format!("approach for run {}", plan.run_id),
     }
 }

@@ -6,20 +6,24 @@ use std::path::Path;
 use nalgebra::Vector3;
 use octotwin::cartesian::{Corner, Outline, point_segment_distance};
 use octotwin::kinematics::arm_q;
+use octotwin::motion::Motion;
 use octotwin::msg::{
     CornerError, JointState, LimitKind, Plan, RunOutcome, RunRecord, SegmentStats, StrokeError,
-    TcpAccuracy, TransitionStats, Trip,
+    TcpAccuracy, TimeBound, TransitionStats, Trip,
 };
 use octotwin::samples::SampleRow;
-use octotwin::{Arm, JOINTS, JointVec, Robot, SCHEMA_VERSION};
+use octotwin::trajectory::Sample;
+use octotwin::{Arm, JOINTS, JointVec, Robot, SCHEMA_VERSION, tuning};
 
-use crate::joint::{JointControllers, Output};
-use crate::trajectory::{Sample, Trajectory};
+use crate::joint::{FeedForward, JointControllers, Output};
 
 /// (desired q̈, measured current) pairs kept per transition for α/β fits.
 const FIT_SAMPLES: usize = 25;
 /// Half-width of the central difference that gives the measured TCP speed, periods.
 const SPEED_WINDOW: usize = 5;
+/// Grid points of the time-optimal bound in each record (a few ms of work, well resolved:
+/// halving the grid changes the bound by < 0.5 %).
+const BOUND_GRID_POINTS: usize = 1000;
 
 /// Limit-monitor and settling options.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
@@ -88,7 +92,8 @@ pub enum Step {
 pub struct Run {
     /// The plan being executed.
     pub plan: Plan,
-    traj: Trajectory,
+    motion: Motion,
+    feed_forward: FeedForward,
     config: RunConfig,
     robot: Robot,
     /// Step number of the state at t = 0.
@@ -101,13 +106,15 @@ pub struct Run {
 impl Run {
     /// A run of a validated plan starting at state `start_step`.
     pub fn new(plan: Plan, robot: &Robot, config: RunConfig, start_step: u64) -> Run {
-        let traj = Trajectory::new(&plan);
+        let motion = Motion::new(&plan);
+        let feed_forward = FeedForward::for_plan(&plan);
         // Reserve for a typical run; longer ones grow the vector once in a while.
-        let expected = ((traj.duration() + config.settle_timeout) / config.period) as usize + 2;
+        let expected = ((motion.duration() + config.settle_timeout) / config.period) as usize + 2;
         let capacity = expected.min(1 << 16);
         Run {
             plan,
-            traj,
+            motion,
+            feed_forward,
             config,
             robot: robot.clone(),
             start_step,
@@ -117,9 +124,9 @@ impl Run {
         }
     }
 
-    /// The trajectory being followed.
-    pub fn trajectory(&self) -> &Trajectory {
-        &self.traj
+    /// The motion being followed.
+    pub fn motion(&self) -> &Motion {
+        &self.motion
     }
 
     /// Time since the start of the state `state`.
@@ -130,11 +137,26 @@ impl Run {
     /// One control period: monitor the limits, compute the currents, record.
     pub fn step(&mut self, state: &JointState, controllers: &mut JointControllers) -> Step {
         let t = self.time_of(state);
-        let desired = self.traj.sample(t);
+        let desired = self.motion.sample(t);
+        // For a timed plan (see `FeedForward::RigidBody`): feed forward the motion of the
+        // coming period's middle, and compare the encoder velocity, a difference over the
+        // last period, with the desired velocity of that period's middle: at a time-optimal
+        // plan's accelerations both half-period offsets are worth a tenth of an ampere.
+        let (ahead, velocity) = match self.feed_forward {
+            FeedForward::Joint => (desired, desired.qd),
+            FeedForward::RigidBody => {
+                let half = 0.5 * self.config.period;
+                (
+                    self.motion.sample(t + half),
+                    self.motion.sample(t - half).qd,
+                )
+            }
+        };
         let output = controllers.update(
-            (&desired.q, &desired.qd, &desired.qdd),
+            (&desired.q, &velocity, &desired.qdd),
             (&state.q, &state.qd),
             self.plan.payload,
+            (self.feed_forward, (&ahead.q, &ahead.qd, &ahead.qdd)),
         );
         self.rows.push(Row {
             t,
@@ -154,12 +176,12 @@ impl Run {
             self.trip = Some(trip);
             return Step::Done(RunOutcome::Tripped);
         }
-        if t >= self.traj.duration() {
+        if t >= self.motion.duration() {
             let settled = (0..JOINTS).all(|j| {
                 (desired.q[j] - state.q[j]).abs() < self.config.settle_error
                     && state.qd[j].abs() < self.config.settle_velocity
             });
-            if settled || t >= self.traj.duration() + self.config.settle_timeout {
+            if settled || t >= self.motion.duration() + self.config.settle_timeout {
                 self.settled_at = Some(t);
                 return Step::Done(RunOutcome::Completed);
             }
@@ -224,9 +246,9 @@ impl Run {
 
     /// Peaks and (q̈, current) samples of every transition.
     fn transition_stats(&self) -> Vec<TransitionStats> {
-        (0..=self.traj.segments())
+        (0..=self.motion.segments())
             .map(|i| {
-                let window = self.within(self.traj.transition_window(i));
+                let window = self.within(self.motion.transition_window(i));
                 let every = window.len().div_ceil(FIT_SAMPLES).max(1);
                 TransitionStats {
                     peak_current: peak(window.iter().map(|r| &r.current)),
@@ -243,12 +265,12 @@ impl Run {
 
     /// Peak velocities, cruise currents and TCP speeds of every segment.
     fn segment_stats(&self, tcp: &[[(Vector3<f64>, f64); 2]]) -> Vec<SegmentStats> {
-        (1..=self.traj.segments())
+        (1..=self.motion.segments())
             .map(|i| {
-                let span = (self.traj.via_time(i - 1), self.traj.via_time(i));
+                let span = (self.motion.via_time(i - 1), self.motion.via_time(i));
                 let range = self.range(span);
                 let (rows, speeds) = (&self.rows[range.clone()], &tcp[range]);
-                let cruise = self.within(self.traj.cruise_window(i));
+                let cruise = self.within(self.motion.cruise_window(i));
                 SegmentStats {
                     peak_velocity: peak(rows.iter().map(|r| &r.qd)),
                     cruise_current: (!cruise.is_empty()).then(|| {
@@ -280,7 +302,7 @@ impl Run {
             acc
         });
         let count = self.rows.len().max(1) as f64;
-        let last_via = &self.plan.via[self.traj.segments()];
+        let last_via = &self.plan.via[self.motion.segments()];
         let final_error = self
             .rows
             .last()
@@ -289,26 +311,27 @@ impl Run {
         (max_error, squares.map(|s| (s / count).sqrt()), final_error)
     }
 
-    /// Worst |current| / D_limit (measured or demanded) and |q̇| / S_limit over the run.
-    fn worst_ratios(&self) -> (f64, f64) {
+    /// Peak |current| per joint (measured or demanded) and the worst |current| / D_limit and
+    /// |q̇| / S_limit over the run.
+    fn peaks(&self) -> (JointVec, f64, f64) {
         let limits = self.robot.current_limits();
         let speeds = self.robot.velocity_limits();
-        let (mut current, mut velocity) = (0.0f64, 0.0f64);
+        let (mut peak, mut velocity) = ([0.0f64; JOINTS], 0.0f64);
         for r in &self.rows {
             for j in 0..JOINTS {
-                let i = r.current[j].abs().max(r.output.demand[j].abs());
-                current = current.max(i / limits[j]);
+                peak[j] = peak[j].max(r.current[j].abs().max(r.output.demand[j].abs()));
                 velocity = velocity.max(r.qd[j].abs() / speeds[j]);
             }
         }
-        (current, velocity)
+        let current = (0..JOINTS).map(|j| peak[j] / limits[j]).fold(0.0, f64::max);
+        (peak, current, velocity)
     }
 
     /// The record of the run as it ended.
     pub fn record(&self, outcome: RunOutcome, reason: Option<String>) -> RunRecord {
         let tcp = self.tcp_motion();
         let (max_error, rms_error, final_error) = self.tracking_errors();
-        let (worst_current_ratio, worst_velocity_ratio) = self.worst_ratios();
+        let (peak_current, worst_current_ratio, worst_velocity_ratio) = self.peaks();
         RunRecord {
             schema: SCHEMA_VERSION,
             run_id: self.plan.run_id,
@@ -316,7 +339,7 @@ impl Run {
             outcome,
             trip: self.trip.clone(),
             reason,
-            planned_p_tot: self.traj.duration(),
+            planned_p_tot: self.motion.duration(),
             achieved_p_tot: self
                 .settled_at
                 .unwrap_or_else(|| self.rows.last().map_or(0.0, |r| r.t)),
@@ -329,10 +352,31 @@ impl Run {
             final_error,
             tcp_path_error: self.tcp_path_error(&tcp),
             tcp_accuracy: self.tcp_accuracy(&tcp),
+            bound: self.bound(),
+            peak_current,
             worst_current_ratio,
             worst_velocity_ratio,
             steps: self.rows.len() as u64,
             samples_file: None,
+        }
+    }
+
+    /// The time-optimal bound of the plan's geometric path for this robot description, with
+    /// the optimiser's margin, and the plan's gap to it.
+    fn bound(&self) -> Option<TimeBound> {
+        let limits = octotwin_topp::Limits {
+            margin: tuning::MARGIN,
+            ..Default::default()
+        };
+        match octotwin_topp::plan_bound(&self.robot, &self.plan, &limits, BOUND_GRID_POINTS) {
+            Ok(b) => Some(TimeBound {
+                seconds: b.seconds,
+                gap: self.motion.duration() / b.seconds - 1.0,
+            }),
+            Err(e) => {
+                tracing::warn!(run = self.plan.run_id, "no time-optimal bound: {e}");
+                None
+            }
         }
     }
 
@@ -391,8 +435,8 @@ impl Run {
     fn corner_window(&self, corner: &Corner) -> (f64, f64) {
         let (first, last) = corner.transitions;
         (
-            self.traj.transition_window(first).0,
-            self.traj.transition_window(last).1,
+            self.motion.transition_window(first).0,
+            self.motion.transition_window(last).1,
         )
     }
 
@@ -403,7 +447,7 @@ impl Run {
         if tcp.is_empty() {
             return None; // nothing was measured
         }
-        let n = self.traj.segments();
+        let n = self.motion.segments();
         let point = |via: usize, k: usize| Vector3::from(path[via][k]);
         // Corners passed in motion are rounded: their transitions count for the corner, not
         // for the strokes on either side.
@@ -533,7 +577,7 @@ mod tests {
         let mut controllers = JointControllers::new(&robot, 5.0, CONTROL_PERIOD, true);
         let mut run = Run::new(plan, &robot, RunConfig::default(), 0);
         for step in 0.. {
-            let desired = run.trajectory().sample(step as f64 * CONTROL_PERIOD);
+            let desired = run.motion().sample(step as f64 * CONTROL_PERIOD);
             match run.step(&measured(step, &desired, current(step)), &mut controllers) {
                 Step::Command(..) => {}
                 Step::Done(outcome) => return (run, outcome),

@@ -1,5 +1,6 @@
-//! The comparison bench: every method on every task, on a private twin + controller started
-//! on this host in lockstep, one table.
+//! The comparison bench: every method on every task, and the time-optimal timing of the
+//! task's safe path alone and corrected from measured currents ([`crate::retime`]), on a
+//! private twin + controller started on this host in lockstep, one table.
 
 use std::time::Duration;
 
@@ -8,20 +9,55 @@ use octotwin::msg::{Plan, RunRecord};
 use octotwin::process::spawn_local;
 use octotwin::session::ZenohArgs;
 use octotwin::tasks::{self, TaskKind};
-use octotwin::{Component, Robot};
+use octotwin::{Component, Robot, tuning};
 
 use crate::node::{LoopOptions, Outcome, optimize};
-use crate::tuner::{Method, Settings};
+use crate::retime::{RetimeOptions, Retimed, retime};
+use crate::tuner::{Iteration, Method, Settings};
 
-/// One line of the comparison.
+/// One line of the comparison: an optimiser method or a time-optimal timing on one task.
 pub struct Row {
     /// Task.
     pub task: TaskKind,
-    /// The optimisation's result.
-    pub outcome: Outcome,
+    /// Method name (`topp`: the time-optimal timing alone; `topp-corrected`: corrected from
+    /// the measured currents).
+    pub method: String,
+    /// Executed duration of the safe start, s.
+    pub start_p_tot: f64,
+    /// Every run.
+    pub history: Vec<Iteration>,
+    /// Fastest plan within every limit and its record.
+    pub best: Option<(Plan, RunRecord)>,
+    /// Wall time.
+    pub wall: Duration,
 }
 
-/// Runs every method on every task and returns the rows (task-major).
+impl Row {
+    fn of_outcome(task: TaskKind, o: Outcome) -> Row {
+        Row {
+            task,
+            method: o.settings.method.name().into(),
+            start_p_tot: o.start_p_tot,
+            history: o.history,
+            best: o.best,
+            wall: o.wall,
+        }
+    }
+
+    fn of_retimed(task: TaskKind, method: &str, r: Retimed) -> Row {
+        Row {
+            task,
+            method: method.into(),
+            start_p_tot: r.start_p_tot,
+            history: r.history,
+            best: r.best,
+            wall: r.wall,
+        }
+    }
+}
+
+/// Runs every method and both time-optimal timings on every task and returns the rows
+/// (task-major).
 pub fn compare(
     robot: &Robot,
     tasks_: &[TaskKind],
@@ -75,7 +111,24 @@ pub fn compare(
                 outcome.history.len(),
                 outcome.best.as_ref().map(|(p, _)| p.p_tot())
             );
-            rows.push(Row { task, outcome });
+            rows.push(Row::of_outcome(task, outcome));
+        }
+        let mut start = tasks::build(robot, task, 2)?.plan;
+        start.label = format!("{task:?}");
+        for (name, runs) in [("topp", 1), ("topp-corrected", max_runs)] {
+            let options = RetimeOptions {
+                margin,
+                max_runs: runs,
+                tolerance: tuning::TOLERANCE,
+                wait: Duration::from_secs(20),
+            };
+            let retimed = retime(&client, robot, &start, &options)?;
+            eprintln!(
+                "{task:?} {name}: {} runs, best {:?}",
+                retimed.history.len(),
+                retimed.best.as_ref().map(|(p, _)| p.duration())
+            );
+            rows.push(Row::of_retimed(task, name, retimed));
         }
     }
     let _ = zenoh::Wait::wait(session.close());
@@ -110,7 +163,7 @@ fn bound_cells(robot: &Robot, plan: &Plan, margin: f64) -> [String; 2] {
     match octotwin_topp::plan_bound(robot, plan, &limits, 1000) {
         Ok(b) => [
             format!("{:.3}", b.seconds),
-            format!("{:.0} %", 100.0 * (plan.p_tot() / b.seconds - 1.0)),
+            format!("{:.0} %", 100.0 * (plan.duration() / b.seconds - 1.0)),
         ],
         Err(e) => {
             eprintln!("no bound for {}: {e}", plan.label);
@@ -129,12 +182,15 @@ pub fn print(rows: &[Row], robot: &Robot, margin: f64) {
         let best_any = rows
             .iter()
             .filter(|r| r.task == row.task)
-            .filter_map(|r| r.outcome.best.as_ref().map(|(p, _)| p.p_tot()))
+            .filter_map(|r| r.best.as_ref().map(|(p, _)| p.duration()))
             .fold(f64::INFINITY, f64::min);
-        let o = &row.outcome;
+        let o = row;
         let dash = || "–".to_string();
         let (best, [bound, gap]) = match &o.best {
-            Some((p, _)) => (format!("{:.3}", p.p_tot()), bound_cells(robot, p, margin)),
+            Some((p, _)) => (
+                format!("{:.3}", p.duration()),
+                bound_cells(robot, p, margin),
+            ),
             None => (dash(), [dash(), dash()]),
         };
         let (cm, vm, [stroke, corner, lowest]) = match &o.best {
@@ -148,7 +204,7 @@ pub fn print(rows: &[Row], robot: &Robot, margin: f64) {
         println!(
             "| {:?} | {} | {} | {:.3} | {} | {:.3} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1} |",
             row.task,
-            o.settings.method.name(),
+            o.method,
             o.history.len(),
             o.start_p_tot,
             best,

@@ -7,7 +7,9 @@
 //! - [`tuner`]: the search with its safety rules and stopping rule, and a Nelder–Mead
 //!   black-box baseline;
 //! - [`journal`]: the JSON-lines log that makes `--resume` exact;
-//! - [`node`]: the loop over Zenoh; [`compare`]: every method on every task, one table.
+//! - [`node`]: the loop over Zenoh; [`compare`]: every method on every task, one table;
+//! - [`retime`]: the time-optimal (TOPP-RA) timing of a path, run and corrected from the
+//!   measured currents.
 //!
 //! Usable limits: plans aim at (1 − margin) of the rated current and velocity limits
 //! (`--margin`, default 5 %), because a plan aimed exactly at a limit overshoots it on half
@@ -18,4 +20,5 @@ pub mod compare;
 pub mod journal;
 pub mod methods;
 pub mod node;
+pub mod retime;
 pub mod tuner;

@@ -24,8 +24,9 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
-    /// Every method on the B-shaped and peg-in-hole tasks against a private lockstep twin:
-    /// runs used, p_tot, limit margins, trips (a Markdown table).
+    /// Every method, and the time-optimal timing alone and corrected run after run, on the
+    /// B-shaped and peg-in-hole tasks against a private lockstep twin: runs used, p_tot,
+    /// bound and gap, limit margins, accuracy, trips (a Markdown table).
     Compare {
         /// Most runs per method.
         #[arg(long, default_value_t = tuning::MAX_RUNS)]
@@ -71,6 +72,10 @@ struct OptimizeArgs {
     /// Relative change of p_tot or tracking error that counts as an improvement.
     #[arg(long, default_value_t = tuning::TOLERANCE)]
     tolerance: f64,
+    /// Stop once an accepted run is within this gap of its time-optimal bound
+    /// (p_tot / bound − 1, e.g. 0.5); default: never stop on the bound.
+    #[arg(long)]
+    stop_at_gap: Option<f64>,
     /// Journal (JSON lines), written before each next plan is sent.
     #[arg(long, default_value = "optimizer-journal.jsonl")]
     journal: PathBuf,
@@ -117,6 +122,10 @@ fn main() -> anyhow::Result<()> {
     }
     let step = args.step.unwrap_or(args.method.default_step());
     anyhow::ensure!(step > 0.0 && step <= 1.0, "the step size must be in (0, 1]");
+    anyhow::ensure!(
+        args.stop_at_gap.is_none_or(|g| g.is_finite() && g >= 0.0),
+        "the gap tolerance must be finite and not negative"
+    );
     let mut start = match &args.path {
         Some(file) => tasks::from_json(&robot, &std::fs::read_to_string(file)?)?.plan,
         None => tasks::build(&robot, args.task, 2)?.plan,
@@ -128,6 +137,7 @@ fn main() -> anyhow::Result<()> {
         max_runs: args.max_runs,
         patience: args.patience,
         tolerance: args.tolerance,
+        gap_tolerance: args.stop_at_gap,
         ..Settings::new(args.method)
     };
     let keys = args.zenoh.keys()?;

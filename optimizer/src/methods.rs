@@ -210,6 +210,7 @@ pub(crate) mod tests {
             payload: [0.0; 2],
             tcp_path: None,
             constraints: Vec::new(),
+            timing: None,
             label: String::new(),
         }
     }
@@ -252,6 +253,8 @@ pub(crate) mod tests {
             final_error: [0.0; JOINTS],
             tcp_path_error: None,
             tcp_accuracy: None,
+            bound: None,
+            peak_current: [0.0; JOINTS],
             worst_current_ratio: 0.5,
             worst_velocity_ratio: 0.5,
             steps: 1000,

@@ -82,7 +82,7 @@ pub fn optimize(
             logged.run_id
         );
         match tuner.observe(logged, record) {
-            Next::Run(p) => plan = p,
+            Next::Run(p) => plan = *p,
             Next::Done(why) => {
                 stopped = Some(why.to_string());
                 break;
@@ -139,7 +139,7 @@ pub fn optimize(
             }
         }
         match next {
-            Next::Run(p) => plan = p,
+            Next::Run(p) => plan = *p,
             Next::Done(why) => stopped = Some(why.to_string()),
         }
     }
@@ -160,7 +160,7 @@ pub fn optimize(
 
 /// Runs a plan; an aborted run (twin or controller gone) is not data: wait for both to be
 /// back and run the same plan again.
-fn run_with_retries(
+pub(crate) fn run_with_retries(
     client: &CellClient,
     plan: &Plan,
     wait: Duration,
@@ -217,6 +217,7 @@ fn publish_status(
         current_ratio: it.current_ratio,
         velocity_ratio: it.velocity_ratio,
         max_error: it.max_error,
+        bound: it.bound,
         accepted: it.accepted,
         converged,
     };

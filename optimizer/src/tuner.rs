@@ -7,7 +7,7 @@
 
 use octotwin::Robot;
 use octotwin::cartesian::Floors;
-use octotwin::msg::{Plan, RunOutcome, RunRecord};
+use octotwin::msg::{Plan, RunOutcome, RunRecord, TimeBound};
 use octotwin::tuning;
 use serde::{Deserialize, Serialize};
 
@@ -67,6 +67,9 @@ pub struct Settings {
     pub patience: u32,
     /// Relative change that counts as an improvement.
     pub tolerance: f64,
+    /// Stop once an accepted run is within this gap of its time-optimal bound (the record's
+    /// p_tot / bound − 1); none: never stop on the bound.
+    pub gap_tolerance: Option<f64>,
 }
 
 impl Settings {
@@ -79,6 +82,7 @@ impl Settings {
             max_runs: tuning::MAX_RUNS,
             patience: tuning::PATIENCE,
             tolerance: tuning::TOLERANCE,
+            gap_tolerance: None,
         }
     }
 }
@@ -96,6 +100,9 @@ pub struct Iteration {
     pub velocity_ratio: f64,
     /// Largest tracking error, rad.
     pub max_error: f64,
+    /// The record's time-optimal bound and gap.
+    #[serde(default)]
+    pub bound: Option<TimeBound>,
     /// Tripped by the limit monitor.
     pub tripped: bool,
     /// Within every limit (eligible as best).
@@ -108,7 +115,7 @@ pub struct Iteration {
 #[derive(Clone, Debug, PartialEq)]
 pub enum Next {
     /// Run this plan.
-    Run(Plan),
+    Run(Box<Plan>),
     /// Stop: converged, out of runs, or the step vanished.
     Done(&'static str),
 }
@@ -131,7 +138,7 @@ pub struct Tuner {
     simplex: Option<NelderMead>,
 }
 
-fn max_error(record: &RunRecord) -> f64 {
+pub(crate) fn max_error(record: &RunRecord) -> f64 {
     record.max_error.iter().fold(0.0, |a, b| a.max(*b))
 }
 
@@ -231,12 +238,20 @@ impl Tuner {
             current_ratio: record.worst_current_ratio,
             velocity_ratio: record.worst_velocity_ratio,
             max_error: max_error(record),
+            bound: record.bound,
             tripped: record.outcome == RunOutcome::Tripped,
             accepted,
             step: self.step,
         });
         if run >= self.settings.max_runs {
             return Next::Done("run budget used");
+        }
+        let near_bound = record
+            .bound
+            .zip(self.settings.gap_tolerance)
+            .is_some_and(|(b, tol)| b.gap <= tol);
+        if accepted && near_bound {
+            return Next::Done("converged: within the gap tolerance of the time-optimal bound");
         }
         // The paper's stopping rule; the black-box search stops on its simplex instead
         // (most of its evaluations improve nothing by design).
@@ -253,7 +268,7 @@ impl Tuner {
                     return Next::Done("simplex collapsed");
                 }
                 let x = nm.ask();
-                return Next::Run(self.plan_at(&x, run + 1));
+                return Next::Run(Box::new(self.plan_at(&x, run + 1)));
             }
             None => match &self.base {
                 Some((p, r)) => self.update(p, r),
@@ -265,7 +280,7 @@ impl Tuner {
             },
         };
         next.run_id = self.start.run_id + u64::from(run);
-        Next::Run(next)
+        Next::Run(Box::new(next))
     }
 
     fn update(&self, plan: &Plan, record: &RunRecord) -> Plan {
@@ -465,7 +480,7 @@ mod tests {
 
     fn run(next: Next) -> Plan {
         match next {
-            Next::Run(plan) => plan,
+            Next::Run(plan) => *plan,
             Next::Done(why) => panic!("stopped: {why}"),
         }
     }
@@ -499,6 +514,32 @@ mod tests {
         tripped.outcome = RunOutcome::Tripped;
         let _ = tuner.observe(&third, &tripped);
         assert!(!tuner.history()[2].accepted && tuner.history()[2].tripped);
+    }
+
+    #[test]
+    fn stops_once_an_accepted_run_is_within_the_gap_tolerance_of_its_bound() {
+        let robot = Robot::reference();
+        let plan = start(TaskKind::PegInHole);
+        let settings = Settings {
+            gap_tolerance: Some(0.2),
+            ..settings(Method::Paper, 10)
+        };
+        let mut tuner = Tuner::new(plan.clone(), &robot, settings);
+        let mut record = record_at(&tuner, &plan, 0.5, 0.5);
+        let bound = |gap| Some(TimeBound { seconds: 1.0, gap });
+        record.bound = bound(0.3);
+        let next = run(tuner.observe(&plan, &record));
+        assert_eq!(tuner.history()[0].bound, record.bound);
+        // Within the tolerance but over a limit: not a result, go on.
+        let mut over = record_at(&tuner, &next, 1.2, 1.1);
+        over.bound = bound(0.1);
+        let next = run(tuner.observe(&next, &over));
+        let mut near = record_at(&tuner, &next, 0.5, 0.5);
+        near.bound = bound(0.2);
+        assert!(matches!(
+            tuner.observe(&next, &near),
+            Next::Done("converged: within the gap tolerance of the time-optimal bound")
+        ));
     }
 
     #[test]
@@ -546,7 +587,7 @@ mod tests {
                         record.outcome = RunOutcome::Tripped;
                     }
                     match tuner.observe(&plan, &record) {
-                        Next::Run(next) => plan = next,
+                        Next::Run(next) => plan = *next,
                         Next::Done(_) => break,
                     }
                     prop_assert_eq!(octotwin::Message::validate(&plan), Ok(()));

@@ -5,7 +5,7 @@ use octotwin::msg::Plan;
 use octotwin_twin::dynamics::RobotModel;
 
 use crate::path::Path;
-use crate::{Limits, ToppError, parameterize};
+use crate::{Limits, Profile, ToppError, executable_timing, parameterize};
 
 /// The shortest time in which the twin can follow a plan's geometric path.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -26,20 +26,60 @@ pub struct Bound {
 /// The path is the one the RCCL generator traces with the plan's own timing; another timing
 /// traces a different path (the transitions' corner cutting depends on it), so this bounds
 /// re-timings along this path. The plan's stops stay rests and its dwells keep their
-/// duration: they are task constraints, not slack.
+/// duration, and its TCP speed limits hold ([`Path::with_tcp_speed_limits`]): they are task
+/// constraints, not slack.
 pub fn plan_bound(
     robot: &Robot,
     plan: &Plan,
     limits: &Limits,
     grid_points: usize,
 ) -> Result<Bound, ToppError> {
-    let path = Path::from_plan(plan, grid_points)?;
-    let model = RobotModel::new(robot);
-    let profile = parameterize(robot, &model, plan.payload, &path, limits)?;
+    let (path, profile) = time_optimal(robot, plan, limits, grid_points)?;
     Ok(Bound {
         seconds: profile.duration,
         moving_seconds: profile.duration - profile.dwell_seconds,
         dwell_seconds: profile.dwell_seconds,
         grid_points: path.len(),
     })
+}
+
+/// The time-optimal profile of `plan`'s path (as for [`plan_bound`]) and its grid.
+pub fn time_optimal(
+    robot: &Robot,
+    plan: &Plan,
+    limits: &Limits,
+    grid_points: usize,
+) -> Result<(Path, Profile), ToppError> {
+    let path = Path::from_plan(plan, grid_points)?.with_tcp_speed_limits(robot, plan);
+    let model = RobotModel::new(robot);
+    let profile = parameterize(robot, &model, plan.payload, &path, limits)?;
+    Ok((path, profile))
+}
+
+/// `plan` re-timed along its own path by its time-optimal profile made executable
+/// ([`executable_timing`]): the controller follows the timing's path speed (see
+/// [`octotwin::motion`]). Also returns the slow-down λ the smoothing needed.
+pub fn timed_plan(
+    robot: &Robot,
+    plan: &Plan,
+    limits: &Limits,
+    grid_points: usize,
+) -> Result<(Plan, f64), ToppError> {
+    let limits = &Limits {
+        velocity_window: limits.velocity_window.max(crate::EXECUTION_VELOCITY_WINDOW),
+        ..*limits
+    };
+    let source = Plan {
+        timing: None,
+        ..plan.clone()
+    };
+    let (path, profile) = time_optimal(robot, &source, limits, grid_points)?;
+    let (timing, lambda) = executable_timing(robot, plan.payload, &path, &profile, limits)?;
+    Ok((
+        Plan {
+            timing: Some(timing),
+            ..source
+        },
+        lambda,
+    ))
 }

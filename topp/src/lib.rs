@@ -78,13 +78,15 @@ mod error;
 mod lp;
 mod path;
 mod profile;
+mod smooth;
 mod solve;
 mod stage;
 
-pub use bound::{Bound, plan_bound};
+pub use bound::{Bound, plan_bound, time_optimal, timed_plan};
 pub use error::ToppError;
 pub use path::Path;
 pub use profile::{Profile, TimedSample};
+pub use smooth::{SMOOTHING_WINDOW, executable_timing};
 pub use solve::parameterize;
 
 /// Which limits the parameterisation respects, and how tightly.
@@ -97,7 +99,18 @@ pub struct Limits {
     /// Most re-linearisation passes after the first (0: linearise once at the velocity
     /// bound); fewer run when the duration has converged.
     pub refinements: usize,
+    /// Per-joint factor on the current limit, on top of (1 − m): a correction learnt from
+    /// measured runs (1 by default).
+    pub current_scale: [f64; octotwin::JOINTS],
+    /// Grid points on either side over which each point's velocity bound takes its minimum:
+    /// 0 (the default) for the exact bound; a timing to be executed uses
+    /// [`EXECUTION_VELOCITY_WINDOW`] so the profile does not chatter along the velocity
+    /// limit.
+    pub velocity_window: usize,
 }
+
+/// The velocity window of timings sent to the controller.
+pub const EXECUTION_VELOCITY_WINDOW: usize = 8;
 
 impl Default for Limits {
     /// Margin 0.05, voltage on, two refinement passes.
@@ -106,6 +119,8 @@ impl Default for Limits {
             margin: 0.05,
             voltage: true,
             refinements: 2,
+            current_scale: [1.0; octotwin::JOINTS],
+            velocity_window: 0,
         }
     }
 }
@@ -117,13 +132,21 @@ impl Limits {
     }
 
     fn check(&self) -> Result<(), ToppError> {
-        if self.margin.is_finite() && (0.0..1.0).contains(&self.margin) {
-            Ok(())
-        } else {
-            Err(ToppError::InvalidLimits(format!(
+        if !(self.margin.is_finite() && (0.0..1.0).contains(&self.margin)) {
+            return Err(ToppError::InvalidLimits(format!(
                 "margin must be in [0, 1), got {}",
                 self.margin
-            )))
+            )));
+        }
+        match self
+            .current_scale
+            .iter()
+            .find(|k| !(k.is_finite() && **k > 0.0))
+        {
+            Some(k) => Err(ToppError::InvalidLimits(format!(
+                "current scales must be positive and finite, got {k}"
+            ))),
+            None => Ok(()),
         }
     }
 }

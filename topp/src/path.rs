@@ -1,9 +1,11 @@
 //! Geometric joint paths q(s) sampled on the parameterisation grid.
 
 use octotwin::Message;
-use octotwin::msg::Plan;
-use octotwin::robot::{JOINTS, JointVec};
-use octotwin_controller::trajectory::Trajectory;
+use octotwin::cartesian::tcp_speed;
+use octotwin::msg::{Constraint, Plan};
+use octotwin::robot::{JOINTS, JointVec, Robot};
+use octotwin::trajectory::Trajectory;
+use octotwin::tuning::TCP_SPEED_MARGIN;
 
 use crate::ToppError;
 
@@ -11,6 +13,8 @@ use crate::ToppError;
 const STOP_TOLERANCE: f64 = 1e-9;
 /// Fewest grid intervals given to one moving piece of a plan.
 const MIN_PIECE_INTERVALS: usize = 4;
+/// Grid intervals inside each transition window of a plan.
+const TRANSITION_INTERVALS: usize = 4;
 
 /// A joint path sampled on a grid s_0 < … < s_N: positions q, first and second derivatives
 /// q′ = dq/ds and q″ = d²q/ds². The samples are the parameterisation grid.
@@ -21,6 +25,8 @@ pub struct Path {
     dq: Vec<JointVec>,
     ddq: Vec<JointVec>,
     stop: Vec<bool>,
+    /// Largest x = ṡ² allowed at each grid point by limits outside the joints (TCP speed).
+    x_cap: Vec<f64>,
 }
 
 fn check_finite(what: &'static str, v: &[JointVec]) -> Result<(), ToppError> {
@@ -68,6 +74,7 @@ impl Path {
         }
         let stop = stops(&q, &dq)?;
         let path = Path {
+            x_cap: vec![f64::INFINITY; n],
             s,
             q,
             dq,
@@ -98,8 +105,9 @@ impl Path {
     /// segments (a repeated via point) and the transitions between two of them, and the instant
     /// inside a transition where every joint reverses together (v_{i+1} antiparallel to v_i).
     /// Each moving piece between stops gets grid intervals in proportion to its duration,
-    /// `grid_points` in all (at least four per piece); a dwell is one grid interval between
-    /// its two stops, so it keeps its duration in the parameterised profile.
+    /// `grid_points` in all (at least four per piece), and every transition window in motion
+    /// four more intervals of its own, however short it is; a dwell is one grid interval
+    /// between its two stops, so it keeps its duration in the parameterised profile.
     pub fn from_plan(plan: &Plan, grid_points: usize) -> Result<Path, ToppError> {
         plan.validate().map_err(ToppError::InvalidPlan)?;
         if grid_points < 2 {
@@ -113,7 +121,8 @@ impl Path {
                 "every via point of the plan is the same".into(),
             ));
         }
-        let times = plan_grid(&pieces, moving, traj.duration(), grid_points);
+        let mut times = plan_grid(&pieces, moving, traj.duration(), grid_points);
+        resolve_transitions(&traj, &mut times);
         let (mut s, mut q, mut dq, mut ddq) = (vec![], vec![], vec![], vec![]);
         for (t, rest) in times {
             let sample = traj.sample(t);
@@ -123,6 +132,36 @@ impl Path {
             ddq.push(sample.qdd);
         }
         Path::from_samples(s, q, dq, ddq)
+    }
+
+    /// The same path with the plan's TCP speed limits imposed at every grid point of a
+    /// limited segment (the segment of the plan's own timing that holds the point): |J_v·q′|·ṡ
+    /// ≤ (1 − [`TCP_SPEED_MARGIN`])·limit for both arms, the margin the optimiser plans TCP
+    /// speeds with.
+    pub fn with_tcp_speed_limits(mut self, robot: &Robot, plan: &Plan) -> Path {
+        let traj = Trajectory::new(plan);
+        let limit = |segment: usize| {
+            plan.constraints.iter().find_map(|c| match c {
+                Constraint::MaxTcpSpeed { segment: s, speed } if *s == segment => Some(*speed),
+                _ => None,
+            })
+        };
+        for k in 0..self.len() {
+            let Some(speed) = limit(traj.sample(self.s[k]).segment) else {
+                continue;
+            };
+            let rate = tcp_speed(robot, &self.q[k], &self.dq[k]);
+            if rate > 0.0 {
+                let cap = (1.0 - TCP_SPEED_MARGIN) * speed / rate;
+                self.x_cap[k] = self.x_cap[k].min(cap * cap);
+            }
+        }
+        self
+    }
+
+    /// Largest x = ṡ² the path's own limits (TCP speed) allow at grid point i.
+    pub fn x_cap(&self, i: usize) -> f64 {
+        self.x_cap[i]
     }
 
     /// Number of grid points N + 1.
@@ -284,6 +323,39 @@ fn reversal(v_in: &JointVec, v_out: &JointVec) -> Option<f64> {
         if big_g(mid) < g { lo = mid } else { hi = mid }
     }
     Some(0.5 * (lo + hi))
+}
+
+/// Adds [`TRANSITION_INTERVALS`] grid intervals inside every transition window that lies in
+/// a moving piece: a transition can be far shorter than the uniform spacing (the densified
+/// strokes of a Cartesian task), and its q″ must be seen by the parameterisation, or the
+/// profile crosses it at full speed with an unbounded acceleration.
+fn resolve_transitions(traj: &Trajectory, times: &mut Vec<(f64, bool)>) {
+    let mut extra = Vec::new();
+    for i in 0..=traj.segments() {
+        let (a, b) = traj.transition_window(i);
+        for m in 0..=TRANSITION_INTERVALS {
+            extra.push(a + (b - a) * m as f64 / TRANSITION_INTERVALS as f64);
+        }
+    }
+    let moving = |t: f64| {
+        let k = times.partition_point(|p| p.0 < t);
+        k > 0 && k < times.len() && times[k].0 > t && !(times[k - 1].1 && times[k].1)
+    };
+    let mut added: Vec<(f64, bool)> = extra
+        .into_iter()
+        .filter(|t| moving(*t))
+        .map(|t| (t, false))
+        .collect();
+    times.append(&mut added);
+    times.sort_by(|x, y| x.0.total_cmp(&y.0));
+    let eps = 1e-9 * traj.duration().max(1.0);
+    times.dedup_by(|later, earlier| {
+        let same = later.0 - earlier.0 <= eps;
+        if same {
+            earlier.1 |= later.1;
+        }
+        same
+    });
 }
 
 /// Appends grid time `t`, or marks the last point a rest if `t` is not later.

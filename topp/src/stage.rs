@@ -53,7 +53,9 @@ impl Drives {
             resistance: std::array::from_fn(|j| d[j].resistance),
             back_emf: std::array::from_fn(|j| d[j].kb * d[j].gear),
             viscous: std::array::from_fn(|j| d[j].viscous),
-            current: std::array::from_fn(|j| limits.scale() * d[j].current_limit),
+            current: std::array::from_fn(|j| {
+                limits.scale() * limits.current_scale[j] * d[j].current_limit
+            }),
             voltage: limits.scale() * robot.electronics.bus_voltage,
             voltage_on: limits.voltage,
         }
@@ -63,6 +65,40 @@ impl Drives {
 /// Coefficients a, b, c of every grid point: c = ID(q,0,0) (gravity), a = ID(q,0,q′) without
 /// gravity (= M·q′), b = ID(q,q′,q″) without gravity (= M·q″ + C(q,q′)·q′).
 pub(crate) fn stages(
+    robot: &Robot,
+    model: &RobotModel,
+    payload: [f64; 2],
+    path: &Path,
+    limits: &Limits,
+) -> Vec<Stage> {
+    let mut stages = joint_stages(robot, model, payload, path, limits);
+    smooth_velocity_bound(&mut stages, limits.velocity_window);
+    stages
+}
+
+/// Replaces each moving stage's velocity bound by the lowest one within `window` grid points
+/// on either side (stops excluded, they keep x = 0). A bound that dips for a few points (a
+/// short transition of the path) then holds the profile on a plateau instead of a dive and
+/// a climb at full current a few milliseconds apart, which no drive follows without
+/// overshooting its current.
+fn smooth_velocity_bound(stages: &mut [Stage], window: usize) {
+    if window == 0 {
+        return;
+    }
+    let raw: Vec<f64> = stages.iter().map(|s| s.x_max).collect();
+    for (i, stage) in stages.iter_mut().enumerate() {
+        if raw[i] == 0.0 {
+            continue;
+        }
+        let (lo, hi) = (i.saturating_sub(window), (i + window).min(raw.len() - 1));
+        stage.x_max = raw[lo..=hi]
+            .iter()
+            .filter(|x| **x > 0.0)
+            .fold(f64::INFINITY, |m, x| m.min(*x));
+    }
+}
+
+fn joint_stages(
     robot: &Robot,
     model: &RobotModel,
     payload: [f64; 2],
@@ -92,7 +128,7 @@ pub(crate) fn stages(
                 (0..JOINTS)
                     .filter(|&j| dq[j] != 0.0)
                     .map(|j| (speed[j] / dq[j].abs()).powi(2))
-                    .fold(f64::INFINITY, f64::min)
+                    .fold(path.x_cap(i), f64::min)
             };
             Stage {
                 a,

@@ -76,7 +76,15 @@ fn blueprint_text(path: &Path) -> String {
 #[test]
 fn a_saved_run_reads_back_with_both_arms_and_the_track_records() {
     let name = "viewer-rrd";
-    let dir = std::env::temp_dir().join(format!("octotwin-{name}-{}", std::process::id()));
+    // Under the target directory, cleared by the next run: nothing piles up in /tmp.
+    let exe = std::env::current_exe().unwrap();
+    let dir = exe
+        .parent()
+        .unwrap()
+        .parent()
+        .unwrap()
+        .join("test-scratch")
+        .join(name);
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     let mut local = spawn_local(
@@ -173,6 +181,7 @@ fn send_progress(session: &zenoh::Session, keys: &octotwin::Keys, first_p_tot: f
             current_ratio: 0.5,
             velocity_ratio: 0.5,
             max_error: 1e-3,
+            bound: None,
             accepted: true,
             converged,
         };

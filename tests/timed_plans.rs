@@ -1,0 +1,179 @@
+//! Time-optimal (TOPP-RA) timings executed by the real controller on the lockstep twin:
+//! they run within every limit with the optimiser's 5 % margin, keep the tasks' TCP speed
+//! limits, dwells and exact stops, carry their bound in the record, and a path whose
+//! current-only timing saturates the drives' bus runs unsaturated with the voltage-aware one.
+
+mod common;
+
+use std::sync::mpsc;
+
+use octotwin::msg::{JointState, Plan, RunOutcome, RunRecord, StateFlags};
+use octotwin::tasks::{self, TaskKind};
+use octotwin::{Message, Robot};
+use octotwin_topp::{Limits, timed_plan};
+use zenoh::Wait;
+
+/// Grid of the timings sent in these tests (the optimiser's).
+const GRID: usize = 1000;
+
+fn run(cell: &common::Cell, plan: &Plan) -> RunRecord {
+    let record = cell.client().run(plan).expect("run");
+    assert_eq!(
+        record.outcome,
+        RunOutcome::Completed,
+        "{:?} {:?}",
+        record.reason,
+        record.trip
+    );
+    record
+}
+
+#[test]
+fn time_optimal_timings_run_within_the_limits_and_keep_the_tasks() {
+    let cell = common::twin_and_controller("timed-tasks");
+    let robot = Robot::reference();
+    for (kind, id) in [(TaskKind::BShape, 1), (TaskKind::PegInHole, 2)] {
+        let mut safe = tasks::build(&robot, kind, 2).unwrap().plan;
+        safe.run_id = id;
+        let (plan, lambda) = timed_plan(&robot, &safe, &Limits::default(), GRID).unwrap();
+        println!("{kind:?}: smoothing slowed the time-optimal profile by λ = {lambda:.4}");
+        let record = run(&cell, &plan);
+        println!(
+            "{kind:?}: safe {:.3} s, time-optimal {:.3} s, current {:.3}, velocity {:.3}, bound {:?}, accuracy {:?}",
+            safe.p_tot(),
+            plan.duration(),
+            record.worst_current_ratio,
+            record.worst_velocity_ratio,
+            record.bound,
+            record
+                .tcp_accuracy
+                .as_ref()
+                .map(|a| (a.worst_stroke(), a.worst_corner(), a.lowest))
+        );
+        assert!((record.planned_p_tot - plan.duration()).abs() < 1e-9);
+        assert!(plan.duration() < safe.p_tot(), "{kind:?} no faster");
+        // Planned at 95 % of the limits: measured within 100 %.
+        assert!(record.within_limits(), "{kind:?}: {record:?}");
+        assert!(record.worst_current_ratio <= 1.0 && record.worst_velocity_ratio <= 1.0);
+        // The record's bound is that of this path: the executed timing can only be slower
+        // (by the smoothing that makes it executable).
+        let bound = record.bound.expect("bound in the record");
+        assert!(bound.gap >= 0.0, "{bound:?}");
+        let accuracy = record.tcp_accuracy.as_ref().expect("Cartesian task");
+        match kind {
+            TaskKind::BShape => {
+                assert!(accuracy.worst_stroke() <= 2e-3, "{accuracy:?}");
+                assert!(accuracy.worst_corner() <= 3e-3, "{accuracy:?}");
+            }
+            _ => {
+                // Seated: the lowest TCP within 0.5 mm of the bottom, and every TCP speed
+                // limit kept (checked on the measured TCP, not the plan).
+                let lowest = accuracy.lowest.iter().fold(f64::INFINITY, |m, z| m.min(*z));
+                assert!(
+                    (lowest - tasks::PEG_BOTTOM).abs() <= 5e-4,
+                    "lowest {lowest}"
+                );
+                for c in &plan.constraints {
+                    if let octotwin::msg::Constraint::MaxTcpSpeed { segment, speed } = c {
+                        let peak = record.segments[segment - 1].peak_tcp_speed;
+                        assert!(
+                            peak.iter().all(|v| v <= speed),
+                            "segment {segment}: {peak:?}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// A robot directory like the reference one with a 40 V bus.
+fn low_voltage_robot(dir: &std::path::Path) -> Robot {
+    std::fs::create_dir_all(dir).unwrap();
+    let drives = std::fs::read_to_string(common::repo_path("robot/drives.toml")).unwrap();
+    let drives = drives.replace("bus_voltage = 90.0", "bus_voltage = 40.0");
+    assert!(drives.contains("bus_voltage = 40.0"));
+    std::fs::write(dir.join("drives.toml"), drives).unwrap();
+    std::fs::copy(
+        common::repo_path("robot/octotwin.urdf"),
+        dir.join("octotwin.urdf"),
+    )
+    .unwrap();
+    Robot::load_or_reference(Some(dir)).unwrap()
+}
+
+#[test]
+fn a_voltage_aware_timing_runs_where_the_current_only_one_saturates_the_bus() {
+    let dir = common::scratch("timed-voltage-robot");
+    let robot = low_voltage_robot(&dir);
+    let robot_arg = vec!["--robot".to_string(), dir.display().to_string()];
+    let mut controller = robot_arg.clone();
+    controller.extend(["--runs-dir".to_string(), "runs".to_string()]);
+    let cell = common::start(
+        "timed-voltage",
+        &[
+            ("octotwin-twin", robot_arg),
+            ("octotwin-controller", controller),
+        ],
+    );
+    let client = cell.client();
+    for c in [octotwin::Component::Twin, octotwin::Component::Controller] {
+        client
+            .wait_for(c, std::time::Duration::from_secs(20))
+            .unwrap();
+    }
+    let (tx, states) = mpsc::channel();
+    let _sub = cell
+        .session
+        .declare_subscriber(cell.keys.twin_state())
+        .callback(move |s| {
+            if let Ok(state) = JointState::decode(&s.payload().to_bytes()) {
+                let _ = tx.send(state);
+            }
+        })
+        .wait()
+        .unwrap();
+    // The left elbow 1.5 rad out: at its velocity limit and full current the drive would need
+    // about 77 V, cruising at 95 % of the velocity limit alone about 44 V.
+    let home = [0.1, 0.3, -0.6, 0.4, -0.1, 0.3, -0.6, 0.4];
+    let mut out = home;
+    out[2] += 1.5;
+    let text = serde_json::json!({ "via": [home, out] }).to_string();
+    let safe = tasks::from_json(&robot, &text).unwrap().plan;
+    let current_only = Limits {
+        voltage: false,
+        ..Limits::default()
+    };
+    let mut saturated = Vec::new();
+    for (id, limits) in [(11, current_only), (12, Limits::default())] {
+        let (mut plan, _) = timed_plan(&robot, &safe, &limits, GRID).unwrap();
+        plan.run_id = id;
+        while states.try_recv().is_ok() {}
+        let record = cell.client().run(&plan).expect("run");
+        let flagged = states
+            .try_iter()
+            .filter(|s| s.flags.contains(StateFlags::VOLTAGE_SATURATED))
+            .count();
+        println!(
+            "run {id}: {:.3} s, {:?}, {flagged} saturated states, current {:.3}",
+            plan.duration(),
+            record.outcome,
+            record.worst_current_ratio
+        );
+        saturated.push((plan.duration(), flagged, record));
+    }
+    let (fast, fast_flagged, _) = &saturated[0];
+    let (slow, slow_flagged, record) = &saturated[1];
+    assert!(
+        *fast_flagged > 0,
+        "the current-only timing never saturated the bus"
+    );
+    assert!(slow > fast, "voltage-aware {slow} s, current-only {fast} s");
+    assert_eq!(
+        *slow_flagged, 0,
+        "the voltage-aware timing saturated the bus"
+    );
+    assert_eq!(record.outcome, RunOutcome::Completed, "{:?}", record.reason);
+    assert!(record.within_limits(), "{record:?}");
+    assert!(record.max_error.iter().all(|e| e.is_finite()));
+}
