@@ -232,15 +232,18 @@ fn check_dwells(path: &Trajectory, s: &[f64], sd: &[f64]) -> Result<(), String> 
     Ok(())
 }
 
-/// Minimum times and dwells in executed time. (`same_speed` constrains the segment times of
-/// the plan's own timing, which fix the path; a re-timing keeps that path.)
+/// Rounding allowed in executed-time windows (mapped through the timing and back), s.
+const TIME_ROUNDING: f64 = 1e-6;
+
+/// Minimum times and dwells in executed time, to [`TIME_ROUNDING`]. (`same_speed`
+/// constrains the segment times of the plan's own timing, which fix the path; a re-timing
+/// keeps that path.)
 fn check_timed_constraints(plan: &Plan, motion: &Motion) -> Result<(), String> {
-    let slack = 1.0 - 1e-9;
     for c in &plan.constraints {
         match *c {
             Constraint::MinTime { segment, seconds } => {
                 let span = motion.via_time(segment) - motion.via_time(segment - 1);
-                if span < seconds * slack {
+                if span < seconds - TIME_ROUNDING {
                     return Err(format!(
                         "timed segment {segment} lasts {span} s, its minimum time is {seconds} s"
                     ));
@@ -248,7 +251,7 @@ fn check_timed_constraints(plan: &Plan, motion: &Motion) -> Result<(), String> {
             }
             Constraint::Stop { segment, dwell } => {
                 let (a, b) = motion.cruise_window(segment);
-                if b - a < dwell * slack - 1e-12 {
+                if b - a < dwell - TIME_ROUNDING {
                     return Err(format!(
                         "timed segment {segment} rests {} s, its dwell is {dwell} s",
                         b - a
@@ -355,6 +358,22 @@ mod tests {
         let end = m.sample(m.duration());
         assert!(end.qd.iter().all(|v| v.abs() < 1e-12));
         assert!((0..JOINTS).all(|j| (end.q[j] - p.via[3][j]).abs() < 1e-9));
+    }
+
+    #[test]
+    fn an_exact_stop_without_dwell_passes_despite_rounding() {
+        // Segment 2 is all transitions: the stop has no cruise, its window maps to ~0 s.
+        let mut p = plan();
+        p.segment_times[1] = 0.4;
+        p.constraints = vec![Constraint::Stop {
+            segment: 2,
+            dwell: 0.0,
+        }];
+        for points in [101, 997, 3001] {
+            let mut timing = unit_timing(&p, points);
+            timing.sd.iter_mut().for_each(|v| *v *= 3.7);
+            assert_eq!(check_timing(&p, &timing, 3600.0), Ok(()), "{points} points");
+        }
     }
 
     #[test]
