@@ -56,22 +56,44 @@ impl Row {
     }
 }
 
+/// What to compare, and on which plant.
+pub struct CompareOptions {
+    /// Tasks, in order.
+    pub tasks: Vec<TaskKind>,
+    /// Optimiser methods (the time-optimal rows are always added).
+    pub methods: Vec<Method>,
+    /// Most runs per method.
+    pub max_runs: u32,
+    /// Safety margin below the limits.
+    pub margin: f64,
+    /// A perturbation file for the twin: the plant then differs from the description the
+    /// controller, the optimiser and the time-optimal timings use.
+    pub perturb: Option<std::path::PathBuf>,
+}
+
 /// Runs every method and both time-optimal timings on every task and returns the rows
 /// (task-major).
-pub fn compare(
-    robot: &Robot,
-    tasks_: &[TaskKind],
-    methods: &[Method],
-    max_runs: u32,
-    margin: f64,
-) -> anyhow::Result<Vec<Row>> {
+pub fn compare(robot: &Robot, options: &CompareOptions) -> anyhow::Result<Vec<Row>> {
+    let CompareOptions {
+        tasks: tasks_,
+        methods,
+        perturb,
+        ..
+    } = options;
     let dir = std::env::temp_dir().join(format!("octotwin-compare-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     let cell = format!("compare{}", std::process::id());
+    let twin_args = match perturb {
+        Some(file) => vec![
+            "--perturb".into(),
+            std::fs::canonicalize(file)?.display().to_string(),
+        ],
+        None => vec![],
+    };
     let local = spawn_local(
         &cell,
         &[
-            ("octotwin-twin", vec![]),
+            ("octotwin-twin", twin_args),
             (
                 "octotwin-controller",
                 vec!["--runs-dir".into(), "runs".into()],
@@ -89,51 +111,90 @@ pub fn compare(
     };
     let mut rows = Vec::new();
     for &task in tasks_ {
+        let first = rows.len();
         for &method in methods {
-            let mut start = tasks::build(robot, task, 2)?.plan;
-            start.run_id = fresh_run_id() * 1000;
-            let settings = Settings {
-                margin,
-                max_runs,
-                ..Settings::new(method)
-            };
-            let options = LoopOptions {
-                journal: None,
-                resume: false,
-                wait: Duration::from_secs(20),
-                progress: false,
-            };
-            let outcome = optimize(&client, robot, start, settings, &options)?;
-            eprintln!(
-                "{:?} {}: {} runs, best p_tot {:?}",
-                task,
-                method.name(),
-                outcome.history.len(),
-                outcome.best.as_ref().map(|(p, _)| p.p_tot())
-            );
-            rows.push(Row::of_outcome(task, outcome));
+            rows.push(method_row(&client, robot, task, method, options)?);
         }
-        let mut start = tasks::build(robot, task, 2)?.plan;
-        start.label = format!("{task:?}");
-        for (name, runs) in [("topp", 1), ("topp-corrected", max_runs)] {
-            let options = RetimeOptions {
-                margin,
-                max_runs: runs,
-                tolerance: tuning::TOLERANCE,
-                wait: Duration::from_secs(20),
-            };
-            let retimed = retime(&client, robot, &start, &options)?;
-            eprintln!(
-                "{task:?} {name}: {} runs, best {:?}",
-                retimed.history.len(),
-                retimed.best.as_ref().map(|(p, _)| p.duration())
-            );
-            rows.push(Row::of_retimed(task, name, retimed));
+        // The time-optimal timing of the task's safe path, and of the fastest path an
+        // optimiser method found (its geometry depends on its timing).
+        let safe = tasks::build(robot, task, 2)?.plan;
+        let best = rows[first..]
+            .iter()
+            .filter_map(|r| r.best.as_ref().map(|(p, _)| p))
+            .min_by(|a, b| a.duration().total_cmp(&b.duration()))
+            .cloned();
+        for (path, plan) in [("", Some(safe)), (" on best", best)] {
+            if let Some(plan) = plan {
+                rows.extend(topp_rows(&client, robot, task, &plan, path, options)?);
+            }
         }
     }
     let _ = zenoh::Wait::wait(session.close());
     drop(local);
     let _ = std::fs::remove_dir_all(&dir);
+    Ok(rows)
+}
+
+/// One optimiser method on one task from the safe start.
+fn method_row(
+    client: &CellClient,
+    robot: &Robot,
+    task: TaskKind,
+    method: Method,
+    options: &CompareOptions,
+) -> anyhow::Result<Row> {
+    let mut start = tasks::build(robot, task, 2)?.plan;
+    start.run_id = fresh_run_id() * 1000;
+    let settings = Settings {
+        margin: options.margin,
+        max_runs: options.max_runs,
+        ..Settings::new(method)
+    };
+    let loop_options = LoopOptions {
+        journal: None,
+        resume: false,
+        wait: Duration::from_secs(20),
+        progress: false,
+    };
+    let outcome = optimize(client, robot, start, settings, &loop_options)?;
+    eprintln!(
+        "{task:?} {}: {} runs, best p_tot {:?}",
+        method.name(),
+        outcome.history.len(),
+        outcome.best.as_ref().map(|(p, _)| p.p_tot())
+    );
+    Ok(Row::of_outcome(task, outcome))
+}
+
+/// The time-optimal timing of `plan`'s path alone and corrected run after run.
+fn topp_rows(
+    client: &CellClient,
+    robot: &Robot,
+    task: TaskKind,
+    plan: &Plan,
+    path: &str,
+    options: &CompareOptions,
+) -> anyhow::Result<Vec<Row>> {
+    let mut start = plan.clone();
+    start.label = format!("{task:?}{path}");
+    let mut rows = Vec::new();
+    for (name, runs) in [("topp", 1), ("topp-corrected", options.max_runs)] {
+        let retime_options = RetimeOptions {
+            margin: options.margin,
+            max_runs: runs,
+            tolerance: tuning::TOLERANCE,
+            wait: Duration::from_secs(20),
+        };
+        let mut retimed = retime(client, robot, &start, &retime_options)?;
+        // The start of a row is the task's safe plan for every row of the task.
+        retimed.start_p_tot = tasks::build(robot, task, 2)?.plan.p_tot();
+        eprintln!(
+            "{task:?} {name}{path}: {} runs, best {:?}",
+            retimed.history.len(),
+            retimed.best.as_ref().map(|(p, _)| p.duration())
+        );
+        rows.push(Row::of_retimed(task, &format!("{name}{path}"), retimed));
+    }
     Ok(rows)
 }
 
@@ -175,9 +236,9 @@ fn bound_cells(robot: &Robot, plan: &Plan, margin: f64) -> [String; 2] {
 /// Prints the comparison as a Markdown table.
 pub fn print(rows: &[Row], robot: &Robot, margin: f64) {
     println!(
-        "| task | method | runs | start p_tot [s] | best p_tot [s] | best of any method [s] | bound [s] | gap | current margin | velocity margin | worst stroke [mm] | worst corner [mm] | lowest TCP [mm] | runs over a limit | trips | wall [s] |"
+        "| task | method | runs | start p_tot [s] | best p_tot [s] | best of any method [s] | bound [s] | gap | current margin | velocity margin | worst stroke [mm] | worst corner [mm] | lowest TCP [mm] | max tracking error [mrad] | runs over a limit | trips | wall [s] |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for row in rows {
         let best_any = rows
             .iter()
@@ -193,16 +254,20 @@ pub fn print(rows: &[Row], robot: &Robot, margin: f64) {
             ),
             None => (dash(), [dash(), dash()]),
         };
-        let (cm, vm, [stroke, corner, lowest]) = match &o.best {
+        let (cm, vm, [stroke, corner, lowest], tracking) = match &o.best {
             Some((_, r)) => (
                 format!("{:.1} %", 100.0 * (1.0 - r.worst_current_ratio)),
                 format!("{:.1} %", 100.0 * (1.0 - r.worst_velocity_ratio)),
                 accuracy_cells(r),
+                format!(
+                    "{:.2}",
+                    1e3 * r.max_error.iter().fold(0.0f64, |m, e| m.max(*e))
+                ),
             ),
-            None => (dash(), dash(), [dash(), dash(), dash()]),
+            None => (dash(), dash(), [dash(), dash(), dash()], dash()),
         };
         println!(
-            "| {:?} | {} | {} | {:.3} | {} | {:.3} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1} |",
+            "| {:?} | {} | {} | {:.3} | {} | {:.3} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1} |",
             row.task,
             o.method,
             o.history.len(),
@@ -216,6 +281,7 @@ pub fn print(rows: &[Row], robot: &Robot, margin: f64) {
             stroke,
             corner,
             lowest,
+            tracking,
             o.history.iter().filter(|i| !i.accepted).count(),
             o.history.iter().filter(|i| i.tripped).count(),
             o.wall.as_secs_f64()

@@ -37,6 +37,10 @@ enum Command {
         /// Methods to compare (default: all).
         #[arg(long, value_enum, value_delimiter = ',')]
         methods: Vec<Method>,
+        /// Run the twin with this perturbation file (`octotwin-twin --perturb`): a plant that
+        /// differs from the description everything else uses.
+        #[arg(long)]
+        perturb: Option<PathBuf>,
     },
 }
 
@@ -103,20 +107,21 @@ fn main() -> anyhow::Result<()> {
         max_runs,
         margin,
         methods,
+        perturb,
     }) = cli.command
     {
-        let methods = if methods.is_empty() {
-            Method::ALL.to_vec()
-        } else {
-            methods
-        };
-        let rows = compare::compare(
-            &robot,
-            &[TaskKind::BShape, TaskKind::PegInHole],
-            &methods,
+        let options = compare::CompareOptions {
+            tasks: vec![TaskKind::BShape, TaskKind::PegInHole],
+            methods: if methods.is_empty() {
+                Method::ALL.to_vec()
+            } else {
+                methods
+            },
             max_runs,
             margin,
-        )?;
+            perturb,
+        };
+        let rows = compare::compare(&robot, &options)?;
         compare::print(&rows, &robot, margin);
         return Ok(());
     }

@@ -32,14 +32,23 @@ fn scratch(name: &str) -> PathBuf {
     dir
 }
 
-fn cell(name: &str, dir: &Path) -> LocalCell {
+/// Twin + controller; the twin with `perturb` (a file of `robot/perturbed/`) if given.
+fn cell(name: &str, dir: &Path, perturb: Option<&str>) -> LocalCell {
     let controller = vec!["--runs-dir".to_string(), "runs".to_string()];
+    let twin = match perturb {
+        Some(file) => {
+            // Cargo's run-time value first: a binary built in another checkout sharing the
+            // target directory would carry that checkout's path.
+            let crate_dir = std::env::var_os("CARGO_MANIFEST_DIR")
+                .map_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")), PathBuf::from);
+            let path = crate_dir.join("../robot/perturbed").join(file);
+            vec!["--perturb".to_string(), path.display().to_string()]
+        }
+        None => vec![],
+    };
     spawn_local(
         name,
-        &[
-            ("octotwin-twin", vec![]),
-            ("octotwin-controller", controller),
-        ],
+        &[("octotwin-twin", twin), ("octotwin-controller", controller)],
         dir,
         true,
     )
@@ -67,11 +76,18 @@ fn records(dir: &Path) -> Vec<RunRecord> {
         .collect()
 }
 
-/// Optimises `kind` with `method`; returns the optimisation and its scratch directory.
-fn optimise(kind: TaskKind, method: Method, max_runs: u32) -> (Plan, Outcome, PathBuf) {
-    let name = format!("opt-{}-{kind:?}", method.name());
+/// Optimises `kind` with `method` (on a plant perturbed by `perturb`, if given); returns the
+/// optimisation and its scratch directory.
+fn optimise(
+    kind: TaskKind,
+    method: Method,
+    max_runs: u32,
+    perturb: Option<&str>,
+) -> (Plan, Outcome, PathBuf) {
+    let plant = perturb.map_or("", |p| p.trim_end_matches(".toml"));
+    let name = format!("opt-{}-{kind:?}{plant}", method.name());
     let dir = scratch(&name);
-    let local = cell(&name, &dir);
+    let local = cell(&name, &dir, perturb);
     let args = ZenohArgs::endpoints(&name, &[], &local.endpoints);
     let session = args.open(Component::Launcher).unwrap();
     let keys = args.keys().unwrap();
@@ -99,11 +115,11 @@ fn optimise(kind: TaskKind, method: Method, max_runs: u32) -> (Plan, Outcome, Pa
     (start, outcome, dir)
 }
 
-/// Optimises the peg-in-hole task with `method` and checks the gain, the safety rule and
-/// the task's constraints in every run.
-fn shortens(method: Method, max_runs: u32, factor: f64) {
+/// Optimises the peg-in-hole task with `method` (on a perturbed plant, if given) and checks
+/// the gain, the safety rule and the task's constraints in every run.
+fn shortens(method: Method, max_runs: u32, factor: f64, perturb: Option<&str>) {
     let robot = Robot::reference();
-    let (start, outcome, dir) = optimise(TaskKind::PegInHole, method, max_runs);
+    let (start, outcome, dir) = optimise(TaskKind::PegInHole, method, max_runs, perturb);
     let (best, record) = outcome.best.clone().expect("an accepted run");
     let gain = start.p_tot() / best.p_tot();
     assert!(
@@ -160,7 +176,7 @@ fn shortens(method: Method, max_runs: u32, factor: f64) {
 /// run, the optimised plan at least ×4 faster than the safe one.
 #[test]
 fn the_optimised_b_shape_still_traces_the_letter() {
-    let (start, outcome, dir) = optimise(TaskKind::BShape, Method::Paper, 12);
+    let (start, outcome, dir) = optimise(TaskKind::BShape, Method::Paper, 12, None);
     let (best, _) = outcome.best.clone().expect("an accepted run");
     let gain = start.p_tot() / best.p_tot();
     assert!(
@@ -183,22 +199,31 @@ fn the_optimised_b_shape_still_traces_the_letter() {
 // in 12 runs.
 #[test]
 fn paper_method_shortens_the_path() {
-    shortens(Method::Paper, 8, 1.9);
+    shortens(Method::Paper, 8, 1.9, None);
 }
 
 #[test]
 fn sqrt_method_shortens_the_path() {
-    shortens(Method::Sqrt, 8, 1.9);
+    shortens(Method::Sqrt, 8, 1.9, None);
 }
 
 #[test]
 fn model_method_shortens_the_path() {
-    shortens(Method::Model, 8, 1.9);
+    shortens(Method::Model, 8, 1.9, None);
+}
+
+// The seed's claim, that the update rules need no accurate model: on a plant carrying 0.4 kg
+// in each hand that neither the controller nor the optimiser knows of, the paper's rule still
+// shortens the peg-in-hole path by the stated factor, and every accepted run is within the
+// limits as measured on that plant (checked in `shortens`).
+#[test]
+fn paper_method_shortens_the_path_on_a_plant_it_does_not_know() {
+    shortens(Method::Paper, 8, 1.9, Some("payload.toml"));
 }
 
 #[test]
 fn black_box_search_shortens_the_path() {
-    shortens(Method::Search, 12, 1.05);
+    shortens(Method::Search, 12, 1.05, None);
 }
 
 fn journal_lines(path: &Path) -> usize {
@@ -246,7 +271,7 @@ fn read_plan(path: &Path) -> Plan {
 fn resume_after_a_killed_optimizer_gives_the_same_final_plan() {
     let name = "opt-resume";
     let dir = scratch(name);
-    let local = cell(name, &dir);
+    let local = cell(name, &dir, None);
     // Uninterrupted.
     let status = optimizer(&local, name, &dir, "a.jsonl", "a.json", false)
         .status()

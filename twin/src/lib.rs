@@ -1,10 +1,12 @@
 //! octotwin plant twin: the dual-arm robot's coupled rigid-body dynamics ([`dynamics`]),
 //! DC motors behind current-mode drives with friction and brakes ([`plant`]), sensors and
 //! the safety state machine ([`sim`]), and the Zenoh node that steps it in lockstep or in
-//! real time ([`node`]). [`model`] exposes the dynamics as a JSON-lines filter.
+//! real time ([`node`]). [`model`] exposes the dynamics as a JSON-lines filter; [`perturb`] makes the
+//! simulated plant differ from its description.
 
 pub mod dynamics;
 pub mod model;
 pub mod node;
+pub mod perturb;
 pub mod plant;
 pub mod sim;

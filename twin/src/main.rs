@@ -40,6 +40,10 @@ struct Cli {
     /// Initial payload at the left and right TCP, kg.
     #[arg(long, num_args = 2, value_names = ["LEFT", "RIGHT"], default_values_t = [0.0, 0.0])]
     payload: Vec<f64>,
+    /// A plant that differs from its description: scales, unknown payload, noise and drive
+    /// delay from this TOML file (see the `perturb` module docs).
+    #[arg(long)]
+    perturb: Option<PathBuf>,
     /// Exit after this many control periods.
     #[arg(long)]
     steps: Option<u64>,
@@ -89,7 +93,14 @@ fn main() -> anyhow::Result<()> {
         initial_q: [0.0; JOINTS],
         payload,
     };
-    let sim = Sim::new(&robot, &sim_config)?;
+    let perturbation = match &cli.perturb {
+        Some(path) => octotwin_twin::perturb::Perturbation::load(path)?,
+        None => octotwin_twin::perturb::Perturbation::default(),
+    };
+    if !perturbation.is_identity() {
+        tracing::info!(?perturbation, "plant perturbed from its description");
+    }
+    let sim = Sim::perturbed(&robot, &sim_config, &perturbation)?;
     let node_config = NodeConfig {
         clock: if cli.realtime {
             Clock::Realtime

@@ -396,6 +396,8 @@ impl Node<'_> {
             "substep": sim.plant().config().substep,
             "friction": sim.plant().config().friction,
             "payload": sim.plant().payload,
+            "requested_payload": sim.requested_payload(),
+            "perturbation": sim.perturbation(),
             "step": sim.step(),
             "stats": self.stats,
         });

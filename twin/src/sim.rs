@@ -9,6 +9,9 @@ use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 
+use std::collections::VecDeque;
+
+use crate::perturb::Perturbation;
 use crate::plant::{DriveInput, Plant, PlantConfig, PlantState};
 
 /// Options of the simulation.
@@ -56,11 +59,14 @@ struct Sensors {
 }
 
 impl Sensors {
-    fn new(robot: &Robot, noise_seed: Option<u64>) -> Sensors {
+    /// Sensors of the plant `truth` (encoders, noise) that report torque with the
+    /// `nominal` N·Kt.
+    fn new(nominal: &Robot, truth: &Robot, noise_seed: Option<u64>) -> Sensors {
+        let robot = truth;
         let counts = robot.electronics.encoder_counts_per_rev;
         Sensors {
             resolution: std::array::from_fn(|j| robot.drives[j].encoder_resolution(counts)),
-            torque_per_amp: std::array::from_fn(|j| robot.drives[j].torque_per_amp()),
+            torque_per_amp: std::array::from_fn(|j| nominal.drives[j].torque_per_amp()),
             noise: noise_seed.map(|seed| {
                 (
                     ChaCha8Rng::seed_from_u64(seed),
@@ -122,11 +128,27 @@ pub struct Sim {
     input: DriveInput,
     stop: Option<StopCause>,
     realtime: bool,
+    perturbation: Perturbation,
+    /// Payload the last reset asked for (the plant carries this plus the perturbation's).
+    requested_payload: [f64; 2],
+    /// Drive inputs waiting out the drive delay, oldest first.
+    delayed: VecDeque<DriveInput>,
 }
 
 impl Sim {
     /// A simulation of `robot`, at rest at `config.initial_q` with drives off.
     pub fn new(robot: &Robot, config: &SimConfig) -> anyhow::Result<Sim> {
+        Sim::perturbed(robot, config, &Perturbation::default())
+    }
+
+    /// A simulation of a plant that differs from its description `robot` by
+    /// `perturbation` (a resolved one: see [`Perturbation::from_toml`]). The perturbation's
+    /// noise seed, if any, replaces `config.noise_seed`.
+    pub fn perturbed(
+        robot: &Robot,
+        config: &SimConfig,
+        perturbation: &Perturbation,
+    ) -> anyhow::Result<Sim> {
         anyhow::ensure!(
             config.period > 0.0 && config.plant.substep > 0.0,
             "period and substep must be positive"
@@ -137,10 +159,12 @@ impl Sim {
             substeps >= 1 && (ratio - substeps as f64).abs() < 1e-6,
             "the control period must be a whole number of substeps"
         );
+        let truth = perturbation.apply(robot);
+        let noise_seed = perturbation.noise_seed.or(config.noise_seed);
         let mut sim = Sim {
             robot: robot.clone(),
-            plant: Plant::new(robot, config.plant),
-            sensors: Sensors::new(robot, config.noise_seed),
+            plant: Plant::new(&truth, config.plant),
+            sensors: Sensors::new(robot, &truth, noise_seed),
             substeps,
             period: config.period,
             step: 0,
@@ -148,6 +172,9 @@ impl Sim {
             input: DriveInput::OFF,
             stop: None,
             realtime: false,
+            perturbation: perturbation.clone(),
+            requested_payload: [0.0; 2],
+            delayed: VecDeque::new(),
         };
         sim.reset(&ResetRequest {
             schema: SCHEMA_VERSION,
@@ -162,6 +189,16 @@ impl Sim {
     /// Marks states as coming from a wall-clock loop.
     pub fn set_realtime(&mut self, realtime: bool) {
         self.realtime = realtime;
+    }
+
+    /// How the plant differs from its description.
+    pub fn perturbation(&self) -> &Perturbation {
+        &self.perturbation
+    }
+
+    /// The payload the last reset asked for, kg (the plant's also holds the perturbation's).
+    pub fn requested_payload(&self) -> [f64; 2] {
+        self.requested_payload
     }
 
     /// The plant (for checks and benchmarks).
@@ -226,9 +263,31 @@ impl Sim {
 
     /// Integrates one control period with the current input and advances the step.
     pub fn advance(&mut self) {
-        self.plant.advance(&self.input, self.substeps);
+        let input = self.delayed_input();
+        self.plant.advance(&input, self.substeps);
         self.step += 1;
         self.sim_time = self.step as f64 * self.period;
+    }
+
+    /// The input the drives act on this period: the commanded one `drive_delay` periods
+    /// ago. Drives off (a stop) acts at once and clears what was waiting.
+    fn delayed_input(&mut self) -> DriveInput {
+        let delay = self.perturbation.drive_delay as usize;
+        if delay == 0 {
+            return self.input;
+        }
+        if !self.input.enabled {
+            self.delayed.clear();
+            return DriveInput::OFF;
+        }
+        self.delayed.push_back(self.input);
+        if self.delayed.len() > delay {
+            self.delayed.pop_front().unwrap_or(DriveInput::OFF)
+        } else {
+            // Just enabled: the first command has not reached the drives yet, whose
+            // brakes still hold.
+            DriveInput::OFF
+        }
     }
 
     /// Reads the sensors and builds the state message of the current step.
@@ -266,10 +325,12 @@ impl Sim {
         if !all_finite(&q) || !self.robot.within_position_limits(&q) {
             return Err(format!("rest position {q:?} is outside the joint limits"));
         }
-        let payload = req.payload.unwrap_or(self.plant.payload);
+        let payload = req.payload.unwrap_or(self.requested_payload);
         octotwin::msg::check_payload(&payload)?;
         self.plant.state = PlantState::at_rest(q);
-        self.plant.payload = payload;
+        self.requested_payload = payload;
+        self.plant.payload = std::array::from_fn(|a| payload[a] + self.perturbation.payload[a]);
+        self.delayed.clear();
         self.sensors.rest_at(&q);
         self.input = DriveInput::OFF;
         self.stop = None;
