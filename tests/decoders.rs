@@ -1,6 +1,6 @@
 //! Bad input never crashes anything: every decoder is fed random bytes and mutated valid
 //! payloads, and must answer with a value or an error, never a panic. CI runs proptest's
-//! default number of cases; the fuzz run of the README sets `PROPTEST_CASES=1000000`.
+//! default number of cases; the fuzz run in docs/tests.md sets `PROPTEST_CASES=1000000`.
 
 use octotwin::msg::{
     ControllerStatus, JointCommand, JointState, OptimizerStatus, Plan, PlanReply, ResetRequest,

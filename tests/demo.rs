@@ -1,4 +1,4 @@
-//! `octotwin demo`: the README's first command, end to end with every binary: it converges
+//! `octotwin demo`: the first command of the README, end to end with every binary: it converges
 //! and writes its recording and its report.
 
 mod common;

@@ -96,7 +96,7 @@ fn a_killed_controller_makes_the_realtime_twin_stop_and_hold() {
     let _turn = realtime_turn();
     // The tests run debug builds, in parallel, on a 2-core machine, where the controller's
     // loop stalls now and then for tens of periods; the test therefore runs the twin with a
-    // watchdog of WATCHDOG periods (what the default of 5 does in release: README bench).
+    // watchdog of WATCHDOG periods (what the default of 5 does in release: docs/benchmarks.md).
     const WATCHDOG: u64 = 200;
     let mut cell = realtime_cell(
         "fault-controller-killed",

@@ -329,7 +329,7 @@ fn the_cell_obeys_only_its_roles(name: &'static str) {
 
     // Under TLS the optimiser takes records from the controller only: a viewer forging
     // the next run's record (a run that seems to take no time) is not believed. With
-    // user/password the optimiser cannot tell who is on the links it opened (README).
+    // user/password the optimiser cannot tell who is on the links it opened (docs/security.md).
     if name == "tls" {
         plan.run_id = 9;
         let forged = RunRecord {

@@ -153,7 +153,7 @@ fn free_swing_conserves_energy_to_integrator_accuracy() {
     // error, e.g. a wrong Coriolis term, would not shrink with h.
     let (drift, kinetic) = energy_drift(1e-4);
     let (drift_half, _) = energy_drift(5e-5);
-    // The README's figures: `cargo test -p octotwin-twin --test physics -- --nocapture`.
+    // The figures of docs/tests.md: `cargo test -p octotwin-twin --test physics -- --nocapture`.
     eprintln!(
         "energy drift {drift:.4} J (h = 0.1 ms), {drift_half:.4} J (h = 0.05 ms), peak kinetic {kinetic:.1} J"
     );

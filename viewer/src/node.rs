@@ -2,7 +2,7 @@
 //!
 //! Callbacks only copy bytes into a bounded queue, so a slow sink never stalls the robot's
 //! loop; if the queue is ever full the message is dropped and counted, and the count is
-//! logged (it has not happened at lockstep full speed on this machine: see the README).
+//! logged (it has not happened at lockstep full speed on this machine: see docs/viewer.md).
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
