@@ -11,6 +11,7 @@ use std::time::Duration;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use octotwin::client::{CellClient, fresh_run_id, read_plan};
 use octotwin::msg::{RunOutcome, RunRecord};
+use octotwin::process::ChildLog;
 use octotwin::session::{ZenohArgs, init_logging};
 use octotwin::tasks::{self, Task, TaskKind};
 use octotwin::{Component, Robot};
@@ -97,6 +98,10 @@ struct DemoArgs {
     /// Watch live in a spawned rerun viewer instead of saving.
     #[arg(long)]
     spawn: bool,
+    /// Show the components' and the optimiser's info logs (default: warnings only, unless
+    /// `RUST_LOG` is set).
+    #[arg(long)]
+    verbose: bool,
 }
 
 #[derive(Args, Debug)]
@@ -179,7 +184,12 @@ fn demo(args: DemoArgs) -> anyhow::Result<()> {
         ),
         ("octotwin-viewer", viewer_args),
     ];
-    let mut local = octotwin::process::spawn_local(&cell, &components, &dir, false)?;
+    let log = if args.verbose {
+        ChildLog::Inherit
+    } else {
+        ChildLog::Warnings
+    };
+    let mut local = octotwin::process::spawn_local(&cell, &components, &dir, log)?;
     let zenoh = ZenohArgs::endpoints(&cell, &[], &local.endpoints);
     let keys = zenoh.keys()?;
     let session = zenoh.open(Component::Launcher)?;
@@ -245,6 +255,9 @@ fn optimise_and_report(
         ]);
     for e in endpoints {
         cmd.args(["-e", e]);
+    }
+    if !args.verbose {
+        ChildLog::Warnings.apply(&mut cmd);
     }
     let status = cmd.status()?;
     anyhow::ensure!(status.success(), "the optimiser failed");

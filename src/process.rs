@@ -107,15 +107,42 @@ pub struct LocalCell {
     pub endpoints: Vec<String>,
 }
 
+/// What the children of [`spawn_local`] log, on the launcher's stderr.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ChildLog {
+    /// As configured by `RUST_LOG` (default: info).
+    Inherit,
+    /// Warnings and errors only, unless `RUST_LOG` says otherwise (the demo's default, so
+    /// its own output stays readable).
+    Warnings,
+    /// Nothing: stderr discarded.
+    Silent,
+}
+
+impl ChildLog {
+    /// Applies this choice to a child's command.
+    pub fn apply(self, cmd: &mut std::process::Command) {
+        match self {
+            ChildLog::Inherit => {}
+            ChildLog::Warnings if std::env::var_os("RUST_LOG").is_none() => {
+                cmd.env("RUST_LOG", "warn");
+            }
+            ChildLog::Warnings => {}
+            ChildLog::Silent => {
+                cmd.stderr(std::process::Stdio::null());
+            }
+        }
+    }
+}
+
 /// Starts `components` (binary name, extra arguments) of cell `cell` in directory `dir`,
 /// each listening on a fresh loopback port and connected to the ones started before it, so
-/// that the group never meets other processes on the host. With `quiet`, their stderr is
-/// discarded.
+/// that the group never meets other processes on the host; `log` says what they log.
 pub fn spawn_local(
     cell: &str,
     components: &[(&str, Vec<String>)],
     dir: &std::path::Path,
-    quiet: bool,
+    log: ChildLog,
 ) -> anyhow::Result<LocalCell> {
     let mut local = LocalCell {
         children: Vec::new(),
@@ -131,9 +158,7 @@ pub fn spawn_local(
         cmd.args(extra)
             .current_dir(dir)
             .stdin(std::process::Stdio::null());
-        if quiet {
-            cmd.stderr(std::process::Stdio::null());
-        }
+        log.apply(&mut cmd);
         local.children.push(ChildGuard(cmd.spawn()?));
         local.endpoints.push(endpoint);
     }

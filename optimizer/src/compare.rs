@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use octotwin::client::{CellClient, fresh_run_id};
 use octotwin::msg::{Plan, RunRecord};
-use octotwin::process::spawn_local;
+use octotwin::process::{ChildLog, spawn_local};
 use octotwin::session::ZenohArgs;
 use octotwin::tasks::{self, TaskKind};
 use octotwin::{Component, Robot, tuning};
@@ -100,7 +100,7 @@ pub fn compare(robot: &Robot, options: &CompareOptions) -> anyhow::Result<Vec<Ro
             ),
         ],
         &dir,
-        true,
+        ChildLog::Silent,
     )?;
     let args = ZenohArgs::endpoints(&cell, &[], &local.endpoints);
     let session = args.open(Component::Launcher)?;

@@ -9,7 +9,9 @@ use std::time::{Duration, Instant};
 
 use octotwin::client::CellClient;
 use octotwin::msg::{Constraint, ControllerStatus, Plan, RunOutcome, RunRecord};
-use octotwin::process::{ChildGuard, LocalCell, free_loopback_port, sibling_binary, spawn_local};
+use octotwin::process::{
+    ChildGuard, ChildLog, LocalCell, free_loopback_port, sibling_binary, spawn_local,
+};
 use octotwin::session::ZenohArgs;
 use octotwin::tasks::{self, TaskKind};
 use octotwin::{Component, Message, Robot};
@@ -50,7 +52,7 @@ fn cell(name: &str, dir: &Path, perturb: Option<&str>) -> LocalCell {
         name,
         &[("octotwin-twin", twin), ("octotwin-controller", controller)],
         dir,
-        true,
+        ChildLog::Silent,
     )
     .unwrap()
 }

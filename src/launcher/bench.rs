@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use octotwin::client::CellClient;
 use octotwin::msg::{ComponentInfo, JointState, RunOutcome, RunRecord, StateFlags};
-use octotwin::process::{ChildGuard, LocalCell, sibling_binary, spawn_local};
+use octotwin::process::{ChildGuard, ChildLog, LocalCell, sibling_binary, spawn_local};
 use octotwin::session::ZenohArgs;
 use octotwin::tasks::{self, TaskKind};
 use octotwin::{Component, JOINTS, Message, Robot, SCHEMA_VERSION};
@@ -185,7 +185,7 @@ fn cell_of(
             ("octotwin-controller", controller),
         ],
         dir,
-        true,
+        ChildLog::Silent,
     )
 }
 

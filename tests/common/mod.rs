@@ -6,7 +6,7 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use octotwin::process::{ChildGuard, spawn_local};
+use octotwin::process::{ChildGuard, ChildLog, spawn_local};
 use octotwin::session::ZenohArgs;
 use octotwin::{Component, Keys};
 use zenoh::Session;
@@ -45,7 +45,7 @@ pub fn scratch(name: &str) -> PathBuf {
 /// session connected to all of them.
 pub fn start(name: &str, components: &[(&str, Vec<String>)]) -> Cell {
     let dir = scratch(name);
-    let local = spawn_local(name, components, &dir, false).expect("spawn components");
+    let local = spawn_local(name, components, &dir, ChildLog::Inherit).expect("spawn components");
     let args = ZenohArgs::endpoints(name, &[], &local.endpoints);
     let session = args.open(Component::Launcher).expect("test session");
     let keys = args.keys().expect("keys");

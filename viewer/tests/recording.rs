@@ -9,7 +9,7 @@ use std::time::Duration;
 use octotwin::Message;
 use octotwin::client::CellClient;
 use octotwin::msg::{OptimizerStatus, RunOutcome};
-use octotwin::process::spawn_local;
+use octotwin::process::{ChildLog, spawn_local};
 use octotwin::session::ZenohArgs;
 use octotwin::tasks::{self, TaskKind};
 use octotwin::{Component, Robot};
@@ -98,7 +98,7 @@ fn a_saved_run_reads_back_with_both_arms_and_the_track_records() {
             ("octotwin-viewer", vec!["--save".into(), "run.rrd".into()]),
         ],
         &dir,
-        false,
+        ChildLog::Inherit,
     )
     .unwrap();
     let args = ZenohArgs::endpoints(name, &[], &local.endpoints);
