@@ -199,6 +199,14 @@ impl Tuner {
         &self.history
     }
 
+    /// Whether `record`'s gap to its time-optimal bound is within the gap tolerance.
+    fn near_bound(&self, record: &RunRecord) -> bool {
+        record
+            .bound
+            .zip(self.settings.gap_tolerance)
+            .is_some_and(|(b, tol)| b.gap <= tol)
+    }
+
     /// Takes the record of the last plan and decides the next one.
     pub fn observe(&mut self, plan: &Plan, record: &RunRecord) -> Next {
         let accepted = record.within_limits();
@@ -246,11 +254,7 @@ impl Tuner {
         if run >= self.settings.max_runs {
             return Next::Done("run budget used");
         }
-        let near_bound = record
-            .bound
-            .zip(self.settings.gap_tolerance)
-            .is_some_and(|(b, tol)| b.gap <= tol);
-        if accepted && near_bound {
+        if accepted && self.near_bound(record) {
             return Next::Done("converged: within the gap tolerance of the time-optimal bound");
         }
         // The paper's stopping rule; the black-box search stops on its simplex instead

@@ -1,8 +1,8 @@
 //! Cost of one bound: an 8-joint path on 250 to 2000 grid points (linear in the grid).
 //!
-//! `cargo bench -p octotwin-topp` on the 2-core development machine under a load average of
-//! 6–8 (other builds running), medians: 250 points 1.0–1.5 ms, 500 1.9 ms, 1000 4.0–4.2 ms,
-//! 2000 10.1–10.5 ms (default limits: voltage on, up to two refinement passes).
+//! `cargo bench --workspace --bench topp` on the 2-core development machine, otherwise idle,
+//! medians: 250 points 0.63 ms, 500 1.09 ms, 1000 2.19 ms, 2000 5.80 ms (default limits:
+//! voltage on, up to two refinement passes).
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use octotwin::Robot;
