@@ -9,8 +9,10 @@
 //!   u_k = (ṡ_{k+1}² − ṡ_k²)/(2Δ_k),  Δ_k = s_{k+1} − s_k,  duration 2Δ_k/(ṡ_k + ṡ_{k+1}).
 //! Within interval k, τ after its start, ṡ = ṡ_k + u_k·τ and s = s_k + ṡ_k·τ + u_k·τ²/2, and the
 //! joints follow q̇ = q′·ṡ, q̈ = q′·s̈ + q″·ṡ² (q′, q″ the RCCL velocity and acceleration at s).
-//! An interval with ṡ = 0 at both ends is a dwell: it is only allowed where the path rests,
-//! and lasts Δ_k (the parameter advances as time there, which keeps the plan's dwells).
+//! An interval with ṡ = 0 at both ends is a dwell: it is only allowed inside one window where
+//! the path rests exactly ([`Trajectory::rest_windows`]), and lasts Δ_k (the parameter
+//! advances as time there, which keeps the plan's dwells). Path speeds are at most
+//! [`MAX_PATH_SPEED`], and every interval's s̈ and duration must be finite.
 //!
 //! Everything in executed time — via times, transition and cruise windows — is the RCCL
 //! instant mapped through the timing, so a record's segment statistics mean the same thing
@@ -22,8 +24,9 @@ use crate::trajectory::{Sample, Trajectory};
 
 /// Most grid points of a [`PathTiming`].
 pub const MAX_TIMING_POINTS: usize = 100_000;
-/// |q̇| below this counts as resting, rad/s (the RCCL generator rests exactly).
-const REST_VELOCITY: f64 = 1e-12;
+/// Largest path speed ṡ of a timing: a thousand times the plan's own timing (time-optimal
+/// timings of safe plans run at ṡ of 3 to 15).
+pub const MAX_PATH_SPEED: f64 = 1e3;
 
 /// A re-timing of a plan's path, ready to sample.
 #[derive(Clone, Debug, PartialEq)]
@@ -137,7 +140,7 @@ impl Retiming {
         }
         let u = self.sdd[k];
         let sd = (self.sd[k] + u * tau).max(0.0);
-        let s = self.s[k] + self.sd[k] * tau + 0.5 * u * tau * tau;
+        let s = self.s[k] + 0.5 * tau * (self.sd[k] + sd);
         (s.clamp(self.s[k], self.s[k + 1]), sd, u)
     }
 
@@ -149,10 +152,9 @@ impl Retiming {
         let (ds, v, u) = (s - self.s[k], self.sd[k], self.sdd[k]);
         let tau = if v + self.sd[k + 1] == 0.0 {
             ds
-        } else if u.abs() < 1e-12 {
-            ds / v.max(f64::MIN_POSITIVE)
         } else {
-            // ds = v·τ + u·τ²/2, the root with ṡ = v + u·τ ≥ 0: τ = 2·ds/(v + √(v² + 2u·ds)).
+            // ds = v·τ + u·τ²/2, the root with ṡ = v + u·τ ≥ 0: τ = 2·ds/(v + √(v² + 2u·ds)),
+            // exact for any u, u = 0 included.
             2.0 * ds / (v + (v * v + 2.0 * u * ds).max(0.0).sqrt()).max(f64::MIN_POSITIVE)
         };
         (self.time[k] + tau).min(self.time[k + 1])
@@ -197,9 +199,16 @@ pub fn check_timing(plan: &Plan, timing: &PathTiming, max_seconds: f64) -> Resul
     if let Some(k) = sd.iter().position(|v| *v < 0.0) {
         return Err(format!("negative path speed at timing point {k}"));
     }
+    if let Some(k) = sd.iter().position(|v| *v > MAX_PATH_SPEED) {
+        return Err(format!(
+            "path speed {} at timing point {k} is over {MAX_PATH_SPEED}",
+            sd[k]
+        ));
+    }
     if sd[0] != 0.0 || sd[n - 1] != 0.0 {
         return Err("a timing must start and end at rest (path speed 0)".into());
     }
+    check_intervals(s, sd)?;
     let path = Trajectory::new(plan);
     check_dwells(&path, s, sd)?;
     let motion = Motion {
@@ -215,17 +224,32 @@ pub fn check_timing(plan: &Plan, timing: &PathTiming, max_seconds: f64) -> Resul
     check_timed_constraints(plan, &motion)
 }
 
-/// A zero-speed interval must lie where the path rests.
+/// A zero-speed interval must lie inside one window where the path rests
+/// ([`Trajectory::rest_windows`]), to rounding.
 fn check_dwells(path: &Trajectory, s: &[f64], sd: &[f64]) -> Result<(), String> {
-    let resting = |t: f64| path.sample(t).qd.iter().all(|v| v.abs() <= REST_VELOCITY);
+    let rests = path.rest_windows();
+    let eps = 1e-9 * path.duration().max(1.0);
     for k in 0..s.len() - 1 {
-        if sd[k] + sd[k + 1] == 0.0
-            && ![s[k], 0.5 * (s[k] + s[k + 1]), s[k + 1]]
-                .iter()
-                .all(|t| resting(*t))
-        {
+        let inside = rests
+            .iter()
+            .any(|(a, b)| s[k] >= a - eps && s[k + 1] <= b + eps);
+        if sd[k] + sd[k + 1] == 0.0 && !inside {
             return Err(format!(
                 "timing interval {k} has zero speed at both ends but the path moves there"
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Each interval's path acceleration and duration must be finite (a path speed near the
+/// largest float overflows them).
+fn check_intervals(s: &[f64], sd: &[f64]) -> Result<(), String> {
+    for k in 0..s.len() - 1 {
+        let (u, dt) = interval(s[k + 1] - s[k], sd[k], sd[k + 1]);
+        if !(u.is_finite() && dt.is_finite()) {
+            return Err(format!(
+                "timing interval {k} has no finite acceleration or duration"
             ));
         }
     }
@@ -264,18 +288,24 @@ fn check_timed_constraints(plan: &Plan, motion: &Motion) -> Result<(), String> {
     Ok(())
 }
 
-/// Segment, position and joint velocity q′·ṡ at every grid point of a timing.
+/// Segment, position and joint velocity q′·ṡ at every grid point of a timing, and at every
+/// interval's middle with the faster of its two ends' path speeds (a bound on what the
+/// interval reaches there).
 pub fn grid_velocities(plan: &Plan, timing: &PathTiming) -> Vec<(usize, JointVec, JointVec)> {
     let path = Trajectory::new(plan);
-    timing
-        .s
-        .iter()
-        .zip(&timing.sd)
-        .map(|(s, sd)| {
-            let g = path.sample(*s);
-            (g.segment, g.q, g.qd.map(|v| v * sd))
-        })
-        .collect()
+    let at = |s: f64, sd: f64| {
+        let g = path.sample(s);
+        (g.segment, g.q, g.qd.map(|v| v * sd))
+    };
+    let (s, sd) = (&timing.s, &timing.sd);
+    let mut out = Vec::with_capacity(2 * s.len());
+    for k in 0..s.len() {
+        out.push(at(s[k], sd[k]));
+        if k + 1 < s.len() {
+            out.push(at(0.5 * (s[k] + s[k + 1]), sd[k].max(sd[k + 1])));
+        }
+    }
+    out
 }
 
 #[cfg(test)]
@@ -310,12 +340,12 @@ mod tests {
         let s: Vec<f64> = (0..points)
             .map(|k| p * k as f64 / (points - 1) as f64)
             .collect();
-        let path = Trajectory::new(plan);
+        let rests = Trajectory::new(plan).rest_windows();
         let sd = s
             .iter()
             .enumerate()
             .map(|(k, t)| {
-                let rest = path.sample(*t).qd.iter().all(|v| v.abs() <= REST_VELOCITY);
+                let rest = rests.iter().any(|(a, b)| (*a..=*b).contains(t));
                 if k == 0 || k == points - 1 || rest {
                     0.0
                 } else {
@@ -389,6 +419,18 @@ mod tests {
             let (s, _, _) = r.at(t);
             assert!((r.time_at(s) - t).abs() < 1e-9, "t {t}");
         }
+        // Against an independent integral: t(s) = ∫ ds/ṡ over one interval that starts at
+        // rest (ṡ = √(2u·(s − s_k)), so t = √(2(s − s_k)/u)) and one that cruises (u = 0).
+        let timing = PathTiming {
+            s: vec![0.0, 1.0, 2.0, 3.0],
+            sd: vec![0.0, 2.0, 2.0, 0.0],
+        };
+        let r = Retiming::new(&timing);
+        let u = 2.0; // (2² − 0²)/(2·1)
+        for ds in [0.1, 0.5, 0.9] {
+            assert!((r.time_at(ds) - (2.0 * ds / u).sqrt()).abs() < 1e-12);
+            assert!((r.time_at(1.0 + ds) - (1.0 + ds / 2.0)).abs() < 1e-12);
+        }
     }
 
     #[test]
@@ -425,6 +467,17 @@ mod tests {
             let err = check_timing(&p, &t, 3600.0).expect_err(expect);
             assert!(err.contains(expect), "{expect}: {err}");
         }
+        // Two points at rest: the whole path "dwelt" through; a path speed that overflows.
+        let still = PathTiming {
+            s: vec![0.0, p.p_tot()],
+            sd: vec![0.0, 0.0],
+        };
+        let err = check_timing(&p, &still, 3600.0).unwrap_err();
+        assert!(err.contains("moves there"), "{err}");
+        let mut huge = good.clone();
+        huge.sd[1] = 1e200;
+        let err = check_timing(&p, &huge, 3600.0).unwrap_err();
+        assert!(err.contains("is over"), "{err}");
         let slow = PathTiming {
             sd: good.sd.iter().map(|v| v * 1e-4).collect(),
             ..good

@@ -367,9 +367,18 @@ pub struct PathTiming {
 }
 
 impl Plan {
-    /// Executed duration: the timing's when the plan carries one, else p_tot.
+    /// The TCP speed limit of segment `segment` (1-based), if the plan has one.
+    pub fn tcp_speed_limit(&self, segment: usize) -> Option<f64> {
+        self.constraints.iter().find_map(|c| match c {
+            Constraint::MaxTcpSpeed { segment: s, speed } if *s == segment => Some(*speed),
+            _ => None,
+        })
+    }
+
+    /// Executed duration: the timing's when the plan carries one, else p_tot. The plan must
+    /// have passed [`Message::validate`] (a plan with an empty timing counts as untimed).
     pub fn duration(&self) -> f64 {
-        if self.timing.is_some() {
+        if self.timing.as_ref().is_some_and(|t| t.s.len() >= 2) {
             crate::motion::Motion::new(self).duration()
         } else {
             self.p_tot()
@@ -482,15 +491,10 @@ impl Plan {
         Ok(())
     }
 
-    /// A timing's joint velocities and TCP speeds at its grid points, against the robot's
-    /// velocity limits and the plan's TCP speed limits.
+    /// A timing's joint velocities and TCP speeds at its grid points and interval middles
+    /// ([`crate::motion::grid_velocities`]), against the robot's velocity limits and the
+    /// plan's TCP speed limits.
     fn check_timed_speeds(&self, robot: &Robot, timing: &PathTiming) -> Result<(), String> {
-        let tcp_limit = |segment: usize| {
-            self.constraints.iter().find_map(|c| match c {
-                Constraint::MaxTcpSpeed { segment: s, speed } if *s == segment => Some(*speed),
-                _ => None,
-            })
-        };
         for (k, (segment, q, qd)) in crate::motion::grid_velocities(self, timing)
             .iter()
             .enumerate()
@@ -498,17 +502,17 @@ impl Plan {
             for (j, (v, l)) in qd.iter().zip(&robot.limits).enumerate() {
                 if v.abs() > l.velocity {
                     return Err(format!(
-                        "timing point {k}: joint {} at {v:.4} rad/s exceeds {:.4}",
+                        "timing sample {k}: joint {} at {v:.4} rad/s exceeds {:.4}",
                         j + 1,
                         l.velocity
                     ));
                 }
             }
-            if let Some(limit) = tcp_limit(*segment) {
+            if let Some(limit) = self.tcp_speed_limit(*segment) {
                 let speed = crate::cartesian::tcp_speed(robot, q, qd);
                 if speed > limit {
                     return Err(format!(
-                        "timing point {k}: TCP at {speed:.4} m/s in segment {segment}, its limit is {limit} m/s"
+                        "timing sample {k}: TCP at {speed:.4} m/s in segment {segment}, its limit is {limit} m/s"
                     ));
                 }
             }
@@ -750,7 +754,8 @@ pub struct CornerError {
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TimeBound {
     /// Minimum time of the path under the current, velocity and bus-voltage limits with the
-    /// optimiser's margin, the plan's stops and dwells kept, s.
+    /// default margin of [`crate::tuning::MARGIN`] (whatever margin an optimiser was given),
+    /// the plan's stops, dwells and TCP speed limits kept, s.
     pub seconds: f64,
     /// The plan's executed duration over the bound, minus one.
     pub gap: f64,

@@ -98,6 +98,32 @@ impl Trajectory {
         (self.transition_window(i - 1).1, self.transition_window(i).0)
     }
 
+    /// The windows where the trajectory rests exactly (q̇ = 0), merged and sorted: the
+    /// cruise of every zero-length segment and every transition between two of them or
+    /// between one and the rest before or after the motion.
+    pub fn rest_windows(&self) -> Vec<(f64, f64)> {
+        let n = self.segments();
+        let still = |i: usize| self.velocity[i].iter().all(|v| *v == 0.0);
+        let mut windows: Vec<(f64, f64)> = (1..=n)
+            .filter(|&i| still(i))
+            .map(|i| self.cruise_window(i))
+            .chain(
+                (0..=n)
+                    .filter(|&i| still(i) && still(i + 1))
+                    .map(|i| self.transition_window(i)),
+            )
+            .collect();
+        windows.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mut merged: Vec<(f64, f64)> = Vec::with_capacity(windows.len());
+        for (a, b) in windows {
+            match merged.last_mut() {
+                Some(last) if a <= last.1 + 1e-12 => last.1 = last.1.max(b),
+                _ => merged.push((a, b)),
+            }
+        }
+        merged
+    }
+
     /// Velocity change Δv = v_{i+1} − v_i across transition i.
     fn delta_v(&self, i: usize) -> JointVec {
         std::array::from_fn(|j| self.velocity[i + 1][j] - self.velocity[i][j])
@@ -118,7 +144,12 @@ impl Trajectory {
     /// Desired motion at time `t` since the start (clamped to [0, p_tot]).
     pub fn sample(&self, t: f64) -> Sample {
         let n = self.segments();
-        let t = t.clamp(0.0, self.duration());
+        // NaN counts as the start (defence in depth: callers pass finite times).
+        let t = if t.is_nan() {
+            0.0
+        } else {
+            t.clamp(0.0, self.duration())
+        };
         // k: first via time after t, so t_{k−1} ≤ t < t_k.
         let k = self.via_time.partition_point(|&tv| tv <= t);
         let segment = k;

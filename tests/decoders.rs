@@ -41,6 +41,23 @@ fn plan() -> Vec<u8> {
         .encode()
 }
 
+/// A small plan with its own timing (ṡ = 1 between rests at the ends), so that mutations
+/// often land in the timing's numbers.
+fn timed_plan() -> Vec<u8> {
+    let robot = Robot::reference();
+    let text = r#"{"via": [[0.1, 0.3, -0.6, 0.4, -0.1, 0.3, -0.6, 0.4],
+                          [0.3, 0.5, -0.4, 0.2, -0.3, 0.5, -0.4, 0.2]]}"#;
+    let mut plan = tasks::from_json(&robot, text).unwrap().plan;
+    let (n, p) = (21, plan.p_tot());
+    let s: Vec<f64> = (0..n).map(|k| p * k as f64 / (n - 1) as f64).collect();
+    let sd = (0..n)
+        .map(|k| if k == 0 || k == n - 1 { 0.0 } else { 1.0 })
+        .collect();
+    plan.timing = Some(octotwin::msg::PathTiming { s, sd });
+    plan.validate().unwrap();
+    plan.encode()
+}
+
 /// A valid payload with `n` random byte edits (replace, insert or delete).
 fn mutate(valid: Vec<u8>) -> impl Strategy<Value = Vec<u8>> {
     prop::collection::vec((any::<prop::sample::Index>(), any::<u8>(), 0u8..3), 1..8).prop_map(
@@ -94,6 +111,21 @@ proptest! {
         // A decoded command is always finite: NaN never reaches the drives.
         if let Ok(c) = JointCommand::decode(&cmd) {
             prop_assert!(c.current.iter().all(|i| i.is_finite()));
+        }
+    }
+
+    #[test]
+    fn mutated_timed_plans_never_panic_and_accepted_ones_move_finitely(bytes in mutate(timed_plan())) {
+        decode_all(&bytes);
+        if let Ok(p) = Plan::decode(&bytes) {
+            // What the controller does with an accepted plan: sample it every period.
+            let motion = octotwin::motion::Motion::new(&p);
+            let end = motion.duration();
+            prop_assert!(end.is_finite());
+            for k in 0..=100 {
+                let sample = motion.sample(end * k as f64 / 100.0);
+                prop_assert!(sample.q.iter().chain(&sample.qd).chain(&sample.qdd).all(|v| v.is_finite()));
+            }
         }
     }
 

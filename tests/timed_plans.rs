@@ -55,15 +55,17 @@ fn time_optimal_timings_run_within_the_limits_and_keep_the_tasks() {
         // Planned at 95 % of the limits: measured within 100 %.
         assert!(record.within_limits(), "{kind:?}: {record:?}");
         assert!(record.worst_current_ratio <= 1.0 && record.worst_velocity_ratio <= 1.0);
-        // The record's bound is that of this path: the executed timing can only be slower
-        // (by the smoothing that makes it executable).
+        // The record's bound is that of this path: the executed timing can only be slower,
+        // by what the smoothing costs (measured 4.3 % and 5.5 %; the docs say "within 10 %").
         let bound = record.bound.expect("bound in the record");
-        assert!(bound.gap >= 0.0, "{bound:?}");
+        assert!((0.0..=0.1).contains(&bound.gap), "{bound:?}");
         let accuracy = record.tcp_accuracy.as_ref().expect("Cartesian task");
         match kind {
             TaskKind::BShape => {
-                assert!(accuracy.worst_stroke() <= 2e-3, "{accuracy:?}");
-                assert!(accuracy.worst_corner() <= 3e-3, "{accuracy:?}");
+                // The safe path's geometry, tracked with the rigid-body feed-forward: as
+                // accurate as the safe timing (the goal there: 1 mm; measured 0.19/0.05 mm).
+                assert!(accuracy.worst_stroke() <= 1e-3, "{accuracy:?}");
+                assert!(accuracy.worst_corner() <= 1e-3, "{accuracy:?}");
             }
             _ => {
                 // Seated: the lowest TCP within 0.5 mm of the bottom, and every TCP speed

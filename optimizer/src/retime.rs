@@ -11,8 +11,9 @@
 //!   k_j ← clamp(k_j·(1 − m)·D_limit_j / p_j, [`MIN_SCALE`], 1),
 //! so a joint that draws more than planned gets a lower limit next time and one that draws
 //! less gets its limit back, never above the usable one. The loop stops when no factor
-//! moves by more than the tolerance, or at the run budget; the best is the fastest run
-//! within every limit.
+//! moves by more than the tolerance (converged if that run was within every limit, stalled
+//! if not: the same plan would run again), or at the run budget; the best is the fastest
+//! run within every limit.
 
 use std::time::{Duration, Instant};
 
@@ -113,8 +114,14 @@ pub fn retime(
         let next = corrected_scale(&scale, &record.peak_current, robot, options.margin);
         let moved = (0..JOINTS).any(|j| (next[j] / scale[j] - 1.0).abs() > options.tolerance);
         scale = next;
-        if !moved && accepted {
-            reason = "converged: the current factors no longer move".into();
+        if !moved {
+            // Accepted: converged. Not accepted with the same factors: the next plan would be
+            // this one again (the run is over a limit the current correction does not touch).
+            reason = if accepted {
+                "converged: the current factors no longer move".into()
+            } else {
+                "stalled: over a limit the current correction does not change".into()
+            };
             break;
         }
     }

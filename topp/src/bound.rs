@@ -1,7 +1,7 @@
 //! The minimum-time bound of an RCCL plan's geometric path.
 
-use octotwin::Robot;
 use octotwin::msg::Plan;
+use octotwin::{Message, Robot};
 use octotwin_twin::dynamics::RobotModel;
 
 use crate::path::Path;
@@ -75,11 +75,12 @@ pub fn timed_plan(
     };
     let (path, profile) = time_optimal(robot, &source, limits, grid_points)?;
     let (timing, lambda) = executable_timing(robot, plan.payload, &path, &profile, limits)?;
-    Ok((
-        Plan {
-            timing: Some(timing),
-            ..source
-        },
-        lambda,
-    ))
+    let timed = Plan {
+        timing: Some(timing),
+        ..source
+    };
+    // What the controller will check, checked here: a refused timing is this crate's bug.
+    timed.validate().map_err(ToppError::InvalidPlan)?;
+    timed.check_limits(robot).map_err(ToppError::InvalidPlan)?;
+    Ok((timed, lambda))
 }

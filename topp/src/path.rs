@@ -2,7 +2,7 @@
 
 use octotwin::Message;
 use octotwin::cartesian::tcp_speed;
-use octotwin::msg::{Constraint, Plan};
+use octotwin::msg::Plan;
 use octotwin::robot::{JOINTS, JointVec, Robot};
 use octotwin::trajectory::Trajectory;
 use octotwin::tuning::TCP_SPEED_MARGIN;
@@ -140,14 +140,8 @@ impl Path {
     /// speeds with.
     pub fn with_tcp_speed_limits(mut self, robot: &Robot, plan: &Plan) -> Path {
         let traj = Trajectory::new(plan);
-        let limit = |segment: usize| {
-            plan.constraints.iter().find_map(|c| match c {
-                Constraint::MaxTcpSpeed { segment: s, speed } if *s == segment => Some(*speed),
-                _ => None,
-            })
-        };
         for k in 0..self.len() {
-            let Some(speed) = limit(traj.sample(self.s[k]).segment) else {
+            let Some(speed) = plan.tcp_speed_limit(traj.sample(self.s[k]).segment) else {
                 continue;
             };
             let rate = tcp_speed(robot, &self.q[k], &self.dq[k]);

@@ -60,6 +60,12 @@ pub fn executable_timing(
         timing.s.extend_from_slice(&piece.s[1..]);
         timing.sd.extend(piece.sd[1..].iter().map(|v| v * lambda));
     }
+    let end = path.s()[path.len() - 1];
+    if timing.s.last().is_some_and(|s| *s < end) {
+        // The path ends in a dwell: rest there to its end.
+        timing.s.push(end);
+        timing.sd.push(0.0);
+    }
     Ok((timing, slowest))
 }
 
