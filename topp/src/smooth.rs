@@ -294,36 +294,36 @@ mod tests {
         let (path, profile) = time_optimal(&robot, &plan, &limits, 1000).unwrap();
         let (timing, lambda) =
             executable_timing(&robot, plan.payload, &path, &profile, &limits).unwrap();
-        let check = Checker::new(&robot, plan.payload, &path, &limits);
-        let worst = check.worst(&timing, 1.0);
-        println!("λ {lambda}, worst {worst}, profile {} s", profile.duration);
-        let raw = PathTiming {
-            sd: timing.sd.iter().map(|v| v / lambda).collect(),
-            ..timing.clone()
+        // Independently of the checker: the motion the controller follows, sampled every
+        // millisecond, within every current and velocity limit by the model.
+        let timed = octotwin::msg::Plan {
+            timing: Some(timing),
+            ..plan.clone()
         };
-        let mut top = (0.0, 0);
-        for k in 0..raw.s.len() - 1 {
-            let (s0, s1) = (raw.s[k], raw.s[k + 1]);
-            let u = (raw.sd[k + 1].powi(2) - raw.sd[k].powi(2)) / (2.0 * (s1 - s0));
-            let r = check.ratio(s0, raw.sd[k], u);
-            if r > top.0 {
-                top = (r, k);
+        octotwin::Message::validate(&timed).unwrap();
+        let motion = octotwin::motion::Motion::new(&timed);
+        let model = RobotModel::new(&robot);
+        let steps = (motion.duration() / 1e-3) as usize;
+        let mut worst: f64 = 0.0;
+        for k in 0..=steps {
+            let d = motion.sample(k as f64 * 1e-3);
+            let tau = model
+                .terms(&d.q, &d.qd, &d.qdd, plan.payload)
+                .inverse_dynamics;
+            for j in 0..JOINTS {
+                let drive = &robot.drives[j];
+                let friction = drive.viscous * d.qd[j] + drive.coulomb * d.qd[j].signum();
+                let current = (tau[j] + friction) / drive.torque_per_amp();
+                worst = worst
+                    .max(current.abs() / drive.current_limit)
+                    .max(d.qd[j].abs() / robot.limits[j].velocity);
             }
         }
-        let k = top.1;
-        let (s0, s1) = (raw.s[k], raw.s[k + 1]);
-        let u = (raw.sd[k + 1].powi(2) - raw.sd[k].powi(2)) / (2.0 * (s1 - s0));
-        let i = path.s().partition_point(|g| *g <= s0) - 1;
         println!(
-            "worst {} at k {k}/{} s {s0} sd {} u {u}; profile sd there {} {} sdd {}",
-            top.0,
-            raw.s.len(),
-            raw.sd[k],
-            profile.sd[i],
-            profile.sd[i + 1],
-            profile.sdd[i]
+            "λ {lambda}, worst ratio {worst} at 1 kHz, {} s",
+            motion.duration()
         );
-        assert!(worst <= 1.0 + 1e-9);
+        assert!(worst <= 1.0, "worst ratio {worst}");
         assert!(lambda >= 0.95, "λ = {lambda}");
     }
 }
