@@ -44,11 +44,11 @@ impl Row {
         }
     }
 
-    fn of_retimed(task: TaskKind, method: &str, r: Retimed) -> Row {
+    fn of_retimed(task: TaskKind, method: &str, start_p_tot: f64, r: Retimed) -> Row {
         Row {
             task,
             method: method.into(),
-            start_p_tot: r.start_p_tot,
+            start_p_tot,
             history: r.history,
             best: r.best,
             wall: r.wall,
@@ -118,6 +118,7 @@ pub fn compare(robot: &Robot, options: &CompareOptions) -> anyhow::Result<Vec<Ro
         // The time-optimal timing of the task's safe path, and of the fastest path an
         // optimiser method found (its geometry depends on its timing).
         let safe = tasks::build(robot, task, 2)?.plan;
+        let start_p_tot = safe.p_tot();
         let best = rows[first..]
             .iter()
             .filter_map(|r| r.best.as_ref().map(|(p, _)| p))
@@ -125,7 +126,14 @@ pub fn compare(robot: &Robot, options: &CompareOptions) -> anyhow::Result<Vec<Ro
             .cloned();
         for (path, plan) in [("", Some(safe)), (" on best", best)] {
             if let Some(plan) = plan {
-                rows.extend(topp_rows(&client, robot, task, &plan, path, options)?);
+                rows.extend(topp_rows(
+                    &client,
+                    robot,
+                    task,
+                    (&plan, start_p_tot),
+                    path,
+                    options,
+                )?);
             }
         }
     }
@@ -166,12 +174,13 @@ fn method_row(
     Ok(Row::of_outcome(task, outcome))
 }
 
-/// The time-optimal timing of `plan`'s path alone and corrected run after run.
+/// The time-optimal timing of `plan`'s path alone and corrected run after run; the rows'
+/// start is the task's safe plan (`start_p_tot`), as for every row of the task.
 fn topp_rows(
     client: &CellClient,
     robot: &Robot,
     task: TaskKind,
-    plan: &Plan,
+    (plan, start_p_tot): (&Plan, f64),
     path: &str,
     options: &CompareOptions,
 ) -> anyhow::Result<Vec<Row>> {
@@ -185,15 +194,18 @@ fn topp_rows(
             tolerance: tuning::TOLERANCE,
             wait: Duration::from_secs(20),
         };
-        let mut retimed = retime(client, robot, &start, &retime_options)?;
-        // The start of a row is the task's safe plan for every row of the task.
-        retimed.start_p_tot = tasks::build(robot, task, 2)?.plan.p_tot();
+        let retimed = retime(client, robot, &start, &retime_options)?;
         eprintln!(
             "{task:?} {name}{path}: {} runs, best {:?}",
             retimed.history.len(),
             retimed.best.as_ref().map(|(p, _)| p.duration())
         );
-        rows.push(Row::of_retimed(task, &format!("{name}{path}"), retimed));
+        rows.push(Row::of_retimed(
+            task,
+            &format!("{name}{path}"),
+            start_p_tot,
+            retimed,
+        ));
     }
     Ok(rows)
 }

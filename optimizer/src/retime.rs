@@ -32,8 +32,6 @@ pub const MIN_SCALE: f64 = 0.2;
 /// The result of running time-optimal timings of one path.
 #[derive(Clone, Debug)]
 pub struct Retimed {
-    /// Executed duration of the start plan (its own timing), s.
-    pub start_p_tot: f64,
     /// Every run.
     pub history: Vec<Iteration>,
     /// Fastest plan within every limit and its record.
@@ -126,7 +124,6 @@ pub fn retime(
         }
     }
     Ok(Retimed {
-        start_p_tot: start.duration(),
         history,
         best,
         reason,
