@@ -4,8 +4,8 @@
 //! the smallest admissible value, so the drives' currents would have to step by twice their
 //! limit within one control period. No drive does that: the current lags, the joint
 //! controllers make up the tracking error with current beyond the plan, and the limit
-//! monitor trips or the run ends over a limit (measured on the B-shape: 1.11 × D_limit with
-//! the profile as it is). So the executed timing averages the joints' speed along the path,
+//! monitor trips or the run ends over a limit (measured on the B-shape while this was built:
+//! 1.11 × D_limit with the profile as it is). So the executed timing averages the joints' speed along the path,
 //! σ̇ = |q̇| = |q′|·ṡ, over a window W = [`SMOOTHING_WINDOW`] in time, piece by piece between
 //! the path's stops:
 //!   σ̇_f(t) = (1/W)·∫_{t−W/2}^{t+W/2} σ̇(τ) dτ,
