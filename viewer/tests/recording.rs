@@ -143,9 +143,12 @@ fn a_saved_run_reads_back_with_both_arms_and_the_track_records() {
                 "track/{joint}/{q}/actual: {n} rows for {steps} steps"
             );
         }
+        // Setpoints are published best-effort (congestion control Drop: monitoring never
+        // holds up the control loop), so a loaded host loses a few: measured 8 and 15 of
+        // 10 009 in two of this test's runs. At most 1 % may be missing.
         let desired = count(&format!("track/{joint}/position/desired"));
         assert!(
-            desired + 5 >= steps,
+            desired + steps / 100 >= steps,
             "desired: {desired} rows for {steps} steps"
         );
         assert!(count(&format!("track/{joint}/current/limit_max")) >= 2);
