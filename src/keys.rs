@@ -16,16 +16,19 @@ pub enum Component {
     Viewer,
     /// The launcher and its one-shot commands (`octotwin`).
     Launcher,
+    /// The shadow twin that follows a live robot (`octotwin-twin --shadow`).
+    Shadow,
 }
 
 impl Component {
     /// Every component, in a fixed order (used for default loopback ports).
-    pub const ALL: [Component; 5] = [
+    pub const ALL: [Component; 6] = [
         Component::Twin,
         Component::Controller,
         Component::Optimizer,
         Component::Viewer,
         Component::Launcher,
+        Component::Shadow,
     ];
 
     /// Lower-case name: `twin`, `controller`, …
@@ -36,6 +39,7 @@ impl Component {
             Component::Optimizer => "optimizer",
             Component::Viewer => "viewer",
             Component::Launcher => "launcher",
+            Component::Shadow => "shadow",
         }
     }
 }
@@ -116,6 +120,17 @@ impl Keys {
     /// Optimiser → viewer: progress per iteration.
     pub fn optimizer_status(&self) -> String {
         self.key("optimizer/status")
+    }
+
+    /// Shadow → viewer, anyone: [`crate::msg::ShadowResidual`] every period it follows.
+    pub fn shadow_residual(&self) -> String {
+        self.key("shadow/residual")
+    }
+
+    /// Shadow → controller, viewer, anyone: [`crate::msg::ShadowAlarm`] when the robot
+    /// diverges from its model.
+    pub fn shadow_alarm(&self) -> String {
+        self.key("shadow/alarm")
     }
 
     /// Queryable of the twin (simulation only): reset to a rest state.

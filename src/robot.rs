@@ -62,6 +62,15 @@ impl Arm {
     pub fn offset(self) -> usize {
         self.index() * ARM_JOINTS
     }
+
+    /// The arm that joint `j` (0..7) belongs to.
+    pub fn of_joint(j: usize) -> Arm {
+        if j < ARM_JOINTS {
+            Arm::Left
+        } else {
+            Arm::Right
+        }
+    }
 }
 
 /// Name of joint `j` (0..7) in entity paths and reports: `left_1` … `right_4`.

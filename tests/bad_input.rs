@@ -96,10 +96,16 @@ fn every_component_counts_garbage_and_keeps_working() {
                 "octotwin-viewer",
                 vec!["--save".into(), "bad-input.rrd".into()],
             ),
+            ("octotwin-twin", vec!["--shadow".into()]),
         ],
     );
     let client = cell.client();
-    for c in [Component::Twin, Component::Controller, Component::Viewer] {
+    for c in [
+        Component::Twin,
+        Component::Controller,
+        Component::Viewer,
+        Component::Shadow,
+    ] {
         client.wait_for(c, Duration::from_secs(20)).unwrap();
     }
     let payloads = garbage(100);
@@ -122,19 +128,22 @@ fn every_component_counts_garbage_and_keeps_working() {
             assert!(reply.result().is_err(), "{key} accepted garbage");
         }
     };
-    put(keys.command()); // twin
+    put(keys.command()); // twin and shadow
     query(keys.twin_reset()); // twin
     put(keys.plan()); // controller
     query(keys.plan()); // controller
-    put(keys.twin_state()); // controller and viewer
+    put(keys.twin_state()); // controller, viewer and shadow
     put(keys.setpoint()); // viewer
-    put(keys.active_plan()); // viewer
+    put(keys.active_plan()); // viewer and shadow
     put(keys.run_record(1)); // viewer
     put(keys.optimizer_status()); // viewer
+    put(keys.shadow_residual()); // viewer
+    put(keys.shadow_alarm()); // viewer
     let expected = [
         (Component::Twin, 2 * n),
         (Component::Controller, 3 * n),
-        (Component::Viewer, 5 * n),
+        (Component::Viewer, 7 * n),
+        (Component::Shadow, 3 * n),
     ];
     let deadline = Instant::now() + Duration::from_secs(10);
     for (component, want) in expected {

@@ -4,7 +4,7 @@
 
 use octotwin::msg::{
     ControllerStatus, JointCommand, JointState, OptimizerStatus, Plan, PlanReply, ResetRequest,
-    RunRecord, Setpoint, StateFlags,
+    RunRecord, Setpoint, ShadowAlarm, ShadowResidual, StateFlags,
 };
 use octotwin::tasks::{self, TaskKind};
 use octotwin::{JOINTS, Message, Robot, SCHEMA_VERSION};
@@ -92,6 +92,8 @@ fn decode_all(bytes: &[u8]) {
     let _ = OptimizerStatus::decode(bytes);
     let _ = ControllerStatus::decode(bytes);
     let _ = PlanReply::decode(bytes);
+    let _ = ShadowResidual::decode(bytes);
+    let _ = ShadowAlarm::decode(bytes);
     if let Ok(p) = Plan::decode(bytes) {
         let _ = p.check_limits(&Robot::reference());
         let _ = p.p_tot();

@@ -37,6 +37,10 @@ struct Cli {
     /// Where run records (JSON) and samples (CSV) are written.
     #[arg(long, default_value = "runs")]
     runs_dir: PathBuf,
+    /// Stop a run on these shadow-twin alarm classes (comma-separated: collision,
+    /// payload_change, friction_change, encoder_jump, model_lost).
+    #[arg(long, value_delimiter = ',', value_name = "CLASSES")]
+    stop_on: Vec<octotwin::msg::AlarmClass>,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -58,6 +62,7 @@ fn main() -> anyhow::Result<()> {
             ..RunConfig::default()
         },
         runs_dir: cli.runs_dir,
+        stop_on: cli.stop_on,
         ..NodeConfig::default()
     };
     let keys = cli.zenoh.keys()?;

@@ -13,8 +13,8 @@ use std::time::{Duration, Instant};
 use octotwin::cartesian::Floors;
 use octotwin::codec::RejectCounter;
 use octotwin::msg::{
-    ControllerStatus, JointCommand, JointState, Plan, PlanReply, ResetReply, ResetRequest,
-    RunOutcome, RunRecord, Setpoint, StateFlags,
+    AlarmClass, ControllerStatus, JointCommand, JointState, Plan, PlanReply, ResetReply,
+    ResetRequest, RunOutcome, RunRecord, Setpoint, ShadowAlarm, StateFlags,
 };
 use octotwin::tasks::safe_timing;
 use octotwin::{Component, JOINTS, JointVec, Keys, Message, Robot, SCHEMA_VERSION};
@@ -41,6 +41,8 @@ pub struct NodeConfig {
     pub runs_dir: PathBuf,
     /// A run is aborted when no state arrives for this long, s.
     pub twin_timeout: f64,
+    /// Shadow-twin alarm classes that stop a run (protective stop: drives off, brakes on).
+    pub stop_on: Vec<AlarmClass>,
 }
 
 impl Default for NodeConfig {
@@ -51,6 +53,7 @@ impl Default for NodeConfig {
             run: RunConfig::default(),
             runs_dir: PathBuf::from("runs"),
             twin_timeout: 2.0,
+            stop_on: Vec::new(),
         }
     }
 }
@@ -61,6 +64,7 @@ enum Event {
     PlanPut(Vec<u8>),
     Info(Query),
     TwinGone,
+    Alarm(ShadowAlarm),
 }
 
 /// A plan waiting for, or in, execution.
@@ -122,6 +126,25 @@ pub fn run(
             })
             .wait()
             .map_err(zerr("liveliness subscriber"))?
+    };
+    let _alarms = if config.stop_on.is_empty() {
+        None
+    } else {
+        let (tx, rejected, key) = (tx.clone(), rejected.clone(), keys.shadow_alarm());
+        Some(
+            session
+                .declare_subscriber(keys.shadow_alarm())
+                .callback(
+                    move |s| match ShadowAlarm::decode(&s.payload().to_bytes()) {
+                        Ok(alarm) => {
+                            let _ = tx.send(Event::Alarm(alarm));
+                        }
+                        Err(e) => rejected.reject(&key, &e),
+                    },
+                )
+                .wait()
+                .map_err(zerr("alarm subscriber"))?,
+        )
     };
     drop(tx);
     let command = session
@@ -279,6 +302,7 @@ impl Node<'_> {
                         phase = self.abort(phase.take(), "the twin's liveliness token disappeared");
                     }
                 }
+                Event::Alarm(alarm) => phase = self.on_alarm(phase.take(), alarm),
             }
         }
     }
@@ -489,7 +513,7 @@ impl Node<'_> {
                 }
                 None => {
                     self.send(state.step, [0.0; JOINTS], false);
-                    self.finish(&run, outcome, None);
+                    self.finish(&run, outcome, None, None);
                     None
                 }
             },
@@ -509,13 +533,39 @@ impl Node<'_> {
         self.last_command = Some(cmd);
     }
 
+    /// A shadow alarm of a `stop_on` class during a run, raised at or after its first state,
+    /// stops it: drives off, and a record that names the alarm.
+    fn on_alarm(&mut self, phase: Option<Phase>, alarm: ShadowAlarm) -> Option<Phase> {
+        let stops = !alarm.refined && self.config.stop_on.contains(&alarm.class);
+        let Some(Phase::Execute(run)) = phase else {
+            return phase;
+        };
+        if !stops || alarm.step < run.start_step {
+            return Some(Phase::Execute(run));
+        }
+        tracing::warn!(?alarm, "protective stop on a shadow alarm");
+        if let Some(step) = self.last_state.as_ref().map(|s| s.step) {
+            self.send(step, [0.0; JOINTS], false);
+        }
+        let reason = format!(
+            "protective stop: shadow alarm {} on joint {} ({:.4} over {:.4}) at {:.3} s",
+            alarm.class.name(),
+            alarm.joint,
+            alarm.value,
+            alarm.threshold,
+            alarm.sim_time
+        );
+        self.finish(&run, RunOutcome::Aborted, Some(reason), Some(alarm));
+        None
+    }
+
     fn abort(&mut self, phase: Option<Phase>, reason: &str) -> Option<Phase> {
         if let Some(step) = self.last_state.as_ref().map(|s| s.step) {
             self.send(step, [0.0; JOINTS], false);
         }
         match phase {
             Some(Phase::Execute(run)) => {
-                self.finish(&run, RunOutcome::Aborted, Some(reason.into()))
+                self.finish(&run, RunOutcome::Aborted, Some(reason.into()), None)
             }
             Some(Phase::Approach(_, plan)) => self.abort_plan(&plan, reason),
             None => {}
@@ -526,12 +576,19 @@ impl Node<'_> {
     /// Records and publishes an aborted run that never started.
     fn abort_plan(&mut self, plan: &Plan, reason: &str) {
         let run = Run::new(plan.clone(), self.robot, self.config.run.clone(), 0);
-        self.finish(&run, RunOutcome::Aborted, Some(reason.into()));
+        self.finish(&run, RunOutcome::Aborted, Some(reason.into()), None);
     }
 
     /// Writes the record (JSON) and samples (CSV) to disk, then publishes the record.
-    fn finish(&mut self, run: &Run, outcome: RunOutcome, reason: Option<String>) {
+    fn finish(
+        &mut self,
+        run: &Run,
+        outcome: RunOutcome,
+        reason: Option<String>,
+        alarm: Option<ShadowAlarm>,
+    ) {
         let mut record = run.record(outcome, reason.clone());
+        record.alarm = alarm;
         let dir = &self.config.runs_dir;
         let stem = record_stem(dir, record.run_id);
         let csv = dir.join(format!("{stem}.csv"));

@@ -339,6 +339,7 @@ impl Run {
             outcome,
             trip: self.trip.clone(),
             reason,
+            alarm: None,
             planned_p_tot: self.motion.duration(),
             achieved_p_tot: self
                 .settled_at

@@ -234,6 +234,7 @@ pub(crate) mod tests {
             outcome: RunOutcome::Completed,
             trip: None,
             reason: None,
+            alarm: None,
             planned_p_tot: plan.p_tot(),
             achieved_p_tot: plan.p_tot(),
             segment_times: plan.segment_times.clone(),

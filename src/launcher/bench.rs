@@ -306,6 +306,25 @@ pub fn bench(options: &BenchOptions) -> anyhow::Result<()> {
         format!("{:.1} µs", f(&p, "period_ns") / 1e3),
         "goal ≤ 25 µs",
     );
+    t.row(
+        "shadow twin: one period (prediction + observer)",
+        format!("{:.1} µs", f(&p, "shadow_step_ns") / 1e3),
+        "goal ≤ 25 µs",
+    );
+    let d = &p["shadow_detection"];
+    t.row(
+        "shadow twin: collision detection delay (24 steps of 20 % peak torque)",
+        format!(
+            "{:.0} ms (p90 {:.0}, max {:.0})",
+            f(d, "delay_p50_ms"),
+            f(d, "delay_p90_ms"),
+            f(d, "delay_max_ms")
+        ),
+        &format!(
+            "{} missed, {} misclassified; goal ≤ 20 ms",
+            d["missed"], d["wrong"]
+        ),
+    );
 
     // End to end: optimise the B-shape (10 via points, both arms).
     let cell = format!("benchopt{}", std::process::id());

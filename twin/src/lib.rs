@@ -2,11 +2,17 @@
 //! DC motors behind current-mode drives with friction and brakes ([`plant`]), sensors and
 //! the safety state machine ([`sim`]), and the Zenoh node that steps it in lockstep or in
 //! real time ([`node`]). [`model`] exposes the dynamics as a JSON-lines filter; [`perturb`] makes the
-//! simulated plant differ from its description.
+//! simulated plant differ from its description and [`fault`] injects faults into it.
+//! [`shadow`] follows a live robot with the same model and flags divergence
+//! ([`shadow_node`] on Zenoh).
 
 pub mod dynamics;
+pub mod exercise;
+pub mod fault;
 pub mod model;
 pub mod node;
 pub mod perturb;
 pub mod plant;
+pub mod shadow;
+pub mod shadow_node;
 pub mod sim;

@@ -53,6 +53,14 @@ struct Cli {
     /// Seed of the injected command loss.
     #[arg(long, default_value_t = 0)]
     drop_seed: u64,
+    /// Fault injection (tests of the shadow twin): `KIND:TARGET:AT:VALUE`, striking `AT` s
+    /// into every run (torque, payload, friction, encoder; see the `fault` module docs).
+    #[arg(long = "fault", value_name = "SPEC")]
+    faults: Vec<octotwin_twin::fault::Fault>,
+    /// Run as a shadow twin: follow the cell's states and commands, publish residuals and
+    /// alarms, never command anything.
+    #[arg(long)]
+    shadow: bool,
     #[command(subcommand)]
     command: Option<Command>,
 }
@@ -82,6 +90,20 @@ fn main() -> anyhow::Result<()> {
             std::io::stdout().lock(),
         );
     }
+    if cli.shadow {
+        let shadow = octotwin_twin::shadow::Shadow::new(
+            &robot,
+            octotwin_twin::shadow::ShadowConfig::default(),
+            cli.period,
+            cli.substep,
+        );
+        let keys = cli.zenoh.keys()?;
+        cli.realtime_args.apply()?;
+        let session = cli.zenoh.open(Component::Shadow)?;
+        let result = octotwin_twin::shadow_node::run(&session, &keys, &robot, shadow);
+        let _ = zenoh::Wait::wait(session.close());
+        return result;
+    }
     let payload = [cli.payload[0], cli.payload[1]];
     let sim_config = SimConfig {
         period: cli.period,
@@ -100,7 +122,7 @@ fn main() -> anyhow::Result<()> {
     if !perturbation.is_identity() {
         tracing::info!(?perturbation, "plant perturbed from its description");
     }
-    let sim = Sim::perturbed(&robot, &sim_config, &perturbation)?;
+    let sim = Sim::perturbed(&robot, &sim_config, &perturbation)?.with_faults(&cli.faults);
     let node_config = NodeConfig {
         clock: if cli.realtime {
             Clock::Realtime

@@ -398,6 +398,7 @@ impl Node<'_> {
             "payload": sim.plant().payload,
             "requested_payload": sim.requested_payload(),
             "perturbation": sim.perturbation(),
+            "faults": sim.faults(),
             "step": sim.step(),
             "stats": self.stats,
         });

@@ -121,6 +121,10 @@ pub struct Plant {
     pub state: PlantState,
     /// Whether a drive hit the bus voltage since this flag was last cleared.
     pub voltage_saturated: bool,
+    /// Torque from outside (a contact) at each joint, N·m; zero unless a fault is injected.
+    pub external_torque: JointVec,
+    /// Factor on each joint's Coulomb and viscous friction; one unless a fault is injected.
+    pub friction_scale: JointVec,
 }
 
 impl Plant {
@@ -158,6 +162,8 @@ impl Plant {
             payload: [0.0; 2],
             state: PlantState::at_rest([0.0; JOINTS]),
             voltage_saturated: false,
+            external_torque: [0.0; JOINTS],
+            friction_scale: [1.0; JOINTS],
         }
     }
 
@@ -194,7 +200,7 @@ impl Plant {
         let h = self.config.substep;
         let mut torque = [0.0; JOINTS];
         for (j, t) in torque.iter_mut().enumerate() {
-            *t = self.joints[j].torque_per_amp * self.drive(j, input, h);
+            *t = self.joints[j].torque_per_amp * self.drive(j, input, h) + self.external_torque[j];
         }
         let brakes = !input.enabled;
         for arm in Arm::BOTH {
@@ -241,16 +247,19 @@ impl Plant {
         let m = model.mass_matrix(&frames);
         let bias = model.rnea(&frames, &qd, &[0.0; ARM_JOINTS], 1.0);
         let p = |k: usize| &self.joints[o + k];
+        let scale = |k: usize| self.friction_scale[o + k];
         let v = Vector4::from(qd);
         let rhs = m * v + Vector4::from_fn(|k, _| h * (torque[o + k] - bias[k]));
-        let a = m + Matrix4::from_diagonal(&Vector4::from_fn(|k, _| h * p(k).viscous));
+        let a = m + Matrix4::from_diagonal(&Vector4::from_fn(|k, _| h * p(k).viscous * scale(k)));
         // M + h·B is symmetric positive-definite: Cholesky always succeeds for a valid model.
         let Some(chol) = a.cholesky() else {
             tracing::error!("mass matrix not positive-definite at q = {q:?}; step skipped");
             return;
         };
         let v_free = chol.solve(&rhs);
-        let limit = Vector4::from_fn(|k, _| p(k).coulomb + if brakes { p(k).brake } else { 0.0 });
+        let limit = Vector4::from_fn(|k, _| {
+            p(k).coulomb * scale(k) + if brakes { p(k).brake } else { 0.0 }
+        });
         // Friction impulse f·h: q̇⁺ = v_free − W·f with W = h·(M + hB)⁻¹. First guess: every
         // joint slides (f at its bound against v_free). If the resulting velocities keep their
         // signs, that guess satisfies the complementarity conditions and, W being positive-
@@ -329,5 +338,60 @@ pub fn time_physics(robot: &Robot) -> serde_json::Value {
         }),
         200,
     );
-    serde_json::json!({ "forward_dynamics_ns": fd, "substep_ns": substep, "period_ns": period })
+    let shadow = median(shadow_step(robot, q), 200);
+    serde_json::json!({
+        "forward_dynamics_ns": fd,
+        "substep_ns": substep,
+        "period_ns": period,
+        "shadow_step_ns": shadow,
+        "shadow_detection": crate::exercise::detection_latency(robot),
+    })
+}
+
+/// One period of the shadow twin (prediction, momentum observer, checks) following the
+/// plant twin holding `q` against gravity: 1000 recorded periods, replayed in a loop.
+fn shadow_step(robot: &Robot, q: JointVec) -> Box<dyn FnMut()> {
+    use crate::sim::{Sim, SimConfig};
+    use octotwin::msg::{JointCommand, ResetRequest};
+    let config = SimConfig::default();
+    let mut shadow = crate::shadow::Shadow::new(
+        robot,
+        crate::shadow::ShadowConfig::default(),
+        config.period,
+        config.plant.substep,
+    );
+    let Ok(mut sim) = Sim::new(robot, &config) else {
+        return Box::new(|| {});
+    };
+    let _ = sim.reset(&ResetRequest {
+        schema: octotwin::SCHEMA_VERSION,
+        q: Some(q),
+        payload: None,
+    });
+    let gravity = RobotModel::new(robot).terms(&q, &[0.0; JOINTS], &[0.0; JOINTS], [0.0; 2]);
+    let current = std::array::from_fn(|j| gravity.gravity[j] / robot.drives[j].torque_per_amp());
+    let mut recorded = Vec::new();
+    let mut command: Option<JointCommand> = None;
+    for _ in 0..1000 {
+        let state = sim.state();
+        let cmd = JointCommand {
+            schema: octotwin::SCHEMA_VERSION,
+            step: state.step,
+            current,
+            enable: true,
+        };
+        recorded.push((state, command.replace(cmd.clone())));
+        sim.command(&cmd);
+        sim.advance();
+    }
+    let mut i = 0;
+    Box::new(move || {
+        if i == recorded.len() {
+            shadow.restart();
+            i = 0;
+        }
+        let (state, command) = &recorded[i];
+        std::hint::black_box(shadow.step(state, command.as_ref()));
+        i += 1;
+    })
 }

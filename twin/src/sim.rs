@@ -11,6 +11,7 @@ use rand_distr::{Distribution, StandardNormal};
 
 use std::collections::VecDeque;
 
+use crate::fault::{ArmedFault, Fault, FaultKind};
 use crate::perturb::Perturbation;
 use crate::plant::{DriveInput, Plant, PlantConfig, PlantState};
 
@@ -56,6 +57,8 @@ struct Sensors {
     torque_per_amp: JointVec,
     noise: Option<(ChaCha8Rng, f64, f64)>,
     last_q: JointVec,
+    /// Injected encoder offsets, rad.
+    offset: JointVec,
 }
 
 impl Sensors {
@@ -75,13 +78,14 @@ impl Sensors {
                 )
             }),
             last_q: [0.0; JOINTS],
+            offset: [0.0; JOINTS],
         }
     }
 
     /// Encoder reading: position in counts (plus noise), rounded to whole counts.
     fn position(&mut self, q: &JointVec) -> JointVec {
         std::array::from_fn(|j| {
-            let mut counts = q[j] / self.resolution[j];
+            let mut counts = (q[j] + self.offset[j]) / self.resolution[j];
             if let Some((rng, sigma, _)) = &mut self.noise {
                 let n: f64 = StandardNormal.sample(rng);
                 counts += *sigma * n;
@@ -133,6 +137,10 @@ pub struct Sim {
     requested_payload: [f64; 2],
     /// Drive inputs waiting out the drive delay, oldest first.
     delayed: VecDeque<DriveInput>,
+    /// Injected faults, armed at each reset.
+    faults: Vec<ArmedFault>,
+    /// Step of the last reset (fault times count from it).
+    reset_step: u64,
 }
 
 impl Sim {
@@ -175,6 +183,8 @@ impl Sim {
             perturbation: perturbation.clone(),
             requested_payload: [0.0; 2],
             delayed: VecDeque::new(),
+            faults: Vec::new(),
+            reset_step: 0,
         };
         sim.reset(&ResetRequest {
             schema: SCHEMA_VERSION,
@@ -183,7 +193,45 @@ impl Sim {
         })
         .map_err(anyhow::Error::msg)?;
         sim.step = 0;
+        sim.reset_step = 0;
         Ok(sim)
+    }
+
+    /// Injects `faults` (see [`crate::fault`]): each strikes at its time into every run.
+    pub fn with_faults(mut self, faults: &[Fault]) -> Sim {
+        self.faults = faults
+            .iter()
+            .map(|&fault| ArmedFault { fault, onset: None })
+            .collect();
+        self
+    }
+
+    /// The injected faults and their onsets in the current run.
+    pub fn faults(&self) -> &[ArmedFault] {
+        &self.faults
+    }
+
+    /// Applies the faults due at the start of the coming period.
+    fn strike_faults(&mut self) {
+        let since_reset = (self.step - self.reset_step) as f64 * self.period;
+        for armed in &mut self.faults {
+            let f = armed.fault;
+            // Half a period of slack: the fault strikes at the period that starts at `at`.
+            if armed.onset.is_some() || since_reset + 0.5 * self.period < f.at {
+                continue;
+            }
+            armed.onset = Some(self.sim_time);
+            tracing::info!(fault = ?f, sim_time = self.sim_time, "injected fault strikes");
+            match f.kind {
+                FaultKind::Torque => self.plant.external_torque[f.target] += f.value,
+                FaultKind::Payload => {
+                    let m = &mut self.plant.payload[f.target];
+                    *m = (*m + f.value).max(0.0);
+                }
+                FaultKind::Friction => self.plant.friction_scale[f.target] = f.value,
+                FaultKind::Encoder => self.sensors.offset[f.target] += f.value,
+            }
+        }
     }
 
     /// Marks states as coming from a wall-clock loop.
@@ -263,6 +311,7 @@ impl Sim {
 
     /// Integrates one control period with the current input and advances the step.
     pub fn advance(&mut self) {
+        self.strike_faults();
         let input = self.delayed_input();
         self.plant.advance(&input, self.substeps);
         self.step += 1;
@@ -331,10 +380,17 @@ impl Sim {
         self.requested_payload = payload;
         self.plant.payload = std::array::from_fn(|a| payload[a] + self.perturbation.payload[a]);
         self.delayed.clear();
+        self.plant.external_torque = [0.0; JOINTS];
+        self.plant.friction_scale = [1.0; JOINTS];
+        self.sensors.offset = [0.0; JOINTS];
+        for armed in &mut self.faults {
+            armed.onset = None;
+        }
         self.sensors.rest_at(&q);
         self.input = DriveInput::OFF;
         self.stop = None;
         self.step += 1;
+        self.reset_step = self.step;
         self.sim_time = self.step as f64 * self.period;
         Ok(ResetReply {
             schema: SCHEMA_VERSION,

@@ -14,12 +14,18 @@
 //! - `optimizer/{p_tot,current_ratio,velocity_ratio}` on the `run` timeline (iteration) and
 //!   `runs/{p_tot,…}` on the `run_id` timeline; both also on `sim_time`, at the end of the
 //!   run they report, so the layout's plots all work on the timeline the viewer opens with.
+//! - `shadow/{joint}/{external_torque,position}`: the shadow twin's residuals on `sim_time`
+//!   (momentum-observer torque, N·m; predicted − measured position, rad), in columns like
+//!   the track record; `shadow/alarms` its alarms as text-log entries, and
+//!   `world/{arm}/link{k}/alarm` a red marker at the joint of the alarmed link.
 
 use std::collections::VecDeque;
 
 use nalgebra::UnitQuaternion;
 use octotwin::kinematics::arm_q;
-use octotwin::msg::{JointState, OptimizerStatus, Plan, RunRecord, Setpoint};
+use octotwin::msg::{
+    JointState, OptimizerStatus, Plan, RunRecord, Setpoint, ShadowAlarm, ShadowResidual,
+};
 use octotwin::{ARM_JOINTS, Arm, JOINTS, Robot};
 use rerun::{RecordingStream, TimeColumn};
 
@@ -55,6 +61,8 @@ pub struct Bridge {
     /// Per joint: position, velocity, torque, current (actual), then the desired ones.
     actual: Vec<[Series; 4]>,
     desired: Vec<[Series; 4]>,
+    /// Per joint: the shadow's external torque and position residual.
+    shadow: Vec<[Series; 2]>,
     pending: usize,
     trail: [Vec<[f32; 3]>; 2],
     last_run: Option<u64>,
@@ -105,6 +113,9 @@ const JOINT_COLOURS: [u32; JOINTS] = [
 ];
 
 const QUANTITIES: [&str; 4] = ["position", "velocity", "torque", "current"];
+
+/// The shadow twin's residuals logged per joint.
+const SHADOW_RESIDUALS: [&str; 2] = ["external_torque", "position"];
 
 fn err(e: impl std::fmt::Display) -> anyhow::Error {
     anyhow::anyhow!("rerun: {e}")
@@ -164,6 +175,15 @@ impl Bridge {
                 }
             }
         }
+        for j in 0..JOINTS {
+            for r in SHADOW_RESIDUALS {
+                let style = rerun::SeriesLines::new()
+                    .with_colors([JOINT_COLOURS[j]])
+                    .with_names([joint_name(j)]);
+                rec.log_static(format!("shadow/{}/{r}", joint_name(j)), &style)
+                    .map_err(err)?;
+            }
+        }
         blueprint(&rec)?;
         Ok(Bridge {
             rec,
@@ -171,6 +191,7 @@ impl Bridge {
             period,
             actual: (0..JOINTS).map(|_| Default::default()).collect(),
             desired: (0..JOINTS).map(|_| Default::default()).collect(),
+            shadow: (0..JOINTS).map(|_| Default::default()).collect(),
             pending: 0,
             trail: [Vec::new(), Vec::new()],
             last_run: None,
@@ -379,8 +400,73 @@ impl Bridge {
         Ok(())
     }
 
+    /// One residual of the shadow twin, queued like the track record.
+    pub fn residual(&mut self, r: &ShadowResidual) -> anyhow::Result<()> {
+        for j in 0..JOINTS {
+            let s = &mut self.shadow[j];
+            s[0].push(r.sim_time, r.external_torque[j]);
+            s[1].push(r.sim_time, r.q[j]);
+        }
+        Ok(())
+    }
+
+    /// A shadow alarm: a text-log entry and a marker on the alarmed link.
+    pub fn alarm(&mut self, a: &ShadowAlarm) -> anyhow::Result<()> {
+        self.rec.reset_time();
+        self.rec.set_duration_secs("sim_time", a.sim_time);
+        let text = format!(
+            "{}{} on {}: {:.4} (threshold {:.4}) at step {}",
+            a.class.name(),
+            if a.refined { " (refined)" } else { "" },
+            joint_name(a.joint),
+            a.value,
+            a.threshold,
+            a.step
+        );
+        self.rec
+            .log(
+                "shadow/alarms",
+                &rerun::TextLog::new(text).with_level(rerun::TextLogLevel::WARN),
+            )
+            .map_err(err)?;
+        let arm = Arm::of_joint(a.joint);
+        let link = a.joint - arm.offset() + 1;
+        self.rec
+            .log(
+                format!("world/{}/link{link}/alarm", arm.name()),
+                &rerun::Points3D::new([[0.0f32; 3]])
+                    .with_radii([0.05])
+                    .with_colors([0xD64545FF]),
+            )
+            .map_err(err)
+    }
+
+    fn flush_shadow(&mut self) -> anyhow::Result<()> {
+        for j in 0..JOINTS {
+            for (k, r) in SHADOW_RESIDUALS.iter().enumerate() {
+                let series = &mut self.shadow[j][k];
+                if series.times.is_empty() {
+                    continue;
+                }
+                let times = std::mem::take(&mut series.times);
+                let values = std::mem::take(&mut series.values);
+                self.rec
+                    .send_columns(
+                        format!("shadow/{}/{r}", joint_name(j)),
+                        [TimeColumn::new_duration_secs("sim_time", times)],
+                        rerun::Scalars::new(values)
+                            .columns_of_unit_batches()
+                            .map_err(err)?,
+                    )
+                    .map_err(err)?;
+            }
+        }
+        Ok(())
+    }
+
     /// Sends the pending time-series columns, and the limits as two-point constant series.
     pub fn flush_series(&mut self) -> anyhow::Result<()> {
+        self.flush_shadow()?;
         let limits = (self.robot.current_limits(), self.robot.velocity_limits());
         for j in 0..JOINTS {
             let name = joint_name(j);
@@ -593,17 +679,33 @@ fn run_column(title: String, run: &str) -> rerun::blueprint::ContainerLike {
 /// The live layout: the arms in 3D on the left, the track records of position, velocity,
 /// torque and current on the right, the optimiser below (on `sim_time`).
 fn live_layout() -> rerun::blueprint::ContainerLike {
-    use rerun::blueprint::{Horizontal, Spatial3DView, TimeSeriesView, Vertical};
+    use rerun::blueprint::{Horizontal, Spatial3DView, TextLogView, TimeSeriesView, Vertical};
     let plots = QUANTITIES.map(|q| {
         TimeSeriesView::new(q)
             .with_origin("track")
             .with_contents(plot_contents(q))
             .into()
     });
+    let shadow = SHADOW_RESIDUALS.map(|r| {
+        TimeSeriesView::new(format!("shadow {r}"))
+            .with_origin("shadow")
+            .with_contents(
+                (0..JOINTS)
+                    .map(|j| format!("+ shadow/{}/{r}", joint_name(j)))
+                    .collect::<Vec<_>>(),
+            )
+            .into()
+    });
+    let [torque, position] = shadow;
     let left = Vertical::new([
         Spatial3DView::new("dual arm").with_origin("world").into(),
         TimeSeriesView::new("optimiser")
             .with_origin("optimizer")
+            .into(),
+        torque,
+        position,
+        TextLogView::new("shadow alarms")
+            .with_origin("shadow/alarms")
             .into(),
     ]);
     Horizontal::new([left.into(), Vertical::new(plots).into()])

@@ -10,7 +10,9 @@ use std::sync::mpsc::{self, RecvTimeoutError, SyncSender};
 use std::time::Duration;
 
 use octotwin::codec::RejectCounter;
-use octotwin::msg::{JointState, OptimizerStatus, Plan, RunRecord, Setpoint};
+use octotwin::msg::{
+    JointState, OptimizerStatus, Plan, RunRecord, Setpoint, ShadowAlarm, ShadowResidual,
+};
 use octotwin::{Component, Keys, Message, Robot};
 use zenoh::query::Query;
 use zenoh::sample::SampleKind;
@@ -27,6 +29,8 @@ enum Event {
     Plan(Vec<u8>),
     Record(Vec<u8>),
     Status(Vec<u8>),
+    Residual(Vec<u8>),
+    Alarm(Vec<u8>),
     Info(Query),
     Exit,
 }
@@ -75,6 +79,8 @@ pub fn run(
         subscribe(keys.active_plan(), Event::Plan)?,
         subscribe(keys.run_records(), Event::Record)?,
         subscribe(keys.optimizer_status(), Event::Status)?,
+        subscribe(keys.shadow_residual(), Event::Residual)?,
+        subscribe(keys.shadow_alarm(), Event::Alarm)?,
     ];
     let _info = {
         let (tx, dropped) = (tx.clone(), dropped.clone());
@@ -147,6 +153,11 @@ pub fn run(
             }
             Event::Status(b) => decode(&b, &keys.optimizer_status(), &rejected)
                 .map(|s: OptimizerStatus| bridge.optimizer(&s)),
+            Event::Residual(b) => decode(&b, &keys.shadow_residual(), &rejected)
+                .map(|r: ShadowResidual| bridge.residual(&r)),
+            Event::Alarm(b) => {
+                decode(&b, &keys.shadow_alarm(), &rejected).map(|a: ShadowAlarm| bridge.alarm(&a))
+            }
             Event::Info(query) => {
                 let stats = ViewerStats {
                     states: bridge.logged_states,

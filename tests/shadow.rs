@@ -1,0 +1,203 @@
+//! The shadow twin (`octotwin-twin --shadow`) as real processes beside a plant twin and a
+//! controller: the plant develops a fault the shadow does not know (`--fault`), and the
+//! shadow must alarm it within 20 ms of its onset with the right joint and class; over
+//! nominal runs with sensor noise it must raise none, in lockstep and in real time.
+
+mod common;
+
+use std::sync::mpsc;
+use std::time::Duration;
+
+use octotwin::msg::{AlarmClass, Plan, RunOutcome, ShadowAlarm};
+use octotwin::tasks::{self, TaskKind};
+use octotwin::{Component, Message, Robot};
+use zenoh::Wait;
+
+/// The detection goal: an alarm within 20 ms of the fault's onset.
+const DETECTION: f64 = 0.020;
+
+/// The B-shaped letter at its safe segment times / 2.5 (5.5 s instead of 13.8 s; the
+/// joints stay within their limits), so that 20 runs take little time.
+fn b_shape(run_id: u64) -> Plan {
+    let mut plan = tasks::build(&Robot::reference(), TaskKind::BShape, 2)
+        .unwrap()
+        .plan;
+    plan.run_id = run_id;
+    for t in &mut plan.segment_times {
+        *t /= 2.5;
+    }
+    plan
+}
+
+/// Twin (with `twin_args`, sensor noise on), controller and shadow, all up; and the alarms
+/// the shadow publishes.
+fn cell(
+    name: &str,
+    twin_args: &[&str],
+    controller_args: &[&str],
+) -> (
+    common::Cell,
+    mpsc::Receiver<ShadowAlarm>,
+    zenoh::pubsub::Subscriber<()>,
+) {
+    let mut twin: Vec<String> = vec!["--noise-seed".into(), "1".into()];
+    twin.extend(twin_args.iter().map(|a| a.to_string()));
+    let mut controller: Vec<String> = vec!["--runs-dir".into(), "runs".into()];
+    controller.extend(controller_args.iter().map(|a| a.to_string()));
+    let cell = common::start(
+        name,
+        &[
+            ("octotwin-twin", twin),
+            ("octotwin-controller", controller),
+            ("octotwin-twin", vec!["--shadow".into()]),
+        ],
+    );
+    let client = cell.client();
+    for c in [Component::Twin, Component::Controller, Component::Shadow] {
+        client.wait_for(c, Duration::from_secs(20)).unwrap();
+    }
+    let (tx, rx) = mpsc::channel();
+    let sub = cell
+        .session
+        .declare_subscriber(cell.keys.shadow_alarm())
+        .callback(move |s| {
+            if let Ok(a) = ShadowAlarm::decode(&s.payload().to_bytes()) {
+                let _ = tx.send(a);
+            }
+        })
+        .wait()
+        .unwrap();
+    (cell, rx, sub)
+}
+
+fn info(cell: &common::Cell, component: Component) -> serde_json::Value {
+    let replies = cell.session.get(cell.keys.info(component)).wait().unwrap();
+    let sample = replies.recv().unwrap().into_result().unwrap();
+    octotwin::msg::ComponentInfo::decode(&sample.payload().to_bytes())
+        .unwrap()
+        .config
+}
+
+/// Runs the B-shape with `fault` injected 1 s into the run; returns the alarms (after the
+/// shadow had time to refine them) and the fault's onset.
+fn faulty_run(name: &str, fault: &str) -> (Vec<ShadowAlarm>, f64) {
+    let (cell, alarms, _sub) = cell(name, &["--fault", fault], &[]);
+    let record = cell.client().run(&b_shape(1)).expect("run");
+    std::thread::sleep(Duration::from_millis(300));
+    let onset = info(&cell, Component::Twin)["faults"][0]["onset"]
+        .as_f64()
+        .expect("the fault struck");
+    let alarms: Vec<ShadowAlarm> = alarms.try_iter().collect();
+    println!(
+        "{fault}: {:?}, onset {onset:.3} s, alarms {alarms:#?}",
+        record.outcome
+    );
+    (alarms, onset)
+}
+
+fn assert_first(alarms: &[ShadowAlarm], onset: f64, class: AlarmClass, joint: usize) {
+    let first = alarms.first().expect("an alarm");
+    assert_eq!((first.class, first.joint), (class, joint), "{alarms:?}");
+    let delay = first.sim_time - onset;
+    assert!(
+        (0.0..=DETECTION + 1e-9).contains(&delay),
+        "alarmed {delay:.3} s after the onset"
+    );
+}
+
+#[test]
+fn a_collision_is_alarmed_within_20_ms_on_the_contact_joint() {
+    // 30 N·m on the left elbow (joint 2): 20 % of its peak torque.
+    let (alarms, onset) = faulty_run("shadow-collision", "torque:2:1.0:30");
+    assert_first(&alarms, onset, AlarmClass::Collision, 2);
+}
+
+#[test]
+fn a_payload_change_is_alarmed_within_20_ms_and_estimated_within_10_percent() {
+    // 3 kg picked up at the right TCP, unknown to the controller and the shadow.
+    let (alarms, onset) = faulty_run("shadow-payload", "payload:1:1.0:3");
+    assert_first(&alarms, onset, AlarmClass::PayloadChange, 7);
+    let refined = alarms
+        .iter()
+        .find(|a| a.refined)
+        .expect("a refined estimate");
+    assert!(
+        (refined.value - 3.0).abs() <= 0.3,
+        "estimated {:.3} kg",
+        refined.value
+    );
+}
+
+#[test]
+fn an_encoder_jump_is_alarmed_within_20_ms() {
+    let (alarms, onset) = faulty_run("shadow-encoder", "encoder:4:1.0:0.002");
+    assert_first(&alarms, onset, AlarmClass::EncoderJump, 4);
+}
+
+#[test]
+fn a_friction_rise_is_alarmed_on_its_joint() {
+    // Friction is the slow channel (time constant 200 ms): no 20 ms goal, see the docs.
+    let (alarms, onset) = faulty_run("shadow-friction", "friction:2:1.0:3");
+    let first = alarms.first().expect("an alarm");
+    assert_eq!((first.class, first.joint), (AlarmClass::FrictionChange, 2));
+    println!(
+        "friction alarmed {:.3} s after the onset",
+        first.sim_time - onset
+    );
+}
+
+#[test]
+fn a_controller_told_to_stop_on_collisions_stops_the_run_and_names_the_alarm() {
+    let (cell, _alarms, _sub) = cell(
+        "shadow-stop",
+        &["--fault", "torque:2:1.0:30"],
+        &["--stop-on", "collision,encoder_jump"],
+    );
+    let record = cell.client().run(&b_shape(1)).expect("run");
+    assert_eq!(record.outcome, RunOutcome::Aborted, "{record:?}");
+    let alarm = record.alarm.as_ref().expect("the record names the alarm");
+    assert_eq!((alarm.class, alarm.joint), (AlarmClass::Collision, 2));
+    let reason = record.reason.as_deref().unwrap_or_default();
+    assert!(reason.contains("collision"), "{reason}");
+    // Stopped at the alarm, 1 s into a 5.5 s run (steps count from the run's start).
+    assert!(record.steps < 1100, "{} steps", record.steps);
+}
+
+/// Runs `runs` nominal B-shapes and returns the alarms and the shadow's counters.
+fn nominal_runs(
+    name: &str,
+    twin_args: &[&str],
+    runs: u64,
+) -> (Vec<ShadowAlarm>, serde_json::Value, u64) {
+    let (cell, alarms, _sub) = cell(name, twin_args, &[]);
+    let mut completed = 0;
+    for id in 1..=runs {
+        let record = cell.client().run(&b_shape(id)).expect("run");
+        completed += u64::from(record.outcome == RunOutcome::Completed);
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    let stats = info(&cell, Component::Shadow)["stats"].clone();
+    (alarms.try_iter().collect(), stats, completed)
+}
+
+#[test]
+fn twenty_nominal_lockstep_runs_with_noise_raise_no_alarm() {
+    let (alarms, stats, completed) = nominal_runs("shadow-nominal", &[], 20);
+    println!("lockstep: {completed}/20 completed, shadow {stats}");
+    assert!(alarms.is_empty(), "{alarms:#?}");
+    assert_eq!(completed, 20);
+    // The shadow followed the runs (about 2 s of states each).
+    assert!(stats["followed"].as_u64().unwrap() > 20 * 1500, "{stats}");
+}
+
+#[test]
+fn twenty_nominal_realtime_runs_with_noise_raise_no_alarm() {
+    let (alarms, stats, completed) = nominal_runs(
+        "shadow-nominal-rt",
+        &["--realtime", "--watchdog", "200"],
+        20,
+    );
+    println!("real time: {completed}/20 completed, shadow {stats}");
+    assert!(alarms.is_empty(), "{alarms:#?}");
+    assert!(stats["followed"].as_u64().unwrap() > 20 * 1000, "{stats}");
+}
