@@ -159,8 +159,9 @@ fn a_controller_told_to_stop_on_collisions_stops_the_run_and_names_the_alarm() {
     assert_eq!((alarm.class, alarm.joint), (AlarmClass::Collision, 2));
     let reason = record.reason.as_deref().unwrap_or_default();
     assert!(reason.contains("collision"), "{reason}");
-    // Stopped at the alarm, 1 s into a 5.5 s run (steps count from the run's start).
-    assert!(record.steps < 1100, "{} steps", record.steps);
+    // Stopped at the alarm, within 20 ms of the onset 1 s into a 5.5 s run (the record's
+    // steps count from the run's start).
+    assert!(record.steps <= 1000 + 20 + 2, "{} steps", record.steps);
 }
 
 /// Runs `runs` nominal B-shapes and returns the alarms and the shadow's counters.
@@ -186,7 +187,7 @@ fn twenty_nominal_lockstep_runs_with_noise_raise_no_alarm() {
     println!("lockstep: {completed}/20 completed, shadow {stats}");
     assert!(alarms.is_empty(), "{alarms:#?}");
     assert_eq!(completed, 20);
-    // The shadow followed the runs (about 2 s of states each).
+    // The shadow followed the runs (about 5.5 s of states each).
     assert!(stats["followed"].as_u64().unwrap() > 20 * 1500, "{stats}");
 }
 

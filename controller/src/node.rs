@@ -184,6 +184,7 @@ pub fn run(
         rejected,
         last_state: None,
         last_command: None,
+        disable_next: false,
         runs: 0,
     };
     tracing::info!(cell = keys.prefix(), runs_dir = %config.runs_dir.display(), "controller ready");
@@ -219,6 +220,9 @@ struct Node<'a> {
     last_state: Option<JointState>,
     /// The last command sent, sent again if the twin repeats its state.
     last_command: Option<JointCommand>,
+    /// A stop's drives-off command also answers the next state: a lockstep twin may already
+    /// be a step ahead of the one the stop was sent for, and drops a command for an old step.
+    disable_next: bool,
     runs: u64,
 }
 
@@ -266,6 +270,9 @@ impl Node<'_> {
                         .as_ref()
                         .is_none_or(|s| s.step != state.step);
                     self.last_state = Some(state.clone());
+                    if phase.is_none() && std::mem::take(&mut self.disable_next) {
+                        self.send(state.step, [0.0; JOINTS], false);
+                    }
                     if let Some(p) = phase.take() {
                         if new_step {
                             last_progress = Instant::now();
@@ -387,6 +394,7 @@ impl Node<'_> {
 
     /// Brings the robot to rest at P_0: reset in simulation, else a slow move.
     fn start(&mut self, plan: Plan) -> Option<Phase> {
+        self.disable_next = false;
         octotwin::session::publish(self.session, &self.keys.active_plan(), &plan);
         self.controllers.reset();
         self.last_command = None;
@@ -547,6 +555,7 @@ impl Node<'_> {
         if let Some(step) = self.last_state.as_ref().map(|s| s.step) {
             self.send(step, [0.0; JOINTS], false);
         }
+        self.disable_next = true;
         let reason = format!(
             "protective stop: shadow alarm {} on joint {} ({:.4} over {:.4}) at {:.3} s",
             alarm.class.name(),
@@ -563,6 +572,7 @@ impl Node<'_> {
         if let Some(step) = self.last_state.as_ref().map(|s| s.step) {
             self.send(step, [0.0; JOINTS], false);
         }
+        self.disable_next = true;
         match phase {
             Some(Phase::Execute(run)) => {
                 self.finish(&run, RunOutcome::Aborted, Some(reason.into()), None)

@@ -1,7 +1,7 @@
 //! A shadowed exercise of the plant twin: a computed-torque loop swings every joint through
 //! a sinusoid (±0.4 rad about a pose away from the stretched arm, 2–4 rad/s) while the
 //! shadow follows the states in process. The shadow's tests and `octotwin-twin bench`
-//! (detection latency) run on it.
+//! (detection latency, time per period) run on it.
 
 use octotwin::SCHEMA_VERSION;
 use octotwin::msg::{JointCommand, JointState, ResetRequest, ShadowAlarm};
@@ -43,12 +43,9 @@ pub fn exercise(robot: &Robot, faults: &[Fault], noise: Option<u64>, seconds: f6
         q: Some([0.0; JOINTS]),
         payload: Some([0.0; 2]),
     });
-    let mut shadow = Shadow::new(
-        robot,
-        ShadowConfig::default(),
-        config.period,
-        config.plant.substep,
-    );
+    let Ok(mut shadow) = Shadow::new(robot, ShadowConfig::default(), config.period) else {
+        return Exercised::default();
+    };
     let model = RobotModel::new(robot);
     let mut seen = Exercised::default();
     let start = sim.step();
@@ -114,7 +111,8 @@ fn computed_torque(robot: &Robot, model: &RobotModel, s: &JointState, t: f64) ->
 /// missed or alarmed with another class or joint within 100 ms.
 pub fn detection_latency(robot: &Robot) -> serde_json::Value {
     let mut delays = Vec::new();
-    let (mut missed, mut wrong) = (0, 0);
+    let mut per_joint = vec![Vec::new(); JOINTS];
+    let (mut missed, mut wrong) = (0, Vec::new());
     for j in 0..JOINTS {
         for (i, at) in [0.6, 0.9, 1.2].into_iter().enumerate() {
             let fault = Fault {
@@ -131,11 +129,19 @@ pub fn detection_latency(robot: &Robot) -> serde_json::Value {
             );
             let onset = seen.onset.unwrap_or(at);
             match seen.alarms.first() {
+                Some(a) if a.sim_time < onset => {
+                    wrong.push(format!("{} before the onset", a.class.name()))
+                }
                 Some(a) if a.sim_time - onset > 0.1 => missed += 1,
                 Some(a) if a.class == octotwin::msg::AlarmClass::Collision && a.joint == j => {
-                    delays.push((a.sim_time - onset) * 1e3)
+                    delays.push((a.sim_time - onset) * 1e3);
+                    per_joint[j].push(((a.sim_time - onset) * 1e3).round());
                 }
-                Some(_) => wrong += 1,
+                Some(a) => wrong.push(format!(
+                    "{} on joint {} for joint {j}",
+                    a.class.name(),
+                    a.joint
+                )),
                 None => missed += 1,
             }
         }
@@ -151,9 +157,55 @@ pub fn detection_latency(robot: &Robot) -> serde_json::Value {
         "collisions": 3 * JOINTS,
         "detected": delays.len(),
         "missed": missed,
-        "wrong": wrong,
+        "wrong": wrong.len(),
+        "wrong_alarms": wrong,
+        "delays_ms_per_joint": per_joint,
         "delay_p50_ms": at(0.5),
         "delay_p90_ms": at(0.9),
         "delay_max_ms": at(1.0),
+    })
+}
+
+/// One period of the shadow twin (prediction, momentum observer, checks) following the
+/// plant twin holding `q` against gravity: 1000 recorded periods, replayed in a loop (for
+/// `octotwin-twin bench`).
+pub fn shadow_step(robot: &Robot, q: JointVec) -> Box<dyn FnMut()> {
+    let config = SimConfig::default();
+    let Ok(mut shadow) = Shadow::new(robot, ShadowConfig::default(), config.period) else {
+        return Box::new(|| {});
+    };
+    let Ok(mut sim) = Sim::new(robot, &config) else {
+        return Box::new(|| {});
+    };
+    let _ = sim.reset(&ResetRequest {
+        schema: octotwin::SCHEMA_VERSION,
+        q: Some(q),
+        payload: None,
+    });
+    let gravity = RobotModel::new(robot).terms(&q, &[0.0; JOINTS], &[0.0; JOINTS], [0.0; 2]);
+    let current = std::array::from_fn(|j| gravity.gravity[j] / robot.drives[j].torque_per_amp());
+    let mut recorded = Vec::new();
+    let mut command: Option<JointCommand> = None;
+    for _ in 0..1000 {
+        let state = sim.state();
+        let cmd = JointCommand {
+            schema: octotwin::SCHEMA_VERSION,
+            step: state.step,
+            current,
+            enable: true,
+        };
+        recorded.push((state, command.replace(cmd.clone())));
+        sim.command(&cmd);
+        sim.advance();
+    }
+    let mut i = 0;
+    Box::new(move || {
+        if i == recorded.len() {
+            shadow.restart();
+            i = 0;
+        }
+        let (state, command) = &recorded[i];
+        std::hint::black_box(shadow.step(state, command.as_ref()));
+        i += 1;
     })
 }

@@ -58,8 +58,8 @@ struct Cli {
     #[arg(long = "fault", value_name = "SPEC")]
     faults: Vec<octotwin_twin::fault::Fault>,
     /// Run as a shadow twin: follow the cell's states and commands, publish residuals and
-    /// alarms, never command anything.
-    #[arg(long)]
+    /// alarms, never command anything (`--payload` is the payload known until a plan says).
+    #[arg(long, conflicts_with_all = ["realtime", "perturb", "faults", "noise_seed", "steps"])]
     shadow: bool,
     #[command(subcommand)]
     command: Option<Command>,
@@ -91,12 +91,14 @@ fn main() -> anyhow::Result<()> {
         );
     }
     if cli.shadow {
-        let shadow = octotwin_twin::shadow::Shadow::new(
+        let mut shadow = octotwin_twin::shadow::Shadow::new(
             &robot,
             octotwin_twin::shadow::ShadowConfig::default(),
             cli.period,
-            cli.substep,
-        );
+        )?;
+        let payload = [cli.payload[0], cli.payload[1]];
+        octotwin::msg::check_payload(&payload).map_err(anyhow::Error::msg)?;
+        shadow.set_payload(payload);
         let keys = cli.zenoh.keys()?;
         cli.realtime_args.apply()?;
         let session = cli.zenoh.open(Component::Shadow)?;

@@ -338,60 +338,12 @@ pub fn time_physics(robot: &Robot) -> serde_json::Value {
         }),
         200,
     );
-    let shadow = median(shadow_step(robot, q), 200);
+    let shadow = median(crate::exercise::shadow_step(robot, q), 200);
     serde_json::json!({
         "forward_dynamics_ns": fd,
         "substep_ns": substep,
         "period_ns": period,
         "shadow_step_ns": shadow,
         "shadow_detection": crate::exercise::detection_latency(robot),
-    })
-}
-
-/// One period of the shadow twin (prediction, momentum observer, checks) following the
-/// plant twin holding `q` against gravity: 1000 recorded periods, replayed in a loop.
-fn shadow_step(robot: &Robot, q: JointVec) -> Box<dyn FnMut()> {
-    use crate::sim::{Sim, SimConfig};
-    use octotwin::msg::{JointCommand, ResetRequest};
-    let config = SimConfig::default();
-    let mut shadow = crate::shadow::Shadow::new(
-        robot,
-        crate::shadow::ShadowConfig::default(),
-        config.period,
-        config.plant.substep,
-    );
-    let Ok(mut sim) = Sim::new(robot, &config) else {
-        return Box::new(|| {});
-    };
-    let _ = sim.reset(&ResetRequest {
-        schema: octotwin::SCHEMA_VERSION,
-        q: Some(q),
-        payload: None,
-    });
-    let gravity = RobotModel::new(robot).terms(&q, &[0.0; JOINTS], &[0.0; JOINTS], [0.0; 2]);
-    let current = std::array::from_fn(|j| gravity.gravity[j] / robot.drives[j].torque_per_amp());
-    let mut recorded = Vec::new();
-    let mut command: Option<JointCommand> = None;
-    for _ in 0..1000 {
-        let state = sim.state();
-        let cmd = JointCommand {
-            schema: octotwin::SCHEMA_VERSION,
-            step: state.step,
-            current,
-            enable: true,
-        };
-        recorded.push((state, command.replace(cmd.clone())));
-        sim.command(&cmd);
-        sim.advance();
-    }
-    let mut i = 0;
-    Box::new(move || {
-        if i == recorded.len() {
-            shadow.restart();
-            i = 0;
-        }
-        let (state, command) = &recorded[i];
-        std::hint::black_box(shadow.step(state, command.as_ref()));
-        i += 1;
     })
 }

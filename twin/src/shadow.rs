@@ -22,11 +22,12 @@
 //!   `stick_counts` encoder counts per period may be sticking: its Coulomb friction is taken
 //!   as whatever explains the sample, up to ±F (the plant's stick–slip model).
 //! - **Alarms.** A joint whose |r_j| stays above its threshold for `confirm` periods raises
-//!   an alarm for its arm, classified on the window since the arm's residual first rose
-//!   above half its threshold: the mean τ̂ over the window is fitted by a TCP point mass
-//!   (its torque regressor from the same inverse dynamics); a good fit is a payload change
-//!   with that mass, otherwise a collision on the highest joint over threshold (a contact
-//!   on link j moves only joints ≤ j). A second observer with a slow gain sees friction: a
+//!   an alarm for its arm. The arm's residual is compared, in threshold units, with the
+//!   torque a 1 kg TCP point mass needs (its regressor, from the same inverse dynamics and
+//!   through the same filters): close to the regressor's line it is a payload change,
+//!   otherwise a collision on the highest joint over threshold (a contact on link j moves
+//!   only joints ≤ j). The value is the size of the step whose filtered response best fits
+//!   the last 40 residuals; a payload change is re-estimated over the next 200 ms. A second observer with a slow gain sees friction: a
 //!   residual that opposes the motion of one joint while the fast one stays quiet. After a
 //!   restart the observers alarm only once their start-up transient has decayed (30
 //!   periods).
@@ -62,6 +63,10 @@ pub struct ShadowConfig {
     pub lost_periods: u32,
     /// Below this many encoder counts per period a joint may be sticking.
     pub stick_counts: f64,
+    /// Integration substep of the prediction, s. Twice the plant twin's default: the
+    /// position residuals on the unit tests' exercise are the same (0.72 of their threshold
+    /// at most, with noise) at half the cost.
+    pub prediction_substep: f64,
 }
 
 impl Default for ShadowConfig {
@@ -73,6 +78,7 @@ impl Default for ShadowConfig {
             sigmas: 6.0,
             lost_periods: 10,
             stick_counts: 2.0,
+            prediction_substep: 2e-4,
         }
     }
 }
@@ -195,6 +201,8 @@ pub struct ShadowStats {
     pub reordered: u64,
     /// States whose period had no command to predict with.
     pub missing_commands: u64,
+    /// States out of the joints' reach or speed (validated messages, but no robot's).
+    pub implausible: u64,
     /// Times the shadow stopped following (gaps, drives off, resets, missing commands).
     pub restarts: u64,
     /// Alarms raised.
@@ -229,7 +237,7 @@ struct Momentum {
 }
 
 /// Recent residuals of one arm and its payload regressor through the observer's filters.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug)]
 struct ArmHistory {
     /// Last [`HISTORY`] residuals, oldest first.
     r: VecDeque<Vector4<f64>>,
@@ -238,6 +246,17 @@ struct ArmHistory {
     y: Vector4<f64>,
     /// Whether the arm's residual is below half its threshold on every joint.
     quiet: bool,
+}
+
+impl Default for ArmHistory {
+    fn default() -> Self {
+        ArmHistory {
+            r: VecDeque::with_capacity(HISTORY),
+            y_first: Vector4::zeros(),
+            y: Vector4::zeros(),
+            quiet: true,
+        }
+    }
 }
 
 /// A payload change being re-estimated after its alarm.
@@ -261,6 +280,13 @@ const REFINE_UNTIL: usize = 200;
 /// r ≈ K·M·σ_v, that has decayed below 1 % after 30 samples at K·T = 0.2.
 const ARMING: usize = 30;
 
+/// States this many steps behind the last one are late (reordered); further back, the
+/// robot or twin restarted its count.
+const REORDER_WINDOW: u64 = 64;
+
+/// Periods between two encoder-jump alarms of one joint.
+const JUMP_HOLDOFF: u64 = 100;
+
 /// Periods over which the friction velocity is averaged.
 const FRICTION_SPAN: usize = 6;
 
@@ -282,6 +308,9 @@ pub struct Shadow {
     stick_velocity: JointVec,
     resistance: JointVec,
     back_emf: JointVec,
+    limits: [octotwin::robot::JointLimit; JOINTS],
+    /// Step of each joint's last encoder-jump alarm.
+    last_jump: [Option<u64>; JOINTS],
     /// Last state and the velocity before it.
     last: Option<Sample>,
     /// The last [`FRICTION_SPAN`] + 1 positions, oldest first, for the friction velocity.
@@ -312,18 +341,26 @@ pub struct Shadow {
 
 impl Shadow {
     /// A shadow of `robot` (its nominal description) for states every `period` s; the
-    /// prediction integrates in `substep` steps like the plant twin.
-    pub fn new(robot: &Robot, config: ShadowConfig, period: f64, substep: f64) -> Shadow {
+    /// observers' discrete filters need K·T ≤ 1 (monotone step response).
+    pub fn new(robot: &Robot, config: ShadowConfig, period: f64) -> anyhow::Result<Shadow> {
+        anyhow::ensure!(
+            period > 0.0
+                && config.gain * period <= 1.0
+                && config.slow_gain * period <= 1.0
+                && config.prediction_substep > 0.0,
+            "the shadow needs a positive period with K·T ≤ 1 (K = {} rad/s, T = {period} s)",
+            config.gain
+        );
         let thresholds = Thresholds::from_noise(robot, &config, period);
         let response = step_response(config.gain * period);
-        let substeps = ((period / substep).round() as usize).max(1);
+        let substeps = ((period / config.prediction_substep).round() as usize).max(1);
         let plant_config = PlantConfig {
             substep: period / substeps as f64,
             ..PlantConfig::default()
         };
         let counts = robot.electronics.encoder_counts_per_rev;
         let d = &robot.drives;
-        Shadow {
+        Ok(Shadow {
             model: RobotModel::new(robot),
             predictor: Plant::new(robot, plant_config),
             substeps,
@@ -337,6 +374,8 @@ impl Shadow {
             }),
             resistance: std::array::from_fn(|j| d[j].resistance),
             back_emf: std::array::from_fn(|j| d[j].kb * d[j].gear),
+            limits: robot.limits,
+            last_jump: [None; JOINTS],
             config,
             last: None,
             positions: VecDeque::with_capacity(FRICTION_SPAN + 1),
@@ -356,7 +395,7 @@ impl Shadow {
             observed: 0,
             latched: HashSet::new(),
             stats: ShadowStats::default(),
-        }
+        })
     }
 
     /// The payload the robot is known to carry at each TCP, kg (from the running plan).
@@ -391,7 +430,7 @@ impl Shadow {
     /// Takes state k and the command that drove period k−1 → k (None if it never came).
     pub fn step(&mut self, state: &JointState, command: Option<&JointCommand>) -> Output {
         self.stats.states += 1;
-        let sample = Sample {
+        let mut sample = Sample {
             step: state.step,
             q: state.q,
             v: state.qd,
@@ -399,11 +438,18 @@ impl Shadow {
             torque: state.torque,
             enabled: state.flags.contains(StateFlags::ENABLED),
         };
+        if !self.plausible(&sample) {
+            // Finite but beyond any joint's reach or speed: a sensor or driver fault that
+            // would only make the model's numbers meaningless.
+            self.stats.implausible += 1;
+            self.restart();
+            return Output::default();
+        }
         let Some(last) = self.last.take() else {
             self.last = Some(sample);
             return Output::default();
         };
-        if sample.step <= last.step {
+        if sample.step <= last.step && sample.step + REORDER_WINDOW > last.step {
             self.stats.reordered += 1;
             self.last = Some(last);
             return Output::default();
@@ -412,9 +458,10 @@ impl Shadow {
             // Drives off, a stop or a reset (which also skips a step): nothing to follow.
             return self.restart_at(sample);
         }
-        if sample.step != last.step + 1 {
+        if last.step.checked_add(1) != Some(sample.step) {
+            // A jump forward (lost states) or far back (a restarted robot or twin).
             self.stats.gaps += 1;
-            self.stats.missing_states += sample.step - last.step - 1;
+            self.stats.missing_states += sample.step.saturating_sub(last.step + 1);
             return self.restart_at(sample);
         }
         let Some(command) = command.filter(|c| c.enable) else {
@@ -432,11 +479,12 @@ impl Shadow {
             current: std::array::from_fn(|j| predicted.current[j] - sample.current[j]),
             external_torque: self.r,
         };
-        let jumped = self.check_position(&residual, state, &mut out.alarms);
-        if jumped {
-            // The jump corrupts this velocity sample: follow again from here.
-            self.v_before = None;
+        if self.check_position(&residual.q, state, &mut out.alarms) {
+            // The jump corrupts this velocity sample: keep the previous one, and follow the
+            // momentum again from here (the observers re-arm).
+            sample.v = last.v;
             self.momentum = None;
+            self.observed = 0;
             self.positions.clear();
         } else {
             if self.positions.len() > FRICTION_SPAN {
@@ -444,7 +492,7 @@ impl Shadow {
             }
             self.positions.push_back(sample.q);
             self.observe(&last, &sample);
-            self.detect(state, &sample, &mut out.alarms);
+            self.detect(state, &mut out.alarms);
         }
         self.v_before = Some(last.v);
         self.last = Some(sample);
@@ -454,6 +502,15 @@ impl Shadow {
             ..residual
         });
         out
+    }
+
+    /// Whether a state is within reach of the robot: positions within a radian of the joint
+    /// ranges, velocities within ten times the limits.
+    fn plausible(&self, s: &Sample) -> bool {
+        (0..JOINTS).all(|j| {
+            let l = &self.limits[j];
+            (l.lower - 1.0..=l.upper + 1.0).contains(&s.q[j]) && s.v[j].abs() <= 10.0 * l.velocity
+        })
     }
 
     /// Forgets the history (gap, drives off, reset) and clears every residual and latch.
@@ -475,6 +532,7 @@ impl Shadow {
         self.refinements = [None, None];
         self.lost = 0;
         self.observed = 0;
+        self.last_jump = [None; JOINTS];
         self.latched.clear();
     }
 
@@ -510,24 +568,22 @@ impl Shadow {
     /// Encoder jump and model-lost checks on the position residual; true after a jump.
     fn check_position(
         &mut self,
-        residual: &ShadowResidual,
+        residual: &JointVec,
         state: &JointState,
         alarms: &mut Vec<ShadowAlarm>,
     ) -> bool {
-        let over: Vec<usize> = (0..JOINTS)
-            .filter(|&j| residual.q[j].abs() > self.thresholds.position[j])
-            .collect();
-        if over.is_empty() {
+        let over = |j: &usize| residual[*j].abs() > self.thresholds.position[*j];
+        if !(0..JOINTS).any(|j| over(&j)) {
             self.lost = 0;
             return false;
         }
-        self.lost += 1;
+        self.lost = self.lost.saturating_add(1);
         if self.lost >= self.config.lost_periods {
-            let j = worst(&residual.q, &self.thresholds.position);
+            let j = worst(residual, &self.thresholds.position);
             self.raise(
                 AlarmClass::ModelLost,
                 j,
-                -residual.q[j],
+                residual[j],
                 self.thresholds.position[j],
                 state,
                 alarms,
@@ -535,13 +591,18 @@ impl Shadow {
             return true;
         }
         if self.lost == 1 {
-            for &j in &over {
-                // Not latched: every jump is its own event.
+            for j in (0..JOINTS).filter(over) {
+                // Each jump is its own event, but one joint alarms at most every
+                // JUMP_HOLDOFF periods (a residual hovering at its threshold is one fault).
+                if self.last_jump[j].is_some_and(|k| state.step < k + JUMP_HOLDOFF) {
+                    continue;
+                }
+                self.last_jump[j] = Some(state.step);
                 self.stats.alarms += 1;
                 alarms.push(alarm(
                     AlarmClass::EncoderJump,
                     j,
-                    -residual.q[j],
+                    -residual[j],
                     self.thresholds.position[j],
                     state,
                 ));
@@ -636,6 +697,7 @@ impl Shadow {
             let o = arm.offset();
             let quiet =
                 (o..o + ARM_JOINTS).all(|j| self.r[j].abs() <= 0.5 * self.torque_threshold(j));
+            // Filtered all along: its acceleration term is as noisy as the residual.
             let y = self.payload_regressor(arm, last, now);
             let h = &mut self.history[arm.index()];
             h.y_first += (y - h.y_first) * a;
@@ -668,20 +730,21 @@ impl Shadow {
     }
 
     /// Threshold checks of both observers; raises the alarms they confirm.
-    fn detect(&mut self, state: &JointState, now: &Sample, alarms: &mut Vec<ShadowAlarm>) {
+    fn detect(&mut self, state: &JointState, alarms: &mut Vec<ShadowAlarm>) {
         if self.observed < ARMING {
             return;
         }
+        let slip = self.friction_velocity(&state.qd);
         for j in 0..JOINTS {
             self.above[j] = if self.r[j].abs() > self.torque_threshold(j) {
-                self.above[j] + 1
+                self.above[j].saturating_add(1)
             } else {
                 0
             };
             // Friction opposes the motion: τ_ext = −Δf·sign(q̇).
-            let opposing = self.r_slow[j] * now.v[j] < 0.0;
+            let opposing = self.r_slow[j] * slip[j] < 0.0;
             self.above_slow[j] = if opposing && self.r_slow[j].abs() > self.friction_threshold(j) {
-                self.above_slow[j] + 1
+                self.above_slow[j].saturating_add(1)
             } else {
                 0
             };
@@ -711,11 +774,12 @@ impl Shadow {
                     if self.above_slow[j] < self.config.confirm {
                         continue;
                     }
-                    let threshold = self.friction_threshold(j);
+                    // The friction torque the model lacks: the residual opposes the motion.
+                    let (extra, threshold) = (self.r_slow[j].abs(), self.friction_threshold(j));
                     self.raise(
                         AlarmClass::FrictionChange,
                         j,
-                        self.r_slow[j],
+                        extra,
                         threshold,
                         state,
                         alarms,
@@ -749,6 +813,11 @@ impl Shadow {
         refined.sim_time = state.sim_time;
         refined.refined = true;
         self.refinements[arm.index()] = None;
+        // The robot carries it now: the model takes it on, so the residual of this change
+        // fades and only a further change alarms (until the next plan says otherwise).
+        let i = arm.index();
+        self.payload[i] = (self.payload[i] + refined.value).max(0.0);
+        self.predictor.payload[i] = self.payload[i];
         alarms.push(refined);
     }
 
@@ -765,7 +834,8 @@ impl Shadow {
         let u = h.y.component_mul(&weight);
         let r = Vector4::from(part(&self.r, arm)).component_mul(&weight);
         let cosine = r.dot(&u) / (r.norm() * u.norm()).max(1e-12);
-        if cosine.abs() >= PAYLOAD_COSINE {
+        let misfit = (r - u * (r.dot(&u) / u.norm_squared().max(1e-12))).norm();
+        if cosine.abs() >= PAYLOAD_COSINE && misfit <= PAYLOAD_MISFIT {
             let along: Vec<f64> =
                 h.r.iter()
                     .map(|r| r.component_mul(&weight).dot(&u) / u.norm())
@@ -848,8 +918,16 @@ impl Shadow {
 }
 
 /// Smallest |cosine| (in threshold units) between an arm's residual and its payload
-/// regressor still called a payload change.
-const PAYLOAD_COSINE: f64 = 0.95;
+/// regressor still called a payload change…
+const PAYLOAD_COSINE: f64 = 0.8;
+
+/// … and the largest distance of the residual from the regressor's line, in threshold units
+/// (one is 6 σ of the noise). The distance does not grow with a payload change's size (it is
+/// noise) but grows with a contact's: measured at confirmation on the unit tests' exercise,
+/// 0.10–0.58 for payload changes of 1.5–3 kg, 0.80–1.49 for contacts of 20 % peak torque on
+/// a wrist or an elbow (a wrist torque alone is nearly parallel to the regressor, whose
+/// wrist component dominates in threshold units).
+const PAYLOAD_MISFIT: f64 = 0.7;
 
 /// Unit-step response of two first-order stages with K·T = `a`, sample 0 being the first
 /// sample that carries the step.
@@ -965,12 +1043,12 @@ mod tests {
     #[test]
     fn gaps_restart_the_shadow_without_an_alarm_and_are_counted() {
         let robot = Robot::reference();
-        let mut shadow = Shadow::new(&robot, ShadowConfig::default(), 1e-3, 1e-4);
+        let mut shadow = Shadow::new(&robot, ShadowConfig::default(), 1e-3).unwrap();
         let state = |step: u64| JointState {
             schema: SCHEMA_VERSION,
             step,
             sim_time: step as f64 * 1e-3,
-            q: [0.1 * step as f64; JOINTS], // nonsense motion, but every state is a restart
+            q: [0.0; JOINTS],
             qd: [0.0; JOINTS],
             current: [0.0; JOINTS],
             torque: [0.0; JOINTS],
@@ -982,11 +1060,12 @@ mod tests {
             current: [0.0; JOINTS],
             enable: true,
         };
-        for step in [10, 12, 15, 14, 15, 30] {
+        // A jump forward, a late state, a republished one, a restarted count (far back).
+        for step in [100, 102, 105, 104, 105, 130, 3] {
             let out = shadow.step(&state(step), Some(&command));
             assert!(out.alarms.is_empty() && out.residual.is_none());
         }
         let s = shadow.stats();
-        assert_eq!((s.gaps, s.missing_states, s.reordered), (3, 1 + 2 + 14, 2));
+        assert_eq!((s.gaps, s.missing_states, s.reordered), (4, 1 + 2 + 24, 2));
     }
 }

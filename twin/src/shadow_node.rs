@@ -3,17 +3,21 @@
 //! and alarms. It never publishes on a command, plan or reset key.
 //!
 //! The states may come from the plant twin or from a real robot's driver publishing the same
-//! messages. A state is followed with the command of the period before it; if that command
-//! has not arrived yet (it travels a different route), the state waits for it up to
-//! [`COMMAND_WAIT`] or until the next state.
+//! messages. A state is followed with the command that drove the period before it: in
+//! lockstep the answer to the previous state, which the twin waited for; in real time
+//! (`StateFlags::REALTIME`) the answer to the state before that, since a real-time twin
+//! applies each command from the tick after it arrived. If that command has not arrived yet
+//! (it travels a different route), the state waits for it up to [`COMMAND_WAIT`]; states
+//! are followed in the order they arrived.
 
 use std::collections::VecDeque;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{self, RecvTimeoutError};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use octotwin::codec::RejectCounter;
-use octotwin::msg::{JointCommand, JointState, Plan};
+use octotwin::msg::{JointCommand, JointState, Plan, StateFlags};
 use octotwin::{Component, Keys, Message, Robot};
 use zenoh::qos::CongestionControl;
 use zenoh::query::Query;
@@ -22,16 +26,51 @@ use zenoh::{Session, Wait};
 use crate::shadow::Shadow;
 
 /// How long a state waits for the command of its period.
-pub const COMMAND_WAIT: Duration = Duration::from_millis(5);
+pub const COMMAND_WAIT: Duration = Duration::from_millis(20);
+
+/// States kept waiting for their commands.
+const PENDING_KEPT: usize = 32;
 
 /// Commands kept for states that arrive late.
 const COMMANDS_KEPT: usize = 64;
+
+/// Capacity of the queue between Zenoh's callbacks and the shadow (2 s of traffic).
+const QUEUE: usize = 6_000;
+
+/// The step of the command that drove the period before `state` (see the module docs).
+fn driving_step(state: &JointState) -> Option<u64> {
+    let lag = if state.flags.contains(StateFlags::REALTIME) {
+        2
+    } else {
+        1
+    };
+    state.step.checked_sub(lag)
+}
 
 enum Event {
     State(JointState),
     Command(JointCommand),
     Plan(Plan),
     Info(Query),
+}
+
+/// The command that drove the period before `state`. In real time a late command leaves
+/// the previous one in force (up to the twin's default watchdog of 5 periods); in lockstep
+/// it is exactly the answer to the previous state.
+fn driving_command<'a>(
+    state: &JointState,
+    commands: &'a VecDeque<JointCommand>,
+) -> Option<&'a JointCommand> {
+    let want = driving_step(state)?;
+    let oldest = if state.flags.contains(StateFlags::REALTIME) {
+        want.saturating_sub(5)
+    } else {
+        want
+    };
+    commands
+        .iter()
+        .rev()
+        .find(|c| (oldest..=want).contains(&c.step))
 }
 
 /// Runs the shadow until the process is stopped (or the session closes).
@@ -41,16 +80,19 @@ pub fn run(
     robot: &Robot,
     mut shadow: Shadow,
 ) -> anyhow::Result<()> {
-    let (tx, rx) = mpsc::channel();
+    let (tx, rx) = mpsc::sync_channel(QUEUE);
     let rejected = Arc::new(RejectCounter::default());
+    let dropped = Arc::new(AtomicU64::new(0));
     let subscribe = |key: String, wrap: fn(&[u8]) -> Result<Event, octotwin::DecodeError>| {
-        let (tx, rejected) = (tx.clone(), rejected.clone());
+        let (tx, rejected, dropped) = (tx.clone(), rejected.clone(), dropped.clone());
         let name = key.clone();
         session
             .declare_subscriber(&key)
             .callback(move |sample| match wrap(&sample.payload().to_bytes()) {
                 Ok(event) => {
-                    let _ = tx.send(event);
+                    if tx.try_send(event).is_err() {
+                        dropped.fetch_add(1, Ordering::Relaxed);
+                    }
                 }
                 Err(e) => rejected.reject(&name, &e),
             })
@@ -69,7 +111,7 @@ pub fn run(
         session
             .declare_queryable(keys.info(Component::Shadow))
             .callback(move |q| {
-                let _ = tx.send(Event::Info(q));
+                let _ = tx.try_send(Event::Info(q));
             })
             .wait()
             .map_err(|e| anyhow::anyhow!("declaring info queryable: {e}"))?
@@ -89,14 +131,8 @@ pub fn run(
     tracing::info!(cell = keys.prefix(), "shadow twin following");
 
     let mut commands: VecDeque<JointCommand> = VecDeque::with_capacity(COMMANDS_KEPT);
-    let mut pending: Option<JointState> = None;
     let follow = |shadow: &mut Shadow, state: &JointState, commands: &VecDeque<JointCommand>| {
-        // The command that drove period k−1 → k: the newest one for a state before k.
-        let command = commands.iter().rev().find(|c| c.step < state.step);
-        let out = shadow.step(
-            state,
-            command.filter(|c| c.step + 1 == state.step).or(command),
-        );
+        let out = shadow.step(state, driving_command(state, commands));
         if let Some(r) = out.residual
             && let Err(e) = residuals.put(r.encode()).wait()
         {
@@ -107,37 +143,33 @@ pub fn run(
             octotwin::session::publish(session, &keys.shadow_alarm(), &alarm);
         }
     };
+    // States waiting for their command, oldest first, with their arrival.
+    let mut pending: VecDeque<(JointState, Instant)> = VecDeque::new();
     loop {
+        // Follow, in order, every waiting state whose command came or whose wait is over.
+        while let Some((state, since)) = pending.front() {
+            let ready = driving_command(state, &commands).is_some()
+                || since.elapsed() >= COMMAND_WAIT
+                || pending.len() > PENDING_KEPT;
+            if !ready {
+                break;
+            }
+            if let Some((state, _)) = pending.pop_front() {
+                follow(&mut shadow, &state, &commands);
+            }
+        }
         let event = match rx.recv_timeout(COMMAND_WAIT) {
             Ok(event) => event,
-            Err(RecvTimeoutError::Timeout) => {
-                if let Some(state) = pending.take() {
-                    follow(&mut shadow, &state, &commands);
-                }
-                continue;
-            }
+            Err(RecvTimeoutError::Timeout) => continue,
             Err(RecvTimeoutError::Disconnected) => break,
         };
         match event {
-            Event::State(state) => {
-                if let Some(earlier) = pending.take() {
-                    follow(&mut shadow, &earlier, &commands);
-                }
-                if commands.iter().any(|c| c.step + 1 == state.step) {
-                    follow(&mut shadow, &state, &commands);
-                } else {
-                    pending = Some(state);
-                }
-            }
+            Event::State(state) => pending.push_back((state, Instant::now())),
             Event::Command(cmd) => {
                 if commands.len() == COMMANDS_KEPT {
                     commands.pop_front();
                 }
-                let answers_pending = pending.as_ref().is_some_and(|s| cmd.step + 1 == s.step);
                 commands.push_back(cmd);
-                if answers_pending && let Some(state) = pending.take() {
-                    follow(&mut shadow, &state, &commands);
-                }
             }
             // Only a plan this robot can run says what it carries (the controller checks
             // the same).
@@ -157,6 +189,7 @@ pub fn run(
                     "thresholds": shadow.thresholds(),
                     "stats": shadow.stats(),
                     "rejected": rejected.count(),
+                    "dropped": dropped.load(Ordering::Relaxed),
                 });
                 octotwin::session::reply_info(&query, Component::Shadow, keys, robot, config);
             }

@@ -228,7 +228,7 @@ impl Sim {
                     let m = &mut self.plant.payload[f.target];
                     *m = (*m + f.value).max(0.0);
                 }
-                FaultKind::Friction => self.plant.friction_scale[f.target] = f.value,
+                FaultKind::Friction => self.plant.friction_scale[f.target] *= f.value,
                 FaultKind::Encoder => self.sensors.offset[f.target] += f.value,
             }
         }

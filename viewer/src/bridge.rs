@@ -441,6 +441,25 @@ impl Bridge {
             .map_err(err)
     }
 
+    /// A new run starts without the previous run's alarm markers.
+    fn clear_alarm_markers(&mut self) -> anyhow::Result<()> {
+        self.rec.reset_time();
+        if let Some(t) = self.last_time {
+            self.rec.set_duration_secs("sim_time", t);
+        }
+        for arm in Arm::BOTH {
+            for k in 1..=ARM_JOINTS {
+                self.rec
+                    .log(
+                        format!("world/{}/link{k}/alarm", arm.name()),
+                        &rerun::Clear::flat(),
+                    )
+                    .map_err(err)?;
+            }
+        }
+        Ok(())
+    }
+
     fn flush_shadow(&mut self) -> anyhow::Result<()> {
         for j in 0..JOINTS {
             for (k, r) in SHADOW_RESIDUALS.iter().enumerate() {
@@ -517,6 +536,7 @@ impl Bridge {
 
     /// The plan being executed: its Cartesian path and payload.
     pub fn plan(&mut self, plan: &Plan) -> anyhow::Result<()> {
+        self.clear_alarm_markers()?;
         self.rec.reset_time();
         if let Some(path) = &plan.tcp_path {
             for arm in Arm::BOTH {
