@@ -541,15 +541,17 @@ impl Node<'_> {
         self.last_command = Some(cmd);
     }
 
-    /// A shadow alarm of a `stop_on` class during a run, raised at or after its first state,
-    /// stops it: drives off, and a record that names the alarm.
+    /// A shadow alarm of a `stop_on` class during a run (or the approach to its start),
+    /// raised at or after its first state, stops it: drives off, and a record that names
+    /// the alarm.
     fn on_alarm(&mut self, phase: Option<Phase>, alarm: ShadowAlarm) -> Option<Phase> {
         let stops = !alarm.refined && self.config.stop_on.contains(&alarm.class);
-        let Some(Phase::Execute(run)) = phase else {
-            return phase;
+        let started = match &phase {
+            Some(Phase::Execute(run) | Phase::Approach(run, _)) => run.start_step,
+            None => return None,
         };
-        if !stops || alarm.step < run.start_step {
-            return Some(Phase::Execute(run));
+        if !stops || alarm.step < started {
+            return phase;
         }
         tracing::warn!(?alarm, "protective stop on a shadow alarm");
         if let Some(step) = self.last_state.as_ref().map(|s| s.step) {
@@ -564,6 +566,14 @@ impl Node<'_> {
             alarm.threshold,
             alarm.sim_time
         );
+        let run = match phase {
+            Some(Phase::Execute(run)) => run,
+            // Stopped before it started: the record is the plan's, with no samples.
+            Some(Phase::Approach(_, plan)) => {
+                Run::new(*plan, self.robot, self.config.run.clone(), 0)
+            }
+            None => return None,
+        };
         self.finish(&run, RunOutcome::Aborted, Some(reason), Some(alarm));
         None
     }

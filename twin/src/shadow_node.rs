@@ -13,14 +13,15 @@
 use std::collections::VecDeque;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc::{self, RecvTimeoutError};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
 use std::time::{Duration, Instant};
 
 use octotwin::codec::RejectCounter;
 use octotwin::msg::{JointCommand, JointState, Plan, StateFlags};
 use octotwin::{Component, Keys, Message, Robot};
+use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::CongestionControl;
-use zenoh::query::Query;
+use zenoh::query::{Query, Queryable};
 use zenoh::{Session, Wait};
 
 use crate::shadow::Shadow;
@@ -73,13 +74,17 @@ fn driving_command<'a>(
         .find(|c| (oldest..=want).contains(&c.step))
 }
 
-/// Runs the shadow until the process is stopped (or the session closes).
-pub fn run(
-    session: &Session,
-    keys: &Keys,
-    robot: &Robot,
-    mut shadow: Shadow,
-) -> anyhow::Result<()> {
+/// What the shadow listens to: the queue its callbacks fill, and their counters.
+struct Inputs {
+    rx: Receiver<Event>,
+    rejected: Arc<RejectCounter>,
+    dropped: Arc<AtomicU64>,
+    _subscribers: Vec<Subscriber<()>>,
+    _info: Queryable<()>,
+}
+
+/// Subscribes to the states, commands and active plan, and declares the info queryable.
+fn listen(session: &Session, keys: &Keys) -> anyhow::Result<Inputs> {
     let (tx, rx) = mpsc::sync_channel(QUEUE);
     let rejected = Arc::new(RejectCounter::default());
     let dropped = Arc::new(AtomicU64::new(0));
@@ -99,24 +104,113 @@ pub fn run(
             .wait()
             .map_err(|e| anyhow::anyhow!("declaring subscriber on {key}: {e}"))
     };
-    let _states = subscribe(keys.twin_state(), |b| {
-        JointState::decode(b).map(Event::State)
-    })?;
-    let _commands = subscribe(keys.command(), |b| {
-        JointCommand::decode(b).map(Event::Command)
-    })?;
-    let _plans = subscribe(keys.active_plan(), |b| Plan::decode(b).map(Event::Plan))?;
-    let _info = {
-        let tx = tx.clone();
-        session
-            .declare_queryable(keys.info(Component::Shadow))
-            .callback(move |q| {
-                let _ = tx.try_send(Event::Info(q));
-            })
-            .wait()
-            .map_err(|e| anyhow::anyhow!("declaring info queryable: {e}"))?
-    };
-    drop(tx);
+    let subscribers = vec![
+        subscribe(keys.twin_state(), |b| {
+            JointState::decode(b).map(Event::State)
+        })?,
+        subscribe(keys.command(), |b| {
+            JointCommand::decode(b).map(Event::Command)
+        })?,
+        subscribe(keys.active_plan(), |b| Plan::decode(b).map(Event::Plan))?,
+    ];
+    let info = session
+        .declare_queryable(keys.info(Component::Shadow))
+        .callback(move |q| {
+            let _ = tx.try_send(Event::Info(q));
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("declaring info queryable: {e}"))?;
+    Ok(Inputs {
+        rx,
+        rejected,
+        dropped,
+        _subscribers: subscribers,
+        _info: info,
+    })
+}
+
+/// The loop's state: the shadow, the recent commands, the states waiting for theirs.
+struct Follower<'a> {
+    shadow: Shadow,
+    commands: VecDeque<JointCommand>,
+    /// States waiting for their command, oldest first, with their arrival.
+    pending: VecDeque<(JointState, Instant)>,
+    residuals: Publisher<'a>,
+    session: &'a Session,
+    keys: &'a Keys,
+    robot: &'a Robot,
+}
+
+impl Follower<'_> {
+    /// Follows, in order, every waiting state whose command came or whose wait is over.
+    fn follow_ready(&mut self) {
+        while let Some((state, since)) = self.pending.front() {
+            let ready = driving_command(state, &self.commands).is_some()
+                || since.elapsed() >= COMMAND_WAIT
+                || self.pending.len() > PENDING_KEPT;
+            if !ready {
+                break;
+            }
+            if let Some((state, _)) = self.pending.pop_front() {
+                self.follow(&state);
+            }
+        }
+    }
+
+    fn follow(&mut self, state: &JointState) {
+        let out = self
+            .shadow
+            .step(state, driving_command(state, &self.commands));
+        if let Some(r) = out.residual
+            && let Err(e) = self.residuals.put(r.encode()).wait()
+        {
+            tracing::warn!("publishing residual: {e}");
+        }
+        for alarm in out.alarms {
+            tracing::warn!(?alarm, "shadow alarm");
+            octotwin::session::publish(self.session, &self.keys.shadow_alarm(), &alarm);
+        }
+    }
+
+    fn handle(&mut self, event: Event, inputs: &Inputs) {
+        match event {
+            Event::State(state) => self.pending.push_back((state, Instant::now())),
+            Event::Command(cmd) => {
+                if self.commands.len() == COMMANDS_KEPT {
+                    self.commands.pop_front();
+                }
+                self.commands.push_back(cmd);
+            }
+            // Only a plan this robot can run says what it carries (the controller checks
+            // the same).
+            Event::Plan(plan) => match plan.check_limits(self.robot) {
+                Ok(()) => self.shadow.set_payload(plan.payload),
+                Err(reason) => {
+                    let e = octotwin::DecodeError::Invalid {
+                        kind: Plan::KIND,
+                        reason,
+                    };
+                    inputs.rejected.reject(&self.keys.active_plan(), &e);
+                }
+            },
+            Event::Info(query) => {
+                let config = serde_json::json!({
+                    "shadow": self.shadow.config(),
+                    "thresholds": self.shadow.thresholds(),
+                    "stats": self.shadow.stats(),
+                    "rejected": inputs.rejected.count(),
+                    "dropped": inputs.dropped.load(Ordering::Relaxed),
+                });
+                let (keys, robot) = (self.keys, self.robot);
+                octotwin::session::reply_info(&query, Component::Shadow, keys, robot, config);
+            }
+        }
+    }
+}
+
+/// Runs the shadow until the process is stopped (or the session closes).
+pub fn run(session: &Session, keys: &Keys, robot: &Robot, shadow: Shadow) -> anyhow::Result<()> {
+    let inputs = listen(session, keys)?;
     let residuals = session
         .declare_publisher(keys.shadow_residual())
         .encoding(octotwin::msg::ShadowResidual::encoding())
@@ -129,71 +223,21 @@ pub fn run(
         .wait()
         .map_err(|e| anyhow::anyhow!("declaring liveliness token: {e}"))?;
     tracing::info!(cell = keys.prefix(), "shadow twin following");
-
-    let mut commands: VecDeque<JointCommand> = VecDeque::with_capacity(COMMANDS_KEPT);
-    let follow = |shadow: &mut Shadow, state: &JointState, commands: &VecDeque<JointCommand>| {
-        let out = shadow.step(state, driving_command(state, commands));
-        if let Some(r) = out.residual
-            && let Err(e) = residuals.put(r.encode()).wait()
-        {
-            tracing::warn!("publishing residual: {e}");
-        }
-        for alarm in out.alarms {
-            tracing::warn!(?alarm, "shadow alarm");
-            octotwin::session::publish(session, &keys.shadow_alarm(), &alarm);
-        }
+    let mut follower = Follower {
+        shadow,
+        commands: VecDeque::with_capacity(COMMANDS_KEPT),
+        pending: VecDeque::new(),
+        residuals,
+        session,
+        keys,
+        robot,
     };
-    // States waiting for their command, oldest first, with their arrival.
-    let mut pending: VecDeque<(JointState, Instant)> = VecDeque::new();
     loop {
-        // Follow, in order, every waiting state whose command came or whose wait is over.
-        while let Some((state, since)) = pending.front() {
-            let ready = driving_command(state, &commands).is_some()
-                || since.elapsed() >= COMMAND_WAIT
-                || pending.len() > PENDING_KEPT;
-            if !ready {
-                break;
-            }
-            if let Some((state, _)) = pending.pop_front() {
-                follow(&mut shadow, &state, &commands);
-            }
-        }
-        let event = match rx.recv_timeout(COMMAND_WAIT) {
-            Ok(event) => event,
-            Err(RecvTimeoutError::Timeout) => continue,
-            Err(RecvTimeoutError::Disconnected) => break,
-        };
-        match event {
-            Event::State(state) => pending.push_back((state, Instant::now())),
-            Event::Command(cmd) => {
-                if commands.len() == COMMANDS_KEPT {
-                    commands.pop_front();
-                }
-                commands.push_back(cmd);
-            }
-            // Only a plan this robot can run says what it carries (the controller checks
-            // the same).
-            Event::Plan(plan) => match plan.check_limits(robot) {
-                Ok(()) => shadow.set_payload(plan.payload),
-                Err(reason) => {
-                    let e = octotwin::DecodeError::Invalid {
-                        kind: Plan::KIND,
-                        reason,
-                    };
-                    rejected.reject(&keys.active_plan(), &e);
-                }
-            },
-            Event::Info(query) => {
-                let config = serde_json::json!({
-                    "shadow": shadow.config(),
-                    "thresholds": shadow.thresholds(),
-                    "stats": shadow.stats(),
-                    "rejected": rejected.count(),
-                    "dropped": dropped.load(Ordering::Relaxed),
-                });
-                octotwin::session::reply_info(&query, Component::Shadow, keys, robot, config);
-            }
+        follower.follow_ready();
+        match inputs.rx.recv_timeout(COMMAND_WAIT) {
+            Ok(event) => follower.handle(event, &inputs),
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => return Ok(()),
         }
     }
-    Ok(())
 }
