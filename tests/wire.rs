@@ -1,0 +1,147 @@
+//! The byte layout documented in `docs/wire.md` for clients in other languages is the one on
+//! the wire: each per-period message is decoded here by hand from that table (varints,
+//! little-endian f64, fixed arrays) and compared with the Rust decoder.
+
+use octotwin::msg::{JointCommand, JointState, Setpoint, ShadowResidual, StateFlags};
+use octotwin::{JOINTS, Message, SCHEMA_VERSION};
+
+/// A reader of the documented primitives.
+struct Bytes<'a>(&'a [u8]);
+
+impl Bytes<'_> {
+    fn varint(&mut self) -> u64 {
+        let mut value = 0u64;
+        for shift in (0..64).step_by(7) {
+            let (byte, rest) = self.0.split_first().expect("a varint byte");
+            self.0 = rest;
+            value |= u64::from(byte & 0x7f) << shift;
+            if byte & 0x80 == 0 {
+                return value;
+            }
+        }
+        panic!("varint longer than 10 bytes")
+    }
+
+    fn f64(&mut self) -> f64 {
+        let (bytes, rest) = self.0.split_at(8);
+        self.0 = rest;
+        f64::from_le_bytes(bytes.try_into().expect("8 bytes"))
+    }
+
+    fn joints(&mut self) -> [f64; JOINTS] {
+        std::array::from_fn(|_| self.f64())
+    }
+
+    fn bool(&mut self) -> bool {
+        let (byte, rest) = self.0.split_first().expect("a bool byte");
+        self.0 = rest;
+        assert!(*byte <= 1, "bool byte {byte}");
+        *byte == 1
+    }
+}
+
+/// Distinct values per joint, so a swapped field or joint shows.
+fn vector(base: f64) -> [f64; JOINTS] {
+    std::array::from_fn(|j| base + 0.125 * j as f64 - 1.0)
+}
+
+#[test]
+fn a_state_has_the_documented_layout() {
+    let state = JointState {
+        schema: SCHEMA_VERSION,
+        step: 300, // two varint bytes: AC 02
+        sim_time: 0.3,
+        q: vector(1.0),
+        qd: vector(2.0),
+        current: vector(3.0),
+        torque: vector(4.0),
+        flags: StateFlags(StateFlags::ENABLED.0 | StateFlags::REALTIME.0),
+    };
+    let wire = state.encode();
+    assert_eq!(&wire[1..3], &[0xAC, 0x02]);
+    let mut b = Bytes(&wire);
+    let decoded = JointState {
+        schema: b.varint() as u16,
+        step: b.varint(),
+        sim_time: b.f64(),
+        q: b.joints(),
+        qd: b.joints(),
+        current: b.joints(),
+        torque: b.joints(),
+        flags: StateFlags(b.varint() as u32),
+    };
+    assert!(b.0.is_empty(), "{} bytes left", b.0.len());
+    assert_eq!(decoded, state);
+    assert_eq!(JointState::decode(&wire).unwrap(), state);
+    assert_eq!(wire.len(), 1 + 2 + 8 + 4 * 64 + 1);
+}
+
+#[test]
+fn a_command_a_setpoint_and_a_residual_have_the_documented_layout() {
+    let command = JointCommand {
+        schema: SCHEMA_VERSION,
+        step: 1 << 40,
+        current: vector(0.5),
+        enable: true,
+    };
+    let wire = command.encode();
+    let mut b = Bytes(&wire);
+    let decoded = JointCommand {
+        schema: b.varint() as u16,
+        step: b.varint(),
+        current: b.joints(),
+        enable: b.bool(),
+    };
+    assert!(b.0.is_empty());
+    assert_eq!(decoded, command);
+
+    let setpoint = Setpoint {
+        schema: SCHEMA_VERSION,
+        step: 7,
+        run_id: 123_456,
+        time: 1.5,
+        segment: 4,
+        q: vector(1.0),
+        qd: vector(2.0),
+        qdd: vector(3.0),
+        current: vector(4.0),
+    };
+    let wire = setpoint.encode();
+    let mut b = Bytes(&wire);
+    let decoded = Setpoint {
+        schema: b.varint() as u16,
+        step: b.varint(),
+        run_id: b.varint(),
+        time: b.f64(),
+        segment: b.varint() as u32,
+        q: b.joints(),
+        qd: b.joints(),
+        qdd: b.joints(),
+        current: b.joints(),
+    };
+    assert!(b.0.is_empty());
+    assert_eq!(decoded, setpoint);
+
+    let residual = ShadowResidual {
+        schema: SCHEMA_VERSION,
+        step: 99,
+        sim_time: 0.099,
+        q: vector(1.0),
+        qd: vector(2.0),
+        current: vector(3.0),
+        external_torque: vector(4.0),
+    };
+    let wire = residual.encode();
+    let mut b = Bytes(&wire);
+    let decoded = ShadowResidual {
+        schema: b.varint() as u16,
+        step: b.varint(),
+        sim_time: b.f64(),
+        q: b.joints(),
+        qd: b.joints(),
+        current: b.joints(),
+        external_torque: b.joints(),
+    };
+    assert!(b.0.is_empty());
+    assert_eq!(decoded, residual);
+}
