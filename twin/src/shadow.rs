@@ -707,10 +707,19 @@ impl Shadow {
             }
             h.r.push_back(Vector4::from(part(&self.r, arm)));
             h.quiet = quiet;
-            if quiet {
-                // A quiet arm may alarm again.
-                self.arm_alarmed[arm.index()] = false;
+            if quiet && std::mem::take(&mut self.arm_alarmed[arm.index()]) {
+                // A quiet arm may alarm again; the slow observer still holds the event the
+                // fast one reported, which it must not report again as friction.
+                self.forget_slow(arm);
             }
+        }
+    }
+
+    /// Clears the slow observer of one arm.
+    fn forget_slow(&mut self, arm: Arm) {
+        for j in arm.offset()..arm.offset() + ARM_JOINTS {
+            self.r_slow[j] = 0.0;
+            self.above_slow[j] = 0;
         }
     }
 
@@ -818,6 +827,7 @@ impl Shadow {
         let i = arm.index();
         self.payload[i] = (self.payload[i] + refined.value).max(0.0);
         self.predictor.payload[i] = self.payload[i];
+        self.forget_slow(arm);
         alarms.push(refined);
     }
 
