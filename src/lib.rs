@@ -7,12 +7,14 @@
 pub mod cartesian;
 pub mod client;
 pub mod codec;
+pub mod histogram;
 pub mod journal;
 pub mod keys;
 pub mod kinematics;
 pub mod motion;
 pub mod msg;
 pub mod process;
+pub mod realtime;
 pub mod robot;
 pub mod samples;
 pub mod session;

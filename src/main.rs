@@ -37,10 +37,20 @@ enum Command {
         /// Round trips of the bare Zenoh ping-pong.
         #[arg(long, default_value_t = 5000)]
         pings: usize,
-        /// Measure only real time (default scheduler and SCHED_FIFO), then stop.
+        /// Measure only real time (without and with the real-time measures), then stop.
         #[arg(long)]
         realtime_only: bool,
+        /// Soak: real time for this many seconds per setup (default scheduler, real-time
+        /// measures over TCP, over unix sockets, pinned) beside `--load` busy processes.
+        #[arg(long, value_name = "SECONDS")]
+        soak: Option<f64>,
+        /// Busy processes beside the soak (each keeps a CPU and its memory bus busy).
+        #[arg(long, default_value_t = 2, requires = "soak")]
+        load: usize,
     },
+    /// Keep one CPU busy until killed: the soak's load (internal).
+    #[command(hide = true)]
+    Load,
     /// Echo peer of the bench's Zenoh ping-pong (internal).
     #[command(hide = true)]
     Echo {
@@ -132,7 +142,7 @@ struct RunArgs {
 }
 
 fn main() -> anyhow::Result<()> {
-    init_logging();
+    let _log = init_logging();
     match Cli::parse().command {
         Command::Run(args) => run(args),
         Command::Demo(args) => demo(args),
@@ -144,11 +154,16 @@ fn main() -> anyhow::Result<()> {
             realtime_secs,
             pings,
             realtime_only,
+            soak,
+            load,
         } => launcher::bench::bench(&launcher::bench::BenchOptions {
             realtime_secs,
             pings,
             realtime_only,
+            soak,
+            load,
         }),
+        Command::Load => launcher::realtime::busy(),
         Command::Echo {
             cell,
             listen,

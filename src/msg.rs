@@ -189,6 +189,19 @@ pub struct JointInfo {
     pub gear: f64,
 }
 
+/// The real-time measures a twin or controller took at start-up (in its `info`).
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RealtimeMeasures {
+    /// SCHED_FIFO priority of the loop and Zenoh's threads, if taken.
+    pub fifo_priority: Option<u8>,
+    /// Whether all memory is locked (`mlockall`).
+    pub memory_locked: bool,
+    /// CPUs the process is pinned to (empty: not pinned).
+    pub cpus: Vec<usize>,
+    /// The measures the host refused, each with why and what it costs.
+    pub refused: Vec<String>,
+}
+
 /// Reply of every component's `info` queryable. JSON.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ComponentInfo {

@@ -25,53 +25,6 @@ pub fn sibling_binary(name: &str) -> anyhow::Result<PathBuf> {
     )
 }
 
-/// Runs the calling thread, and every thread it starts from then on, under the SCHED_FIFO
-/// real-time policy at `priority` (1 = lowest … 99): twin and controller call it before
-/// their Zenoh session opens, so that Zenoh's threads inherit it. Needs CAP_SYS_NICE (root,
-/// or `setcap cap_sys_nice+ep` on the binary) or an RLIMIT_RTPRIO of at least `priority`;
-/// a cgroup without real-time bandwidth refuses it even to root. The kernel still leaves 5 %
-/// of every second to other tasks (`/proc/sys/kernel/sched_rt_runtime_us`). (glibc: the
-/// call is the Linux syscall, which acts on the calling thread.)
-#[cfg(target_os = "linux")]
-pub fn set_realtime_priority(priority: u8) -> anyhow::Result<()> {
-    let param = libc::sched_param {
-        sched_priority: i32::from(priority),
-    };
-    // SAFETY: `param` is a valid sched_param that the call only reads; pid 0 means the
-    // calling thread.
-    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
-    if rc != 0 {
-        anyhow::bail!(
-            "real-time priority {priority} (SCHED_FIFO): {}",
-            std::io::Error::last_os_error()
-        );
-    }
-    tracing::info!(priority, "running under SCHED_FIFO");
-    Ok(())
-}
-
-/// The real-time flag of the twin and controller.
-#[derive(Clone, Debug, Default, clap::Args)]
-pub struct RealtimeArgs {
-    /// Run under the SCHED_FIFO real-time policy at this priority, 1–99, the loop and Zenoh's
-    /// threads (Linux; needs CAP_SYS_NICE): for real time on a shared host.
-    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=99))]
-    pub rt_priority: Option<u8>,
-}
-
-impl RealtimeArgs {
-    /// Applies the priority, if one was given; call it before the Zenoh session opens.
-    pub fn apply(&self) -> anyhow::Result<()> {
-        self.rt_priority.map_or(Ok(()), set_realtime_priority)
-    }
-}
-
-/// Real-time scheduling is implemented for Linux only.
-#[cfg(not(target_os = "linux"))]
-pub fn set_realtime_priority(priority: u8) -> anyhow::Result<()> {
-    anyhow::bail!("real-time priority {priority}: only on Linux")
-}
-
 /// A child process that is killed and reaped when dropped.
 #[derive(Debug)]
 pub struct ChildGuard(pub Child);
@@ -135,6 +88,30 @@ impl ChildLog {
     }
 }
 
+/// How the processes of a [`spawn_local`] group reach each other.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LocalLink {
+    /// TCP on 127.0.0.1, a fresh port each.
+    Tcp,
+    /// Unix stream sockets in the group's directory: no IP stack, no deferred network
+    /// work (softirqs) between the processes.
+    Unix,
+}
+
+impl LocalLink {
+    /// A fresh endpoint for process `index` of cell `cell` in `dir`.
+    fn endpoint(self, cell: &str, index: usize, dir: &std::path::Path) -> anyhow::Result<String> {
+        Ok(match self {
+            LocalLink::Tcp => format!("tcp/127.0.0.1:{}", free_loopback_port()?),
+            LocalLink::Unix => {
+                let path = std::path::absolute(dir)?.join(format!("{cell}-{index}.sock"));
+                let _ = std::fs::remove_file(&path); // a socket left by an earlier run
+                format!("unixsock-stream/{}", path.display())
+            }
+        })
+    }
+}
+
 /// Starts `components` (binary name, extra arguments) of cell `cell` in directory `dir`,
 /// each listening on a fresh loopback port and connected to the ones started before it, so
 /// that the group never meets other processes on the host; `log` says what they log.
@@ -144,12 +121,23 @@ pub fn spawn_local(
     dir: &std::path::Path,
     log: ChildLog,
 ) -> anyhow::Result<LocalCell> {
+    spawn_local_linked(cell, components, dir, log, LocalLink::Tcp)
+}
+
+/// [`spawn_local`] with the processes linked by `link`.
+pub fn spawn_local_linked(
+    cell: &str,
+    components: &[(&str, Vec<String>)],
+    dir: &std::path::Path,
+    log: ChildLog,
+    link: LocalLink,
+) -> anyhow::Result<LocalCell> {
     let mut local = LocalCell {
         children: Vec::new(),
         endpoints: Vec::new(),
     };
-    for (binary, extra) in components {
-        let endpoint = format!("tcp/127.0.0.1:{}", free_loopback_port()?);
+    for (index, (binary, extra)) in components.iter().enumerate() {
+        let endpoint = link.endpoint(cell, index, dir)?;
         let mut cmd = std::process::Command::new(sibling_binary(binary)?);
         cmd.args(["--cell", cell, "-l", &endpoint]);
         for e in &local.endpoints {

@@ -219,15 +219,29 @@ pub fn reply_err<T: crate::Message>(query: &zenoh::query::Query, msg: &T) {
     }
 }
 
+/// Name of the logging thread of [`init_logging`].
+pub const LOGGING_THREAD: &str = "logger";
+
 /// Logging to stderr, filtered by `RUST_LOG` (default `info`).
-pub fn init_logging() {
+///
+/// Lines are written to stderr by a logging thread of their own ([`LOGGING_THREAD`], started
+/// before any real-time measure, so it keeps the normal policy), so a loop that logs (a
+/// watchdog stop, a refused command) never blocks on the terminal or a pipe; when that
+/// thread falls behind, lines are dropped rather than the loop held. Keep the returned guard
+/// until the process ends: dropping it flushes what is queued.
+#[must_use = "dropping the guard stops the logging thread"]
+pub fn init_logging() -> tracing_appender::non_blocking::WorkerGuard {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let (writer, guard) = tracing_appender::non_blocking::NonBlockingBuilder::default()
+        .thread_name(LOGGING_THREAD)
+        .finish(std::io::stderr());
     // A second initialisation (tests) is harmless.
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
-        .with_writer(std::io::stderr)
+        .with_writer(writer)
         .try_init();
+    guard
 }
 
 #[cfg(test)]

@@ -56,13 +56,15 @@ fn realtime_cell(name: &str, twin_args: &[&str]) -> common::Cell {
             ("octotwin-twin", twin.collect()),
             (
                 "octotwin-controller",
-                vec!["--runs-dir".into(), "runs".into()],
+                vec!["--runs-dir".into(), "runs".into(), "--realtime".into()],
             ),
         ],
     );
-    cell.client()
-        .wait_for(octotwin::Component::Controller, Duration::from_secs(20))
-        .unwrap();
+    for component in [octotwin::Component::Twin, octotwin::Component::Controller] {
+        cell.client()
+            .wait_for(component, Duration::from_secs(20))
+            .unwrap();
+    }
     cell
 }
 

@@ -15,7 +15,11 @@ struct Cli {
     #[command(flatten)]
     zenoh: ZenohArgs,
     #[command(flatten)]
-    realtime_args: octotwin::process::RealtimeArgs,
+    realtime_args: octotwin::realtime::RealtimeArgs,
+    /// The cell runs on the wall clock (a real-time twin, or a robot): take the real-time
+    /// measures (SCHED_FIFO, locked memory) where the host permits.
+    #[arg(long)]
+    realtime: bool,
     /// Directory with `octotwin.urdf` and `drives.toml` (default: the reference robot).
     #[arg(long)]
     robot: Option<PathBuf>,
@@ -44,7 +48,7 @@ struct Cli {
 }
 
 fn main() -> anyhow::Result<()> {
-    init_logging();
+    let _log = init_logging();
     let cli = Cli::parse();
     anyhow::ensure!(
         cli.bandwidth > 0.0 && cli.period > 0.0,
@@ -52,6 +56,8 @@ fn main() -> anyhow::Result<()> {
     );
     anyhow::ensure!(cli.trip_factor >= 1.0, "the trip factor must be ≥ 1");
     let robot = Robot::load_or_reference(cli.robot.as_deref())?;
+    let keys = cli.zenoh.keys()?;
+    let realtime = cli.realtime_args.apply(cli.realtime)?;
     let config = NodeConfig {
         bandwidth_hz: cli.bandwidth,
         gravity_ff: !cli.no_gravity_ff,
@@ -63,10 +69,9 @@ fn main() -> anyhow::Result<()> {
         },
         runs_dir: cli.runs_dir,
         stop_on: cli.stop_on,
+        realtime,
         ..NodeConfig::default()
     };
-    let keys = cli.zenoh.keys()?;
-    cli.realtime_args.apply()?;
     let session = cli.zenoh.open(Component::Controller)?;
     let result = node::run(&session, &keys, &robot, &config);
     let _ = zenoh::Wait::wait(session.close());

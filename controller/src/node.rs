@@ -12,6 +12,7 @@ use std::time::{Duration, Instant};
 
 use octotwin::cartesian::Floors;
 use octotwin::codec::RejectCounter;
+use octotwin::histogram::{LatencyHistogram, micros};
 use octotwin::msg::{
     AlarmClass, ControllerStatus, JointCommand, JointState, Plan, PlanReply, ResetReply,
     ResetRequest, RunOutcome, RunRecord, Setpoint, ShadowAlarm, StateFlags,
@@ -43,6 +44,8 @@ pub struct NodeConfig {
     pub twin_timeout: f64,
     /// Shadow-twin alarm classes that stop a run (protective stop: drives off, brakes on).
     pub stop_on: Vec<AlarmClass>,
+    /// The real-time measures taken at start-up.
+    pub realtime: octotwin::realtime::RealtimeMeasures,
 }
 
 impl Default for NodeConfig {
@@ -54,17 +57,27 @@ impl Default for NodeConfig {
             runs_dir: PathBuf::from("runs"),
             twin_timeout: 2.0,
             stop_on: Vec::new(),
+            realtime: octotwin::realtime::RealtimeMeasures::default(),
         }
     }
 }
 
 enum Event {
-    State(JointState),
+    /// A state, with the instant its sample arrived.
+    State(JointState, Instant),
     PlanQuery(Query),
     PlanPut(Vec<u8>),
     Info(Query),
     TwinGone,
     Alarm(ShadowAlarm),
+}
+
+/// Why a reset query failed.
+enum ResetError {
+    /// No twin answered (none reachable, or not yet announced).
+    NoReply,
+    /// A twin answered with an error, or the answer did not decode.
+    Refused(String),
 }
 
 /// A plan waiting for, or in, execution.
@@ -95,7 +108,7 @@ pub fn run(
             .declare_subscriber(keys.twin_state())
             .callback(move |s| match JointState::decode(&s.payload().to_bytes()) {
                 Ok(state) => {
-                    let _ = tx.send(Event::State(state));
+                    let _ = tx.send(Event::State(state, Instant::now()));
                 }
                 Err(e) => rejected.reject(&key, &e),
             })
@@ -168,7 +181,14 @@ pub fn run(
         .wait()
         .map_err(zerr("liveliness token"))?;
 
+    let (recorder, recorder_thread) = RecordWriter {
+        session: session.clone(),
+        keys: keys.clone(),
+        runs_dir: config.runs_dir.clone(),
+    }
+    .spawn()?;
     let mut node = Node {
+        recorder,
         session,
         keys,
         robot,
@@ -186,9 +206,14 @@ pub fn run(
         last_command: None,
         disable_next: false,
         runs: 0,
+        handling: LatencyHistogram::default(),
     };
     tracing::info!(cell = keys.prefix(), runs_dir = %config.runs_dir.display(), "controller ready");
     node.event_loop(&rx);
+    drop(node); // closes the recorder's channel: it writes what is queued, then ends
+    if recorder_thread.join().is_err() {
+        tracing::error!("the recorder thread panicked");
+    }
     Ok(())
 }
 
@@ -209,6 +234,8 @@ fn forward(
 }
 
 struct Node<'a> {
+    /// Finished runs to the recorder thread.
+    recorder: Sender<Finished>,
     session: &'a Session,
     keys: &'a Keys,
     robot: &'a Robot,
@@ -224,6 +251,8 @@ struct Node<'a> {
     /// be a step ahead of the one the stop was sent for, and drops a command for an old step.
     disable_next: bool,
     runs: u64,
+    /// Arrival of a state during a run to its command sent (and the setpoint), µs.
+    handling: LatencyHistogram,
 }
 
 impl Node<'_> {
@@ -256,12 +285,12 @@ impl Node<'_> {
             }
             let Some(event) = event else { continue };
             match event {
-                Event::State(mut state) => {
+                Event::State(mut state, mut arrived) => {
                     // Act on the newest state only: when the loop falls behind a real-time
                     // twin, older states are history (their commands would be stale).
                     while let Ok(ev) = rx.try_recv() {
                         match ev {
-                            Event::State(newer) => state = newer,
+                            Event::State(newer, at) => (state, arrived) = (newer, at),
                             other => backlog.push_back(other),
                         }
                     }
@@ -278,6 +307,9 @@ impl Node<'_> {
                             last_progress = Instant::now();
                         }
                         phase = self.advance(p, &state);
+                        if phase.is_some() {
+                            self.handling.record(micros(arrived.elapsed()));
+                        }
                     }
                 }
                 Event::PlanQuery(query) => {
@@ -383,13 +415,7 @@ impl Node<'_> {
     }
 
     fn status(&self, run_id: u64, event: &str, detail: Option<String>) {
-        let status = ControllerStatus {
-            schema: SCHEMA_VERSION,
-            run_id,
-            event: event.into(),
-            detail,
-        };
-        octotwin::session::publish(self.session, &self.keys.controller_status(), &status);
+        publish_status(self.session, self.keys, run_id, event, detail);
     }
 
     /// Brings the robot to rest at P_0: reset in simulation, else a slow move.
@@ -442,20 +468,40 @@ impl Node<'_> {
         }
     }
 
+    /// Resets the twin to the plan's start. Before the first state, a query that no twin
+    /// answers is asked again for up to the twin timeout: a twin that has just started (or a
+    /// controller that has just connected) may not have announced its reset queryable yet.
+    /// (A twin declares it before it publishes a state, so once states arrive, silence means
+    /// there is no twin reset: a real robot.)
     fn reset_twin(&self, req: &ResetRequest) -> Result<ResetReply, String> {
+        let until = Instant::now() + Duration::from_secs_f64(self.config.twin_timeout);
+        loop {
+            match self.query_reset(req) {
+                Err(ResetError::NoReply) if self.last_state.is_none() && Instant::now() < until => {
+                    std::thread::sleep(Duration::from_millis(100));
+                }
+                Err(ResetError::NoReply) => return Err("no reply".into()),
+                Err(ResetError::Refused(why)) => return Err(why),
+                Ok(reply) => return Ok(reply),
+            }
+        }
+    }
+
+    fn query_reset(&self, req: &ResetRequest) -> Result<ResetReply, ResetError> {
         let replies = self
             .session
             .get(self.keys.twin_reset())
             .payload(req.encode())
             .timeout(Duration::from_secs(5))
             .wait()
-            .map_err(|e| e.to_string())?;
-        let reply = replies.recv().map_err(|_| "no reply".to_string())?;
+            .map_err(|e| ResetError::Refused(e.to_string()))?;
+        let reply = replies.recv().map_err(|_| ResetError::NoReply)?;
         match reply.result() {
-            Ok(sample) => {
-                ResetReply::decode(&sample.payload().to_bytes()).map_err(|e| e.to_string())
-            }
-            Err(err) => Err(String::from_utf8_lossy(&err.payload().to_bytes()).into_owned()),
+            Ok(sample) => ResetReply::decode(&sample.payload().to_bytes())
+                .map_err(|e| ResetError::Refused(e.to_string())),
+            Err(err) => Err(ResetError::Refused(
+                String::from_utf8_lossy(&err.payload().to_bytes()).into_owned(),
+            )),
         }
     }
 
@@ -521,7 +567,7 @@ impl Node<'_> {
                 }
                 None => {
                     self.send(state.step, [0.0; JOINTS], false);
-                    self.finish(&run, outcome, None, None);
+                    self.finish(run, outcome, None, None);
                     None
                 }
             },
@@ -574,7 +620,7 @@ impl Node<'_> {
             }
             None => return None,
         };
-        self.finish(&run, RunOutcome::Aborted, Some(reason), Some(alarm));
+        self.finish(run, RunOutcome::Aborted, Some(reason), Some(alarm));
         None
     }
 
@@ -585,7 +631,7 @@ impl Node<'_> {
         self.disable_next = true;
         match phase {
             Some(Phase::Execute(run)) => {
-                self.finish(&run, RunOutcome::Aborted, Some(reason.into()), None)
+                self.finish(run, RunOutcome::Aborted, Some(reason.into()), None)
             }
             Some(Phase::Approach(_, plan)) => self.abort_plan(&plan, reason),
             None => {}
@@ -596,20 +642,111 @@ impl Node<'_> {
     /// Records and publishes an aborted run that never started.
     fn abort_plan(&mut self, plan: &Plan, reason: &str) {
         let run = Run::new(plan.clone(), self.robot, self.config.run.clone(), 0);
-        self.finish(&run, RunOutcome::Aborted, Some(reason.into()), None);
+        self.finish(run, RunOutcome::Aborted, Some(reason.into()), None);
     }
 
-    /// Writes the record (JSON) and samples (CSV) to disk, then publishes the record.
+    /// Hands a finished run to the recorder thread (files and publication off the loop).
     fn finish(
         &mut self,
-        run: &Run,
+        run: Run,
         outcome: RunOutcome,
         reason: Option<String>,
         alarm: Option<ShadowAlarm>,
     ) {
+        let finished = Finished {
+            run,
+            outcome,
+            reason,
+            alarm,
+        };
+        if let Err(mpsc::SendError(f)) = self.recorder.send(finished) {
+            // The recorder is gone (it panicked): write on this thread rather than lose it.
+            tracing::error!(
+                "recorder thread gone; writing run {} here",
+                f.run.plan.run_id
+            );
+            self.record_writer().write(f);
+        }
+    }
+
+    fn record_writer(&self) -> RecordWriter {
+        RecordWriter {
+            session: self.session.clone(),
+            keys: self.keys.clone(),
+            runs_dir: self.config.runs_dir.clone(),
+        }
+    }
+
+    fn info(&self, query: &Query, busy: bool) {
+        let config = serde_json::json!({
+            "node": self.config,
+            "gains": self.controllers.gains(),
+            "busy": busy,
+            "runs": self.runs,
+            "rejected": self.rejected.count(),
+            "handling": self.handling.spread(),
+        });
+        octotwin::session::reply_info(query, Component::Controller, self.keys, self.robot, config);
+    }
+}
+
+/// File stem of the record and samples of run `id` in `dir`: `run-000042`, or when that
+/// record exists (the optimiser runs an aborted plan again under its id) `run-000042.2`,
+/// `.3`, …, so that no record on disk is ever overwritten.
+fn record_stem(dir: &Path, id: u64) -> String {
+    let base = format!("run-{id:06}");
+    std::iter::once(base.clone())
+        .chain((2..).map(|k| format!("{base}.{k}")))
+        .find(|stem| {
+            !dir.join(format!("{stem}.json")).exists() && !dir.join(format!("{stem}.csv")).exists()
+        })
+        .unwrap_or(base) // unreachable: the candidates never end
+}
+
+/// A finished run on its way to disk and the network.
+struct Finished {
+    run: Run,
+    outcome: RunOutcome,
+    reason: Option<String>,
+    alarm: Option<ShadowAlarm>,
+}
+
+/// Writes finished runs' records (JSON) and samples (CSV), then publishes the record and the
+/// controller status. It runs on a thread of its own under the normal scheduling policy: a
+/// run's files take tens of milliseconds, which on the loop thread (under SCHED_FIFO,
+/// perhaps pinned to the twin's CPU) would stall the loop, and the twin with it.
+struct RecordWriter {
+    session: Session,
+    keys: Keys,
+    runs_dir: PathBuf,
+}
+
+impl RecordWriter {
+    /// Starts the recorder thread; it ends when the sender is dropped and every run sent
+    /// before is written.
+    fn spawn(self) -> std::io::Result<(Sender<Finished>, std::thread::JoinHandle<()>)> {
+        let (tx, rx) = mpsc::channel::<Finished>();
+        let handle = std::thread::Builder::new()
+            .name("recorder".into())
+            .spawn(move || {
+                octotwin::realtime::leave_realtime();
+                for finished in rx {
+                    self.write(finished);
+                }
+            })?;
+        Ok((tx, handle))
+    }
+
+    fn write(&self, f: Finished) {
+        let Finished {
+            run,
+            outcome,
+            reason,
+            alarm,
+        } = f;
         let mut record = run.record(outcome, reason.clone());
         record.alarm = alarm;
-        let dir = &self.config.runs_dir;
+        let dir = &self.runs_dir;
         let stem = record_stem(dir, record.run_id);
         let csv = dir.join(format!("{stem}.csv"));
         match run.write_samples(&csv) {
@@ -645,32 +782,25 @@ impl Node<'_> {
             RunOutcome::Aborted => "aborted",
         };
         let detail = reason.or_else(|| record.trip.as_ref().map(|t| format!("{t:?}")));
-        self.status(record.run_id, event, detail);
-    }
-
-    fn info(&self, query: &Query, busy: bool) {
-        let config = serde_json::json!({
-            "node": self.config,
-            "gains": self.controllers.gains(),
-            "busy": busy,
-            "runs": self.runs,
-            "rejected": self.rejected.count(),
-        });
-        octotwin::session::reply_info(query, Component::Controller, self.keys, self.robot, config);
+        publish_status(&self.session, &self.keys, record.run_id, event, detail);
     }
 }
 
-/// File stem of the record and samples of run `id` in `dir`: `run-000042`, or when that
-/// record exists (the optimiser runs an aborted plan again under its id) `run-000042.2`,
-/// `.3`, …, so that no record on disk is ever overwritten.
-fn record_stem(dir: &Path, id: u64) -> String {
-    let base = format!("run-{id:06}");
-    std::iter::once(base.clone())
-        .chain((2..).map(|k| format!("{base}.{k}")))
-        .find(|stem| {
-            !dir.join(format!("{stem}.json")).exists() && !dir.join(format!("{stem}.csv")).exists()
-        })
-        .unwrap_or(base) // unreachable: the candidates never end
+/// Publishes a [`ControllerStatus`] event of run `run_id`.
+fn publish_status(
+    session: &Session,
+    keys: &Keys,
+    run_id: u64,
+    event: &str,
+    detail: Option<String>,
+) {
+    let status = ControllerStatus {
+        schema: SCHEMA_VERSION,
+        run_id,
+        event: event.into(),
+        detail,
+    };
+    octotwin::session::publish(session, &keys.controller_status(), &status);
 }
 
 /// The slow safe move from `from` to the plan's P_0 (rest to rest, safe timing).

@@ -95,7 +95,7 @@ struct OptimizeArgs {
 }
 
 fn main() -> anyhow::Result<()> {
-    init_logging();
+    let _log = init_logging();
     let cli = Cli::parse();
     let args = cli.run;
     let robot = Robot::load_or_reference(args.robot.as_deref())?;

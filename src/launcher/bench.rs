@@ -7,7 +7,7 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use octotwin::client::CellClient;
-use octotwin::msg::{ComponentInfo, JointState, RunOutcome, RunRecord, StateFlags};
+use octotwin::msg::{ComponentInfo, JointState, RunRecord, StateFlags};
 use octotwin::process::{ChildGuard, ChildLog, LocalCell, sibling_binary, spawn_local};
 use octotwin::session::ZenohArgs;
 use octotwin::tasks::{self, TaskKind};
@@ -24,34 +24,51 @@ pub struct BenchOptions {
     pub pings: usize,
     /// Measure real time only (both scheduling modes) and stop.
     pub realtime_only: bool,
+    /// Soak instead: real time for this many seconds per setup beside `load` busy
+    /// processes, then stop.
+    pub soak: Option<f64>,
+    /// Busy processes of the soak.
+    pub load: usize,
 }
 
-struct Table(Vec<[String; 3]>);
+/// The bench's Markdown table, printed row by row as it is measured.
+pub(super) struct Table(Vec<[String; 3]>);
 
 impl Table {
-    fn row(&mut self, what: &str, value: String, note: &str) {
+    /// Prints and keeps one row.
+    pub(super) fn row(&mut self, what: &str, value: String, note: &str) {
         println!("| {what} | {value} | {note} |");
         self.0.push([what.into(), value, note.into()]);
     }
 }
 
-fn open(cell: &str, local: &LocalCell) -> anyhow::Result<(Session, octotwin::Keys)> {
+/// A session of the launcher connected to every process of `local`.
+pub(super) fn open(cell: &str, local: &LocalCell) -> anyhow::Result<(Session, octotwin::Keys)> {
     let args = ZenohArgs::endpoints(cell, &[], &local.endpoints);
     Ok((args.open(Component::Launcher)?, args.keys()?))
 }
 
 fn twin_stats(session: &Session, keys: &octotwin::Keys) -> anyhow::Result<Value> {
+    Ok(component_config(session, keys, Component::Twin)?["stats"].clone())
+}
+
+/// The configuration and counters in `component`'s info.
+pub(super) fn component_config(
+    session: &Session,
+    keys: &octotwin::Keys,
+    component: Component,
+) -> anyhow::Result<Value> {
     let replies = session
-        .get(keys.info(Component::Twin))
+        .get(keys.info(component))
         .wait()
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     let reply = replies
         .recv()
-        .map_err(|_| anyhow::anyhow!("no twin info"))?;
+        .map_err(|_| anyhow::anyhow!("no {component:?} info"))?;
     let sample = reply
         .into_result()
-        .map_err(|_| anyhow::anyhow!("twin info error"))?;
-    Ok(ComponentInfo::decode(&sample.payload().to_bytes())?.config["stats"].clone())
+        .map_err(|_| anyhow::anyhow!("{component:?} info error"))?;
+    Ok(ComponentInfo::decode(&sample.payload().to_bytes())?.config)
 }
 
 fn f(v: &Value, key: &str) -> f64 {
@@ -91,10 +108,20 @@ fn quantiles(mut v: Vec<f64>) -> (f64, f64) {
 
 /// Bare Zenoh round trip between two processes with the loop's payload, session settings
 /// and API style (callback into a channel, blocking receive; express, RealTime, Block).
-fn ping_pong(dir: &Path, pings: usize, low_latency: bool) -> anyhow::Result<(f64, f64)> {
+fn ping_pong(
+    dir: &Path,
+    pings: usize,
+    low_latency: bool,
+    unix: bool,
+) -> anyhow::Result<(f64, f64)> {
     let cell = format!("benchping{}", std::process::id());
-    let port = octotwin::process::free_loopback_port()?;
-    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let endpoint = if unix {
+        let path = std::path::absolute(dir)?.join("ping.sock");
+        let _ = std::fs::remove_file(&path);
+        format!("unixsock-stream/{}", path.display())
+    } else {
+        format!("tcp/127.0.0.1:{}", octotwin::process::free_loopback_port()?)
+    };
     let _echo = ChildGuard(
         std::process::Command::new(sibling_binary("octotwin")?)
             .args(["echo", "--cell", &cell, "--listen", &endpoint])
@@ -190,7 +217,7 @@ fn cell_of(
 }
 
 /// Runs a task's safe plan; returns its record.
-fn run_task(
+pub(super) fn run_task(
     session: &Session,
     keys: &octotwin::Keys,
     kind: TaskKind,
@@ -211,6 +238,11 @@ pub fn bench(options: &BenchOptions) -> anyhow::Result<()> {
     let mut t = Table(Vec::new());
     println!("| measurement | median / value | note |");
     println!("|---|---|---|");
+    if let Some(secs) = options.soak {
+        super::realtime::soak(&dir, &mut t, secs, options.load)?;
+        let _ = std::fs::remove_dir_all(&dir);
+        return Ok(());
+    }
 
     for low_latency in [false, true] {
         if options.realtime_only {
@@ -221,11 +253,17 @@ pub fn bench(options: &BenchOptions) -> anyhow::Result<()> {
         } else {
             ""
         };
-        let (rtt50, rtt99) = ping_pong(&dir, options.pings, low_latency)?;
+        let (rtt50, rtt99) = ping_pong(&dir, options.pings, low_latency, false)?;
         t.row(
             &format!("Zenoh ping-pong round trip, 2 processes{mode}"),
             format!("{rtt50:.0} µs (p99 {rtt99:.0})"),
             "JointState payload, callback + blocking receive",
+        );
+        let (unix50, unix99) = ping_pong(&dir, options.pings, low_latency, true)?;
+        t.row(
+            &format!("Zenoh ping-pong round trip over a unix socket{mode}"),
+            format!("{unix50:.0} µs (p99 {unix99:.0})"),
+            "same, unixsock-stream instead of TCP on 127.0.0.1",
         );
         // One lockstep control period across processes.
         let cell = format!("benchlock{}{low_latency}", std::process::id());
@@ -267,19 +305,9 @@ pub fn bench(options: &BenchOptions) -> anyhow::Result<()> {
         drop((session, local));
     }
 
-    // Real time at 1 kHz across processes, with the default scheduler and under SCHED_FIFO.
-    for priority in [None, Some(RT_PRIORITY)] {
-        if let Some(p) = priority
-            && let Err(e) = realtime_allowed(p)
-        {
-            t.row(
-                &format!("real time under SCHED_FIFO {p}"),
-                "not measured".into(),
-                &format!("{e}"),
-            );
-            continue;
-        }
-        realtime(&dir, &mut t, options.realtime_secs, priority)?;
+    // Real time at 1 kHz across processes, without and with the real-time measures.
+    for setup in super::realtime::Setup::standard() {
+        super::realtime::measure(&dir, &mut t, options.realtime_secs, &setup, false)?;
     }
     if options.realtime_only {
         let _ = std::fs::remove_dir_all(&dir);
@@ -390,86 +418,6 @@ pub fn bench(options: &BenchOptions) -> anyhow::Result<()> {
     }
     let _ = std::fs::remove_dir_all(&dir);
     Ok(())
-}
-
-/// Priority of the bench's SCHED_FIFO real-time run.
-const RT_PRIORITY: u8 = 50;
-
-/// Whether this process may use SCHED_FIFO at `priority` (tried on a throwaway thread): the
-/// twin and controller it starts run as the same user. (With `setcap` on those two binaries
-/// only, the probe says no and the bench skips the FIFO run; if the children may not, the
-/// run stops with that reason.)
-fn realtime_allowed(priority: u8) -> anyhow::Result<()> {
-    std::thread::spawn(move || octotwin::process::set_realtime_priority(priority))
-        .join()
-        .map_err(|_| anyhow::anyhow!("probe thread panicked"))?
-}
-
-/// B-shape runs back to back for `secs` on a real-time twin and controller (under
-/// SCHED_FIFO at `priority` if given); adds the twin's counters to the table.
-fn realtime(dir: &Path, t: &mut Table, secs: f64, priority: Option<u8>) -> anyhow::Result<()> {
-    let cell = format!("benchrt{}{}", std::process::id(), priority.unwrap_or(0));
-    let mode = priority.map_or(String::new(), |p| format!(" (SCHED_FIFO {p})"));
-    let both: Vec<String> = priority
-        .map(|p| vec!["--rt-priority".to_string(), p.to_string()])
-        .unwrap_or_default();
-    let mut local = cell_of(dir, &cell, vec!["--realtime".into()], both, &[])?;
-    // A component that may not take the priority exits at once (its stderr is silenced).
-    std::thread::sleep(Duration::from_millis(500));
-    for child in &mut local.children {
-        if let Some(status) = child.0.try_wait()? {
-            anyhow::bail!(
-                "a real-time component exited at start ({status}): is --rt-priority permitted?"
-            );
-        }
-    }
-    let (session, keys) = open(&cell, &local)?;
-    let until = Instant::now() + Duration::from_secs_f64(secs);
-    let (mut id, mut completed) = (10, 0);
-    while Instant::now() < until {
-        let record = run_task(&session, &keys, TaskKind::BShape, id)?;
-        completed += usize::from(record.outcome == RunOutcome::Completed);
-        id += 1;
-    }
-    let s = twin_stats(&session, &keys)?;
-    let steps = f(&s, "steps");
-    let misses = f(&s, "deadline_misses");
-    t.row(
-        &format!("real time 1 kHz, {secs:.0} s: deadline misses{mode}"),
-        format!(
-            "{misses:.0} of {steps:.0} ({:.3} %)",
-            100.0 * misses / steps
-        ),
-        "goal ≤ 0.1 %",
-    );
-    t.row(
-        &format!("real time state → command latency{mode}"),
-        spread(&s, "latency"),
-        "goal p99 ≤ 200 µs",
-    );
-    t.row(
-        &format!("real time runs completed (B-shape, back to back){mode}"),
-        format!("{completed} of {}", id - 10),
-        "a watchdog stop aborts a run",
-    );
-    t.row(
-        &format!("real time period{mode}"),
-        spread(&s, "period"),
-        "nominal 1000 µs",
-    );
-
-    Ok(())
-}
-
-/// Median, p99 and maximum of the twin's histogram `name` (`{name}_p50_us`, …).
-fn spread(stats: &Value, name: &str) -> String {
-    let q = |k: &str| f(stats, &format!("{name}_{k}_us"));
-    format!(
-        "{:.0} µs (p99 {:.0}, max {:.0})",
-        q("p50"),
-        q("p99"),
-        q("max")
-    )
 }
 
 /// A joint-space path of `n` via points: each joint swings on its own phase.

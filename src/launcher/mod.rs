@@ -1,5 +1,6 @@
 //! Parts of the `octotwin` launcher binary (not of the shared library).
 
 pub mod bench;
+pub mod realtime;
 pub mod report;
 pub mod svg;

@@ -18,7 +18,7 @@ struct Cli {
     #[command(flatten)]
     zenoh: ZenohArgs,
     #[command(flatten)]
-    realtime_args: octotwin::process::RealtimeArgs,
+    realtime_args: octotwin::realtime::RealtimeArgs,
     /// Directory with `octotwin.urdf` and `drives.toml` (default: the reference robot).
     #[arg(long, global = true)]
     robot: Option<PathBuf>,
@@ -75,7 +75,7 @@ enum Command {
 }
 
 fn main() -> anyhow::Result<()> {
-    init_logging();
+    let _log = init_logging();
     let cli = Cli::parse();
     let robot = Robot::load_or_reference(cli.robot.as_deref())?;
     if let Some(Command::Bench) = cli.command {
@@ -100,7 +100,7 @@ fn main() -> anyhow::Result<()> {
         octotwin::msg::check_payload(&payload).map_err(anyhow::Error::msg)?;
         shadow.set_payload(payload);
         let keys = cli.zenoh.keys()?;
-        cli.realtime_args.apply()?;
+        cli.realtime_args.apply(false)?;
         let session = cli.zenoh.open(Component::Shadow)?;
         let result = octotwin_twin::shadow_node::run(&session, &keys, &robot, shadow);
         let _ = zenoh::Wait::wait(session.close());
@@ -125,6 +125,8 @@ fn main() -> anyhow::Result<()> {
         tracing::info!(?perturbation, "plant perturbed from its description");
     }
     let sim = Sim::perturbed(&robot, &sim_config, &perturbation)?.with_faults(&cli.faults);
+    let keys = cli.zenoh.keys()?;
+    let realtime = cli.realtime_args.apply(cli.realtime)?;
     let node_config = NodeConfig {
         clock: if cli.realtime {
             Clock::Realtime
@@ -135,15 +137,14 @@ fn main() -> anyhow::Result<()> {
         max_steps: cli.steps,
         drop_commands: cli.drop_commands,
         drop_seed: cli.drop_seed,
-        spin: if cli.realtime_args.rt_priority.is_some() {
+        spin: if realtime.fifo_priority.is_some() {
             Duration::ZERO
         } else {
             NodeConfig::default().spin
         },
+        realtime,
         ..NodeConfig::default()
     };
-    let keys = cli.zenoh.keys()?;
-    cli.realtime_args.apply()?;
     let session = cli.zenoh.open(Component::Twin)?;
     let result = node::run(&session, &keys, &robot, sim, &node_config);
     let _ = zenoh::Wait::wait(session.close());

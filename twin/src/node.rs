@@ -10,7 +10,9 @@ use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
 use std::time::{Duration, Instant};
 
 use octotwin::codec::RejectCounter;
+use octotwin::histogram::{LatencyHistogram, micros};
 use octotwin::msg::{JointCommand, ResetRequest};
+use octotwin::realtime::thread_cpu_time;
 use octotwin::{Component, Keys, Message, Robot};
 use serde::Serialize;
 use zenoh::qos::{CongestionControl, Priority};
@@ -57,6 +59,8 @@ pub struct NodeConfig {
     /// same core) from delivering the command, so it is zero there.
     #[serde(with = "secs")]
     pub spin: Duration,
+    /// The real-time measures taken at start-up.
+    pub realtime: octotwin::realtime::RealtimeMeasures,
 }
 
 mod secs {
@@ -78,6 +82,7 @@ impl Default for NodeConfig {
             drop_commands: 0.0,
             drop_seed: 0,
             spin: Duration::from_micros(200),
+            realtime: octotwin::realtime::RealtimeMeasures::default(),
         }
     }
 }
@@ -101,6 +106,11 @@ pub struct NodeStats {
     /// Real time: periods, with the drives enabled, that began without a new command (the
     /// previous one was held): lost, late or bunched commands.
     pub missed_commands: u64,
+    /// Real time: periods, with the drives enabled, that began with a new command.
+    pub fresh_commands: u64,
+    /// Real time: periods with the drives off. With `fresh_commands` and
+    /// `missed_commands` this accounts for every period: their sum is `steps`.
+    pub idle_periods: u64,
     /// Valid commands discarded by the `drop_commands` fault injection.
     pub dropped_commands: u64,
     /// Resets done (answered with the new state).
@@ -118,6 +128,33 @@ pub struct NodeStats {
     pub period_p99_us: f64,
     /// Maximum of that interval, µs.
     pub period_max_us: f64,
+    /// Real time: median lateness of the loop's wake-up after its deadline, µs (the
+    /// scheduler's share of a late period).
+    pub wake_late_p50_us: f64,
+    /// 99th percentile of that lateness, µs.
+    pub wake_late_p99_us: f64,
+    /// Maximum of that lateness, µs.
+    pub wake_late_max_us: f64,
+    /// Real time: median time to integrate a period and encode its state, µs.
+    pub compute_p50_us: f64,
+    /// 99th percentile of that time, µs.
+    pub compute_p99_us: f64,
+    /// Maximum of that time, µs.
+    pub compute_max_us: f64,
+    /// Real time: periods whose work (step, encode, publication) took over 1 ms of wall
+    /// time: stalls.
+    pub busy_stalls: u64,
+    /// Wall time of those stalls' work, summed, µs.
+    pub busy_stall_wall_us: f64,
+    /// CPU time the loop thread ran during that work, summed, µs: far below the wall time
+    /// means the thread was not running (preempted, or its CPU taken by the hypervisor).
+    pub busy_stall_cpu_us: f64,
+    /// Real time: median time to hand a state to Zenoh, µs.
+    pub publish_p50_us: f64,
+    /// 99th percentile of that time, µs.
+    pub publish_p99_us: f64,
+    /// Maximum of that time, µs.
+    pub publish_max_us: f64,
 }
 
 enum Event {
@@ -211,6 +248,7 @@ pub fn run(
         stats: NodeStats::default(),
         latencies: LatencyHistogram::default(),
         periods: LatencyHistogram::default(),
+        stages: Stages::default(),
     };
     sim.set_realtime(config.clock == Clock::Realtime);
     tracing::info!(cell = keys.prefix(), clock = ?config.clock, "twin running");
@@ -237,6 +275,15 @@ struct Node<'a> {
     stats: NodeStats,
     latencies: LatencyHistogram,
     periods: LatencyHistogram,
+    stages: Stages,
+}
+
+/// Real time: where each period's time goes, stage by stage.
+#[derive(Default)]
+struct Stages {
+    wake_late: LatencyHistogram,
+    compute: LatencyHistogram,
+    publish: LatencyHistogram,
 }
 
 impl Node<'_> {
@@ -295,35 +342,11 @@ impl Node<'_> {
         let mut last_command_step = sim.step();
         let mut deadline = Instant::now() + period;
         while !self.done(sim) {
-            // Take everything that arrived during the period; the newest command wins.
-            let mut fresh = false;
-            while let Ok(event) = rx.try_recv() {
-                match event {
-                    Event::Command(cmd, arrived) => {
-                        // The newest command wins: one older than the last applied, or for
-                        // a state not yet published, is not applied.
-                        if cmd.step > sim.step() || cmd.step < last_command_step {
-                            self.stats.stale_commands += 1;
-                            continue;
-                        }
-                        if let Some((_, at)) = published.iter().find(|(k, _)| *k == cmd.step) {
-                            self.latencies
-                                .record(micros(arrived.saturating_duration_since(*at)));
-                        }
-                        last_command_step = last_command_step.max(cmd.step);
-                        sim.command(&cmd);
-                        fresh = true;
-                    }
-                    Event::Reset(query) => {
-                        if self.reset(sim, &query) {
-                            last_command_step = sim.step();
-                        }
-                    }
-                    Event::Info(query) => self.info(sim, &query),
-                }
-            }
-            if !fresh && sim.enabled() {
-                self.stats.missed_commands += 1;
+            let fresh = self.take_events(sim, rx, &published, &mut last_command_step);
+            match (sim.enabled(), fresh) {
+                (false, _) => self.stats.idle_periods += 1,
+                (true, true) => self.stats.fresh_commands += 1,
+                (true, false) => self.stats.missed_commands += 1,
             }
             let age = sim.step().saturating_sub(last_command_step);
             if sim.enabled() && age > self.config.watchdog_periods {
@@ -331,12 +354,16 @@ impl Node<'_> {
                 tracing::warn!(age_periods = age, "command watchdog expired");
                 sim.protective_stop(StopCause::Watchdog);
             }
+            let (began, cpu_began) = (Instant::now(), thread_cpu_time());
             sim.advance();
             self.stats.steps += 1;
             let state = sim.state().encode();
+            let computed = Instant::now();
             sleep_until(deadline, self.config.spin);
+            let woke = Instant::now();
             publish(&state);
             let now = Instant::now();
+            self.record_stages([began, computed, woke, now], deadline, cpu_began);
             self.periods.record(micros(now - published[1].1));
             published = [published[1], (sim.step(), now)];
             if now > deadline + period / 2 {
@@ -346,6 +373,59 @@ impl Node<'_> {
                 }
             }
             deadline += period;
+        }
+    }
+
+    /// Real time: takes everything that arrived during the period; returns whether a new
+    /// command was applied. The newest command wins: one older than the last applied, or
+    /// for a state not yet published, is not applied.
+    fn take_events(
+        &mut self,
+        sim: &mut Sim,
+        rx: &Receiver<Event>,
+        published: &[(u64, Instant); 2],
+        last_command_step: &mut u64,
+    ) -> bool {
+        let mut fresh = false;
+        while let Ok(event) = rx.try_recv() {
+            match event {
+                Event::Command(cmd, arrived) => {
+                    if cmd.step > sim.step() || cmd.step < *last_command_step {
+                        self.stats.stale_commands += 1;
+                        continue;
+                    }
+                    if let Some((_, at)) = published.iter().find(|(k, _)| *k == cmd.step) {
+                        self.latencies
+                            .record(micros(arrived.saturating_duration_since(*at)));
+                    }
+                    *last_command_step = (*last_command_step).max(cmd.step);
+                    sim.command(&cmd);
+                    fresh = true;
+                }
+                Event::Reset(query) => {
+                    if self.reset(sim, &query) {
+                        *last_command_step = sim.step();
+                    }
+                }
+                Event::Info(query) => self.info(sim, &query),
+            }
+        }
+        fresh
+    }
+
+    /// Real time: the stage times of one period from its instants (work began, state
+    /// computed, loop woke, state published), and a stall's CPU time.
+    fn record_stages(&mut self, at: [Instant; 4], deadline: Instant, cpu_began: Duration) {
+        let [began, computed, woke, published] = at;
+        self.stages.compute.record(micros(computed - began));
+        let late = woke.saturating_duration_since(deadline);
+        self.stages.wake_late.record(micros(late));
+        self.stages.publish.record(micros(published - woke));
+        let busy = (computed - began) + (published - woke);
+        if busy > Duration::from_millis(1) {
+            self.stats.busy_stalls += 1;
+            self.stats.busy_stall_wall_us += micros(busy);
+            self.stats.busy_stall_cpu_us += micros(thread_cpu_time() - cpu_began);
         }
     }
 
@@ -411,60 +491,10 @@ impl Node<'_> {
         let s = &mut self.stats;
         (s.latency_p50_us, s.latency_p99_us, s.latency_max_us) = self.latencies.summary();
         (s.period_p50_us, s.period_p99_us, s.period_max_us) = self.periods.summary();
-    }
-}
-
-fn micros(d: Duration) -> f64 {
-    d.as_secs_f64() * 1e6
-}
-
-/// Latency histogram with 1 µs bins up to 10 ms (the last bin collects the rest): fixed
-/// memory, no allocation while the loop runs.
-struct LatencyHistogram {
-    bins: Box<[u32; LatencyHistogram::BINS]>,
-    count: u64,
-    max: f64,
-}
-
-impl Default for LatencyHistogram {
-    fn default() -> Self {
-        LatencyHistogram {
-            bins: Box::new([0; LatencyHistogram::BINS]),
-            count: 0,
-            max: 0.0,
-        }
-    }
-}
-
-impl LatencyHistogram {
-    const BINS: usize = 10_001;
-
-    fn record(&mut self, us: f64) {
-        let bin = (us.max(0.0) as usize).min(Self::BINS - 1);
-        self.bins[bin] += 1;
-        self.count += 1;
-        self.max = self.max.max(us);
-    }
-
-    /// (p50, p99, max), zeros when empty.
-    fn summary(&self) -> (f64, f64, f64) {
-        if self.count == 0 {
-            return (0.0, 0.0, 0.0);
-        }
-        (self.quantile(0.5), self.quantile(0.99), self.max)
-    }
-
-    /// Upper edge of the bin holding quantile `p`, µs.
-    fn quantile(&self, p: f64) -> f64 {
-        let target = (p * self.count as f64).ceil().max(1.0) as u64;
-        let mut seen = 0;
-        for (bin, &n) in self.bins.iter().enumerate() {
-            seen += u64::from(n);
-            if seen >= target {
-                return (bin + 1) as f64;
-            }
-        }
-        self.max
+        let t = &self.stages;
+        (s.wake_late_p50_us, s.wake_late_p99_us, s.wake_late_max_us) = t.wake_late.summary();
+        (s.compute_p50_us, s.compute_p99_us, s.compute_max_us) = t.compute.summary();
+        (s.publish_p50_us, s.publish_p99_us, s.publish_max_us) = t.publish.summary();
     }
 }
 

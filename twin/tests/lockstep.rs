@@ -230,17 +230,19 @@ fn bad_input_is_counted_and_refused_without_harm() {
     );
 }
 
-/// Scheduling policy and real-time priority of every thread of process `pid`, from
-/// `/proc/PID/task/*/stat` (fields 41 and 40, counted after the parenthesised name).
-fn thread_policies(pid: u32) -> Vec<(u32, u32)> {
+/// Name, scheduling policy and real-time priority of every thread of process `pid`, from
+/// `/proc/PID/task/*/stat` (the parenthesised name; fields 41 and 40, counted after it).
+fn thread_policies(pid: u32) -> Vec<(String, u32, u32)> {
     let tasks = std::fs::read_dir(format!("/proc/{pid}/task")).unwrap();
     tasks
         .filter_map(|t| std::fs::read_to_string(t.ok()?.path().join("stat")).ok())
         .map(|stat| {
+            let name = &stat[stat.find('(').unwrap() + 1..stat.rfind(')').unwrap()];
             let after = &stat[stat.rfind(')').unwrap() + 2..];
             let fields: Vec<&str> = after.split_whitespace().collect();
             // `after` starts at field 3 (state): field n is fields[n - 3].
             (
+                name.to_string(),
                 fields[41 - 3].parse().unwrap(),
                 fields[40 - 3].parse().unwrap(),
             )
@@ -250,7 +252,7 @@ fn thread_policies(pid: u32) -> Vec<(u32, u32)> {
 
 #[test]
 fn rt_priority_puts_every_thread_of_the_twin_under_sched_fifo() {
-    let allowed = std::thread::spawn(|| octotwin::process::set_realtime_priority(10))
+    let allowed = std::thread::spawn(|| octotwin::realtime::set_realtime_priority(10))
         .join()
         .unwrap();
     if let Err(e) = allowed {
@@ -262,6 +264,18 @@ fn rt_priority_puts_every_thread_of_the_twin_under_sched_fifo() {
     let _: ComponentInfo = cell.query(&cell.keys.info(Component::Twin), None).unwrap();
     let policies = thread_policies(cell._twin.id());
     assert!(policies.len() > 2, "{policies:?}");
-    // SCHED_FIFO = 1, priority 10, on every thread: the loop and Zenoh's.
-    assert!(policies.iter().all(|p| *p == (1, 10)), "{policies:?}");
+    // SCHED_FIFO = 1, priority 10, on every thread, the loop and Zenoh's, except the logging
+    // thread, which stays under SCHED_OTHER = 0 so that logging never competes with them.
+    let logger = octotwin::session::LOGGING_THREAD;
+    assert!(
+        policies
+            .iter()
+            .all(|(name, policy, priority)| if name == logger {
+                (*policy, *priority) == (0, 0)
+            } else {
+                (*policy, *priority) == (1, 10)
+            }),
+        "{policies:?}"
+    );
+    assert_eq!(policies.iter().filter(|(n, ..)| n == logger).count(), 1);
 }

@@ -43,7 +43,7 @@ enum ExitWith {
 }
 
 fn main() -> anyhow::Result<()> {
-    init_logging();
+    let _log = init_logging();
     let cli = Cli::parse();
     let robot = Robot::load_or_reference(cli.robot.as_deref())?;
     let builder = rerun::RecordingStreamBuilder::new("octotwin");

@@ -1,0 +1,106 @@
+//! Latency histograms of the real-time loops: fixed memory, no allocation per sample.
+
+use std::time::Duration;
+
+/// A duration in µs.
+pub fn micros(d: Duration) -> f64 {
+    d.as_secs_f64() * 1e6
+}
+
+/// Median, 99th percentile and maximum of a histogram, µs (as reported in `info`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Spread {
+    /// Median, µs.
+    pub p50_us: f64,
+    /// 99th percentile, µs.
+    pub p99_us: f64,
+    /// Maximum, µs.
+    pub max_us: f64,
+}
+
+/// Latency histogram with 1 µs bins up to 10 ms (the last bin collects the rest): fixed
+/// memory, no allocation while the loop runs.
+pub struct LatencyHistogram {
+    bins: Box<[u32; LatencyHistogram::BINS]>,
+    count: u64,
+    max: f64,
+}
+
+impl Default for LatencyHistogram {
+    fn default() -> Self {
+        LatencyHistogram {
+            bins: Box::new([0; LatencyHistogram::BINS]),
+            count: 0,
+            max: 0.0,
+        }
+    }
+}
+
+impl LatencyHistogram {
+    const BINS: usize = 10_001;
+
+    /// Adds one latency, µs.
+    pub fn record(&mut self, us: f64) {
+        let bin = (us.max(0.0) as usize).min(Self::BINS - 1);
+        self.bins[bin] += 1;
+        self.count += 1;
+        self.max = self.max.max(us);
+    }
+
+    /// (p50, p99, max), zeros when empty.
+    pub fn summary(&self) -> (f64, f64, f64) {
+        if self.count == 0 {
+            return (0.0, 0.0, 0.0);
+        }
+        (self.quantile(0.5), self.quantile(0.99), self.max)
+    }
+
+    /// The summary as a [`Spread`].
+    pub fn spread(&self) -> Spread {
+        let (p50_us, p99_us, max_us) = self.summary();
+        Spread {
+            p50_us,
+            p99_us,
+            max_us,
+        }
+    }
+
+    /// Upper edge of the bin holding quantile `p`, µs.
+    pub fn quantile(&self, p: f64) -> f64 {
+        let target = (p * self.count as f64).ceil().max(1.0) as u64;
+        let mut seen = 0;
+        for (bin, &n) in self.bins.iter().enumerate() {
+            seen += u64::from(n);
+            if seen >= target {
+                return (bin + 1) as f64;
+            }
+        }
+        self.max
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quantiles_are_upper_bin_edges() {
+        let mut h = LatencyHistogram::default();
+        assert_eq!(h.summary(), (0.0, 0.0, 0.0));
+        for us in 0..100 {
+            h.record(f64::from(us) + 0.5);
+        }
+        // 100 samples 0.5 … 99.5 µs: the 50th is in bin 49, the 99th in bin 98.
+        assert_eq!(h.summary(), (50.0, 99.0, 99.5));
+    }
+
+    #[test]
+    fn long_latencies_land_in_the_last_bin_and_keep_their_maximum() {
+        let mut h = LatencyHistogram::default();
+        h.record(-3.0);
+        h.record(25_000.0);
+        assert_eq!(h.quantile(0.5), 1.0);
+        assert_eq!(h.quantile(1.0), LatencyHistogram::BINS as f64);
+        assert_eq!(h.summary().2, 25_000.0);
+    }
+}

@@ -1,0 +1,256 @@
+//! Real-time measures of the twin and controller: the SCHED_FIFO policy, locked and
+//! pre-faulted memory, CPU affinity. In real-time mode they are taken by default where the
+//! host permits them; each one the host refuses is named at start-up with what it costs, and
+//! reported in the component's `info` ([`RealtimeMeasures`]).
+//!
+//! Each measure is applied to the calling thread before the Zenoh session opens, so the
+//! threads Zenoh starts afterwards inherit the policy and the affinity, and their stacks are
+//! locked as they are mapped (`MCL_FUTURE`).
+
+pub use crate::msg::RealtimeMeasures;
+
+/// SCHED_FIFO priority taken in real-time mode when `--rt-priority` is not given: just below
+/// the 50 at which a PREEMPT_RT kernel runs its interrupt threads, so the loop never delays
+/// the network interrupts that bring it its messages.
+pub const DEFAULT_RT_PRIORITY: u8 = 49;
+
+/// Bytes of the loop thread's stack touched at start, so that its first deep call does not
+/// page-fault in the middle of a period.
+const STACK_PREFAULT: usize = 256 * 1024;
+
+/// What a refused measure costs, as stated at start-up (figures: `docs/realtime.md`).
+const FIFO_COST: &str = "periods are scheduled like any other task: under load, deadline misses \
+     and watchdog stops rise by orders of magnitude";
+const MLOCK_COST: &str =
+    "a page fault (first touch, or memory reclaimed under pressure) can stall a period";
+
+/// The real-time flags of the twin and controller.
+#[derive(Clone, Debug, Default, clap::Args)]
+pub struct RealtimeArgs {
+    /// SCHED_FIFO priority, 1–99, of the loop and Zenoh's threads. Real-time mode takes
+    /// it by default (priority 49) where the host permits; given explicitly it applies in
+    /// any mode and a refusal is an error. Needs CAP_SYS_NICE or an RLIMIT_RTPRIO.
+    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=99))]
+    pub rt_priority: Option<u8>,
+    /// Pin the process (loop and Zenoh's threads) to these CPUs, e.g. `--cpu 1`: on a host
+    /// with a core to spare for the cell.
+    #[arg(long, value_delimiter = ',', value_name = "CPUS")]
+    pub cpu: Vec<usize>,
+    /// Take no real-time measures (default scheduler, memory not locked), also in
+    /// real-time mode: for comparison, or on a host shared with more important work.
+    #[arg(long, conflicts_with = "rt_priority")]
+    pub no_rt_measures: bool,
+}
+
+impl RealtimeArgs {
+    /// Takes the measures asked for (`realtime`: the component runs on the wall clock, so
+    /// the defaults apply); call it on the thread that runs the loop, before the Zenoh
+    /// session opens. Fails only where the user asked explicitly for a measure the host
+    /// refuses (`--rt-priority`, `--cpu`); a refused default is logged and reported.
+    pub fn apply(&self, realtime: bool) -> anyhow::Result<RealtimeMeasures> {
+        let mut taken = RealtimeMeasures::default();
+        if self.no_rt_measures {
+            if realtime {
+                tracing::warn!("real-time measures off (--no-rt-measures): {FIFO_COST}");
+            }
+            return Ok(taken);
+        }
+        if !self.cpu.is_empty() {
+            set_affinity(&self.cpu)?;
+            taken.cpus = self.cpu.clone();
+        }
+        if let Some(p) = self.rt_priority {
+            set_realtime_priority(p)?;
+            taken.fifo_priority = Some(p);
+        } else if realtime {
+            match set_realtime_priority(DEFAULT_RT_PRIORITY) {
+                Ok(()) => taken.fifo_priority = Some(DEFAULT_RT_PRIORITY),
+                Err(e) => taken.refuse(format!("SCHED_FIFO refused ({e}): {FIFO_COST}")),
+            }
+        }
+        if realtime {
+            match lock_memory() {
+                Ok(()) => taken.memory_locked = true,
+                Err(e) => taken.refuse(format!("memory not locked ({e}): {MLOCK_COST}")),
+            }
+            prefault_stack();
+        }
+        if realtime || taken.fifo_priority.is_some() {
+            tracing::info!(?taken, "real-time measures");
+        }
+        Ok(taken)
+    }
+}
+
+impl RealtimeMeasures {
+    fn refuse(&mut self, why: String) {
+        tracing::warn!("real-time measure not taken: {why}");
+        self.refused.push(why);
+    }
+}
+
+/// Runs the calling thread, and every thread it starts from then on, under the SCHED_FIFO
+/// real-time policy at `priority` (1 = lowest … 99). Needs CAP_SYS_NICE (root, or
+/// `setcap cap_sys_nice+ep` on the binary) or an RLIMIT_RTPRIO of at least `priority`; a
+/// cgroup without real-time bandwidth refuses it even to root. The kernel still leaves 5 %
+/// of every second to other tasks (`/proc/sys/kernel/sched_rt_runtime_us`). (glibc: the
+/// call is the Linux syscall, which acts on the calling thread.)
+#[cfg(target_os = "linux")]
+pub fn set_realtime_priority(priority: u8) -> anyhow::Result<()> {
+    let param = libc::sched_param {
+        sched_priority: i32::from(priority),
+    };
+    // SAFETY: `param` is a valid sched_param that the call only reads; pid 0 means the
+    // calling thread.
+    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+    if rc != 0 {
+        anyhow::bail!(
+            "real-time priority {priority} (SCHED_FIFO): {}",
+            std::io::Error::last_os_error()
+        );
+    }
+    Ok(())
+}
+
+/// Puts the calling thread back under the normal policy (SCHED_OTHER): for a helper thread
+/// of a real-time process (file writing, logging) that must not compete with its loop. A
+/// refusal is logged; the thread then keeps its policy.
+pub fn leave_realtime() {
+    #[cfg(target_os = "linux")]
+    {
+        let param = libc::sched_param { sched_priority: 0 };
+        // SAFETY: as in `set_realtime_priority`; priority 0 is the only one of SCHED_OTHER.
+        if unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) } != 0 {
+            tracing::warn!("leaving SCHED_FIFO: {}", std::io::Error::last_os_error());
+        }
+    }
+}
+
+/// CPU time the calling thread has run so far (`CLOCK_THREAD_CPUTIME_ID`). On a guest
+/// kernel with paravirtual steal accounting (`CONFIG_PARAVIRT_TIME_ACCOUNTING`) time the
+/// hypervisor took the CPU away is not counted, so wall time minus this time over a stretch
+/// of work is the time the thread was not running.
+pub fn thread_cpu_time() -> std::time::Duration {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid timespec the call writes.
+    if unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) } != 0 {
+        return std::time::Duration::ZERO;
+    }
+    std::time::Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32)
+}
+
+/// Real-time scheduling is implemented for Linux only.
+#[cfg(not(target_os = "linux"))]
+pub fn set_realtime_priority(priority: u8) -> anyhow::Result<()> {
+    anyhow::bail!("real-time priority {priority}: only on Linux")
+}
+
+/// Locks every current and future page of the process in memory (`mlockall`). Only where
+/// the lock cannot make a later allocation fail: with CAP_IPC_LOCK or an unlimited
+/// RLIMIT_MEMLOCK (with a finite limit, `MCL_FUTURE` turns the limit into an
+/// out-of-memory abort of whichever allocation crosses it).
+#[cfg(target_os = "linux")]
+fn lock_memory() -> anyhow::Result<()> {
+    let mut limit = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
+    // SAFETY: `limit` is a valid rlimit the call writes.
+    let unlimited = unsafe { libc::getrlimit(libc::RLIMIT_MEMLOCK, &mut limit) } == 0
+        && limit.rlim_cur == libc::RLIM_INFINITY;
+    if !unlimited && !has_capability(CAP_IPC_LOCK) {
+        anyhow::bail!(
+            "RLIMIT_MEMLOCK is {} KiB and CAP_IPC_LOCK is missing: raise `ulimit -l` to \
+             unlimited or grant the capability",
+            limit.rlim_cur / 1024
+        );
+    }
+    // SAFETY: plain syscall on the calling process, no pointers.
+    if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } != 0 {
+        anyhow::bail!("mlockall: {}", std::io::Error::last_os_error());
+    }
+    Ok(())
+}
+
+#[cfg(not(target_os = "linux"))]
+fn lock_memory() -> anyhow::Result<()> {
+    anyhow::bail!("memory locking: only on Linux")
+}
+
+/// Bit of CAP_IPC_LOCK in the capability sets (linux/capability.h).
+const CAP_IPC_LOCK: u32 = 14;
+
+/// Whether the process holds capability `bit` in its effective set (`/proc/self/status`).
+fn has_capability(bit: u32) -> bool {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            let line = s.lines().find(|l| l.starts_with("CapEff:"))?;
+            u64::from_str_radix(line["CapEff:".len()..].trim(), 16).ok()
+        })
+        .is_some_and(|caps| caps >> bit & 1 == 1)
+}
+
+/// Pins the calling thread (and the threads it starts later) to `cpus`.
+#[cfg(target_os = "linux")]
+fn set_affinity(cpus: &[usize]) -> anyhow::Result<()> {
+    // SAFETY: an all-zero cpu_set_t is the empty set.
+    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+    let max = 8 * std::mem::size_of::<libc::cpu_set_t>();
+    for &cpu in cpus {
+        anyhow::ensure!(cpu < max, "--cpu {cpu}: above the largest CPU number {max}");
+        // SAFETY: `cpu` is within the set, checked above.
+        unsafe { libc::CPU_SET(cpu, &mut set) };
+    }
+    // SAFETY: `set` is a valid cpu_set_t of the size passed; pid 0 is the calling thread.
+    let rc = unsafe { libc::sched_setaffinity(0, std::mem::size_of_val(&set), &set) };
+    if rc != 0 {
+        anyhow::bail!("--cpu {cpus:?}: {}", std::io::Error::last_os_error());
+    }
+    Ok(())
+}
+
+#[cfg(not(target_os = "linux"))]
+fn set_affinity(cpus: &[usize]) -> anyhow::Result<()> {
+    anyhow::bail!("--cpu {cpus:?}: only on Linux")
+}
+
+/// Touches [`STACK_PREFAULT`] bytes of the calling thread's stack.
+fn prefault_stack() {
+    let mut probe = [0u8; STACK_PREFAULT];
+    // Volatile writes, one per page, which the optimiser cannot drop.
+    for i in (0..STACK_PREFAULT).step_by(4096) {
+        // SAFETY: `i` is within `probe`.
+        unsafe { std::ptr::write_volatile(probe.as_mut_ptr().add(i), 1) };
+    }
+    std::hint::black_box(&probe);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn no_measures_in_lockstep_without_flags() {
+        let taken = RealtimeArgs::default().apply(false).unwrap();
+        assert_eq!(taken, RealtimeMeasures::default());
+    }
+
+    #[test]
+    fn an_impossible_cpu_is_an_error() {
+        let args = RealtimeArgs {
+            cpu: vec![100_000],
+            ..RealtimeArgs::default()
+        };
+        assert!(args.apply(false).is_err());
+    }
+
+    #[test]
+    fn capabilities_parse_from_proc() {
+        // Bit 63 is no capability at all.
+        assert!(!has_capability(63));
+    }
+}
