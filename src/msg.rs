@@ -192,8 +192,10 @@ pub struct JointInfo {
 /// The real-time measures a twin or controller took at start-up (in its `info`).
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct RealtimeMeasures {
-    /// SCHED_FIFO priority of the loop and Zenoh's threads, if taken.
+    /// SCHED_FIFO priority of the loop thread, if taken.
     pub fifo_priority: Option<u8>,
+    /// SCHED_FIFO priority of Zenoh's threads, if taken.
+    pub zenoh_priority: Option<u8>,
     /// Whether all memory is locked (`mlockall`).
     pub memory_locked: bool,
     /// CPUs the process is pinned to (empty: not pinned).

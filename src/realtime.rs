@@ -4,8 +4,10 @@
 //! reported in the component's `info` ([`RealtimeMeasures`]).
 //!
 //! Each measure is applied to the calling thread before the Zenoh session opens, so the
-//! threads Zenoh starts afterwards inherit the policy and the affinity, and their stacks are
-//! locked as they are mapped (`MCL_FUTURE`).
+//! threads Zenoh starts afterwards inherit the policy (at `--zenoh-priority`, by default the
+//! loop's) and the affinity, and their stacks are locked as they are mapped (`MCL_FUTURE`); once the session
+//! is open, [`RealtimeMeasures::enter_loop`] raises the loop thread to its own priority. Why
+//! each measure and what it buys on a loaded host: `docs/realtime.md`.
 
 pub use crate::msg::RealtimeMeasures;
 
@@ -27,9 +29,10 @@ const MLOCK_COST: &str =
 /// The real-time flags of the twin and controller.
 #[derive(Clone, Debug, Default, clap::Args)]
 pub struct RealtimeArgs {
-    /// SCHED_FIFO priority, 1–99, of the loop and Zenoh's threads. Real-time mode takes
-    /// it by default (priority 49) where the host permits; given explicitly it applies in
-    /// any mode and a refusal is an error. Needs CAP_SYS_NICE or an RLIMIT_RTPRIO.
+    /// SCHED_FIFO priority, 1–99, of the loop and (unless `--zenoh-priority`) Zenoh's threads. Real-time
+    /// mode takes it by default (priority 49) where the host permits; given explicitly it
+    /// applies in any mode and a refusal is an error. Needs CAP_SYS_NICE or an
+    /// RLIMIT_RTPRIO.
     #[arg(long, value_parser = clap::value_parser!(u8).range(1..=99))]
     pub rt_priority: Option<u8>,
     /// Pin the process (loop and Zenoh's threads) to these CPUs, e.g. `--cpu 1`: on a host
@@ -38,8 +41,13 @@ pub struct RealtimeArgs {
     pub cpu: Vec<usize>,
     /// Take no real-time measures (default scheduler, memory not locked), also in
     /// real-time mode: for comparison, or on a host shared with more important work.
-    #[arg(long, conflicts_with = "rt_priority")]
+    #[arg(long, conflicts_with_all = ["rt_priority", "zenoh_priority"])]
     pub no_rt_measures: bool,
+    /// SCHED_FIFO priority of Zenoh's threads (default: the loop's). Below the loop's, the
+    /// loop preempts its session's network work; the soak measured no gain on a 2-core host
+    /// (`docs/realtime.md`).
+    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=99))]
+    pub zenoh_priority: Option<u8>,
 }
 
 impl RealtimeArgs {
@@ -59,12 +67,18 @@ impl RealtimeArgs {
             set_affinity(&self.cpu)?;
             taken.cpus = self.cpu.clone();
         }
+        // The thread's priority now is what Zenoh's threads inherit; the loop's is taken by
+        // `enter_loop` once the session is open.
+        let zenoh = |p: u8| self.zenoh_priority.unwrap_or(p);
         if let Some(p) = self.rt_priority {
-            set_realtime_priority(p)?;
-            taken.fifo_priority = Some(p);
+            set_realtime_priority(zenoh(p))?;
+            (taken.fifo_priority, taken.zenoh_priority) = (Some(p), Some(zenoh(p)));
         } else if realtime {
-            match set_realtime_priority(DEFAULT_RT_PRIORITY) {
-                Ok(()) => taken.fifo_priority = Some(DEFAULT_RT_PRIORITY),
+            match set_realtime_priority(zenoh(DEFAULT_RT_PRIORITY)) {
+                Ok(()) => {
+                    taken.fifo_priority = Some(DEFAULT_RT_PRIORITY);
+                    taken.zenoh_priority = Some(zenoh(DEFAULT_RT_PRIORITY));
+                }
                 Err(e) => taken.refuse(format!("SCHED_FIFO refused ({e}): {FIFO_COST}")),
             }
         }
@@ -83,6 +97,15 @@ impl RealtimeArgs {
 }
 
 impl RealtimeMeasures {
+    /// Puts the calling thread, the loop's, at the loop's priority; call it once the Zenoh
+    /// session is open (its threads keep the priority they were started with).
+    pub fn enter_loop(&self) -> anyhow::Result<()> {
+        match self.fifo_priority {
+            Some(p) if self.zenoh_priority != Some(p) => set_realtime_priority(p),
+            _ => Ok(()),
+        }
+    }
+
     fn refuse(&mut self, why: String) {
         tracing::warn!("real-time measure not taken: {why}");
         self.refused.push(why);
@@ -140,6 +163,25 @@ pub fn thread_cpu_time() -> std::time::Duration {
         return std::time::Duration::ZERO;
     }
     std::time::Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32)
+}
+
+/// Context switches of the calling thread so far: (voluntary — it blocked —, involuntary —
+/// it was preempted —), from `getrusage(RUSAGE_THREAD)`.
+#[cfg(target_os = "linux")]
+pub fn thread_switches() -> (u64, u64) {
+    // SAFETY: an all-zero rusage is valid; the call writes it.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: `usage` is a valid rusage the call writes.
+    if unsafe { libc::getrusage(libc::RUSAGE_THREAD, &mut usage) } != 0 {
+        return (0, 0);
+    }
+    (usage.ru_nvcsw as u64, usage.ru_nivcsw as u64)
+}
+
+/// Per-thread switch counts are read on Linux only.
+#[cfg(not(target_os = "linux"))]
+pub fn thread_switches() -> (u64, u64) {
+    (0, 0)
 }
 
 /// Real-time scheduling is implemented for Linux only.

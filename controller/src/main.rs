@@ -73,6 +73,7 @@ fn main() -> anyhow::Result<()> {
         ..NodeConfig::default()
     };
     let session = cli.zenoh.open(Component::Controller)?;
+    config.realtime.enter_loop()?;
     let result = node::run(&session, &keys, &robot, &config);
     let _ = zenoh::Wait::wait(session.close());
     result

@@ -41,10 +41,16 @@ impl Setup {
         ]
     }
 
-    /// The soak's setups: the standard two, the measures over unix sockets, and (on a host
-    /// with a core to spare) the cell pinned to the last CPU as well.
+    /// The soak's setups: the standard two, the measures with Zenoh's threads one below the
+    /// loop's priority, over unix sockets, and (on a host with a core to spare) the cell pinned to
+    /// the last CPU as well.
     pub fn soak() -> Vec<Setup> {
         let mut setups = Setup::standard();
+        setups.push(Setup::new(
+            "real-time measures, Zenoh's threads one below the loop",
+            &["--zenoh-priority", "48"],
+            LocalLink::Tcp,
+        ));
         setups.push(Setup::new(
             "real-time measures, unix sockets",
             &[],
@@ -143,8 +149,11 @@ fn stage_rows(t: &mut Table, o: &Outcome, mode: &str) -> anyhow::Result<()> {
             num(&o.twin, "busy_stall_wall_us")? / 1e3
         ),
         &format!(
-            "of which the loop thread ran {:.1} ms (CPU time without stolen time)",
-            num(&o.twin, "busy_stall_cpu_us")? / 1e3
+            "of which the loop thread ran {:.1} ms (CPU time without stolen time); it \
+             blocked {} and was preempted {} times",
+            num(&o.twin, "busy_stall_cpu_us")? / 1e3,
+            num(&o.twin, "busy_stall_blocked")?,
+            num(&o.twin, "busy_stall_preempted")?
         ),
     );
     let h = &o.controller["handling"];

@@ -100,8 +100,9 @@ fn main() -> anyhow::Result<()> {
         octotwin::msg::check_payload(&payload).map_err(anyhow::Error::msg)?;
         shadow.set_payload(payload);
         let keys = cli.zenoh.keys()?;
-        cli.realtime_args.apply(false)?;
+        let measures = cli.realtime_args.apply(false)?;
         let session = cli.zenoh.open(Component::Shadow)?;
+        measures.enter_loop()?;
         let result = octotwin_twin::shadow_node::run(&session, &keys, &robot, shadow);
         let _ = zenoh::Wait::wait(session.close());
         return result;
@@ -146,6 +147,7 @@ fn main() -> anyhow::Result<()> {
         ..NodeConfig::default()
     };
     let session = cli.zenoh.open(Component::Twin)?;
+    node_config.realtime.enter_loop()?;
     let result = node::run(&session, &keys, &robot, sim, &node_config);
     let _ = zenoh::Wait::wait(session.close());
     result.map(|_| ())

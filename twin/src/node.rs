@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 use octotwin::codec::RejectCounter;
 use octotwin::histogram::{LatencyHistogram, micros};
 use octotwin::msg::{JointCommand, ResetRequest};
-use octotwin::realtime::thread_cpu_time;
+use octotwin::realtime::{thread_cpu_time, thread_switches};
 use octotwin::{Component, Keys, Message, Robot};
 use serde::Serialize;
 use zenoh::qos::{CongestionControl, Priority};
@@ -149,6 +149,11 @@ pub struct NodeStats {
     /// CPU time the loop thread ran during that work, summed, µs: far below the wall time
     /// means the thread was not running (preempted, or its CPU taken by the hypervisor).
     pub busy_stall_cpu_us: f64,
+    /// Times the loop thread blocked (voluntary context switches) during that work.
+    pub busy_stall_blocked: u64,
+    /// Times the loop thread was preempted (involuntary context switches) during that work:
+    /// with neither, time off the CPU was taken by the hypervisor.
+    pub busy_stall_preempted: u64,
     /// Real time: median time to hand a state to Zenoh, µs.
     pub publish_p50_us: f64,
     /// 99th percentile of that time, µs.
@@ -354,7 +359,7 @@ impl Node<'_> {
                 tracing::warn!(age_periods = age, "command watchdog expired");
                 sim.protective_stop(StopCause::Watchdog);
             }
-            let (began, cpu_began) = (Instant::now(), thread_cpu_time());
+            let began = (Instant::now(), thread_cpu_time(), thread_switches());
             sim.advance();
             self.stats.steps += 1;
             let state = sim.state().encode();
@@ -363,7 +368,7 @@ impl Node<'_> {
             let woke = Instant::now();
             publish(&state);
             let now = Instant::now();
-            self.record_stages([began, computed, woke, now], deadline, cpu_began);
+            self.record_stages(began, [computed, woke, now], deadline);
             self.periods.record(micros(now - published[1].1));
             published = [published[1], (sim.step(), now)];
             if now > deadline + period / 2 {
@@ -413,10 +418,15 @@ impl Node<'_> {
         fresh
     }
 
-    /// Real time: the stage times of one period from its instants (work began, state
-    /// computed, loop woke, state published), and a stall's CPU time.
-    fn record_stages(&mut self, at: [Instant; 4], deadline: Instant, cpu_began: Duration) {
-        let [began, computed, woke, published] = at;
+    /// Real time: the stage times of one period from its instants (work began — with the
+    /// thread's CPU time and switch counts then —, state computed, loop woke, state
+    /// published), and where a stall's time went.
+    fn record_stages(
+        &mut self,
+        (began, cpu_began, switches_began): (Instant, Duration, (u64, u64)),
+        [computed, woke, published]: [Instant; 3],
+        deadline: Instant,
+    ) {
         self.stages.compute.record(micros(computed - began));
         let late = woke.saturating_duration_since(deadline);
         self.stages.wake_late.record(micros(late));
@@ -426,6 +436,9 @@ impl Node<'_> {
             self.stats.busy_stalls += 1;
             self.stats.busy_stall_wall_us += micros(busy);
             self.stats.busy_stall_cpu_us += micros(thread_cpu_time() - cpu_began);
+            let (blocked, preempted) = thread_switches();
+            self.stats.busy_stall_blocked += blocked - switches_began.0;
+            self.stats.busy_stall_preempted += preempted - switches_began.1;
         }
     }
 

@@ -251,7 +251,7 @@ fn thread_policies(pid: u32) -> Vec<(String, u32, u32)> {
 }
 
 #[test]
-fn rt_priority_puts_every_thread_of_the_twin_under_sched_fifo() {
+fn rt_priority_puts_the_loop_and_every_zenoh_thread_of_the_twin_under_sched_fifo() {
     let allowed = std::thread::spawn(|| octotwin::realtime::set_realtime_priority(10))
         .join()
         .unwrap();
@@ -259,22 +259,34 @@ fn rt_priority_puts_every_thread_of_the_twin_under_sched_fifo() {
         eprintln!("SKIPPED the SCHED_FIFO test: not permitted here ({e})");
         return;
     }
-    let cell = start("lockstep-fifo", &["--rt-priority", "10"]);
+    let cell = start(
+        "lockstep-fifo",
+        &["--rt-priority", "10", "--zenoh-priority", "9"],
+    );
     // Once the twin answers, its session (and Zenoh's threads) exist.
     let _: ComponentInfo = cell.query(&cell.keys.info(Component::Twin), None).unwrap();
     let policies = thread_policies(cell._twin.id());
     assert!(policies.len() > 2, "{policies:?}");
-    // SCHED_FIFO = 1, priority 10, on every thread, the loop and Zenoh's, except the logging
-    // thread, which stays under SCHED_OTHER = 0 so that logging never competes with them.
+    // SCHED_FIFO = 1 at priority 10 on the loop (the main thread) and at 9 (`--zenoh-priority
+    // 9`) on every thread of Zenoh's, so the loop preempts them; the logging thread stays
+    // under SCHED_OTHER = 0 so that logging never competes with either.
     let logger = octotwin::session::LOGGING_THREAD;
     assert!(
         policies
             .iter()
-            .all(|(name, policy, priority)| if name == logger {
-                (*policy, *priority) == (0, 0)
-            } else {
-                (*policy, *priority) == (1, 10)
+            .all(|(name, policy, priority)| match name.as_str() {
+                n if n == logger => (*policy, *priority) == (0, 0),
+                "octotwin-twin" => (*policy, *priority) == (1, 10),
+                _ => (*policy, *priority) == (1, 9),
             }),
+        "{policies:?}"
+    );
+    assert_eq!(
+        policies
+            .iter()
+            .filter(|(n, ..)| n == "octotwin-twin")
+            .count(),
+        1,
         "{policies:?}"
     );
     assert_eq!(policies.iter().filter(|(n, ..)| n == logger).count(), 1);
