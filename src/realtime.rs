@@ -41,11 +41,11 @@ pub struct RealtimeArgs {
     pub cpu: Vec<usize>,
     /// Take no real-time measures (default scheduler, memory not locked), also in
     /// real-time mode: for comparison, or on a host shared with more important work.
-    #[arg(long, conflicts_with_all = ["rt_priority", "zenoh_priority"])]
+    #[arg(long, conflicts_with_all = ["rt_priority", "zenoh_priority", "cpu"])]
     pub no_rt_measures: bool,
-    /// SCHED_FIFO priority of Zenoh's threads (default: the loop's). Below the loop's, the
-    /// loop preempts its session's network work; the soak measured no gain on a 2-core host
-    /// (`docs/realtime.md`).
+    /// SCHED_FIFO priority of Zenoh's threads (default: the loop's) where SCHED_FIFO is
+    /// taken. Below the loop's, the loop preempts its session's network work; the soak
+    /// measured no gain on a 2-core host (`docs/realtime.md`).
     #[arg(long, value_parser = clap::value_parser!(u8).range(1..=99))]
     pub zenoh_priority: Option<u8>,
 }
@@ -65,16 +65,18 @@ impl RealtimeArgs {
         }
         if !self.cpu.is_empty() {
             set_affinity(&self.cpu)?;
-            taken.cpus = self.cpu.clone();
+            taken.cpus = allowed_cpus(); // in effect: the asked ones the host has
         }
         // The thread's priority now is what Zenoh's threads inherit; the loop's is taken by
         // `enter_loop` once the session is open.
+        // The loop's priority is taken first, so raising back to it later cannot be refused.
         let zenoh = |p: u8| self.zenoh_priority.unwrap_or(p);
+        let both = |p: u8| set_realtime_priority(p).and_then(|()| set_realtime_priority(zenoh(p)));
         if let Some(p) = self.rt_priority {
-            set_realtime_priority(zenoh(p))?;
+            both(p)?;
             (taken.fifo_priority, taken.zenoh_priority) = (Some(p), Some(zenoh(p)));
         } else if realtime {
-            match set_realtime_priority(zenoh(DEFAULT_RT_PRIORITY)) {
+            match both(DEFAULT_RT_PRIORITY) {
                 Ok(()) => {
                     taken.fifo_priority = Some(DEFAULT_RT_PRIORITY);
                     taken.zenoh_priority = Some(zenoh(DEFAULT_RT_PRIORITY));
@@ -153,6 +155,7 @@ pub fn leave_realtime() {
 /// kernel with paravirtual steal accounting (`CONFIG_PARAVIRT_TIME_ACCOUNTING`) time the
 /// hypervisor took the CPU away is not counted, so wall time minus this time over a stretch
 /// of work is the time the thread was not running.
+#[cfg(target_os = "linux")]
 pub fn thread_cpu_time() -> std::time::Duration {
     let mut ts = libc::timespec {
         tv_sec: 0,
@@ -163,6 +166,59 @@ pub fn thread_cpu_time() -> std::time::Duration {
         return std::time::Duration::ZERO;
     }
     std::time::Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32)
+}
+
+/// Per-thread CPU time is read on Linux only.
+#[cfg(not(target_os = "linux"))]
+pub fn thread_cpu_time() -> std::time::Duration {
+    std::time::Duration::ZERO
+}
+
+/// An instant of a thread's life: wall clock, CPU time run, context switches.
+#[derive(Clone, Copy, Debug)]
+pub struct ThreadMark {
+    at: std::time::Instant,
+    cpu: std::time::Duration,
+    switches: (u64, u64),
+}
+
+/// What a thread did between two [`ThreadMark`]s.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ThreadSpan {
+    /// Wall time.
+    pub wall: std::time::Duration,
+    /// CPU time the thread ran (without stolen time, see [`thread_cpu_time`]).
+    pub cpu: std::time::Duration,
+    /// Times it blocked (voluntary context switches).
+    pub blocked: u64,
+    /// Times it was preempted (involuntary context switches).
+    pub preempted: u64,
+}
+
+impl ThreadMark {
+    /// The calling thread, now.
+    pub fn now() -> ThreadMark {
+        ThreadMark {
+            at: std::time::Instant::now(),
+            cpu: thread_cpu_time(),
+            switches: thread_switches(),
+        }
+    }
+
+    /// The wall-clock instant of the mark.
+    pub fn at(&self) -> std::time::Instant {
+        self.at
+    }
+
+    /// What the thread did from `earlier` to this mark (zero where a counter went back).
+    pub fn since(&self, earlier: &ThreadMark) -> ThreadSpan {
+        ThreadSpan {
+            wall: self.at.saturating_duration_since(earlier.at),
+            cpu: self.cpu.saturating_sub(earlier.cpu),
+            blocked: self.switches.0.saturating_sub(earlier.switches.0),
+            preempted: self.switches.1.saturating_sub(earlier.switches.1),
+        }
+    }
 }
 
 /// Context switches of the calling thread so far: (voluntary — it blocked —, involuntary —
@@ -223,16 +279,22 @@ fn lock_memory() -> anyhow::Result<()> {
 }
 
 /// Bit of CAP_IPC_LOCK in the capability sets (linux/capability.h).
+#[cfg(target_os = "linux")]
 const CAP_IPC_LOCK: u32 = 14;
 
 /// Whether the process holds capability `bit` in its effective set (`/proc/self/status`).
+#[cfg(target_os = "linux")]
 fn has_capability(bit: u32) -> bool {
-    std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|s| {
-            let line = s.lines().find(|l| l.starts_with("CapEff:"))?;
-            u64::from_str_radix(line["CapEff:".len()..].trim(), 16).ok()
-        })
+    std::fs::read_to_string("/proc/self/status").is_ok_and(|status| capability_in(&status, bit))
+}
+
+/// Whether the `CapEff:` line of a `/proc/PID/status` text has bit `bit` set.
+#[cfg(any(target_os = "linux", test))]
+fn capability_in(status: &str, bit: u32) -> bool {
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("CapEff:"))
+        .and_then(|hex| u64::from_str_radix(hex.trim(), 16).ok())
         .is_some_and(|caps| caps >> bit & 1 == 1)
 }
 
@@ -243,7 +305,11 @@ fn set_affinity(cpus: &[usize]) -> anyhow::Result<()> {
     let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
     let max = 8 * std::mem::size_of::<libc::cpu_set_t>();
     for &cpu in cpus {
-        anyhow::ensure!(cpu < max, "--cpu {cpu}: above the largest CPU number {max}");
+        anyhow::ensure!(
+            cpu < max,
+            "--cpu {cpu}: above the largest CPU number {}",
+            max - 1
+        );
         // SAFETY: `cpu` is within the set, checked above.
         unsafe { libc::CPU_SET(cpu, &mut set) };
     }
@@ -253,6 +319,28 @@ fn set_affinity(cpus: &[usize]) -> anyhow::Result<()> {
         anyhow::bail!("--cpu {cpus:?}: {}", std::io::Error::last_os_error());
     }
     Ok(())
+}
+
+/// The CPUs the calling thread may run on (`sched_getaffinity`); empty where unknown.
+#[cfg(target_os = "linux")]
+pub fn allowed_cpus() -> Vec<usize> {
+    // SAFETY: an all-zero cpu_set_t is the empty set; the call writes it.
+    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+    // SAFETY: `set` is a valid cpu_set_t of the size passed; pid 0 is the calling thread.
+    if unsafe { libc::sched_getaffinity(0, std::mem::size_of_val(&set), &mut set) } != 0 {
+        return Vec::new();
+    }
+    let max = 8 * std::mem::size_of::<libc::cpu_set_t>();
+    // SAFETY: every index is within the set.
+    (0..max)
+        .filter(|&c| unsafe { libc::CPU_ISSET(c, &set) })
+        .collect()
+}
+
+/// The allowed CPUs are read on Linux only.
+#[cfg(not(target_os = "linux"))]
+pub fn allowed_cpus() -> Vec<usize> {
+    Vec::new()
 }
 
 #[cfg(not(target_os = "linux"))]
@@ -291,8 +379,25 @@ mod tests {
     }
 
     #[test]
-    fn capabilities_parse_from_proc() {
-        // Bit 63 is no capability at all.
-        assert!(!has_capability(63));
+    fn capabilities_parse_from_a_status_text() {
+        let status = "Name:\tx\nCapPrm:\t0000000000000000\nCapEff:\t0000000000004000\n";
+        assert!(capability_in(status, 14));
+        assert!(!capability_in(status, 13));
+        assert!(!capability_in("CapEff:\tzz\n", 14));
+        assert!(!capability_in("", 14));
+    }
+
+    #[test]
+    fn a_thread_span_counts_its_own_work_and_never_goes_negative() {
+        let a = ThreadMark::now();
+        let mut x = 0u64;
+        for i in 0..2_000_000u64 {
+            x = x.wrapping_add(i * i);
+        }
+        std::hint::black_box(x);
+        let b = ThreadMark::now();
+        let span = b.since(&a);
+        assert!(span.cpu <= span.wall + std::time::Duration::from_millis(1));
+        assert_eq!(a.since(&b), ThreadSpan::default());
     }
 }

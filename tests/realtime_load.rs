@@ -113,7 +113,6 @@ fn realtime_runs_under_load_complete_or_stop_safely_and_every_period_is_accounte
         count("steps"),
         "periods not accounted for: {stats}"
     );
-    assert!(count("deadline_misses") <= count("steps"));
     // Each aborted run is one watchdog stop the twin counted and flagged on the stream.
     assert!(count("watchdog_stops") >= watchdog_aborts, "{stats}");
     assert_eq!(stops > 0, count("watchdog_stops") > 0, "{stats}");

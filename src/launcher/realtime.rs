@@ -56,9 +56,9 @@ impl Setup {
             &[],
             LocalLink::Unix,
         ));
-        let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
-        if cpus > 1 {
-            let last = (cpus - 1).to_string();
+        let cpus = octotwin::realtime::allowed_cpus();
+        if let (true, Some(last)) = (cpus.len() > 1, cpus.last()) {
+            let last = last.to_string();
             setups.push(Setup {
                 label: format!("real-time measures, unix sockets, --cpu {last}"),
                 args: vec!["--cpu".into(), last],
@@ -127,9 +127,9 @@ pub(super) fn measure(
 /// time the hypervisor took the CPUs away.
 fn stage_rows(t: &mut Table, o: &Outcome, mode: &str) -> anyhow::Result<()> {
     t.row(
-        &format!("  twin wake-up after its deadline{mode}"),
+        &format!("  twin ready to publish, after its deadline{mode}"),
         spread(&o.twin, "wake_late")?,
-        "scheduler",
+        "a late wake-up, or a step that overran",
     );
     t.row(
         &format!("  twin step + encode{mode}"),
@@ -171,7 +171,7 @@ fn stage_rows(t: &mut Table, o: &Outcome, mode: &str) -> anyhow::Result<()> {
         &format!("  CPU time stolen by the hypervisor{mode}"),
         o.steal_percent
             .map_or("not measured".into(), |s| format!("{s:.2} %")),
-        "/proc/stat steal, both CPUs",
+        "/proc/stat steal, all CPUs",
     );
     Ok(())
 }
@@ -197,7 +197,7 @@ fn run_for(dir: &Path, secs: f64, setup: &Setup) -> anyhow::Result<Outcome> {
         runs += 1;
     }
     let steal_percent = match (stolen, steal_ticks()) {
-        (Some((s0, t0)), Some((s1, t1))) if t1 > t0 => {
+        (Some((s0, t0)), Some((s1, t1))) if t1 > t0 && s1 >= s0 => {
             Some(100.0 * (s1 - s0) as f64 / (t1 - t0) as f64)
         }
         _ => None,
@@ -267,7 +267,15 @@ pub(super) fn soak(dir: &Path, t: &mut Table, secs: f64, load: usize) -> anyhow:
             label: format!("{}, load {load}", setup.label),
             ..setup
         };
-        measure(dir, t, secs, &setup, true)?;
+        // A setup the host does not permit (a pinned CPU outside a cpuset) is reported and
+        // skipped; the others still run.
+        if let Err(e) = measure(dir, t, secs, &setup, true) {
+            t.row(
+                &format!("real time ({})", setup.label),
+                "not measured".into(),
+                &format!("{e}"),
+            );
+        }
     }
     Ok(())
 }

@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 use octotwin::codec::RejectCounter;
 use octotwin::histogram::{LatencyHistogram, micros};
 use octotwin::msg::{JointCommand, ResetRequest};
-use octotwin::realtime::{thread_cpu_time, thread_switches};
+use octotwin::realtime::{ThreadMark, ThreadSpan};
 use octotwin::{Component, Keys, Message, Robot};
 use serde::Serialize;
 use zenoh::qos::{CongestionControl, Priority};
@@ -128,8 +128,8 @@ pub struct NodeStats {
     pub period_p99_us: f64,
     /// Maximum of that interval, µs.
     pub period_max_us: f64,
-    /// Real time: median lateness of the loop's wake-up after its deadline, µs (the
-    /// scheduler's share of a late period).
+    /// Real time: median lateness past its deadline at which the loop was ready to publish,
+    /// µs: a late wake-up (the scheduler), or a step that overran.
     pub wake_late_p50_us: f64,
     /// 99th percentile of that lateness, µs.
     pub wake_late_p99_us: f64,
@@ -359,16 +359,22 @@ impl Node<'_> {
                 tracing::warn!(age_periods = age, "command watchdog expired");
                 sim.protective_stop(StopCause::Watchdog);
             }
-            let began = (Instant::now(), thread_cpu_time(), thread_switches());
+            let began = ThreadMark::now();
             sim.advance();
             self.stats.steps += 1;
             let state = sim.state().encode();
-            let computed = Instant::now();
+            let computed = ThreadMark::now();
             sleep_until(deadline, self.config.spin);
-            let woke = Instant::now();
+            let woke = ThreadMark::now();
             publish(&state);
-            let now = Instant::now();
-            self.record_stages(began, [computed, woke, now], deadline);
+            let done = ThreadMark::now();
+            let now = done.at();
+            self.record_stages(
+                computed.since(&began),
+                done.since(&woke),
+                woke.at(),
+                deadline,
+            );
             self.periods.record(micros(now - published[1].1));
             published = [published[1], (sim.step(), now)];
             if now > deadline + period / 2 {
@@ -418,27 +424,27 @@ impl Node<'_> {
         fresh
     }
 
-    /// Real time: the stage times of one period from its instants (work began — with the
-    /// thread's CPU time and switch counts then —, state computed, loop woke, state
-    /// published), and where a stall's time went.
+    /// Real time: the stage times of one period — its step and encoding, the instant the
+    /// loop was ready to publish (late: it woke late, or the step overran), its publication —
+    /// and where a stall's time went.
     fn record_stages(
         &mut self,
-        (began, cpu_began, switches_began): (Instant, Duration, (u64, u64)),
-        [computed, woke, published]: [Instant; 3],
+        compute: ThreadSpan,
+        publish: ThreadSpan,
+        ready: Instant,
         deadline: Instant,
     ) {
-        self.stages.compute.record(micros(computed - began));
-        let late = woke.saturating_duration_since(deadline);
+        self.stages.compute.record(micros(compute.wall));
+        let late = ready.saturating_duration_since(deadline);
         self.stages.wake_late.record(micros(late));
-        self.stages.publish.record(micros(published - woke));
-        let busy = (computed - began) + (published - woke);
-        if busy > Duration::from_millis(1) {
-            self.stats.busy_stalls += 1;
-            self.stats.busy_stall_wall_us += micros(busy);
-            self.stats.busy_stall_cpu_us += micros(thread_cpu_time() - cpu_began);
-            let (blocked, preempted) = thread_switches();
-            self.stats.busy_stall_blocked += blocked - switches_began.0;
-            self.stats.busy_stall_preempted += preempted - switches_began.1;
+        self.stages.publish.record(micros(publish.wall));
+        if compute.wall + publish.wall > Duration::from_millis(1) {
+            let s = &mut self.stats;
+            s.busy_stalls += 1;
+            s.busy_stall_wall_us += micros(compute.wall + publish.wall);
+            s.busy_stall_cpu_us += micros(compute.cpu + publish.cpu);
+            s.busy_stall_blocked += compute.blocked + publish.blocked;
+            s.busy_stall_preempted += compute.preempted + publish.preempted;
         }
     }
 
