@@ -100,7 +100,12 @@ pub enum LocalLink {
 
 impl LocalLink {
     /// A fresh endpoint for process `index` of cell `cell` in `dir`.
-    fn endpoint(self, cell: &str, index: usize, dir: &std::path::Path) -> anyhow::Result<String> {
+    pub fn endpoint(
+        self,
+        cell: &str,
+        index: usize,
+        dir: &std::path::Path,
+    ) -> anyhow::Result<String> {
         Ok(match self {
             LocalLink::Tcp => format!("tcp/127.0.0.1:{}", free_loopback_port()?),
             LocalLink::Unix => {

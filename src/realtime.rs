@@ -5,9 +5,9 @@
 //!
 //! Each measure is applied to the calling thread before the Zenoh session opens, so the
 //! threads Zenoh starts afterwards inherit the policy (at `--zenoh-priority`, by default the
-//! loop's) and the affinity, and their stacks are locked as they are mapped (`MCL_FUTURE`); once the session
-//! is open, [`RealtimeMeasures::enter_loop`] raises the loop thread to its own priority. Why
-//! each measure and what it buys on a loaded host: `docs/realtime.md`.
+//! loop's) and the affinity, and their stacks are locked as they are mapped (`MCL_FUTURE`);
+//! once the session is open, [`RealtimeMeasures::enter_loop`] raises the loop thread to its
+//! own priority. Why each measure and what it buys on a loaded host: `docs/realtime.md`.
 
 pub use crate::msg::RealtimeMeasures;
 
@@ -29,10 +29,10 @@ const MLOCK_COST: &str =
 /// The real-time flags of the twin and controller.
 #[derive(Clone, Debug, Default, clap::Args)]
 pub struct RealtimeArgs {
-    /// SCHED_FIFO priority, 1–99, of the loop and (unless `--zenoh-priority`) Zenoh's threads. Real-time
-    /// mode takes it by default (priority 49) where the host permits; given explicitly it
-    /// applies in any mode and a refusal is an error. Needs CAP_SYS_NICE or an
-    /// RLIMIT_RTPRIO.
+    /// SCHED_FIFO priority, 1–99, of the loop and (unless `--zenoh-priority`) Zenoh's
+    /// threads. Real-time mode takes it by default (priority 49) where the host permits;
+    /// given explicitly it applies in any mode and a refusal is an error. Needs CAP_SYS_NICE
+    /// or an RLIMIT_RTPRIO.
     #[arg(long, value_parser = clap::value_parser!(u8).range(1..=99))]
     pub rt_priority: Option<u8>,
     /// Pin the process (loop and Zenoh's threads) to these CPUs, e.g. `--cpu 1`: on a host
@@ -67,20 +67,15 @@ impl RealtimeArgs {
             set_affinity(&self.cpu)?;
             taken.cpus = allowed_cpus(); // in effect: the asked ones the host has
         }
-        // The thread's priority now is what Zenoh's threads inherit; the loop's is taken by
-        // `enter_loop` once the session is open.
-        // The loop's priority is taken first, so raising back to it later cannot be refused.
+        // The thread leaves here at Zenoh's priority, which its threads inherit; `enter_loop`
+        // takes the loop's once the session is open. The loop's is tried first, so raising
+        // back to it cannot be refused.
         let zenoh = |p: u8| self.zenoh_priority.unwrap_or(p);
-        let both = |p: u8| set_realtime_priority(p).and_then(|()| set_realtime_priority(zenoh(p)));
-        if let Some(p) = self.rt_priority {
-            both(p)?;
-            (taken.fifo_priority, taken.zenoh_priority) = (Some(p), Some(zenoh(p)));
-        } else if realtime {
-            match both(DEFAULT_RT_PRIORITY) {
-                Ok(()) => {
-                    taken.fifo_priority = Some(DEFAULT_RT_PRIORITY);
-                    taken.zenoh_priority = Some(zenoh(DEFAULT_RT_PRIORITY));
-                }
+        let wanted = self.rt_priority.or(realtime.then_some(DEFAULT_RT_PRIORITY));
+        if let Some(p) = wanted {
+            match set_realtime_priority(p).and_then(|()| set_realtime_priority(zenoh(p))) {
+                Ok(()) => (taken.fifo_priority, taken.zenoh_priority) = (Some(p), Some(zenoh(p))),
+                Err(e) if self.rt_priority.is_some() => return Err(e),
                 Err(e) => taken.refuse(format!("SCHED_FIFO refused ({e}): {FIFO_COST}")),
             }
         }
@@ -137,6 +132,12 @@ pub fn set_realtime_priority(priority: u8) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Real-time scheduling is implemented for Linux only.
+#[cfg(not(target_os = "linux"))]
+pub fn set_realtime_priority(priority: u8) -> anyhow::Result<()> {
+    anyhow::bail!("real-time priority {priority}: only on Linux")
+}
+
 /// Puts the calling thread back under the normal policy (SCHED_OTHER): for a helper thread
 /// of a real-time process (file writing, logging) that must not compete with its loop. A
 /// refusal is logged; the thread then keeps its policy.
@@ -156,7 +157,7 @@ pub fn leave_realtime() {
 /// hypervisor took the CPU away is not counted, so wall time minus this time over a stretch
 /// of work is the time the thread was not running.
 #[cfg(target_os = "linux")]
-pub fn thread_cpu_time() -> std::time::Duration {
+fn thread_cpu_time() -> std::time::Duration {
     let mut ts = libc::timespec {
         tv_sec: 0,
         tv_nsec: 0,
@@ -170,7 +171,7 @@ pub fn thread_cpu_time() -> std::time::Duration {
 
 /// Per-thread CPU time is read on Linux only.
 #[cfg(not(target_os = "linux"))]
-pub fn thread_cpu_time() -> std::time::Duration {
+fn thread_cpu_time() -> std::time::Duration {
     std::time::Duration::ZERO
 }
 
@@ -187,7 +188,8 @@ pub struct ThreadMark {
 pub struct ThreadSpan {
     /// Wall time.
     pub wall: std::time::Duration,
-    /// CPU time the thread ran (without stolen time, see [`thread_cpu_time`]).
+    /// CPU time the thread ran (`CLOCK_THREAD_CPUTIME_ID`: without time the hypervisor
+    /// took, on a kernel with paravirtual steal accounting).
     pub cpu: std::time::Duration,
     /// Times it blocked (voluntary context switches).
     pub blocked: u64,
@@ -224,7 +226,7 @@ impl ThreadMark {
 /// Context switches of the calling thread so far: (voluntary — it blocked —, involuntary —
 /// it was preempted —), from `getrusage(RUSAGE_THREAD)`.
 #[cfg(target_os = "linux")]
-pub fn thread_switches() -> (u64, u64) {
+fn thread_switches() -> (u64, u64) {
     // SAFETY: an all-zero rusage is valid; the call writes it.
     let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
     // SAFETY: `usage` is a valid rusage the call writes.
@@ -236,14 +238,8 @@ pub fn thread_switches() -> (u64, u64) {
 
 /// Per-thread switch counts are read on Linux only.
 #[cfg(not(target_os = "linux"))]
-pub fn thread_switches() -> (u64, u64) {
+fn thread_switches() -> (u64, u64) {
     (0, 0)
-}
-
-/// Real-time scheduling is implemented for Linux only.
-#[cfg(not(target_os = "linux"))]
-pub fn set_realtime_priority(priority: u8) -> anyhow::Result<()> {
-    anyhow::bail!("real-time priority {priority}: only on Linux")
 }
 
 /// Locks every current and future page of the process in memory (`mlockall`). Only where
@@ -398,6 +394,8 @@ mod tests {
         let b = ThreadMark::now();
         let span = b.since(&a);
         assert!(span.cpu <= span.wall + std::time::Duration::from_millis(1));
+        #[cfg(target_os = "linux")]
+        assert!(span.cpu > std::time::Duration::ZERO, "{span:?}");
         assert_eq!(a.since(&b), ThreadSpan::default());
     }
 }

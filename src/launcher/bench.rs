@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use octotwin::client::CellClient;
 use octotwin::msg::{ComponentInfo, JointState, RunRecord, StateFlags};
-use octotwin::process::{ChildGuard, ChildLog, LocalCell, sibling_binary, spawn_local};
+use octotwin::process::{ChildGuard, ChildLog, LocalCell, LocalLink, sibling_binary, spawn_local};
 use octotwin::session::ZenohArgs;
 use octotwin::tasks::{self, TaskKind};
 use octotwin::{Component, JOINTS, Message, Robot, SCHEMA_VERSION};
@@ -112,16 +112,10 @@ fn ping_pong(
     dir: &Path,
     pings: usize,
     low_latency: bool,
-    unix: bool,
+    link: LocalLink,
 ) -> anyhow::Result<(f64, f64)> {
     let cell = format!("benchping{}", std::process::id());
-    let endpoint = if unix {
-        let path = std::path::absolute(dir)?.join("ping.sock");
-        let _ = std::fs::remove_file(&path);
-        format!("unixsock-stream/{}", path.display())
-    } else {
-        format!("tcp/127.0.0.1:{}", octotwin::process::free_loopback_port()?)
-    };
+    let endpoint = link.endpoint(&cell, 0, dir)?;
     let _echo = ChildGuard(
         std::process::Command::new(sibling_binary("octotwin")?)
             .args(["echo", "--cell", &cell, "--listen", &endpoint])
@@ -253,13 +247,13 @@ pub fn bench(options: &BenchOptions) -> anyhow::Result<()> {
         } else {
             ""
         };
-        let (rtt50, rtt99) = ping_pong(&dir, options.pings, low_latency, false)?;
+        let (rtt50, rtt99) = ping_pong(&dir, options.pings, low_latency, LocalLink::Tcp)?;
         t.row(
             &format!("Zenoh ping-pong round trip, 2 processes{mode}"),
             format!("{rtt50:.0} µs (p99 {rtt99:.0})"),
             "JointState payload, callback + blocking receive",
         );
-        let (unix50, unix99) = ping_pong(&dir, options.pings, low_latency, true)?;
+        let (unix50, unix99) = ping_pong(&dir, options.pings, low_latency, LocalLink::Unix)?;
         t.row(
             &format!("Zenoh ping-pong round trip over a unix socket{mode}"),
             format!("{unix50:.0} µs (p99 {unix99:.0})"),

@@ -3,6 +3,7 @@
 //! (`--soak SECONDS --load N`): the same beside N busy processes the bench starts.
 
 use std::path::Path;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use octotwin::histogram::{LatencyHistogram, micros};
@@ -128,7 +129,7 @@ pub(super) fn measure(
 fn stage_rows(t: &mut Table, o: &Outcome, mode: &str) -> anyhow::Result<()> {
     t.row(
         &format!("  twin ready to publish, after its deadline{mode}"),
-        spread(&o.twin, "wake_late")?,
+        spread(&o.twin, "ready_late")?,
         "a late wake-up, or a step that overran",
     );
     t.row(
@@ -159,12 +160,7 @@ fn stage_rows(t: &mut Table, o: &Outcome, mode: &str) -> anyhow::Result<()> {
     let h = &o.controller["handling"];
     t.row(
         &format!("  controller: state arrival → command sent{mode}"),
-        format!(
-            "{:.0} µs (p99 {:.0}, max {:.0})",
-            num(h, "p50_us")?,
-            num(h, "p99_us")?,
-            num(h, "max_us")?
-        ),
+        show(num(h, "p50_us")?, num(h, "p99_us")?, num(h, "max_us")?),
         "controller loop",
     );
     t.row(
@@ -178,7 +174,12 @@ fn stage_rows(t: &mut Table, o: &Outcome, mode: &str) -> anyhow::Result<()> {
 
 /// B-shape runs back to back for `secs` on a real-time cell set up as `setup`.
 fn run_for(dir: &Path, secs: f64, setup: &Setup) -> anyhow::Result<Outcome> {
-    let cell = format!("benchrt{}{}", std::process::id(), setup.label.len());
+    static CELLS: AtomicUsize = AtomicUsize::new(0);
+    let cell = format!(
+        "benchrt{}x{}",
+        std::process::id(),
+        CELLS.fetch_add(1, Ordering::Relaxed)
+    );
     let mut local = realtime_cell(dir, &cell, setup)?;
     // A component that may not take an explicitly asked measure exits at once.
     std::thread::sleep(Duration::from_millis(500));
@@ -239,17 +240,14 @@ pub(super) fn soak(dir: &Path, t: &mut Table, secs: f64, load: usize) -> anyhow:
         .join()
         .map_err(|_| anyhow::anyhow!("the timer probe panicked"))?;
     let (p50, p99, max) = probe.lateness.summary();
-    let mode = format!(
-        " ({}, load {load})",
-        if probe.fifo {
-            "SCHED_FIFO 49"
-        } else {
-            "default scheduler"
-        }
-    );
+    let policy = match probe.fifo {
+        true => format!("SCHED_FIFO {}", octotwin::realtime::DEFAULT_RT_PRIORITY),
+        false => "default scheduler".into(),
+    };
+    let mode = format!(" ({policy}, load {load})");
     t.row(
         &format!("bare 1 kHz timer thread, {secs:.0} s: wake-up lateness{mode}"),
-        format!("{p50:.0} µs (p99 {p99:.0}, max {max:.0})"),
+        show(p50, p99, max),
         "no Zenoh, no cell: sleep to each deadline, nothing else",
     );
     t.row(
@@ -333,12 +331,12 @@ fn timer_probe(secs: f64) -> Probe {
     probe
 }
 
-/// Steal ticks of each CPU so far (`/proc/stat`, lines `cpuN`, 8th value).
+/// Steal ticks of each CPU so far.
 fn cpu_steal_ticks() -> Vec<u64> {
-    let stat = std::fs::read_to_string("/proc/stat").unwrap_or_default();
-    stat.lines()
-        .filter(|l| l.starts_with("cpu") && !l.starts_with("cpu "))
-        .filter_map(|l| l.split_whitespace().nth(8)?.parse().ok())
+    cpu_ticks()
+        .iter()
+        .skip(1)
+        .map(|(steal, _)| *steal)
         .collect()
 }
 
@@ -371,18 +369,26 @@ pub fn busy() -> ! {
     }
 }
 
-/// (steal, total) CPU ticks of the host so far (`/proc/stat`, first line).
+/// (steal, total) CPU ticks of the whole host so far.
 fn steal_ticks() -> Option<(u64, u64)> {
-    let stat = std::fs::read_to_string("/proc/stat").ok()?;
-    let ticks: Vec<u64> = stat
-        .lines()
-        .next()?
-        .split_whitespace()
-        .skip(1)
-        .map(|v| v.parse().ok())
-        .collect::<Option<_>>()?;
-    // user nice system idle iowait irq softirq steal …
-    Some((*ticks.get(7)?, ticks.iter().take(8).sum()))
+    cpu_ticks().first().copied()
+}
+
+/// (steal, total) ticks of the `cpu` lines of `/proc/stat`: the whole host first, then each
+/// CPU (fields: user nice system idle iowait irq softirq steal …); empty where unreadable.
+fn cpu_ticks() -> Vec<(u64, u64)> {
+    let stat = std::fs::read_to_string("/proc/stat").unwrap_or_default();
+    stat.lines()
+        .filter(|l| l.starts_with("cpu"))
+        .filter_map(|l| {
+            let ticks: Vec<u64> = l
+                .split_whitespace()
+                .skip(1)
+                .map(|v| v.parse().ok())
+                .collect::<Option<_>>()?;
+            Some((*ticks.get(7)?, ticks.iter().take(8).sum()))
+        })
+        .collect()
 }
 
 /// A number of a component's info, or an error naming the missing key.
@@ -395,10 +401,10 @@ fn num(v: &Value, key: &str) -> anyhow::Result<f64> {
 /// Median, p99 and maximum of the twin's histogram `name` (`{name}_p50_us`, …).
 fn spread(stats: &Value, name: &str) -> anyhow::Result<String> {
     let q = |k: &str| num(stats, &format!("{name}_{k}_us"));
-    Ok(format!(
-        "{:.0} µs (p99 {:.0}, max {:.0})",
-        q("p50")?,
-        q("p99")?,
-        q("max")?
-    ))
+    Ok(show(q("p50")?, q("p99")?, q("max")?))
+}
+
+/// A median, p99 and maximum in µs as the table shows them.
+fn show(p50: f64, p99: f64, max: f64) -> String {
+    format!("{p50:.0} µs (p99 {p99:.0}, max {max:.0})")
 }

@@ -130,11 +130,11 @@ pub struct NodeStats {
     pub period_max_us: f64,
     /// Real time: median lateness past its deadline at which the loop was ready to publish,
     /// µs: a late wake-up (the scheduler), or a step that overran.
-    pub wake_late_p50_us: f64,
+    pub ready_late_p50_us: f64,
     /// 99th percentile of that lateness, µs.
-    pub wake_late_p99_us: f64,
+    pub ready_late_p99_us: f64,
     /// Maximum of that lateness, µs.
-    pub wake_late_max_us: f64,
+    pub ready_late_max_us: f64,
     /// Real time: median time to integrate a period and encode its state, µs.
     pub compute_p50_us: f64,
     /// 99th percentile of that time, µs.
@@ -286,7 +286,7 @@ struct Node<'a> {
 /// Real time: where each period's time goes, stage by stage.
 #[derive(Default)]
 struct Stages {
-    wake_late: LatencyHistogram,
+    ready_late: LatencyHistogram,
     compute: LatencyHistogram,
     publish: LatencyHistogram,
 }
@@ -436,7 +436,7 @@ impl Node<'_> {
     ) {
         self.stages.compute.record(micros(compute.wall));
         let late = ready.saturating_duration_since(deadline);
-        self.stages.wake_late.record(micros(late));
+        self.stages.ready_late.record(micros(late));
         self.stages.publish.record(micros(publish.wall));
         if compute.wall + publish.wall > Duration::from_millis(1) {
             let s = &mut self.stats;
@@ -511,7 +511,11 @@ impl Node<'_> {
         (s.latency_p50_us, s.latency_p99_us, s.latency_max_us) = self.latencies.summary();
         (s.period_p50_us, s.period_p99_us, s.period_max_us) = self.periods.summary();
         let t = &self.stages;
-        (s.wake_late_p50_us, s.wake_late_p99_us, s.wake_late_max_us) = t.wake_late.summary();
+        (
+            s.ready_late_p50_us,
+            s.ready_late_p99_us,
+            s.ready_late_max_us,
+        ) = t.ready_late.summary();
         (s.compute_p50_us, s.compute_p99_us, s.compute_max_us) = t.compute.summary();
         (s.publish_p50_us, s.publish_p99_us, s.publish_max_us) = t.publish.summary();
     }
