@@ -366,6 +366,9 @@ fn realtime_over_a_lossy_link_counts_the_misses_and_stays_safe() {
     );
     let max_error = record.max_error.iter().fold(0.0f64, |m, e| m.max(e.abs()));
     assert!(max_error < 0.01, "tracking error {max_error} rad");
+    // The run's last command, drives off, may be lost too: the controller repeats it until the
+    // twin reports its drives off, so no watchdog stop follows the run (wait out two watchdogs).
+    std::thread::sleep(Duration::from_millis(400));
     assert!(
         states
             .try_iter()
@@ -373,6 +376,7 @@ fn realtime_over_a_lossy_link_counts_the_misses_and_stays_safe() {
         "the twin stopped"
     );
     let stats = common::twin_stats(&cell.session, &cell.keys);
+    assert_eq!(stats["watchdog_stops"].as_u64(), Some(0), "{stats}");
     let dropped = stats["dropped_commands"].as_u64().unwrap();
     let missed = stats["missed_commands"].as_u64().unwrap();
     let steps = stats["steps"].as_u64().unwrap();

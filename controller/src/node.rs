@@ -204,7 +204,7 @@ pub fn run(
         rejected,
         last_state: None,
         last_command: None,
-        disable_next: false,
+        disabling: false,
         runs: 0,
         handling: LatencyHistogram::default(),
     };
@@ -247,9 +247,11 @@ struct Node<'a> {
     last_state: Option<JointState>,
     /// The last command sent, sent again if the twin repeats its state.
     last_command: Option<JointCommand>,
-    /// A stop's drives-off command also answers the next state: a lockstep twin may already
-    /// be a step ahead of the one the stop was sent for, and drops a command for an old step.
-    disable_next: bool,
+    /// After a run ends, drives-off answers every state until the twin reports its drives
+    /// off: a lockstep twin may already be a step ahead of the one the stop was sent for (it
+    /// drops a command for an old step), and a lossy link may lose the command; an enabled
+    /// twin left without commands would end in a watchdog stop.
+    disabling: bool,
     runs: u64,
     /// Arrival of a state during a run to its command sent (and the setpoint), µs.
     handling: LatencyHistogram,
@@ -299,8 +301,11 @@ impl Node<'_> {
                         .as_ref()
                         .is_none_or(|s| s.step != state.step);
                     self.last_state = Some(state.clone());
-                    if phase.is_none() && std::mem::take(&mut self.disable_next) {
-                        self.send(state.step, [0.0; JOINTS], false);
+                    if phase.is_none() && self.disabling {
+                        self.disabling = state.flags.contains(StateFlags::ENABLED);
+                        if self.disabling {
+                            self.send(state.step, [0.0; JOINTS], false);
+                        }
                     }
                     if let Some(p) = phase.take() {
                         if new_step {
@@ -420,7 +425,7 @@ impl Node<'_> {
 
     /// Brings the robot to rest at P_0: reset in simulation, else a slow move.
     fn start(&mut self, plan: Plan) -> Option<Phase> {
-        self.disable_next = false;
+        self.disabling = false;
         octotwin::session::publish(self.session, &self.keys.active_plan(), &plan);
         self.controllers.reset();
         self.last_command = None;
@@ -562,11 +567,13 @@ impl Node<'_> {
                 }
                 Some(plan) => {
                     self.send(state.step, [0.0; JOINTS], false);
+                    self.disabling = true;
                     self.abort_plan(&plan, "the slow move to P_0 tripped a limit");
                     None
                 }
                 None => {
                     self.send(state.step, [0.0; JOINTS], false);
+                    self.disabling = true;
                     self.finish(run, outcome, None, None);
                     None
                 }
@@ -603,7 +610,7 @@ impl Node<'_> {
         if let Some(step) = self.last_state.as_ref().map(|s| s.step) {
             self.send(step, [0.0; JOINTS], false);
         }
-        self.disable_next = true;
+        self.disabling = true;
         let reason = format!(
             "protective stop: shadow alarm {} on joint {} ({:.4} over {:.4}) at {:.3} s",
             alarm.class.name(),
@@ -628,7 +635,7 @@ impl Node<'_> {
         if let Some(step) = self.last_state.as_ref().map(|s| s.step) {
             self.send(step, [0.0; JOINTS], false);
         }
-        self.disable_next = true;
+        self.disabling = true;
         match phase {
             Some(Phase::Execute(run)) => {
                 self.finish(run, RunOutcome::Aborted, Some(reason.into()), None)
