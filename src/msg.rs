@@ -1,6 +1,7 @@
 //! The wire messages of the cell. Only this module defines wire types; every message
 //! carries [`SCHEMA_VERSION`](crate::SCHEMA_VERSION) in its `schema` field.
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::codec::{Format, Message, all_finite};
@@ -124,7 +125,7 @@ pub fn check_payload(payload: &[f64; 2]) -> Result<(), String> {
 }
 
 /// Reset request to the twin's `reset` queryable (simulation only). JSON.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ResetRequest {
     /// Schema version.
@@ -152,7 +153,7 @@ impl Message for ResetRequest {
 }
 
 /// The twin's answer to a reset: the state it now rests in.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct ResetReply {
     /// Schema version.
     pub schema: u16,
@@ -173,7 +174,7 @@ impl Message for ResetReply {
 }
 
 /// Summary of one joint in [`ComponentInfo`].
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct JointInfo {
     /// Joint name from the drive table, prefixed by the arm (`left_shoulder`).
     pub name: String,
@@ -205,7 +206,7 @@ pub struct RealtimeMeasures {
 }
 
 /// Reply of every component's `info` queryable. JSON.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct ComponentInfo {
     /// Schema version.
     pub schema: u16,
@@ -271,7 +272,7 @@ pub const MAX_PLAN_SECONDS: f64 = 3600.0;
 /// [`Plan`]. Each is kept by segment times no shorter than a bound — a minimum, or the
 /// longest time among the pieces of one stroke — so there is always a slower plan that keeps
 /// them all.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Constraint {
     /// Segment `segment` lasts at least `seconds` (τ_i ≥ seconds).
@@ -344,7 +345,7 @@ impl Constraint {
 /// Via points P_0..P_n; segment i (1..n) runs from P_{i−1} to P_i in τ_i =
 /// `segment_times[i−1]`; transition i (0..n) has half-width T_i = `transition_times[i]`.
 /// The path starts and ends at rest; p_tot = T_0 + Σ τ_i + T_n (paper, eq. 3.1).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Plan {
     /// Schema version.
@@ -381,7 +382,7 @@ pub struct Plan {
 
 /// A time parameterisation of a plan's geometric path: the path speed ṡ at grid points of
 /// the path parameter s (the plan's own RCCL time), with s̈ constant between them.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct PathTiming {
     /// Grid s_0 = 0 < … < s_N = p_tot of the plan's own timing, s.
     pub s: Vec<f64>,
@@ -626,7 +627,7 @@ impl Message for Plan {
 }
 
 /// The controller's answer to a plan sent as a query on `{p}/plan`. JSON.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct PlanReply {
     /// Schema version.
     pub schema: u16,
@@ -682,7 +683,7 @@ impl Message for Setpoint {
 }
 
 /// Which limit a trip concerns.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum LimitKind {
     /// Joint position outside its range.
@@ -696,7 +697,7 @@ pub enum LimitKind {
 }
 
 /// An emergency stop by the limit monitor.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Trip {
     /// Time since the start of the run, s.
     pub time: f64,
@@ -711,7 +712,7 @@ pub struct Trip {
 }
 
 /// How a run ended.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum RunOutcome {
     /// Executed to the end and settled.
@@ -723,7 +724,7 @@ pub enum RunOutcome {
 }
 
 /// Observations of one transition (around via point i).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct TransitionStats {
     /// Peak |measured current| D_ij,max per joint over the transition window, A.
     pub peak_current: JointVec,
@@ -735,7 +736,7 @@ pub struct TransitionStats {
 }
 
 /// Observations of one segment (P_{i−1} → P_i).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct SegmentStats {
     /// Peak |measured velocity| per joint over the segment's nominal span, rad/s.
     pub peak_velocity: JointVec,
@@ -752,7 +753,7 @@ pub struct SegmentStats {
 }
 
 /// Largest distance of each TCP from one stroke of the commanded path.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct StrokeError {
     /// First via point of the stroke.
     pub from: usize,
@@ -764,7 +765,7 @@ pub struct StrokeError {
 }
 
 /// How closely each TCP came to one corner of the commanded path.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct CornerError {
     /// The corner's via point (the first of a stop's two).
     pub via: usize,
@@ -774,7 +775,7 @@ pub struct CornerError {
 }
 
 /// How far a plan is from the fastest possible traversal of its geometric path.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct TimeBound {
     /// Minimum time of the path under the current, velocity and bus-voltage limits with the
     /// default margin of [`crate::tuning::MARGIN`] (whatever margin an optimiser was given),
@@ -786,7 +787,7 @@ pub struct TimeBound {
 
 /// Cartesian accuracy of a run, by forward kinematics of the measured joint angles against
 /// the commanded TCP path (strokes and corners as in [`crate::cartesian::Outline`]).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct TcpAccuracy {
     /// Per stroke.
     pub strokes: Vec<StrokeError>,
@@ -816,7 +817,7 @@ impl TcpAccuracy {
 
 /// Everything observed in one run (controller → optimiser, viewer). JSON; also written to
 /// the runs directory before it is published.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct RunRecord {
     /// Schema version.
     pub schema: u16,
@@ -894,7 +895,7 @@ impl Message for RunRecord {
 }
 
 /// What the controller is doing (controller → anyone), on `{p}/controller/status`. JSON.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct ControllerStatus {
     /// Schema version.
     pub schema: u16,
@@ -915,7 +916,7 @@ impl Message for ControllerStatus {
 }
 
 /// Progress of the optimiser, one per iteration, on `{p}/optimizer/status`. JSON.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct OptimizerStatus {
     /// Schema version.
     pub schema: u16,
@@ -989,7 +990,7 @@ impl Message for ShadowResidual {
 }
 
 /// What kind of divergence from the model the shadow twin saw.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum AlarmClass {
     /// An external torque on the arm (contact, collision); `joint` is the contact link.
@@ -1038,7 +1039,7 @@ impl std::str::FromStr for AlarmClass {
 
 /// The robot stopped behaving like its model (shadow → controller, viewer, anyone), on
 /// `{p}/shadow/alarm`. JSON.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct ShadowAlarm {
     /// Schema version.
     pub schema: u16,
@@ -1077,6 +1078,27 @@ impl Message for ShadowAlarm {
         }
         Ok(())
     }
+}
+
+/// The JSON Schema (draft 2020-12) of every JSON message, by message kind, generated from
+/// these types; committed as `docs/schemas/{kind}.json` for clients in other languages
+/// (`tests/wire.rs` fails when they differ, `OCTOTWIN_BLESS=1` rewrites them).
+pub fn json_schemas() -> Vec<(&'static str, serde_json::Value)> {
+    fn of<T: JsonSchema + Message>() -> (&'static str, serde_json::Value) {
+        debug_assert!(T::FORMAT == Format::Json);
+        (T::KIND, schemars::schema_for!(T).as_value().clone())
+    }
+    vec![
+        of::<Plan>(),
+        of::<PlanReply>(),
+        of::<RunRecord>(),
+        of::<ControllerStatus>(),
+        of::<OptimizerStatus>(),
+        of::<ShadowAlarm>(),
+        of::<ResetRequest>(),
+        of::<ResetReply>(),
+        of::<ComponentInfo>(),
+    ]
 }
 
 #[cfg(test)]

@@ -1,6 +1,9 @@
 //! The byte layout documented in `docs/wire.md` for clients in other languages is the one on
 //! the wire: each per-period message is decoded here by hand from that table (varints,
-//! little-endian f64, fixed arrays) and compared with the Rust decoder.
+//! little-endian f64, fixed arrays) and compared with the Rust decoder. The JSON Schemas
+//! committed in `docs/schemas` are those generated from the Rust types.
+
+mod common;
 
 use octotwin::msg::{JointCommand, JointState, Setpoint, ShadowResidual, StateFlags};
 use octotwin::{JOINTS, Message, SCHEMA_VERSION};
@@ -144,4 +147,53 @@ fn a_command_a_setpoint_and_a_residual_have_the_documented_layout() {
     };
     assert!(b.0.is_empty());
     assert_eq!(decoded, residual);
+}
+
+/// `docs/schemas/{kind}.json` holds the schema generated from each JSON message type, and
+/// nothing else; `OCTOTWIN_BLESS=1` rewrites them.
+#[test]
+fn the_committed_json_schemas_are_those_of_the_rust_types() {
+    let dir = common::repo_path("docs/schemas");
+    let bless = std::env::var_os("OCTOTWIN_BLESS").is_some_and(|v| v == "1");
+    if bless {
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+    }
+    let schemas = octotwin::msg::json_schemas();
+    let mut stale = Vec::new();
+    for (kind, schema) in &schemas {
+        let path = dir.join(format!("{kind}.json"));
+        if bless {
+            let text = serde_json::to_string_pretty(schema).unwrap() + "\n";
+            std::fs::write(&path, text).unwrap();
+            continue;
+        }
+        // Compared as JSON values: the key order of the file does not matter.
+        let committed = std::fs::read(&path)
+            .ok()
+            .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok());
+        if committed.as_ref() != Some(schema) {
+            stale.push(path.display().to_string());
+        }
+    }
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let name = entry.unwrap().file_name().to_string_lossy().into_owned();
+        if !schemas
+            .iter()
+            .any(|(kind, _)| name == format!("{kind}.json"))
+        {
+            stale.push(format!("{} (no such message)", dir.join(name).display()));
+        }
+    }
+    assert!(
+        stale.is_empty(),
+        "these JSON Schemas differ from the types in src/msg.rs: {stale:?}; regenerate them \
+         by running this test with OCTOTWIN_BLESS=1 \
+         (`OCTOTWIN_BLESS=1 cargo test --workspace --test wire`) and commit docs/schemas"
+    );
+    // What a client relies on: every message names its schema version and its fields.
+    for (kind, schema) in &schemas {
+        let required = schema["required"].as_array().unwrap();
+        assert!(required.contains(&"schema".into()), "{kind}: {schema}");
+    }
 }
