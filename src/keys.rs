@@ -157,6 +157,26 @@ impl Keys {
     pub fn all(&self) -> String {
         self.key("**")
     }
+
+    /// Liveliness tokens of every component of the cell.
+    pub fn alive_all(&self) -> String {
+        self.key("alive/*")
+    }
+
+    /// The keys of every cell at once (`octotwin/*/…`), for watching a whole fleet: each of
+    /// its keys is a key expression to subscribe to or query, never one to publish on.
+    pub fn every_cell() -> Keys {
+        Keys {
+            prefix: "octotwin/*".into(),
+        }
+    }
+
+    /// The cell a concrete key belongs to (`octotwin/{cell}/…`), and that cell's keys; `None`
+    /// for a key outside the key space or naming no valid cell.
+    pub fn of_key(key: &str) -> Option<(&str, Keys)> {
+        let cell = key.strip_prefix("octotwin/")?.split('/').next()?;
+        Keys::new(cell).ok().map(|keys| (cell, keys))
+    }
 }
 
 #[cfg(test)]
@@ -176,6 +196,18 @@ mod tests {
         );
         for bad in ["", "a/b", "*", "c d", "x$"] {
             assert!(Keys::new(bad).is_err(), "{bad:?} accepted");
+        }
+        let every = Keys::every_cell();
+        assert_eq!(every.alive_all(), "octotwin/*/alive/*");
+        assert_eq!(every.run_records(), "octotwin/*/run/*/record");
+        let (cell, keys) = Keys::of_key("octotwin/cell7/alive/twin").unwrap();
+        assert_eq!((cell, keys), ("cell7", k));
+        for bad in [
+            "octotwin/*/alive/twin",
+            "other/cell7/twin/state",
+            "octotwin",
+        ] {
+            assert!(Keys::of_key(bad).is_none(), "{bad:?} accepted");
         }
     }
 }

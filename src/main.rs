@@ -70,6 +70,9 @@ enum Command {
     /// Write an HTML report (SVG plots) of an optimisation from its runs directory and
     /// journal: track records of the first and the best run, progress, TCP paths, table.
     Report(ReportArgs),
+    /// Serve a web page of every cell on the network (found by liveliness): components up,
+    /// current and last run, shadow alarms, viewer links; read-only.
+    Fleet(launcher::fleet::FleetArgs),
 }
 
 #[derive(Args, Debug)]
@@ -163,6 +166,7 @@ fn main() -> anyhow::Result<()> {
             soak,
             load,
         }),
+        Command::Fleet(args) => launcher::fleet::serve::run(&args),
         Command::Load => launcher::realtime::busy(),
         Command::Echo {
             cell,

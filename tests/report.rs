@@ -241,19 +241,6 @@ fn the_report_of_a_real_optimisation_has_every_track_and_the_journals_numbers() 
     }
 }
 
-/// Chromium on PATH, or why not.
-fn chromium() -> Result<&'static str, String> {
-    let mut why = Vec::new();
-    for name in ["chromium", "chromium-browser"] {
-        match Command::new(name).arg("--version").output() {
-            Ok(out) if out.status.success() => return Ok(name),
-            Ok(out) => why.push(format!("{name}: {}", String::from_utf8_lossy(&out.stderr))),
-            Err(e) => why.push(format!("{name}: {e}")),
-        }
-    }
-    Err(why.join("; "))
-}
-
 /// Headless Chromium on `page` with `args`; (stdout, stderr).
 fn headless(browser: &str, profile: &Path, page: &Path, args: &[&str]) -> (String, String) {
     let out = Command::new(browser)
@@ -276,7 +263,7 @@ fn headless(browser: &str, profile: &Path, page: &Path, args: &[&str]) -> (Strin
 
 #[test]
 fn headless_chromium_renders_the_report_without_console_errors() {
-    let browser = match chromium() {
+    let browser = match common::chromium() {
         Ok(b) => b,
         Err(why) => {
             eprintln!("SKIPPED: chromium cannot start ({why})");

@@ -1,6 +1,7 @@
 //! Parts of the `octotwin` launcher binary (not of the shared library).
 
 pub mod bench;
+pub mod fleet;
 pub mod realtime;
 pub mod report;
 pub mod svg;

@@ -131,3 +131,16 @@ pub fn stdout_of_success(cmd: &mut std::process::Command) -> String {
     );
     stdout
 }
+
+/// Debian's Chromium on PATH, or why it cannot start (browser tests say SKIPPED with it).
+pub fn chromium() -> Result<&'static str, String> {
+    let mut why = Vec::new();
+    for name in ["chromium", "chromium-browser"] {
+        match std::process::Command::new(name).arg("--version").output() {
+            Ok(out) if out.status.success() => return Ok(name),
+            Ok(out) => why.push(format!("{name}: {}", String::from_utf8_lossy(&out.stderr))),
+            Err(e) => why.push(format!("{name}: {e}")),
+        }
+    }
+    Err(why.join("; "))
+}
