@@ -8,6 +8,9 @@ use clap::Parser;
 use octotwin::session::{ZenohArgs, init_logging};
 use octotwin::{Component, Robot};
 use octotwin_viewer::bridge::Bridge;
+use octotwin_viewer::web::QueuedSink;
+use octotwin_viewer::web::{WebArgs, WebViewer};
+use rerun::sink::LogSink;
 
 /// Rerun bridge of an octotwin cell: 3D arms and track records, live or to `.rrd`.
 #[derive(Parser, Debug)]
@@ -27,6 +30,8 @@ struct Cli {
     /// Stream to a remote viewer, e.g. `rerun+http://10.0.0.9:9876/proxy`.
     #[arg(long = "viewer-url")]
     viewer_url: Option<String>,
+    #[command(flatten)]
+    web: WebArgs,
     /// Control period of the twin, s.
     #[arg(long, default_value_t = octotwin::CONTROL_PERIOD)]
     period: f64,
@@ -46,16 +51,21 @@ fn main() -> anyhow::Result<()> {
     let _log = init_logging();
     let cli = Cli::parse();
     let robot = Robot::load_or_reference(cli.robot.as_deref())?;
-    let builder = rerun::RecordingStreamBuilder::new("octotwin");
-    let rec = match (&cli.save, cli.spawn, &cli.viewer_url) {
-        (Some(path), false, None) => builder.save(path)?,
-        (None, true, None) => builder.spawn()?,
-        (None, false, Some(url)) => builder.connect_grpc_opts(url.clone())?,
-        (None, false, None) => {
-            anyhow::bail!("choose a sink: --save FILE.rrd, --spawn or --viewer-url URL")
-        }
-        _ => anyhow::bail!("choose one sink: --save, --spawn or --viewer-url"),
-    };
+    let (page, stream) = cli.web.start()?.unzip();
+    let web = page
+        .as_ref()
+        .zip(stream.as_ref())
+        .map(|(p, s): (&WebViewer, _)| octotwin_viewer::node::WebStatus {
+            url: p.url.clone(),
+            dropped: s.dropped.clone(),
+        });
+    if let Some(web) = &web {
+        tracing::info!(
+            url = web.url,
+            "web viewer served: open this address in a browser"
+        );
+    }
+    let rec = recording(&cli, stream)?;
     let bridge = Bridge::new(rec, &robot, cli.period)?;
     let stop = Arc::new(AtomicBool::new(false));
     {
@@ -69,7 +79,17 @@ fn main() -> anyhow::Result<()> {
         ExitWith::Controller => Component::Controller,
         ExitWith::Twin => Component::Twin,
     });
-    let stats = octotwin_viewer::node::run(&session, &keys, &robot, bridge, stop, exit_with)?;
+    let stats = octotwin_viewer::node::run(
+        &session,
+        &keys,
+        &robot,
+        bridge,
+        octotwin_viewer::node::Options {
+            stop,
+            exit_with,
+            web,
+        },
+    )?;
     tracing::info!(?stats, "viewer stopped");
     if stats.dropped > 0 {
         tracing::warn!(
@@ -78,5 +98,31 @@ fn main() -> anyhow::Result<()> {
         );
     }
     let _ = zenoh::Wait::wait(session.close());
+    drop(page);
     Ok(())
+}
+
+/// The recording stream into the chosen sinks: a file, a spawned or remote viewer, the served
+/// web viewer, or the web viewer and a file together.
+fn recording(cli: &Cli, web: Option<QueuedSink>) -> anyhow::Result<rerun::RecordingStream> {
+    let builder = rerun::RecordingStreamBuilder::new("octotwin");
+    Ok(match (&cli.save, cli.spawn, &cli.viewer_url, web) {
+        (Some(path), false, None, None) => builder.save(path)?,
+        (None, true, None, None) => builder.spawn()?,
+        (None, false, Some(url), None) => builder.connect_grpc_opts(url.clone())?,
+        (None, false, None, Some(web)) => {
+            builder.set_sinks(vec![Box::new(web) as Box<dyn LogSink>])?
+        }
+        (Some(path), false, None, Some(web)) => {
+            let file: Box<dyn LogSink> = Box::new(rerun::sink::FileSink::new(path)?);
+            builder.set_sinks(vec![file, Box::new(web)])?
+        }
+        (None, false, None, None) => anyhow::bail!(
+            "choose a sink: --save FILE.rrd, --spawn, --viewer-url URL or --serve-web"
+        ),
+        _ => anyhow::bail!(
+            "choose one sink: --save, --spawn, --viewer-url or --serve-web (--serve-web can \
+             go with --save)"
+        ),
+    })
 }

@@ -46,16 +46,38 @@ pub struct ViewerStats {
     pub rejected: u64,
 }
 
-/// Logs the cell's traffic into `bridge` until `stop` is set or, with `exit_with`, until
-/// that component's liveliness token disappears.
+/// How the viewer runs and what its info reports besides its counters.
+pub struct Options {
+    /// Set (by a signal handler) to stop and finish the recording.
+    pub stop: Arc<AtomicBool>,
+    /// Also stop when this component's liveliness token disappears.
+    pub exit_with: Option<Component>,
+    /// The served web viewer (`--serve-web`).
+    pub web: Option<WebStatus>,
+}
+
+/// The served web viewer, as the info reports it.
+pub struct WebStatus {
+    /// The page's address, reported as `web_viewer_url`.
+    pub url: String,
+    /// Data chunks dropped from the stream while browsers read slowly (`web_stream_dropped`).
+    pub dropped: Arc<AtomicU64>,
+}
+
+/// Logs the cell's traffic into `bridge` until `options.stop` is set or, with `exit_with`,
+/// until that component's liveliness token disappears.
 pub fn run(
     session: &Session,
     keys: &Keys,
     robot: &Robot,
     mut bridge: Bridge,
-    stop: Arc<AtomicBool>,
-    exit_with: Option<Component>,
+    options: Options,
 ) -> anyhow::Result<ViewerStats> {
+    let Options {
+        stop,
+        exit_with,
+        web,
+    } = options;
     let (tx, rx) = mpsc::sync_channel(QUEUE);
     let dropped = Arc::new(AtomicU64::new(0));
     let subscribe = |key: String, wrap: fn(Vec<u8>) -> Event| {
@@ -164,7 +186,7 @@ pub fn run(
                     dropped: dropped.load(Ordering::Relaxed),
                     rejected: rejected.count(),
                 };
-                info(&query, keys, robot, &stats);
+                info(&query, keys, robot, &stats, web.as_ref());
                 None
             }
             Event::Exit => break,
@@ -187,8 +209,12 @@ pub fn run(
     })
 }
 
-fn info(query: &Query, keys: &Keys, robot: &Robot, stats: &ViewerStats) {
-    let config = serde_json::json!({ "stats": stats });
+fn info(query: &Query, keys: &Keys, robot: &Robot, stats: &ViewerStats, web: Option<&WebStatus>) {
+    let config = serde_json::json!({
+        "stats": stats,
+        "web_viewer_url": web.map(|w| &w.url),
+        "web_stream_dropped": web.map(|w| w.dropped.load(Ordering::Relaxed)),
+    });
     octotwin::session::reply_info(query, Component::Viewer, keys, robot, config);
 }
 
