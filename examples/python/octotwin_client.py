@@ -178,7 +178,9 @@ def decode_plan_reply(payload):
     reply = load_json(payload, "PlanReply")
     require(reply, "PlanReply", "run_id", is_uint, "a run id")
     require(reply, "PlanReply", "accepted", lambda x: type(x) is bool, "a bool")
-    require(reply, "PlanReply", "reason", lambda x: x is None or type(x) is str, "text")
+    reason = reply.setdefault("reason", None)  # optional: may be omitted
+    if reason is not None and type(reason) is not str:
+        raise WireError(f"PlanReply: `reason` is {reason!r}, not text")
     if type(reply.get("retry", False)) is not bool:
         raise WireError(f"PlanReply: `retry` is {reply['retry']!r}, not a bool")
     if not reply["accepted"] and not reply["reason"]:

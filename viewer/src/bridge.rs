@@ -121,6 +121,11 @@ fn err(e: impl std::fmt::Display) -> anyhow::Error {
     anyhow::anyhow!("rerun: {e}")
 }
 
+/// The left arm's links in 3D (RGBA).
+pub const LEFT_ARM_COLOR: u32 = 0x4C9BE8FF;
+/// The right arm's links in 3D (RGBA).
+pub const RIGHT_ARM_COLOR: u32 = 0xE8804CFF;
+
 impl Bridge {
     /// A bridge logging into `rec`; logs the static geometry, limits' styles and blueprint.
     pub fn new(rec: RecordingStream, robot: &Robot, period: f64) -> anyhow::Result<Bridge> {
@@ -141,9 +146,9 @@ impl Bridge {
                     [0.04 - 0.006 * k as f32],
                 )
                 .with_colors([if arm == Arm::Left {
-                    0x4C9BE8FF
+                    LEFT_ARM_COLOR
                 } else {
-                    0xE8804CFF
+                    RIGHT_ARM_COLOR
                 }]);
                 rec.log_static(format!("world/{}/link{}", arm.name(), k + 1), &capsule)
                     .map_err(err)?;

@@ -13,8 +13,11 @@ use octotwin_viewer::web::{WebArgs, WebViewer};
 use rerun::sink::LogSink;
 
 /// Rerun bridge of an octotwin cell: 3D arms and track records, live or to `.rrd`.
+/// One sink, or --serve-web with --save: checked before any server starts.
 #[derive(Parser, Debug)]
 #[command(version, about)]
+#[command(group(clap::ArgGroup::new("sink").required(true).multiple(true)
+    .args(["save", "spawn", "viewer_url", "serve_web"])))]
 struct Cli {
     #[command(flatten)]
     zenoh: ZenohArgs,
@@ -25,10 +28,10 @@ struct Cli {
     #[arg(long)]
     save: Option<PathBuf>,
     /// Spawn a local rerun viewer (needs the `rerun` binary on PATH).
-    #[arg(long)]
+    #[arg(long, conflicts_with_all = ["save", "viewer_url", "serve_web"])]
     spawn: bool,
     /// Stream to a remote viewer, e.g. `rerun+http://10.0.0.9:9876/proxy`.
-    #[arg(long = "viewer-url")]
+    #[arg(long = "viewer-url", conflicts_with_all = ["save", "serve_web"])]
     viewer_url: Option<String>,
     #[command(flatten)]
     web: WebArgs,

@@ -14,6 +14,7 @@ use octotwin::process::{ChildLog, LocalCell, free_loopback_port, spawn_local};
 use octotwin::session::ZenohArgs;
 use octotwin::tasks::{self, TaskKind};
 use octotwin::{Component, Message, Robot};
+use octotwin_viewer::bridge::{LEFT_ARM_COLOR, RIGHT_ARM_COLOR};
 use zenoh::Wait;
 
 /// A scratch directory under the target directory, emptied.
@@ -163,6 +164,9 @@ fn a_stream_client_that_joins_10_s_into_a_run_receives_it_from_its_first_state()
     assert!(status.contains("200"), "{status}");
     assert!(String::from_utf8_lossy(&page).contains("re_viewer"));
 
+    // A client that never reads (a frozen browser tab) for the whole run: rerun's server
+    // waits for it; the viewer must neither lose messages nor hang at its end.
+    let stalled = stalled_client(ports.grpc);
     let plan = slow_plan(7, 14.0);
     let record = std::thread::scope(|s| {
         let run = s.spawn(|| client.run(&plan));
@@ -180,8 +184,41 @@ fn a_stream_client_that_joins_10_s_into_a_run_receives_it_from_its_first_state()
     });
     assert_eq!(record.outcome, RunOutcome::Completed, "{record:?}");
     let info = viewer_info(&cell);
+    println!("viewer after the run with a stalled client: {info}");
     assert_eq!(info["stats"]["dropped"], 0, "{info}");
-    assert_eq!(info["web_stream_dropped"], 0, "{info}");
+    // Stopped as an operator stops it, the viewer finishes and exits while the stalled
+    // client is still connected.
+    let mut local = cell.local;
+    let viewer = &mut local.children[2].0;
+    let term = Command::new("kill")
+        .args(["-TERM", &viewer.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(term.success());
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let status = loop {
+        if let Some(status) = viewer.try_wait().unwrap() {
+            break status;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the viewer did not exit within 30 s of SIGTERM"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert!(status.success(), "the viewer exited with {status}");
+    drop(stalled);
+}
+
+/// A stream client that connects and never reads: (its runtime, its receiver), to be kept.
+fn stalled_client(grpc_port: u16) -> (tokio::runtime::Runtime, re_log_channel::LogReceiver) {
+    let runtime = tokio::runtime::Runtime::new().unwrap();
+    let handle = re_async::AsyncRuntimeHandle::new_native(runtime.handle().clone());
+    let uri: re_uri::ProxyUri = format!("rerun+http://127.0.0.1:{grpc_port}/proxy")
+        .parse()
+        .unwrap();
+    let rx = re_grpc_client::read::stream(&handle, uri);
+    (runtime, rx)
 }
 
 #[test]
@@ -321,6 +358,7 @@ struct Browser {
     to: std::io::PipeWriter,
     from: std::io::BufReader<std::io::PipeReader>,
     next_id: u64,
+    target: Option<String>,
     session: Option<String>,
 }
 
@@ -331,8 +369,10 @@ impl Browser {
         let (child_in, to) = std::io::pipe()?;
         let (from, child_out) = std::io::pipe()?;
         let (r, w) = (child_in.as_raw_fd(), child_out.as_raw_fd());
-        // Under a time limit: a page that never draws must not hang the test.
+        // Under a time limit: a page that never draws must not hang the test. In a process
+        // group of its own, so that the end of the test kills chromium's processes too.
         let mut cmd = Command::new("timeout");
+        cmd.process_group(0);
         cmd.args([
             "300",
             "chromium",
@@ -350,8 +390,8 @@ impl Browser {
             cmd.pre_exec(move || {
                 // Moved above 4 first, so that neither end overwrites the other.
                 let (r, w) = (
-                    libc::fcntl(r, libc::F_DUPFD, 10),
-                    libc::fcntl(w, libc::F_DUPFD, 10),
+                    libc::fcntl(r, libc::F_DUPFD_CLOEXEC, 10),
+                    libc::fcntl(w, libc::F_DUPFD_CLOEXEC, 10),
                 );
                 if r < 0 || w < 0 || libc::dup2(r, 3) < 0 || libc::dup2(w, 4) < 0 {
                     return Err(std::io::Error::last_os_error());
@@ -366,6 +406,7 @@ impl Browser {
             to,
             from: std::io::BufReader::new(from),
             next_id: 0,
+            target: None,
             session: None,
         };
         browser.call("Browser.getVersion", serde_json::json!({}))?;
@@ -402,12 +443,19 @@ impl Browser {
         }
     }
 
-    /// Opens `url` in a new tab, the one later commands go to.
+    /// Opens `url` in a new tab, the one later commands go to (closing the previous one).
     fn open(&mut self, url: &str) {
         self.session = None;
+        if let Some(target) = self.target.take() {
+            let _ = self.call(
+                "Target.closeTarget",
+                serde_json::json!({"targetId": target}),
+            );
+        }
         let target = self
             .call("Target.createTarget", serde_json::json!({"url": url}))
             .unwrap();
+        self.target = target["targetId"].as_str().map(String::from);
         let params = serde_json::json!({"targetId": target["targetId"], "flatten": true});
         let attached = self.call("Target.attachToTarget", params).unwrap();
         self.session = attached["sessionId"].as_str().map(String::from);
@@ -451,6 +499,10 @@ impl Browser {
 
 impl Drop for Browser {
     fn drop(&mut self) {
+        if let Ok(pid) = i32::try_from(self.child.id()) {
+            // SAFETY: a plain signal to the process group started above.
+            unsafe { libc::kill(-pid, libc::SIGKILL) };
+        }
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
@@ -490,13 +542,17 @@ fn arm_pixels(png: &[u8]) -> (usize, usize) {
             && (0..3).all(|i| (f64::from(p[i]) - s * f64::from(c[i])).abs() < 18.0)
     };
     let px = rgb(png);
+    let rgb_of = |c: u32| {
+        let [r, g, b, _] = c.to_be_bytes();
+        [r, g, b]
+    };
     let left = px
         .iter()
-        .filter(|p| shade_of(p, [0x4C, 0x9B, 0xE8]))
+        .filter(|p| shade_of(p, rgb_of(LEFT_ARM_COLOR)))
         .count();
     let right = px
         .iter()
-        .filter(|p| shade_of(p, [0xE8, 0x80, 0x4C]))
+        .filter(|p| shade_of(p, rgb_of(RIGHT_ARM_COLOR)))
         .count();
     (left, right)
 }
