@@ -901,10 +901,28 @@ pub struct ControllerStatus {
     pub schema: u16,
     /// Run concerned (0 when a plan did not decode).
     pub run_id: u64,
-    /// `accepted`, `rejected`, `started`, `completed`, `tripped` or `aborted`.
-    pub event: String,
+    /// What happened.
+    pub event: ControllerEvent,
     /// Reason or detail.
     pub detail: Option<String>,
+}
+
+/// An event of the controller's status, on the wire in snake case (`accepted`, …).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum ControllerEvent {
+    /// A plan was accepted; the run starts once the robot rests at its first via point.
+    Accepted,
+    /// A plan was refused (see the detail).
+    Rejected,
+    /// The run started.
+    Started,
+    /// The run ended normally.
+    Completed,
+    /// The limit monitor stopped the run.
+    Tripped,
+    /// The run was stopped for another reason.
+    Aborted,
 }
 
 impl Message for ControllerStatus {

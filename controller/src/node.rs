@@ -14,8 +14,8 @@ use octotwin::cartesian::Floors;
 use octotwin::codec::RejectCounter;
 use octotwin::histogram::{LatencyHistogram, micros};
 use octotwin::msg::{
-    AlarmClass, ControllerStatus, JointCommand, JointState, Plan, PlanReply, ResetReply,
-    ResetRequest, RunOutcome, RunRecord, Setpoint, ShadowAlarm, StateFlags,
+    AlarmClass, ControllerEvent, ControllerStatus, JointCommand, JointState, Plan, PlanReply,
+    ResetReply, ResetRequest, RunOutcome, RunRecord, Setpoint, ShadowAlarm, StateFlags,
 };
 use octotwin::tasks::safe_timing;
 use octotwin::{Component, JOINTS, JointVec, Keys, Message, Robot, SCHEMA_VERSION};
@@ -411,15 +411,15 @@ impl Node<'_> {
             }
         };
         let event = if reply.accepted {
-            "accepted"
+            ControllerEvent::Accepted
         } else {
-            "rejected"
+            ControllerEvent::Rejected
         };
         self.status(run_id, event, reply.reason.clone());
         (reply, plan)
     }
 
-    fn status(&self, run_id: u64, event: &str, detail: Option<String>) {
+    fn status(&self, run_id: u64, event: ControllerEvent, detail: Option<String>) {
         publish_status(self.session, self.keys, run_id, event, detail);
     }
 
@@ -438,7 +438,7 @@ impl Node<'_> {
         match self.reset_twin(&req) {
             Ok(reply) => {
                 tracing::info!(run = plan.run_id, step = reply.step, label = %plan.label, "run started after reset");
-                self.status(plan.run_id, "started", None);
+                self.status(plan.run_id, ControllerEvent::Started, None);
                 Some(Phase::Execute(Run::new(
                     plan,
                     self.robot,
@@ -557,7 +557,7 @@ impl Node<'_> {
                     // At rest at P_0: the real run starts with the next state.
                     self.controllers.reset();
                     self.send(state.step, hold_current(&run), true);
-                    self.status(plan.run_id, "started", None);
+                    self.status(plan.run_id, ControllerEvent::Started, None);
                     Some(Phase::Execute(Run::new(
                         *plan,
                         self.robot,
@@ -784,9 +784,9 @@ impl RecordWriter {
             tracing::error!("publishing record: {e}");
         }
         let event = match outcome {
-            RunOutcome::Completed => "completed",
-            RunOutcome::Tripped => "tripped",
-            RunOutcome::Aborted => "aborted",
+            RunOutcome::Completed => ControllerEvent::Completed,
+            RunOutcome::Tripped => ControllerEvent::Tripped,
+            RunOutcome::Aborted => ControllerEvent::Aborted,
         };
         let detail = reason.or_else(|| record.trip.as_ref().map(|t| format!("{t:?}")));
         publish_status(&self.session, &self.keys, record.run_id, event, detail);
@@ -798,13 +798,13 @@ fn publish_status(
     session: &Session,
     keys: &Keys,
     run_id: u64,
-    event: &str,
+    event: ControllerEvent,
     detail: Option<String>,
 ) {
     let status = ControllerStatus {
         schema: SCHEMA_VERSION,
         run_id,
-        event: event.into(),
+        event,
         detail,
     };
     octotwin::session::publish(session, &keys.controller_status(), &status);

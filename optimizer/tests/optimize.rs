@@ -8,7 +8,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use octotwin::client::CellClient;
-use octotwin::msg::{Constraint, ControllerStatus, Plan, RunOutcome, RunRecord};
+use octotwin::msg::{Constraint, ControllerEvent, ControllerStatus, Plan, RunOutcome, RunRecord};
 use octotwin::process::{
     ChildGuard, ChildLog, LocalCell, free_loopback_port, sibling_binary, spawn_local,
 };
@@ -385,7 +385,7 @@ fn a_twin_killed_mid_run_is_waited_for_and_its_aborted_run_not_counted() {
     while started < 2 {
         assert!(Instant::now() < deadline, "the optimiser made no progress");
         if let Ok(event) = status.recv_timeout(Duration::from_millis(100)) {
-            started += usize::from(event == "started");
+            started += usize::from(event == ControllerEvent::Started);
         }
     }
     let _ = steps.try_iter().count();

@@ -49,11 +49,12 @@ use std::net::SocketAddr;
 use std::time::{Duration, Instant};
 
 use octotwin::msg::{
-    ComponentInfo, ControllerStatus, Plan, RunOutcome, RunRecord, ShadowAlarm, Trip,
+    ComponentInfo, ControllerEvent, ControllerStatus, Plan, RunOutcome, RunRecord, ShadowAlarm,
+    Trip,
 };
 use octotwin::session::ZenohArgs;
 use octotwin::{Component, DecodeError, Keys, Message, RejectCounter};
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 
 /// Command-line arguments of `octotwin fleet`.
 #[derive(clap::Args, Debug)]
@@ -95,31 +96,6 @@ pub enum Presence {
     Down,
     /// Never seen since the fleet started.
     Absent,
-}
-
-/// An event of the controller's status (`ControllerStatus::event`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ControllerEvent {
-    /// A plan was accepted; the run starts once the robot rests at its first via point.
-    Accepted,
-    /// A plan was refused (see the detail).
-    Rejected,
-    /// The run started.
-    Started,
-    /// The run ended normally.
-    Completed,
-    /// The limit monitor stopped the run.
-    Tripped,
-    /// The run was stopped for another reason.
-    Aborted,
-}
-
-impl ControllerEvent {
-    /// The event named `name` on the wire, if it is one.
-    pub fn parse(name: &str) -> Option<ControllerEvent> {
-        serde_json::from_value(serde_json::Value::String(name.into())).ok()
-    }
 }
 
 /// The run a controller is executing.
@@ -247,7 +223,7 @@ impl Feed {
 
 /// A decoded, validated message of a feed.
 enum Update {
-    Status(ControllerStatus, ControllerEvent),
+    Status(ControllerStatus),
     Plan(Plan),
     Record(Box<RunRecord>),
     Alarm(ShadowAlarm),
@@ -296,12 +272,7 @@ impl Update {
         match feed {
             Feed::Status => {
                 expect_key(ControllerStatus::KIND, key, &keys.controller_status())?;
-                let status = ControllerStatus::decode(payload)?;
-                let event = ControllerEvent::parse(&status.event).ok_or_else(|| {
-                    let reason = format!("unknown event `{}`", clip(&status.event));
-                    invalid(ControllerStatus::KIND, reason)
-                })?;
-                Ok(Update::Status(status, event))
+                Ok(Update::Status(ControllerStatus::decode(payload)?))
             }
             Feed::Plan => {
                 expect_key(Plan::KIND, key, &keys.active_plan())?;
@@ -338,7 +309,7 @@ impl CellView {
 
     fn update(&mut self, update: Update) {
         match update {
-            Update::Status(status, event) => self.status(&status, event),
+            Update::Status(status) => self.status(&status),
             Update::Plan(plan) => {
                 if self.run.as_ref().is_none_or(|r| r.run_id != plan.run_id) {
                     self.run = Some(ActiveRun::new(plan.run_id, ControllerEvent::Accepted));
@@ -367,7 +338,8 @@ impl CellView {
         }
     }
 
-    fn status(&mut self, status: &ControllerStatus, event: ControllerEvent) {
+    fn status(&mut self, status: &ControllerStatus) {
+        let event = status.event;
         use ControllerEvent::*;
         match event {
             Accepted | Started => match &mut self.run {

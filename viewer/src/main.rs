@@ -8,14 +8,13 @@ use clap::Parser;
 use octotwin::session::{ZenohArgs, init_logging};
 use octotwin::{Component, Robot};
 use octotwin_viewer::bridge::Bridge;
-use octotwin_viewer::web::QueuedSink;
-use octotwin_viewer::web::{WebArgs, WebViewer};
+use octotwin_viewer::web::{QueuedSink, WebArgs, WebViewer};
 use rerun::sink::LogSink;
 
 /// Rerun bridge of an octotwin cell: 3D arms and track records, live or to `.rrd`.
-/// One sink, or --serve-web with --save: checked before any server starts.
 #[derive(Parser, Debug)]
 #[command(version, about)]
+// One sink, or --serve-web with --save: checked by clap before any server starts.
 #[command(group(clap::ArgGroup::new("sink").required(true).multiple(true)
     .args(["save", "spawn", "viewer_url", "serve_web"])))]
 struct Cli {
@@ -120,9 +119,7 @@ fn recording(cli: &Cli, web: Option<QueuedSink>) -> anyhow::Result<rerun::Record
             let file: Box<dyn LogSink> = Box::new(rerun::sink::FileSink::new(path)?);
             builder.set_sinks(vec![file, Box::new(web)])?
         }
-        (None, false, None, None) => anyhow::bail!(
-            "choose a sink: --save FILE.rrd, --spawn, --viewer-url URL or --serve-web"
-        ),
+        // Refused by the argument group and conflicts above, before any server started.
         _ => anyhow::bail!(
             "choose one sink: --save, --spawn, --viewer-url or --serve-web (--serve-web can \
              go with --save)"

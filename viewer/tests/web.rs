@@ -166,7 +166,7 @@ fn a_stream_client_that_joins_10_s_into_a_run_receives_it_from_its_first_state()
 
     // A client that never reads (a frozen browser tab) for the whole run: rerun's server
     // waits for it; the viewer must neither lose messages nor hang at its end.
-    let stalled = stalled_client(ports.grpc);
+    let stalled = stream_client(ports.grpc);
     let plan = slow_plan(7, 14.0);
     let record = std::thread::scope(|s| {
         let run = s.spawn(|| client.run(&plan));
@@ -210,8 +210,9 @@ fn a_stream_client_that_joins_10_s_into_a_run_receives_it_from_its_first_state()
     drop(stalled);
 }
 
-/// A stream client that connects and never reads: (its runtime, its receiver), to be kept.
-fn stalled_client(grpc_port: u16) -> (tokio::runtime::Runtime, re_log_channel::LogReceiver) {
+/// A stream client as rerun's own viewer connects: (its runtime, its receiver), to be kept
+/// while it is read (or, for a stalled client, not read).
+fn stream_client(grpc_port: u16) -> (tokio::runtime::Runtime, re_log_channel::LogReceiver) {
     let runtime = tokio::runtime::Runtime::new().unwrap();
     let handle = re_async::AsyncRuntimeHandle::new_native(runtime.handle().clone());
     let uri: re_uri::ProxyUri = format!("rerun+http://127.0.0.1:{grpc_port}/proxy")
@@ -269,12 +270,7 @@ struct Received {
 /// earliest state it receives (`track/left_1/position/actual`, every state of the twin) and
 /// the start of run `run_id` (`sim_time − run_time` of its run-relative series).
 fn late_client(grpc_port: u16, run_id: u64) -> Received {
-    let runtime = tokio::runtime::Runtime::new().unwrap();
-    let handle = re_async::AsyncRuntimeHandle::new_native(runtime.handle().clone());
-    let uri: re_uri::ProxyUri = format!("rerun+http://127.0.0.1:{grpc_port}/proxy")
-        .parse()
-        .unwrap();
-    let rx = re_grpc_client::read::stream(&handle, uri);
+    let (_runtime, rx) = stream_client(grpc_port);
     let run_series = format!("track/left_1/position/run/{run_id}");
     let deadline = Instant::now() + Duration::from_secs(30);
     let mut got = Received::default();

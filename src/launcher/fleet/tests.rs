@@ -30,11 +30,11 @@ fn view(state: &FleetState, cell: &str) -> CellView {
     fleet.cells.into_iter().find(|c| c.name == cell).unwrap()
 }
 
-fn status(state: &mut FleetState, cell: &str, run_id: u64, event: &str) {
+fn status(state: &mut FleetState, cell: &str, run_id: u64, event: ControllerEvent) {
     let s = ControllerStatus {
         schema: SCHEMA_VERSION,
         run_id,
-        event: event.into(),
+        event,
         detail: None,
     };
     state.apply(Feed::Status, &keys(cell).controller_status(), &s.encode());
@@ -143,16 +143,16 @@ fn a_run_goes_from_accepted_to_its_record() {
         &[Component::Twin, Component::Controller],
         now,
     );
-    status(&mut state, "a", 7, "accepted");
+    status(&mut state, "a", 7, ControllerEvent::Accepted);
     let run = view(&state, "a").run.unwrap();
     assert_eq!(
         (run.run_id, run.event, run.label),
         (7, ControllerEvent::Accepted, None)
     );
     state.apply(Feed::Plan, &keys("a").active_plan(), &plan(7).encode());
-    status(&mut state, "a", 7, "started");
+    status(&mut state, "a", 7, ControllerEvent::Started);
     // A plan refused meanwhile (busy) is the last event but not the run.
-    status(&mut state, "a", 8, "rejected");
+    status(&mut state, "a", 8, ControllerEvent::Rejected);
     let cell = view(&state, "a");
     let run = cell.run.unwrap();
     assert_eq!(run.event, ControllerEvent::Started);
@@ -166,7 +166,7 @@ fn a_run_goes_from_accepted_to_its_record() {
         &keys("a").run_record(7),
         &record(7, "tripped", 1.6),
     );
-    status(&mut state, "a", 7, "tripped");
+    status(&mut state, "a", 7, ControllerEvent::Tripped);
     let cell = view(&state, "a");
     assert!(cell.run.is_none());
     let last = cell.last_run.unwrap();
@@ -175,7 +175,7 @@ fn a_run_goes_from_accepted_to_its_record() {
     assert_eq!(last.trip.unwrap().joint, 2);
 
     // A controller that vanishes mid-run runs nothing.
-    status(&mut state, "a", 9, "started");
+    status(&mut state, "a", 9, ControllerEvent::Started);
     state.liveliness(
         &keys("a").alive(Component::Controller),
         Token::Vanished,
