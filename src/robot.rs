@@ -360,21 +360,7 @@ fn arm_chain(
     arm: Arm,
     limits: &mut [JointLimit; JOINTS],
 ) -> anyhow::Result<ArmChain> {
-    let tcp_name = format!("{}_tcp", arm.name());
-    ensure!(
-        model.links.iter().any(|l| l.name == tcp_name),
-        "URDF has no link `{tcp_name}`"
-    );
-    // Joints from the root down to the TCP.
-    let mut path = Vec::new();
-    let mut link = tcp_name.as_str();
-    while let Some(joint) = model.joints.iter().find(|j| j.child.link == link) {
-        ensure!(path.len() < 64, "URDF chain to `{tcp_name}` is cyclic");
-        path.push(joint);
-        link = &joint.parent.link;
-    }
-    path.reverse();
-
+    let path = joints_to_tcp(model, arm)?;
     let mut links = Vec::with_capacity(ARM_JOINTS);
     let mut pending = Frame::identity();
     for joint in path {
@@ -392,44 +378,9 @@ fn arm_chain(
                     "arm `{}` has more than {ARM_JOINTS} revolute joints",
                     arm.name()
                 );
-                let axis = Vector3::from(joint.axis.xyz.0);
-                let axis = Unit::try_new(axis, 1e-9)
-                    .with_context(|| format!("joint `{}` has a zero axis", joint.name))?;
-                let lim = &joint.limit;
-                ensure!(
-                    lim.lower.is_finite() && lim.upper.is_finite() && lim.lower < lim.upper,
-                    "joint `{}` needs finite position limits lower < upper",
-                    joint.name
-                );
-                ensure!(
-                    lim.velocity.is_finite() && lim.velocity > 0.0,
-                    "joint `{}` needs a positive velocity limit",
-                    joint.name
-                );
-                limits[arm.offset() + k] = JointLimit {
-                    lower: lim.lower,
-                    upper: lim.upper,
-                    velocity: lim.velocity,
-                };
-                let inertial = &child.inertial;
-                let i = &inertial.inertia;
-                let body = Frame::from_pose(&inertial.origin);
-                let inertia_com = Matrix3::new(
-                    i.ixx, i.ixy, i.ixz, i.ixy, i.iyy, i.iyz, i.ixz, i.iyz, i.izz,
-                );
-                ensure!(
-                    inertial.mass.value.is_finite() && inertial.mass.value >= 0.0,
-                    "link `{}` has an invalid mass",
-                    child.name
-                );
-                links.push(Link {
-                    origin,
-                    axis: axis.into_inner(),
-                    mass: inertial.mass.value,
-                    com: body.translation,
-                    // Rotate the inertia from the inertial frame into the joint frame.
-                    inertia: body.rotation * inertia_com * body.rotation.transpose(),
-                });
+                let axis = joint_axis(joint)?;
+                limits[arm.offset() + k] = joint_limit(joint)?;
+                links.push(revolute_link(origin, axis, child)?);
                 pending = Frame::identity();
             }
             urdf_rs::JointType::Fixed => {
@@ -455,6 +406,78 @@ fn arm_chain(
         arm,
         links,
         tcp: pending,
+    })
+}
+
+/// The joints from the root down to `{arm}_tcp`, found by walking up from the TCP link
+/// through each link's parent joint; fails when the TCP link is missing or the chain is cyclic.
+fn joints_to_tcp(model: &urdf_rs::Robot, arm: Arm) -> anyhow::Result<Vec<&urdf_rs::Joint>> {
+    let tcp_name = format!("{}_tcp", arm.name());
+    ensure!(
+        model.links.iter().any(|l| l.name == tcp_name),
+        "URDF has no link `{tcp_name}`"
+    );
+    let mut path = Vec::new();
+    let mut link = tcp_name.as_str();
+    while let Some(joint) = model.joints.iter().find(|j| j.child.link == link) {
+        ensure!(path.len() < 64, "URDF chain to `{tcp_name}` is cyclic");
+        path.push(joint);
+        link = &joint.parent.link;
+    }
+    path.reverse();
+    Ok(path)
+}
+
+/// The axis of a revolute joint as a unit vector in its joint frame; fails on a zero axis.
+fn joint_axis(joint: &urdf_rs::Joint) -> anyhow::Result<Vector3<f64>> {
+    let axis = Vector3::from(joint.axis.xyz.0);
+    let axis = Unit::try_new(axis, 1e-9)
+        .with_context(|| format!("joint `{}` has a zero axis", joint.name))?;
+    Ok(axis.into_inner())
+}
+
+/// The position and velocity limits of a revolute joint; fails unless the position limits
+/// are finite with lower < upper and the velocity limit is finite and positive.
+fn joint_limit(joint: &urdf_rs::Joint) -> anyhow::Result<JointLimit> {
+    let lim = &joint.limit;
+    ensure!(
+        lim.lower.is_finite() && lim.upper.is_finite() && lim.lower < lim.upper,
+        "joint `{}` needs finite position limits lower < upper",
+        joint.name
+    );
+    ensure!(
+        lim.velocity.is_finite() && lim.velocity > 0.0,
+        "joint `{}` needs a positive velocity limit",
+        joint.name
+    );
+    Ok(JointLimit {
+        lower: lim.lower,
+        upper: lim.upper,
+        velocity: lim.velocity,
+    })
+}
+
+/// The link carried by a revolute joint at `origin` about `axis`: mass, centre of mass and
+/// inertia of its child link, expressed in the joint frame; fails on an invalid mass.
+fn revolute_link(origin: Frame, axis: Vector3<f64>, child: &urdf_rs::Link) -> anyhow::Result<Link> {
+    let inertial = &child.inertial;
+    let i = &inertial.inertia;
+    let body = Frame::from_pose(&inertial.origin);
+    let inertia_com = Matrix3::new(
+        i.ixx, i.ixy, i.ixz, i.ixy, i.iyy, i.iyz, i.ixz, i.iyz, i.izz,
+    );
+    ensure!(
+        inertial.mass.value.is_finite() && inertial.mass.value >= 0.0,
+        "link `{}` has an invalid mass",
+        child.name
+    );
+    Ok(Link {
+        origin,
+        axis,
+        mass: inertial.mass.value,
+        com: body.translation,
+        // Rotate the inertia from the inertial frame into the joint frame.
+        inertia: body.rotation * inertia_com * body.rotation.transpose(),
     })
 }
 

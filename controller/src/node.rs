@@ -5,6 +5,7 @@
 //! All inputs are decoded in Zenoh's callbacks and handed to one loop thread through one
 //! channel; the loop owns the controllers and the run.
 
+use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
@@ -20,9 +21,9 @@ use octotwin::msg::{
 use octotwin::tasks::safe_timing;
 use octotwin::{Component, JOINTS, JointVec, Keys, Message, Robot, SCHEMA_VERSION};
 use serde::Serialize;
-use zenoh::pubsub::Publisher;
+use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::{CongestionControl, Priority};
-use zenoh::query::Query;
+use zenoh::query::{Query, Queryable};
 use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
@@ -98,83 +99,9 @@ pub fn run(
     std::fs::create_dir_all(&config.runs_dir)?;
     let (tx, rx) = mpsc::channel();
     let rejected = Arc::new(RejectCounter::default());
-    let zerr = |what: &str| {
-        let what = what.to_string();
-        move |e: zenoh::Error| anyhow::anyhow!("{what}: {e}")
-    };
-    let _state = {
-        let (tx, rejected, key) = (tx.clone(), rejected.clone(), keys.twin_state());
-        session
-            .declare_subscriber(keys.twin_state())
-            .callback(move |s| match JointState::decode(&s.payload().to_bytes()) {
-                Ok(state) => {
-                    let _ = tx.send(Event::State(state, Instant::now()));
-                }
-                Err(e) => rejected.reject(&key, &e),
-            })
-            .wait()
-            .map_err(zerr("state subscriber"))?
-    };
-    let _plan_query = forward(session, &keys.plan(), &tx, Event::PlanQuery)?;
-    let _plan_put = {
-        let tx = tx.clone();
-        session
-            .declare_subscriber(keys.plan())
-            .callback(move |s| {
-                let _ = tx.send(Event::PlanPut(s.payload().to_bytes().into_owned()));
-            })
-            .wait()
-            .map_err(zerr("plan subscriber"))?
-    };
-    let _info = forward(session, &keys.info(Component::Controller), &tx, Event::Info)?;
-    let _twin_alive = {
-        let tx = tx.clone();
-        session
-            .liveliness()
-            .declare_subscriber(keys.alive(Component::Twin))
-            .callback(move |s| {
-                if s.kind() == SampleKind::Delete {
-                    let _ = tx.send(Event::TwinGone);
-                }
-            })
-            .wait()
-            .map_err(zerr("liveliness subscriber"))?
-    };
-    let _alarms = if config.stop_on.is_empty() {
-        None
-    } else {
-        let (tx, rejected, key) = (tx.clone(), rejected.clone(), keys.shadow_alarm());
-        Some(
-            session
-                .declare_subscriber(keys.shadow_alarm())
-                .callback(
-                    move |s| match ShadowAlarm::decode(&s.payload().to_bytes()) {
-                        Ok(alarm) => {
-                            let _ = tx.send(Event::Alarm(alarm));
-                        }
-                        Err(e) => rejected.reject(&key, &e),
-                    },
-                )
-                .wait()
-                .map_err(zerr("alarm subscriber"))?,
-        )
-    };
+    let _inputs = Inputs::declare(session, keys, config, &tx, &rejected)?;
     drop(tx);
-    let command = session
-        .declare_publisher(keys.command())
-        .encoding(JointCommand::encoding())
-        .express(true)
-        .priority(Priority::RealTime)
-        .congestion_control(CongestionControl::Block)
-        .wait()
-        .map_err(zerr("command publisher"))?;
-    let setpoint = session
-        .declare_publisher(keys.setpoint())
-        .encoding(Setpoint::encoding())
-        .express(true)
-        .congestion_control(CongestionControl::Drop)
-        .wait()
-        .map_err(zerr("setpoint publisher"))?;
+    let (command, setpoint) = declare_publishers(session, keys)?;
     let _alive = session
         .liveliness()
         .declare_token(keys.alive(Component::Controller))
@@ -217,6 +144,146 @@ pub fn run(
     Ok(())
 }
 
+/// Maps a Zenoh error of declaring `what` to an error that names it.
+fn zerr(what: &str) -> impl FnOnce(zenoh::Error) -> anyhow::Error {
+    let what = what.to_string();
+    move |e: zenoh::Error| anyhow::anyhow!("{what}: {e}")
+}
+
+/// The subscribers and queryables that feed the loop's channel, held for the node's life.
+///
+/// Fields are listed in the reverse order of their declaration so that they drop (are
+/// undeclared) last-declared first, as the separate locals they replace did.
+struct Inputs {
+    _alarms: Option<Subscriber<()>>,
+    _twin_alive: Subscriber<()>,
+    _info: Queryable<()>,
+    _plan_put: Subscriber<()>,
+    _plan_query: Queryable<()>,
+    _state: Subscriber<()>,
+}
+
+impl Inputs {
+    /// Declares, in this order, the state subscriber, the plan queryable and subscriber, the
+    /// info queryable, the twin-liveliness subscriber and (when `stop_on` is set) the shadow
+    /// alarm subscriber; each forwards its decoded input to `tx`.
+    fn declare(
+        session: &Session,
+        keys: &Keys,
+        config: &NodeConfig,
+        tx: &Sender<Event>,
+        rejected: &Arc<RejectCounter>,
+    ) -> anyhow::Result<Self> {
+        let _state = declare_state_subscriber(session, keys, tx, rejected)?;
+        let _plan_query = forward(session, &keys.plan(), tx, Event::PlanQuery)?;
+        let _plan_put = {
+            let tx = tx.clone();
+            session
+                .declare_subscriber(keys.plan())
+                .callback(move |s| {
+                    let _ = tx.send(Event::PlanPut(s.payload().to_bytes().into_owned()));
+                })
+                .wait()
+                .map_err(zerr("plan subscriber"))?
+        };
+        let _info = forward(session, &keys.info(Component::Controller), tx, Event::Info)?;
+        let _twin_alive = {
+            let tx = tx.clone();
+            session
+                .liveliness()
+                .declare_subscriber(keys.alive(Component::Twin))
+                .callback(move |s| {
+                    if s.kind() == SampleKind::Delete {
+                        let _ = tx.send(Event::TwinGone);
+                    }
+                })
+                .wait()
+                .map_err(zerr("liveliness subscriber"))?
+        };
+        let _alarms = if config.stop_on.is_empty() {
+            None
+        } else {
+            Some(declare_alarm_subscriber(session, keys, tx, rejected)?)
+        };
+        Ok(Inputs {
+            _alarms,
+            _twin_alive,
+            _info,
+            _plan_put,
+            _plan_query,
+            _state,
+        })
+    }
+}
+
+/// Declares the subscriber that decodes the twin's states and sends each, with the instant
+/// it arrived, to `tx` (a payload that does not decode is counted as rejected).
+fn declare_state_subscriber(
+    session: &Session,
+    keys: &Keys,
+    tx: &Sender<Event>,
+    rejected: &Arc<RejectCounter>,
+) -> anyhow::Result<Subscriber<()>> {
+    let (tx, rejected, key) = (tx.clone(), rejected.clone(), keys.twin_state());
+    session
+        .declare_subscriber(keys.twin_state())
+        .callback(move |s| match JointState::decode(&s.payload().to_bytes()) {
+            Ok(state) => {
+                let _ = tx.send(Event::State(state, Instant::now()));
+            }
+            Err(e) => rejected.reject(&key, &e),
+        })
+        .wait()
+        .map_err(zerr("state subscriber"))
+}
+
+/// Declares the subscriber that decodes the shadow twin's alarms and sends each to `tx` (a
+/// payload that does not decode is counted as rejected).
+fn declare_alarm_subscriber(
+    session: &Session,
+    keys: &Keys,
+    tx: &Sender<Event>,
+    rejected: &Arc<RejectCounter>,
+) -> anyhow::Result<Subscriber<()>> {
+    let (tx, rejected, key) = (tx.clone(), rejected.clone(), keys.shadow_alarm());
+    session
+        .declare_subscriber(keys.shadow_alarm())
+        .callback(
+            move |s| match ShadowAlarm::decode(&s.payload().to_bytes()) {
+                Ok(alarm) => {
+                    let _ = tx.send(Event::Alarm(alarm));
+                }
+                Err(e) => rejected.reject(&key, &e),
+            },
+        )
+        .wait()
+        .map_err(zerr("alarm subscriber"))
+}
+
+/// Declares the command publisher (express, real-time priority, blocking on congestion) and
+/// the setpoint publisher (express, dropped on congestion).
+fn declare_publishers<'a>(
+    session: &'a Session,
+    keys: &Keys,
+) -> anyhow::Result<(Publisher<'a>, Publisher<'a>)> {
+    let command = session
+        .declare_publisher(keys.command())
+        .encoding(JointCommand::encoding())
+        .express(true)
+        .priority(Priority::RealTime)
+        .congestion_control(CongestionControl::Block)
+        .wait()
+        .map_err(zerr("command publisher"))?;
+    let setpoint = session
+        .declare_publisher(keys.setpoint())
+        .encoding(Setpoint::encoding())
+        .express(true)
+        .congestion_control(CongestionControl::Drop)
+        .wait()
+        .map_err(zerr("setpoint publisher"))?;
+    Ok((command, setpoint))
+}
+
 fn forward(
     session: &Session,
     key: &str,
@@ -231,6 +298,23 @@ fn forward(
         })
         .wait()
         .map_err(|e| anyhow::anyhow!("queryable {key}: {e}"))
+}
+
+/// Drains the events already in the channel and returns the newest state among them (or the
+/// given one), putting every other event, in order, at the back of `backlog`.
+fn newest_state(
+    rx: &Receiver<Event>,
+    backlog: &mut VecDeque<Event>,
+    mut state: JointState,
+    mut arrived: Instant,
+) -> (JointState, Instant) {
+    while let Ok(ev) = rx.try_recv() {
+        match ev {
+            Event::State(newer, at) => (state, arrived) = (newer, at),
+            other => backlog.push_back(other),
+        }
+    }
+    (state, arrived)
 }
 
 struct Node<'a> {
@@ -263,7 +347,7 @@ impl Node<'_> {
         let timeout = Duration::from_secs_f64(self.config.twin_timeout);
         let mut last_progress = Instant::now();
         // Events taken out of the channel while looking for the newest state.
-        let mut backlog = std::collections::VecDeque::new();
+        let mut backlog = VecDeque::new();
         loop {
             let next = backlog.pop_front().map(Ok).unwrap_or_else(|| {
                 rx.recv_timeout(if phase.is_some() {
@@ -287,51 +371,14 @@ impl Node<'_> {
             }
             let Some(event) = event else { continue };
             match event {
-                Event::State(mut state, mut arrived) => {
+                Event::State(state, arrived) => {
                     // Act on the newest state only: when the loop falls behind a real-time
                     // twin, older states are history (their commands would be stale).
-                    while let Ok(ev) = rx.try_recv() {
-                        match ev {
-                            Event::State(newer, at) => (state, arrived) = (newer, at),
-                            other => backlog.push_back(other),
-                        }
-                    }
-                    let new_step = self
-                        .last_state
-                        .as_ref()
-                        .is_none_or(|s| s.step != state.step);
-                    self.last_state = Some(state.clone());
-                    if phase.is_none() && self.disabling {
-                        self.disabling = state.flags.contains(StateFlags::ENABLED);
-                        if self.disabling {
-                            self.send(state.step, [0.0; JOINTS], false);
-                        }
-                    }
-                    if let Some(p) = phase.take() {
-                        if new_step {
-                            last_progress = Instant::now();
-                        }
-                        phase = self.advance(p, &state);
-                        if phase.is_some() {
-                            self.handling.record(micros(arrived.elapsed()));
-                        }
-                    }
+                    let (state, arrived) = newest_state(rx, &mut backlog, state, arrived);
+                    self.on_state(&mut phase, &mut last_progress, state, arrived);
                 }
                 Event::PlanQuery(query) => {
-                    let bytes = query
-                        .payload()
-                        .map(|p| p.to_bytes().into_owned())
-                        .unwrap_or_default();
-                    let (reply, plan) = self.check_plan(&bytes, phase.is_some());
-                    if reply.accepted {
-                        octotwin::session::reply(&query, &reply);
-                    } else {
-                        octotwin::session::reply_err(&query, &reply);
-                    }
-                    if let Some(plan) = plan {
-                        phase = self.start(plan);
-                        last_progress = Instant::now();
-                    }
+                    self.on_plan_query(&mut phase, &mut last_progress, &query);
                 }
                 Event::PlanPut(bytes) => {
                     let (_, plan) = self.check_plan(&bytes, phase.is_some());
@@ -348,6 +395,62 @@ impl Node<'_> {
                 }
                 Event::Alarm(alarm) => phase = self.on_alarm(phase.take(), alarm),
             }
+        }
+    }
+
+    /// One (newest) state: keeps it as the last state, repeats drives-off while the twin
+    /// still reports its drives on after a run, and advances the run, if any (a new step
+    /// counts as progress; the handling time is recorded while the run goes on).
+    fn on_state(
+        &mut self,
+        phase: &mut Option<Phase>,
+        last_progress: &mut Instant,
+        state: JointState,
+        arrived: Instant,
+    ) {
+        let new_step = self
+            .last_state
+            .as_ref()
+            .is_none_or(|s| s.step != state.step);
+        self.last_state = Some(state.clone());
+        if phase.is_none() && self.disabling {
+            self.disabling = state.flags.contains(StateFlags::ENABLED);
+            if self.disabling {
+                self.send(state.step, [0.0; JOINTS], false);
+            }
+        }
+        if let Some(p) = phase.take() {
+            if new_step {
+                *last_progress = Instant::now();
+            }
+            *phase = self.advance(p, &state);
+            if phase.is_some() {
+                self.handling.record(micros(arrived.elapsed()));
+            }
+        }
+    }
+
+    /// A plan by query: checks it, replies with the verdict (an error reply if refused),
+    /// then starts it if accepted.
+    fn on_plan_query(
+        &mut self,
+        phase: &mut Option<Phase>,
+        last_progress: &mut Instant,
+        query: &Query,
+    ) {
+        let bytes = query
+            .payload()
+            .map(|p| p.to_bytes().into_owned())
+            .unwrap_or_default();
+        let (reply, plan) = self.check_plan(&bytes, phase.is_some());
+        if reply.accepted {
+            octotwin::session::reply(query, &reply);
+        } else {
+            octotwin::session::reply_err(query, &reply);
+        }
+        if let Some(plan) = plan {
+            *phase = self.start(plan);
+            *last_progress = Instant::now();
         }
     }
 

@@ -53,52 +53,18 @@ pub fn optimize(
     options: &LoopOptions,
 ) -> anyhow::Result<Outcome> {
     let began = Instant::now();
-    let (mut journal, settings, start, done) = match (options.journal, options.resume) {
-        (Some(path), true) if path.exists() => {
-            let r = Journal::resume(path)?;
-            tracing::info!(
-                "resuming from {} after {} iterations",
-                path.display(),
-                r.done.len()
-            );
-            (Some(r.journal), r.settings, r.start, r.done)
-        }
-        (Some(path), _) => (
-            Some(Journal::create(path, &settings, &start)?),
-            settings,
-            start,
-            Vec::new(),
-        ),
-        (None, _) => (None, settings, start, Vec::new()),
-    };
+    let Opening {
+        mut journal,
+        settings,
+        start,
+        done,
+    } = open_journal(options, settings, start)?;
     let mut tuner = Tuner::new(start.clone(), robot, settings.clone());
     let mut plan = tuner.first();
-    let mut stopped = None;
-    // Replay: the journal must be exactly what this tuner would have done.
-    for (logged, record) in &done {
-        anyhow::ensure!(
-            logged == &plan,
-            "the journal does not match this search (plan {})",
-            logged.run_id
-        );
-        match tuner.observe(logged, record) {
-            Next::Run(p) => plan = *p,
-            Next::Done(why) => {
-                stopped = Some(why.to_string());
-                break;
-            }
-        }
-    }
-    let bar = options.progress.then(|| {
-        let bar = ProgressBar::new(u64::from(settings.max_runs));
-        bar.set_style(
-            ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} runs  {msg}")
-                .unwrap_or_else(|_| ProgressStyle::default_bar()),
-        );
-        bar.set_prefix(format!("{} {}", settings.method.name(), start.label));
-        bar.set_position(done.len() as u64);
-        bar
-    });
+    let mut stopped = replay(&mut tuner, &mut plan, &done)?;
+    let bar = options
+        .progress
+        .then(|| progress_bar(&settings, &start, done.len()));
     let mut aborted = 0;
     let mut simulated: f64 = done.iter().map(|(_, r)| r.achieved_p_tot).sum();
     while stopped.is_none() {
@@ -113,31 +79,8 @@ pub fn optimize(
             })?;
         }
         let next = tuner.observe(&plan, &record);
-        let last = tuner.history().last().cloned();
-        if let Some(it) = &last {
-            publish_status(
-                client,
-                &settings,
-                &tuner,
-                &plan,
-                it,
-                matches!(next, Next::Done(_)),
-            );
-            if let Some(bar) = &bar {
-                bar.set_position(u64::from(it.run));
-                bar.set_message(format!(
-                    "p_tot {:.3} s  current {:.2}  velocity {:.2}{}",
-                    it.p_tot,
-                    it.current_ratio,
-                    it.velocity_ratio,
-                    if it.accepted {
-                        ""
-                    } else {
-                        "  (over a limit: backed off)"
-                    }
-                ));
-            }
-        }
+        let converged = matches!(next, Next::Done(_));
+        report_iteration(client, &settings, &tuner, &plan, converged, bar.as_ref());
         match next {
             Next::Run(p) => plan = *p,
             Next::Done(why) => stopped = Some(why.to_string()),
@@ -156,6 +99,117 @@ pub fn optimize(
         simulated,
         settings,
     })
+}
+
+/// What a search begins from, as `open_journal` found it.
+struct Opening {
+    /// The journal to append the iterations to, if any.
+    journal: Option<Journal>,
+    /// Settings of the search.
+    settings: Settings,
+    /// The safe starting plan.
+    start: Plan,
+    /// Iterations already done (read back from the journal), to replay.
+    done: Vec<(Plan, RunRecord)>,
+}
+
+/// Opens the journal and picks what the search starts from: with `resume` and an existing
+/// journal, its settings, start and iterations done (the given `settings` and `start` are
+/// ignored); otherwise a new journal (when a path is given) and no iterations done.
+fn open_journal(options: &LoopOptions, settings: Settings, start: Plan) -> anyhow::Result<Opening> {
+    let (journal, settings, start, done) = match (options.journal, options.resume) {
+        (Some(path), true) if path.exists() => {
+            let r = Journal::resume(path)?;
+            tracing::info!(
+                "resuming from {} after {} iterations",
+                path.display(),
+                r.done.len()
+            );
+            (Some(r.journal), r.settings, r.start, r.done)
+        }
+        (Some(path), _) => (
+            Some(Journal::create(path, &settings, &start)?),
+            settings,
+            start,
+            Vec::new(),
+        ),
+        (None, _) => (None, settings, start, Vec::new()),
+    };
+    Ok(Opening {
+        journal,
+        settings,
+        start,
+        done,
+    })
+}
+
+/// Feeds the journalled iterations `done` to the fresh `tuner`, advancing `plan` to the next
+/// one to run; returns why the search stopped if it already had. Fails unless the journal is
+/// exactly what this tuner would have done.
+fn replay(
+    tuner: &mut Tuner,
+    plan: &mut Plan,
+    done: &[(Plan, RunRecord)],
+) -> anyhow::Result<Option<String>> {
+    for (logged, record) in done {
+        anyhow::ensure!(
+            logged == &*plan,
+            "the journal does not match this search (plan {})",
+            logged.run_id
+        );
+        match tuner.observe(logged, record) {
+            Next::Run(p) => *plan = *p,
+            Next::Done(why) => return Ok(Some(why.to_string())),
+        }
+    }
+    Ok(None)
+}
+
+/// The progress bar over `settings.max_runs` runs, already at the `done` runs replayed.
+fn progress_bar(settings: &Settings, start: &Plan, done: usize) -> ProgressBar {
+    let bar = ProgressBar::new(u64::from(settings.max_runs));
+    bar.set_style(
+        ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} runs  {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar.set_prefix(format!("{} {}", settings.method.name(), start.label));
+    bar.set_position(done as u64);
+    bar
+}
+
+/// Reports the iteration the tuner just observed (of `plan`): publishes its status and
+/// moves the progress bar, if any, to it.
+fn report_iteration(
+    client: &CellClient,
+    settings: &Settings,
+    tuner: &Tuner,
+    plan: &Plan,
+    converged: bool,
+    bar: Option<&ProgressBar>,
+) {
+    let last = tuner.history().last().cloned();
+    if let Some(it) = &last {
+        publish_status(client, settings, tuner, plan, it, converged);
+        if let Some(bar) = bar {
+            show_progress(bar, it);
+        }
+    }
+}
+
+/// Moves the progress bar to iteration `it` and shows its p_tot and limit ratios.
+fn show_progress(bar: &ProgressBar, it: &Iteration) {
+    bar.set_position(u64::from(it.run));
+    bar.set_message(format!(
+        "p_tot {:.3} s  current {:.2}  velocity {:.2}{}",
+        it.p_tot,
+        it.current_ratio,
+        it.velocity_ratio,
+        if it.accepted {
+            ""
+        } else {
+            "  (over a limit: backed off)"
+        }
+    ));
 }
 
 /// Runs a plan; an aborted run (twin or controller gone) is not data: wait for both to be

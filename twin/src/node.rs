@@ -6,7 +6,7 @@
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
 use std::time::{Duration, Instant};
 
 use octotwin::codec::RejectCounter;
@@ -15,8 +15,9 @@ use octotwin::msg::{JointCommand, ResetRequest};
 use octotwin::realtime::{ThreadMark, ThreadSpan};
 use octotwin::{Component, Keys, Message, Robot};
 use serde::Serialize;
+use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::{CongestionControl, Priority};
-use zenoh::query::Query;
+use zenoh::query::{Query, Queryable};
 use zenoh::{Session, Wait};
 
 use rand_chacha::ChaCha8Rng;
@@ -180,81 +181,37 @@ pub fn run(
     let rejected = Arc::new(RejectCounter::default());
     let dropped = Arc::new(AtomicU64::new(0));
 
-    let command_key = keys.command();
-    let _commands = {
-        let (tx, rejected, key) = (tx.clone(), rejected.clone(), command_key.clone());
-        let dropped = dropped.clone();
-        let drop_rate = config.drop_commands;
-        let lossy = std::sync::Mutex::new(ChaCha8Rng::seed_from_u64(config.drop_seed));
-        session
-            .declare_subscriber(&command_key)
-            .callback(move |sample| {
-                let arrived = Instant::now();
-                match JointCommand::decode(&sample.payload().to_bytes()) {
-                    // Injected loss of valid commands (garbage stays counted as rejected).
-                    Ok(_)
-                        if drop_rate > 0.0
-                            && lossy.lock().map_or(1.0, |mut rng| {
-                                Distribution::<f64>::sample(&StandardUniform, &mut *rng)
-                            }) < drop_rate =>
-                    {
-                        dropped.fetch_add(1, Ordering::Relaxed);
-                    }
-                    Ok(cmd) => {
-                        let _ = tx.send(Event::Command(cmd, arrived));
-                    }
-                    Err(e) => rejected.reject(&key, &e),
-                }
-            })
-            .wait()
-            .map_err(|e| anyhow::anyhow!("declaring command subscriber: {e}"))?
-    };
-    let _reset = {
-        let tx = tx.clone();
-        session
-            .declare_queryable(keys.twin_reset())
-            .callback(move |q| {
-                let _ = tx.send(Event::Reset(q));
-            })
-            .wait()
-            .map_err(|e| anyhow::anyhow!("declaring reset queryable: {e}"))?
-    };
-    let _info = {
-        let tx = tx.clone();
-        session
-            .declare_queryable(keys.info(Component::Twin))
-            .callback(move |q| {
-                let _ = tx.send(Event::Info(q));
-            })
-            .wait()
-            .map_err(|e| anyhow::anyhow!("declaring info queryable: {e}"))?
-    };
+    let _commands = declare_command_subscriber(
+        session,
+        keys.command(),
+        config,
+        tx.clone(),
+        rejected.clone(),
+        dropped.clone(),
+    )?;
+    let _reset = declare_event_queryable(
+        session,
+        keys.twin_reset(),
+        tx.clone(),
+        Event::Reset,
+        "reset",
+    )?;
+    let _info = declare_event_queryable(
+        session,
+        keys.info(Component::Twin),
+        tx.clone(),
+        Event::Info,
+        "info",
+    )?;
     drop(tx);
-    let publisher = session
-        .declare_publisher(keys.twin_state())
-        .encoding(octotwin::msg::JointState::encoding())
-        .express(true)
-        .priority(Priority::RealTime)
-        .congestion_control(CongestionControl::Block)
-        .wait()
-        .map_err(|e| anyhow::anyhow!("declaring state publisher: {e}"))?;
+    let publisher = declare_state_publisher(session, keys)?;
     let _alive = session
         .liveliness()
         .declare_token(keys.alive(Component::Twin))
         .wait()
         .map_err(|e| anyhow::anyhow!("declaring liveliness token: {e}"))?;
 
-    let mut node = Node {
-        keys,
-        robot,
-        config,
-        rejected,
-        dropped,
-        stats: NodeStats::default(),
-        latencies: LatencyHistogram::default(),
-        periods: LatencyHistogram::default(),
-        stages: Stages::default(),
-    };
+    let mut node = Node::new(keys, robot, config, rejected, dropped);
     sim.set_realtime(config.clock == Clock::Realtime);
     tracing::info!(cell = keys.prefix(), clock = ?config.clock, "twin running");
     let publish = |bytes: &[u8]| {
@@ -269,6 +226,75 @@ pub fn run(
     node.finish_stats();
     tracing::info!(stats = ?node.stats, "twin stopped");
     Ok(node.stats)
+}
+
+/// Declares the command subscriber on `key`: decodes each command in Zenoh's callback,
+/// counts undecodable ones in `rejected`, drops the `drop_commands` fraction of the valid
+/// ones (counted in `dropped`) and hands the rest to the loop with their arrival instant.
+fn declare_command_subscriber(
+    session: &Session,
+    key: String,
+    config: &NodeConfig,
+    tx: Sender<Event>,
+    rejected: Arc<RejectCounter>,
+    dropped: Arc<AtomicU64>,
+) -> anyhow::Result<Subscriber<()>> {
+    let drop_rate = config.drop_commands;
+    let lossy = std::sync::Mutex::new(ChaCha8Rng::seed_from_u64(config.drop_seed));
+    let reject_key = key.clone();
+    session
+        .declare_subscriber(&key)
+        .callback(move |sample| {
+            let arrived = Instant::now();
+            match JointCommand::decode(&sample.payload().to_bytes()) {
+                // Injected loss of valid commands (garbage stays counted as rejected).
+                Ok(_)
+                    if drop_rate > 0.0
+                        && lossy.lock().map_or(1.0, |mut rng| {
+                            Distribution::<f64>::sample(&StandardUniform, &mut *rng)
+                        }) < drop_rate =>
+                {
+                    dropped.fetch_add(1, Ordering::Relaxed);
+                }
+                Ok(cmd) => {
+                    let _ = tx.send(Event::Command(cmd, arrived));
+                }
+                Err(e) => rejected.reject(&reject_key, &e),
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("declaring command subscriber: {e}"))
+}
+
+/// Declares a queryable on `key` that hands each query to the loop as `event(query)`;
+/// `what` names it in the error.
+fn declare_event_queryable(
+    session: &Session,
+    key: String,
+    tx: Sender<Event>,
+    event: fn(Query) -> Event,
+    what: &str,
+) -> anyhow::Result<Queryable<()>> {
+    session
+        .declare_queryable(key)
+        .callback(move |q| {
+            let _ = tx.send(event(q));
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("declaring {what} queryable: {e}"))
+}
+
+/// Declares the state publisher: express, real-time priority, blocking on congestion so no
+/// state is dropped.
+fn declare_state_publisher(session: &Session, keys: &Keys) -> anyhow::Result<Publisher<'static>> {
+    session
+        .declare_publisher(keys.twin_state())
+        .encoding(octotwin::msg::JointState::encoding())
+        .express(true)
+        .priority(Priority::RealTime)
+        .congestion_control(CongestionControl::Block)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("declaring state publisher: {e}"))
 }
 
 struct Node<'a> {
@@ -291,7 +317,28 @@ struct Stages {
     publish: LatencyHistogram,
 }
 
-impl Node<'_> {
+impl<'a> Node<'a> {
+    /// A node with its counters at zero and its histograms empty.
+    fn new(
+        keys: &'a Keys,
+        robot: &'a Robot,
+        config: &'a NodeConfig,
+        rejected: Arc<RejectCounter>,
+        dropped: Arc<AtomicU64>,
+    ) -> Self {
+        Node {
+            keys,
+            robot,
+            config,
+            rejected,
+            dropped,
+            stats: NodeStats::default(),
+            latencies: LatencyHistogram::default(),
+            periods: LatencyHistogram::default(),
+            stages: Stages::default(),
+        }
+    }
+
     fn done(&self, sim: &Sim) -> bool {
         self.config.max_steps.is_some_and(|n| self.stats.steps >= n) && sim.step() > 0
     }

@@ -131,64 +131,9 @@ impl Bridge {
     pub fn new(rec: RecordingStream, robot: &Robot, period: f64) -> anyhow::Result<Bridge> {
         rec.log_static("world", &rerun::ViewCoordinates::RIGHT_HAND_Z_UP())
             .map_err(err)?;
-        for arm in Arm::BOTH {
-            let chain = robot.arm(arm);
-            for k in 0..ARM_JOINTS {
-                // The link runs from its joint to the next joint (or the TCP).
-                let end = if k + 1 < ARM_JOINTS {
-                    chain.links[k + 1].origin.translation
-                } else {
-                    chain.tcp.translation
-                };
-                let capsule = rerun::Capsules3D::from_endpoints_and_radii(
-                    [[0.0f32; 3]],
-                    [[end.x as f32, end.y as f32, end.z as f32]],
-                    [0.04 - 0.006 * k as f32],
-                )
-                .with_colors([if arm == Arm::Left {
-                    LEFT_ARM_COLOR
-                } else {
-                    RIGHT_ARM_COLOR
-                }]);
-                rec.log_static(format!("world/{}/link{}", arm.name(), k + 1), &capsule)
-                    .map_err(err)?;
-            }
-        }
-        for j in 0..JOINTS {
-            let name = joint_name(j);
-            // One hue per joint (no red: red is the limits); the setpoint is the same hue,
-            // half transparent.
-            let hue = JOINT_COLOURS[j];
-            for q in QUANTITIES {
-                for (series, colour, label) in [
-                    ("actual", hue, name.clone()),
-                    (
-                        "desired",
-                        hue & 0xFFFF_FF00 | 0x70,
-                        format!("{name} desired"),
-                    ),
-                    ("limit_max", 0xD64545FF, format!("{name} limit")),
-                    ("limit_min", 0xD64545FF, format!("{name} limit")),
-                    ("run/limit_max", 0xD64545FF, format!("{name} limit")),
-                    ("run/limit_min", 0xD64545FF, format!("{name} limit")),
-                ] {
-                    let style = rerun::SeriesLines::new()
-                        .with_colors([colour])
-                        .with_names([label]);
-                    rec.log_static(format!("track/{name}/{q}/{series}"), &style)
-                        .map_err(err)?;
-                }
-            }
-        }
-        for j in 0..JOINTS {
-            for r in SHADOW_RESIDUALS {
-                let style = rerun::SeriesLines::new()
-                    .with_colors([JOINT_COLOURS[j]])
-                    .with_names([joint_name(j)]);
-                rec.log_static(format!("shadow/{}/{r}", joint_name(j)), &style)
-                    .map_err(err)?;
-            }
-        }
+        log_link_capsules(&rec, robot)?;
+        log_track_styles(&rec)?;
+        log_shadow_styles(&rec)?;
         blueprint(&rec)?;
         Ok(Bridge {
             rec,
@@ -656,6 +601,81 @@ impl Bridge {
         self.rec.flush_blocking().map_err(err)?;
         Ok(())
     }
+}
+
+/// Logs each link of both arms as a static capsule in the link's own frame, from its joint
+/// to the next joint (or the TCP), in the arm's colour.
+fn log_link_capsules(rec: &RecordingStream, robot: &Robot) -> anyhow::Result<()> {
+    for arm in Arm::BOTH {
+        let chain = robot.arm(arm);
+        for k in 0..ARM_JOINTS {
+            // The link runs from its joint to the next joint (or the TCP).
+            let end = if k + 1 < ARM_JOINTS {
+                chain.links[k + 1].origin.translation
+            } else {
+                chain.tcp.translation
+            };
+            let capsule = rerun::Capsules3D::from_endpoints_and_radii(
+                [[0.0f32; 3]],
+                [[end.x as f32, end.y as f32, end.z as f32]],
+                [0.04 - 0.006 * k as f32],
+            )
+            .with_colors([if arm == Arm::Left {
+                LEFT_ARM_COLOR
+            } else {
+                RIGHT_ARM_COLOR
+            }]);
+            rec.log_static(format!("world/{}/link{}", arm.name(), k + 1), &capsule)
+                .map_err(err)?;
+        }
+    }
+    Ok(())
+}
+
+/// Logs the static line styles of the track record: per joint and quantity, the actual and
+/// desired series in the joint's hue and the limits (live and run-relative) in red.
+fn log_track_styles(rec: &RecordingStream) -> anyhow::Result<()> {
+    for j in 0..JOINTS {
+        let name = joint_name(j);
+        // One hue per joint (no red: red is the limits); the setpoint is the same hue,
+        // half transparent.
+        let hue = JOINT_COLOURS[j];
+        for q in QUANTITIES {
+            for (series, colour, label) in [
+                ("actual", hue, name.clone()),
+                (
+                    "desired",
+                    hue & 0xFFFF_FF00 | 0x70,
+                    format!("{name} desired"),
+                ),
+                ("limit_max", 0xD64545FF, format!("{name} limit")),
+                ("limit_min", 0xD64545FF, format!("{name} limit")),
+                ("run/limit_max", 0xD64545FF, format!("{name} limit")),
+                ("run/limit_min", 0xD64545FF, format!("{name} limit")),
+            ] {
+                let style = rerun::SeriesLines::new()
+                    .with_colors([colour])
+                    .with_names([label]);
+                rec.log_static(format!("track/{name}/{q}/{series}"), &style)
+                    .map_err(err)?;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Logs the static line styles of the shadow twin's residuals, in each joint's hue.
+fn log_shadow_styles(rec: &RecordingStream) -> anyhow::Result<()> {
+    for j in 0..JOINTS {
+        for r in SHADOW_RESIDUALS {
+            let style = rerun::SeriesLines::new()
+                .with_colors([JOINT_COLOURS[j]])
+                .with_names([joint_name(j)]);
+            rec.log_static(format!("shadow/{}/{r}", joint_name(j)), &style)
+                .map_err(err)?;
+        }
+    }
+    Ok(())
 }
 
 /// The entity filter of the plot of quantity `q` for all joints. Rerun's filters take `**`

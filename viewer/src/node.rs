@@ -4,9 +4,10 @@
 //! loop; if the queue is ever full the message is dropped and counted, and the count is
 //! logged (it has not happened at lockstep full speed on this machine: see docs/viewer.md).
 
+use std::ops::ControlFlow;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{self, RecvTimeoutError, SyncSender};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender};
 use std::time::Duration;
 
 use octotwin::codec::RejectCounter;
@@ -14,7 +15,8 @@ use octotwin::msg::{
     JointState, OptimizerStatus, Plan, RunRecord, Setpoint, ShadowAlarm, ShadowResidual,
 };
 use octotwin::{Component, Keys, Message, Robot};
-use zenoh::query::Query;
+use zenoh::pubsub::Subscriber;
+use zenoh::query::{Query, Queryable};
 use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
@@ -70,7 +72,7 @@ pub fn run(
     session: &Session,
     keys: &Keys,
     robot: &Robot,
-    mut bridge: Bridge,
+    bridge: Bridge,
     options: Options,
 ) -> anyhow::Result<ViewerStats> {
     let Options {
@@ -80,6 +82,39 @@ pub fn run(
     } = options;
     let (tx, rx) = mpsc::sync_channel(QUEUE);
     let dropped = Arc::new(AtomicU64::new(0));
+    let _subs = subscribe_cell(session, keys, &tx, &dropped)?;
+    let _info = serve_info(session, keys, &tx, &dropped)?;
+    let _exit = exit_with
+        .map(|component| watch_exit(session, keys, component, &tx))
+        .transpose()?;
+    let _alive = session
+        .liveliness()
+        .declare_token(keys.alive(Component::Viewer))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("liveliness token: {e}"))?;
+    drop(tx);
+    tracing::info!(cell = keys.prefix(), "viewer logging");
+    let mut logger = CellLogger {
+        keys,
+        robot,
+        bridge,
+        web,
+        dropped,
+        rejected: RejectCounter::default(),
+        reported_drops: 0,
+    };
+    logger.log_until_stopped(&rx, &stop);
+    logger.finish()
+}
+
+/// Subscribes to the cell's topics; each callback queues its payload on `tx`, or counts it
+/// in `dropped` if the queue is full.
+fn subscribe_cell(
+    session: &Session,
+    keys: &Keys,
+    tx: &SyncSender<Event>,
+    dropped: &Arc<AtomicU64>,
+) -> anyhow::Result<[Subscriber<()>; 7]> {
     let subscribe = |key: String, wrap: fn(Vec<u8>) -> Event| {
         let (tx, dropped): (SyncSender<Event>, _) = (tx.clone(), dropped.clone());
         session
@@ -95,7 +130,7 @@ pub fn run(
             .wait()
             .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))
     };
-    let _subs = [
+    Ok([
         subscribe(keys.twin_state(), Event::State)?,
         subscribe(keys.setpoint(), Event::Setpoint)?,
         subscribe(keys.active_plan(), Event::Plan)?,
@@ -103,110 +138,161 @@ pub fn run(
         subscribe(keys.optimizer_status(), Event::Status)?,
         subscribe(keys.shadow_residual(), Event::Residual)?,
         subscribe(keys.shadow_alarm(), Event::Alarm)?,
-    ];
-    let _info = {
-        let (tx, dropped) = (tx.clone(), dropped.clone());
-        session
-            .declare_queryable(keys.info(Component::Viewer))
-            .callback(move |q| {
-                if tx.try_send(Event::Info(q)).is_err() {
-                    dropped.fetch_add(1, Ordering::Relaxed);
-                }
-            })
-            .wait()
-            .map_err(|e| anyhow::anyhow!("info queryable: {e}"))?
-    };
-    let _exit = match exit_with {
-        Some(component) => {
-            let tx = tx.clone();
-            Some(
-                session
-                    .liveliness()
-                    .declare_subscriber(keys.alive(component))
-                    .callback(move |s| {
-                        if s.kind() == SampleKind::Delete {
-                            let _ = tx.send(Event::Exit);
-                        }
-                    })
-                    .wait()
-                    .map_err(|e| anyhow::anyhow!("liveliness subscriber: {e}"))?,
-            )
-        }
-        None => None,
-    };
-    let _alive = session
-        .liveliness()
-        .declare_token(keys.alive(Component::Viewer))
+    ])
+}
+
+/// Declares the viewer's info queryable; queries are queued on `tx`, or counted in
+/// `dropped` if the queue is full.
+fn serve_info(
+    session: &Session,
+    keys: &Keys,
+    tx: &SyncSender<Event>,
+    dropped: &Arc<AtomicU64>,
+) -> anyhow::Result<Queryable<()>> {
+    let (tx, dropped) = (tx.clone(), dropped.clone());
+    session
+        .declare_queryable(keys.info(Component::Viewer))
+        .callback(move |q| {
+            if tx.try_send(Event::Info(q)).is_err() {
+                dropped.fetch_add(1, Ordering::Relaxed);
+            }
+        })
         .wait()
-        .map_err(|e| anyhow::anyhow!("liveliness token: {e}"))?;
-    drop(tx);
-    tracing::info!(cell = keys.prefix(), "viewer logging");
-    let rejected = RejectCounter::default();
-    let mut reported_drops = 0;
-    while !stop.load(Ordering::Relaxed) {
-        let event = match rx.recv_timeout(Duration::from_millis(100)) {
-            Ok(e) => e,
-            Err(RecvTimeoutError::Timeout) => continue,
-            Err(RecvTimeoutError::Disconnected) => break,
-        };
+        .map_err(|e| anyhow::anyhow!("info queryable: {e}"))
+}
+
+/// Watches `component`'s liveliness token and queues [`Event::Exit`] on `tx` (blocking if
+/// the queue is full) when it disappears.
+fn watch_exit(
+    session: &Session,
+    keys: &Keys,
+    component: Component,
+    tx: &SyncSender<Event>,
+) -> anyhow::Result<Subscriber<()>> {
+    let tx = tx.clone();
+    session
+        .liveliness()
+        .declare_subscriber(keys.alive(component))
+        .callback(move |s| {
+            if s.kind() == SampleKind::Delete {
+                let _ = tx.send(Event::Exit);
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("liveliness subscriber: {e}"))
+}
+
+/// What the logging loop shares: the bridge it logs into and the counters it reports.
+struct CellLogger<'a> {
+    keys: &'a Keys,
+    robot: &'a Robot,
+    bridge: Bridge,
+    web: Option<WebStatus>,
+    /// Messages and queries the callbacks dropped because the queue was full.
+    dropped: Arc<AtomicU64>,
+    rejected: RejectCounter,
+    /// The `dropped` count last warned about.
+    reported_drops: u64,
+}
+
+impl CellLogger<'_> {
+    /// Logs the queued events until `stop` is set, the queue disconnects or an
+    /// [`Event::Exit`] arrives, warning after each event if more messages were dropped.
+    fn log_until_stopped(&mut self, rx: &Receiver<Event>, stop: &AtomicBool) {
+        while !stop.load(Ordering::Relaxed) {
+            let event = match rx.recv_timeout(Duration::from_millis(100)) {
+                Ok(e) => e,
+                Err(RecvTimeoutError::Timeout) => continue,
+                Err(RecvTimeoutError::Disconnected) => break,
+            };
+            if self.handle(event).is_break() {
+                break;
+            }
+            self.warn_new_drops();
+        }
+    }
+
+    /// Decodes one event and logs it into the bridge (or answers the info query), warning
+    /// if the bridge fails; breaks on [`Event::Exit`].
+    fn handle(&mut self, event: Event) -> ControlFlow<()> {
+        let (keys, rejected) = (self.keys, &self.rejected);
+        let bridge = &mut self.bridge;
         let result = match event {
             Event::State(b) => {
-                decode(&b, &keys.twin_state(), &rejected).map(|s: JointState| bridge.state(&s))
+                decode(&b, &keys.twin_state(), rejected).map(|s: JointState| bridge.state(&s))
             }
             Event::Setpoint(b) => {
-                decode(&b, &keys.setpoint(), &rejected).map(|s: Setpoint| bridge.setpoint(&s))
+                decode(&b, &keys.setpoint(), rejected).map(|s: Setpoint| bridge.setpoint(&s))
             }
-            Event::Plan(b) => decode(&b, &keys.active_plan(), &rejected)
-                .filter(|p: &Plan| {
-                    // Drawn only if this robot can reach it (the controller checks the same).
-                    p.check_limits(robot)
-                        .map_err(|reason| {
-                            let e = octotwin::DecodeError::Invalid {
-                                kind: Plan::KIND,
-                                reason,
-                            };
-                            rejected.reject(&keys.active_plan(), &e)
-                        })
-                        .is_ok()
-                })
+            Event::Plan(b) => decode(&b, &keys.active_plan(), rejected)
+                // Drawn only if this robot can reach it (the controller checks the same).
+                .filter(|p: &Plan| plan_in_reach(p, keys, self.robot, rejected))
                 .map(|p| bridge.plan(&p)),
             Event::Record(b) => {
-                decode(&b, &keys.run_records(), &rejected).map(|r: RunRecord| bridge.record(&r))
+                decode(&b, &keys.run_records(), rejected).map(|r: RunRecord| bridge.record(&r))
             }
-            Event::Status(b) => decode(&b, &keys.optimizer_status(), &rejected)
+            Event::Status(b) => decode(&b, &keys.optimizer_status(), rejected)
                 .map(|s: OptimizerStatus| bridge.optimizer(&s)),
-            Event::Residual(b) => decode(&b, &keys.shadow_residual(), &rejected)
+            Event::Residual(b) => decode(&b, &keys.shadow_residual(), rejected)
                 .map(|r: ShadowResidual| bridge.residual(&r)),
             Event::Alarm(b) => {
-                decode(&b, &keys.shadow_alarm(), &rejected).map(|a: ShadowAlarm| bridge.alarm(&a))
+                decode(&b, &keys.shadow_alarm(), rejected).map(|a: ShadowAlarm| bridge.alarm(&a))
             }
             Event::Info(query) => {
-                let stats = ViewerStats {
-                    states: bridge.logged_states,
-                    dropped: dropped.load(Ordering::Relaxed),
-                    rejected: rejected.count(),
-                };
-                info(&query, keys, robot, &stats, web.as_ref());
+                self.reply_info(&query);
                 None
             }
-            Event::Exit => break,
+            Event::Exit => return ControlFlow::Break(()),
         };
         if let Some(Err(e)) = result {
             tracing::warn!("{e}");
         }
-        let now = dropped.load(Ordering::Relaxed);
-        if now > reported_drops {
+        ControlFlow::Continue(())
+    }
+
+    /// Answers an info query with the counters so far.
+    fn reply_info(&self, query: &Query) {
+        let stats = ViewerStats {
+            states: self.bridge.logged_states,
+            dropped: self.dropped.load(Ordering::Relaxed),
+            rejected: self.rejected.count(),
+        };
+        info(query, self.keys, self.robot, &stats, self.web.as_ref());
+    }
+
+    /// Warns if the callbacks dropped messages since the last warning.
+    fn warn_new_drops(&mut self) {
+        let now = self.dropped.load(Ordering::Relaxed);
+        if now > self.reported_drops {
             tracing::warn!(dropped = now, "viewer queue full: messages dropped");
-            reported_drops = now;
+            self.reported_drops = now;
         }
     }
-    let states = bridge.logged_states;
-    bridge.finish()?;
-    Ok(ViewerStats {
-        states,
-        dropped: dropped.load(Ordering::Relaxed),
-        rejected: rejected.count(),
-    })
+
+    /// Finishes the recording and returns the final counters (drops read after the flush).
+    fn finish(self) -> anyhow::Result<ViewerStats> {
+        let states = self.bridge.logged_states;
+        self.bridge.finish()?;
+        Ok(ViewerStats {
+            states,
+            dropped: self.dropped.load(Ordering::Relaxed),
+            rejected: self.rejected.count(),
+        })
+    }
+}
+
+/// Whether `robot` can reach plan `p`; if not, counts it as rejected (warning, rate-limited
+/// by the counter) under the active-plan key.
+fn plan_in_reach(p: &Plan, keys: &Keys, robot: &Robot, rejected: &RejectCounter) -> bool {
+    p.check_limits(robot)
+        .map_err(|reason| {
+            let e = octotwin::DecodeError::Invalid {
+                kind: Plan::KIND,
+                reason,
+            };
+            rejected.reject(&keys.active_plan(), &e)
+        })
+        .is_ok()
 }
 
 fn info(query: &Query, keys: &Keys, robot: &Robot, stats: &ViewerStats, web: Option<&WebStatus>) {
