@@ -47,6 +47,13 @@ enum Command {
         /// Busy processes beside the soak (each keeps a CPU and its memory bus busy).
         #[arg(long, default_value_t = 2, requires = "soak")]
         load: usize,
+        /// Measure only the served web viewer under load (a lockstep cell without and with
+        /// `--web-clients` stream clients), then stop.
+        #[arg(long, conflicts_with_all = ["realtime_only", "soak"])]
+        web_load: bool,
+        /// Stream clients of the web-load measurement.
+        #[arg(long, default_value_t = 5)]
+        web_clients: usize,
     },
     /// Keep one CPU busy until killed: the soak's load (internal).
     #[command(hide = true)]
@@ -159,12 +166,16 @@ fn main() -> anyhow::Result<()> {
             realtime_only,
             soak,
             load,
+            web_load,
+            web_clients,
         } => launcher::bench::bench(&launcher::bench::BenchOptions {
             realtime_secs,
             pings,
             realtime_only,
             soak,
             load,
+            web_load,
+            web_clients,
         }),
         Command::Fleet(args) => launcher::fleet::serve::run(&args),
         Command::Load => launcher::realtime::busy(),

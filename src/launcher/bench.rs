@@ -29,6 +29,10 @@ pub struct BenchOptions {
     pub soak: Option<f64>,
     /// Busy processes of the soak.
     pub load: usize,
+    /// Measure the served web viewer under load only, then stop.
+    pub web_load: bool,
+    /// Stream clients of the web-load measurement.
+    pub web_clients: usize,
 }
 
 /// The bench's Markdown table, printed row by row as it is measured.
@@ -71,7 +75,8 @@ pub(super) fn component_config(
     Ok(ComponentInfo::decode(&sample.payload().to_bytes())?.config)
 }
 
-fn f(v: &Value, key: &str) -> f64 {
+/// `v[key]` as a number (NaN when absent).
+pub(super) fn f(v: &Value, key: &str) -> f64 {
     v[key].as_f64().unwrap_or(f64::NAN)
 }
 
@@ -232,83 +237,99 @@ pub fn bench(options: &BenchOptions) -> anyhow::Result<()> {
     let mut t = Table(Vec::new());
     println!("| measurement | median / value | note |");
     println!("|---|---|---|");
+    measure_all(&dir, &mut t, options)?;
+    // Kept when a measurement failed, for its processes' files.
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(())
+}
+
+/// The measurements `options` ask for, in the table's order.
+fn measure_all(dir: &Path, t: &mut Table, options: &BenchOptions) -> anyhow::Result<()> {
     if let Some(secs) = options.soak {
-        super::realtime::soak(&dir, &mut t, secs, options.load)?;
-        let _ = std::fs::remove_dir_all(&dir);
-        return Ok(());
+        return super::realtime::soak(dir, t, secs, options.load);
     }
-
-    for low_latency in [false, true] {
-        if options.realtime_only {
-            break;
+    if options.web_load {
+        return super::web_load::measure(dir, t, options.web_clients);
+    }
+    if !options.realtime_only {
+        for low_latency in [false, true] {
+            lockstep(dir, t, options.pings, low_latency)?;
         }
-        let mode = if low_latency {
-            " (low-latency transport)"
-        } else {
-            ""
-        };
-        let (rtt50, rtt99) = ping_pong(&dir, options.pings, low_latency, LocalLink::Tcp)?;
-        t.row(
-            &format!("Zenoh ping-pong round trip, 2 processes{mode}"),
-            format!("{rtt50:.0} µs (p99 {rtt99:.0})"),
-            "JointState payload, callback + blocking receive",
-        );
-        let (unix50, unix99) = ping_pong(&dir, options.pings, low_latency, LocalLink::Unix)?;
-        t.row(
-            &format!("Zenoh ping-pong round trip over a unix socket{mode}"),
-            format!("{unix50:.0} µs (p99 {unix99:.0})"),
-            "same, unixsock-stream instead of TCP on 127.0.0.1",
-        );
-        // One lockstep control period across processes.
-        let cell = format!("benchlock{}{low_latency}", std::process::id());
-        let both: Vec<String> = low_latency
-            .then(|| "--low-latency".to_string())
-            .into_iter()
-            .collect();
-        let local = cell_of(&dir, &cell, vec![], both, &[])?;
-        let (session, keys) = open(&cell, &local)?;
-        let started = Instant::now();
-        let simulated = run_task(&session, &keys, TaskKind::BShape, 1)?.achieved_p_tot;
-        let wall = started.elapsed().as_secs_f64();
-        let s = twin_stats(&session, &keys)?;
-        let period = f(&s, "period_p50_us");
-        t.row(
-            &format!("lockstep control period{mode}"),
-            format!("{period:.0} µs (p99 {:.0})", f(&s, "period_p99_us")),
-            "state → controller → command → twin step → state, measured by the twin",
-        );
-        t.row(
-            &format!("lockstep state → command latency{mode}"),
-            format!(
-                "{:.0} µs (p99 {:.0})",
-                f(&s, "latency_p50_us"),
-                f(&s, "latency_p99_us")
-            ),
-            "",
-        );
-        t.row(
-            &format!("ratio lockstep period / Zenoh round trip{mode}"),
-            format!("{:.2}", period / rtt50),
-            "goal ≤ 1.25",
-        );
-        t.row(
-            &format!("lockstep speed-up over real time{mode}"),
-            format!("{:.1}×", simulated / wall),
-            "B-shape, one run incl. reset",
-        );
-        drop((session, local));
     }
-
     // Real time at 1 kHz across processes, without and with the real-time measures.
     for setup in super::realtime::Setup::standard() {
-        super::realtime::measure(&dir, &mut t, options.realtime_secs, &setup, false)?;
+        super::realtime::measure(dir, t, options.realtime_secs, &setup, false)?;
     }
     if options.realtime_only {
-        let _ = std::fs::remove_dir_all(&dir);
         return Ok(());
     }
+    physics(t)?;
+    optimisation(dir, t)?;
+    scaling(dir, t)?;
+    super::web_load::measure(dir, t, options.web_clients)
+}
 
-    // Physics.
+/// Zenoh's round trip over TCP and a unix socket, and one lockstep B-shape run against it.
+fn lockstep(dir: &Path, t: &mut Table, pings: usize, low_latency: bool) -> anyhow::Result<()> {
+    let mode = if low_latency {
+        " (low-latency transport)"
+    } else {
+        ""
+    };
+    let (rtt50, rtt99) = ping_pong(dir, pings, low_latency, LocalLink::Tcp)?;
+    t.row(
+        &format!("Zenoh ping-pong round trip, 2 processes{mode}"),
+        format!("{rtt50:.0} µs (p99 {rtt99:.0})"),
+        "JointState payload, callback + blocking receive",
+    );
+    let (unix50, unix99) = ping_pong(dir, pings, low_latency, LocalLink::Unix)?;
+    t.row(
+        &format!("Zenoh ping-pong round trip over a unix socket{mode}"),
+        format!("{unix50:.0} µs (p99 {unix99:.0})"),
+        "same, unixsock-stream instead of TCP on 127.0.0.1",
+    );
+    // One lockstep control period across processes.
+    let cell = format!("benchlock{}{low_latency}", std::process::id());
+    let both: Vec<String> = low_latency
+        .then(|| "--low-latency".to_string())
+        .into_iter()
+        .collect();
+    let local = cell_of(dir, &cell, vec![], both, &[])?;
+    let (session, keys) = open(&cell, &local)?;
+    let started = Instant::now();
+    let simulated = run_task(&session, &keys, TaskKind::BShape, 1)?.achieved_p_tot;
+    let wall = started.elapsed().as_secs_f64();
+    let s = twin_stats(&session, &keys)?;
+    let period = f(&s, "period_p50_us");
+    t.row(
+        &format!("lockstep control period{mode}"),
+        format!("{period:.0} µs (p99 {:.0})", f(&s, "period_p99_us")),
+        "state → controller → command → twin step → state, measured by the twin",
+    );
+    t.row(
+        &format!("lockstep state → command latency{mode}"),
+        format!(
+            "{:.0} µs (p99 {:.0})",
+            f(&s, "latency_p50_us"),
+            f(&s, "latency_p99_us")
+        ),
+        "",
+    );
+    t.row(
+        &format!("ratio lockstep period / Zenoh round trip{mode}"),
+        format!("{:.2}", period / rtt50),
+        "goal ≤ 1.25",
+    );
+    t.row(
+        &format!("lockstep speed-up over real time{mode}"),
+        format!("{:.1}×", simulated / wall),
+        "B-shape, one run incl. reset",
+    );
+    Ok(())
+}
+
+/// The twin's own physics and shadow-twin benchmark (`octotwin-twin bench`).
+fn physics(t: &mut Table) -> anyhow::Result<()> {
     let out = std::process::Command::new(sibling_binary("octotwin-twin")?)
         .arg("bench")
         .output()?;
@@ -347,11 +368,15 @@ pub fn bench(options: &BenchOptions) -> anyhow::Result<()> {
             d["missed"], d["wrong"]
         ),
     );
+    Ok(())
+}
 
-    // End to end: optimise the B-shape (10 via points, both arms).
+/// End to end: optimise the B-shape (10 via points, both arms), then the optimiser's wall
+/// time per run against via points.
+fn optimisation(dir: &Path, t: &mut Table) -> anyhow::Result<()> {
     let cell = format!("benchopt{}", std::process::id());
-    let local = cell_of(&dir, &cell, vec![], vec![], &[])?;
-    let (runs, wall, simulated) = optimise(&dir, &cell, &local, None, 20)?;
+    let local = cell_of(dir, &cell, vec![], vec![], &[])?;
+    let (runs, wall, simulated) = optimise(dir, &cell, &local, None, 20)?;
     t.row(
         "full optimisation of the B-shape (model, ≤ 20 runs)",
         format!("{runs} runs, {wall:.1} s wall"),
@@ -360,27 +385,27 @@ pub fn bench(options: &BenchOptions) -> anyhow::Result<()> {
             simulated / wall
         ),
     );
-
-    // Scaling: optimiser wall time per run against via points.
     for n in [5, 10, 20, 40] {
         let path = dir.join(format!("path{n}.json"));
         std::fs::write(&path, wave_path(n).to_string())?;
-        let (runs, wall, simulated) = optimise(&dir, &cell, &local, Some(&path), 10)?;
+        let (runs, wall, simulated) = optimise(dir, &cell, &local, Some(&path), 10)?;
         t.row(
             &format!("optimiser, {n} via points (paper, 10 runs)"),
             format!("{:.2} s wall per run", wall / runs as f64),
             &format!("{:.1} s simulated per run", simulated / runs as f64),
         );
     }
-    drop(local);
+    Ok(())
+}
 
-    // Scaling: loop period against cells sharing one Zenoh network.
+/// Loop period against cells sharing one Zenoh network.
+fn scaling(dir: &Path, t: &mut Table) -> anyhow::Result<()> {
     for cells in [1usize, 2, 4, 8] {
         let mut locals = Vec::new();
         let mut first: Vec<String> = Vec::new();
         for c in 0..cells {
             let name = format!("benchscale{}x{c}", std::process::id());
-            let local = cell_of(&dir, &name, vec![], vec![], &first)?;
+            let local = cell_of(dir, &name, vec![], vec![], &first)?;
             if first.is_empty() {
                 first = vec![local.endpoints[0].clone()];
             }
@@ -410,7 +435,6 @@ pub fn bench(options: &BenchOptions) -> anyhow::Result<()> {
             "median per twin, mean over cells",
         );
     }
-    let _ = std::fs::remove_dir_all(&dir);
     Ok(())
 }
 

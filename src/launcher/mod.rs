@@ -5,3 +5,4 @@ pub mod fleet;
 pub mod realtime;
 pub mod report;
 pub mod svg;
+pub mod web_load;
