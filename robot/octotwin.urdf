@@ -6,7 +6,7 @@
 <robot name="octotwin_dual_arm">
   <link name="world"/>
   <!-- left joint 1: waist -->
-  <joint name="left_joint1" type="revolute">
+  <joint name="left_1" type="revolute">
     <parent link="world"/>
     <child link="left_link1"/>
     <origin xyz="0 0.3 0" rpy="0 0 0"/>
@@ -21,7 +21,7 @@
     </inertial>
   </link>
   <!-- left joint 2: shoulder -->
-  <joint name="left_joint2" type="revolute">
+  <joint name="left_2" type="revolute">
     <parent link="left_link1"/>
     <child link="left_link2"/>
     <origin xyz="0 0 0.53" rpy="0 0 0"/>
@@ -36,7 +36,7 @@
     </inertial>
   </link>
   <!-- left joint 3: elbow -->
-  <joint name="left_joint3" type="revolute">
+  <joint name="left_3" type="revolute">
     <parent link="left_link2"/>
     <child link="left_link3"/>
     <origin xyz="0.51 0 0" rpy="0 0 0"/>
@@ -51,7 +51,7 @@
     </inertial>
   </link>
   <!-- left joint 4: wrist_pitch -->
-  <joint name="left_joint4" type="revolute">
+  <joint name="left_4" type="revolute">
     <parent link="left_link3"/>
     <child link="left_link4"/>
     <origin xyz="0.36 0 0" rpy="0 0 0"/>
@@ -73,7 +73,7 @@
   </joint>
   <link name="left_tcp"/>
   <!-- right joint 1: waist -->
-  <joint name="right_joint1" type="revolute">
+  <joint name="right_1" type="revolute">
     <parent link="world"/>
     <child link="right_link1"/>
     <origin xyz="0 -0.3 0" rpy="0 0 0"/>
@@ -88,7 +88,7 @@
     </inertial>
   </link>
   <!-- right joint 2: shoulder -->
-  <joint name="right_joint2" type="revolute">
+  <joint name="right_2" type="revolute">
     <parent link="right_link1"/>
     <child link="right_link2"/>
     <origin xyz="0 0 0.53" rpy="0 0 0"/>
@@ -103,7 +103,7 @@
     </inertial>
   </link>
   <!-- right joint 3: elbow -->
-  <joint name="right_joint3" type="revolute">
+  <joint name="right_3" type="revolute">
     <parent link="right_link2"/>
     <child link="right_link3"/>
     <origin xyz="0.51 0 0" rpy="0 0 0"/>
@@ -118,7 +118,7 @@
     </inertial>
   </link>
   <!-- right joint 4: wrist_pitch -->
-  <joint name="right_joint4" type="revolute">
+  <joint name="right_4" type="revolute">
     <parent link="right_link3"/>
     <child link="right_link4"/>
     <origin xyz="0.36 0 0" rpy="0 0 0"/>

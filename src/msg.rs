@@ -5,7 +5,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::codec::{Format, Message, all_finite};
-use crate::robot::{ARM_JOINTS, JOINTS, JointVec, Robot};
+use crate::robot::{JOINTS, JointVec, Robot};
 
 /// Status bits of the twin, carried in every [`JointState`].
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -176,8 +176,11 @@ impl Message for ResetReply {
 /// Summary of one joint in [`ComponentInfo`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct JointInfo {
-    /// Joint name from the drive table, prefixed by the arm (`left_shoulder`).
+    /// Joint name, `left_1` … `right_4`: the one scheme of the URDF, the viewer's entity
+    /// paths and the reports ([`crate::robot::joint_name`]).
     pub name: String,
+    /// What the joint's drive is called in the drive table (`shoulder`).
+    pub drive: String,
     /// Position limits, rad.
     pub lower: f64,
     /// Upper position limit, rad.
@@ -229,9 +232,9 @@ impl ComponentInfo {
     pub fn new(component: &str, cell: &str, robot: &Robot, config: serde_json::Value) -> Self {
         let joints = (0..JOINTS)
             .map(|j| {
-                let arm = if j < ARM_JOINTS { "left" } else { "right" };
                 JointInfo {
-                    name: format!("{arm}_{}", robot.drives[j].name),
+                    name: crate::robot::joint_name(j),
+                    drive: robot.drives[j].name.clone(),
                     lower: robot.limits[j].lower,
                     upper: robot.limits[j].upper,
                     velocity_limit: robot.limits[j].velocity,
