@@ -8,7 +8,16 @@ pub fn micros(d: Duration) -> f64 {
 }
 
 /// Median, 99th percentile and maximum of a histogram, µs (as reported in `info`).
-#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
 pub struct Spread {
     /// Median, µs.
     pub p50_us: f64,
@@ -102,5 +111,68 @@ mod tests {
         assert_eq!(h.quantile(0.5), 1.0);
         assert_eq!(h.quantile(1.0), LatencyHistogram::BINS as f64);
         assert_eq!(h.summary().2, 25_000.0);
+    }
+
+    #[test]
+    fn an_empty_histogram_reports_zeros_not_nan() {
+        let h = LatencyHistogram::default();
+        assert_eq!(h.summary(), (0.0, 0.0, 0.0));
+        assert_eq!(h.spread(), Spread::default());
+        assert_eq!(
+            h.spread(),
+            Spread {
+                p50_us: 0.0,
+                p99_us: 0.0,
+                max_us: 0.0,
+            }
+        );
+        // Any quantile of no samples falls through every bin to the maximum, 0.
+        for p in [0.0, 0.5, 0.99, 1.0] {
+            assert_eq!(h.quantile(p), 0.0, "p = {p}");
+        }
+    }
+
+    #[test]
+    fn quantiles_of_a_known_distribution_are_the_upper_edges_of_their_bins() {
+        let mut h = LatencyHistogram::default();
+        // 90 samples in bin 10, 9 in bin 200, 1 in bin 4000.
+        for _ in 0..90 {
+            h.record(10.25);
+        }
+        for _ in 0..9 {
+            h.record(200.5);
+        }
+        h.record(4000.75);
+        assert_eq!(h.quantile(0.0), 11.0); // at least one sample
+        assert_eq!(h.quantile(0.5), 11.0);
+        assert_eq!(h.quantile(0.9), 11.0); // the 90th sample is the last of bin 10
+        assert_eq!(h.quantile(0.95), 201.0);
+        assert_eq!(h.quantile(0.99), 201.0); // the 99th is the last of bin 200
+        assert_eq!(h.quantile(1.0), 4001.0);
+        assert_eq!(
+            h.spread(),
+            Spread {
+                p50_us: 11.0,
+                p99_us: 201.0,
+                max_us: 4000.75,
+            }
+        );
+        // Bins are [k, k + 1) µs: a whole number of µs opens its bin.
+        let mut whole = LatencyHistogram::default();
+        whole.record(7.0);
+        assert_eq!(whole.summary(), (8.0, 8.0, 7.0));
+    }
+
+    #[test]
+    fn micros_converts_durations_exactly() {
+        assert_eq!(micros(Duration::ZERO), 0.0);
+        assert_eq!(micros(Duration::from_secs(3)), 3e6);
+        assert_eq!(micros(Duration::from_millis(1)), 1000.0);
+        assert_eq!(micros(Duration::from_micros(1500)), 1500.0);
+        assert_eq!(micros(Duration::from_micros(10_000)), 10_000.0);
+        assert!((micros(Duration::from_nanos(250)) - 0.25).abs() < 1e-12);
+        assert!((micros(Duration::from_nanos(1)) - 1e-3).abs() < 1e-12);
+        // Large values: within 1e-12 relative (as_secs_f64 rounds the nanoseconds).
+        assert!((micros(Duration::new(2, 500_001_000)) / 2_500_001.0 - 1.0).abs() < 1e-12);
     }
 }

@@ -7,6 +7,12 @@ use serde::{Deserialize, Serialize};
 use crate::codec::{Format, Message, all_finite};
 use crate::robot::{JOINTS, JointVec, Robot};
 
+mod info;
+pub use info::{
+    Clock, ControllerInfo, DetectionBench, PhysicsBench, ShadowInfo, ShadowStats, StreamCounts,
+    StreamLoadLine, TwinInfo, TwinNode, TwinStats, ViewerInfo, ViewerStats,
+};
+
 /// Status bits of the twin, carried in every [`JointState`].
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(transparent)]
@@ -194,7 +200,7 @@ pub struct JointInfo {
 }
 
 /// The real-time measures a twin or controller took at start-up (in its `info`).
-#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct RealtimeMeasures {
     /// SCHED_FIFO priority of the loop thread, if taken.
     pub fifo_priority: Option<u8>,
@@ -219,7 +225,9 @@ pub struct ComponentInfo {
     pub version: String,
     /// Cell name.
     pub cell: String,
-    /// Component-specific configuration and live counters.
+    /// Component-specific configuration and live counters: one of [`TwinInfo`],
+    /// [`ControllerInfo`], [`ViewerInfo`], [`ShadowInfo`] (read it with
+    /// [`ComponentInfo::config_as`]).
     pub config: serde_json::Value,
     /// URDF robot name.
     pub robot: String,
@@ -228,19 +236,25 @@ pub struct ComponentInfo {
 }
 
 impl ComponentInfo {
+    /// The `config` as the component's info struct `T` ([`TwinInfo`], …).
+    pub fn config_as<T: serde::de::DeserializeOwned>(&self) -> Result<T, crate::DecodeError> {
+        serde_json::from_value(self.config.clone()).map_err(|e| crate::DecodeError::Invalid {
+            kind: Self::KIND,
+            reason: format!("{} info: {e}", self.component),
+        })
+    }
+
     /// Info of `component` running `robot`, with its own configuration.
     pub fn new(component: &str, cell: &str, robot: &Robot, config: serde_json::Value) -> Self {
         let joints = (0..JOINTS)
-            .map(|j| {
-                JointInfo {
-                    name: crate::robot::joint_name(j),
-                    drive: robot.drives[j].name.clone(),
-                    lower: robot.limits[j].lower,
-                    upper: robot.limits[j].upper,
-                    velocity_limit: robot.limits[j].velocity,
-                    current_limit: robot.drives[j].current_limit,
-                    gear: robot.drives[j].gear,
-                }
+            .map(|j| JointInfo {
+                name: crate::robot::joint_name(j),
+                drive: robot.drives[j].name.clone(),
+                lower: robot.limits[j].lower,
+                upper: robot.limits[j].upper,
+                velocity_limit: robot.limits[j].velocity,
+                current_limit: robot.drives[j].current_limit,
+                gear: robot.drives[j].gear,
             })
             .collect();
         ComponentInfo {
@@ -1119,6 +1133,20 @@ pub fn json_schemas() -> Vec<(&'static str, serde_json::Value)> {
         of::<ResetRequest>(),
         of::<ResetReply>(),
         of::<ComponentInfo>(),
+    ]
+}
+
+/// The JSON Schema of each component's info `config` (inside [`ComponentInfo`], which
+/// carries the schema version), by struct name; committed beside [`json_schemas`]'.
+pub fn info_config_schemas() -> Vec<(&'static str, serde_json::Value)> {
+    fn of<T: JsonSchema>(name: &'static str) -> (&'static str, serde_json::Value) {
+        (name, schemars::schema_for!(T).as_value().clone())
+    }
+    vec![
+        of::<TwinInfo>("TwinInfo"),
+        of::<ControllerInfo>("ControllerInfo"),
+        of::<ViewerInfo>("ViewerInfo"),
+        of::<ShadowInfo>("ShadowInfo"),
     ]
 }
 

@@ -206,8 +206,15 @@ pub fn reply_info(
     component: Component,
     keys: &Keys,
     robot: &crate::Robot,
-    config: serde_json::Value,
+    config: &impl serde::Serialize,
 ) {
+    let config = match serde_json::to_value(config) {
+        Ok(config) => config,
+        Err(e) => {
+            tracing::warn!("{component:?} info does not serialise: {e}");
+            serde_json::Value::Null
+        }
+    };
     let info = crate::msg::ComponentInfo::new(component.name(), keys.prefix(), robot, config);
     reply(query, &info);
 }

@@ -7,7 +7,10 @@ mod common;
 
 use std::time::{Duration, Instant};
 
-use octotwin::msg::{JointCommand, JointState, Plan, RunOutcome, StateFlags};
+use octotwin::msg::{
+    ControllerInfo, JointCommand, JointState, Plan, RunOutcome, ShadowInfo, StateFlags, TwinInfo,
+    ViewerInfo,
+};
 use octotwin::tasks::{self, TaskKind};
 use octotwin::{Component, JOINTS, Message, Robot, SCHEMA_VERSION};
 use zenoh::Wait;
@@ -75,11 +78,13 @@ fn rejected(cell: &common::Cell, component: Component) -> u64 {
     let replies = cell.session.get(cell.keys.info(component)).wait().unwrap();
     let sample = replies.recv().unwrap().into_result().unwrap();
     let info = octotwin::msg::ComponentInfo::decode(&sample.payload().to_bytes()).unwrap();
-    let config = &info.config;
-    config["stats"]["rejected"]
-        .as_u64()
-        .or(config["rejected"].as_u64())
-        .unwrap_or_else(|| panic!("no rejected counter in {config}"))
+    match component {
+        Component::Twin => info.config_as::<TwinInfo>().unwrap().stats.rejected,
+        Component::Controller => info.config_as::<ControllerInfo>().unwrap().rejected,
+        Component::Viewer => info.config_as::<ViewerInfo>().unwrap().stats.rejected,
+        Component::Shadow => info.config_as::<ShadowInfo>().unwrap().rejected,
+        other => panic!("{other:?} has no info"),
+    }
 }
 
 #[test]
@@ -161,9 +166,7 @@ fn every_component_counts_garbage_and_keeps_working() {
         }
     }
     // Nothing moved, and the cell still works.
-    let steps = common::twin_stats(&cell.session, keys)["steps"]
-        .as_u64()
-        .unwrap();
+    let steps = common::twin_stats(&cell.session, keys).steps;
     assert_eq!(steps, 0, "garbage moved the twin");
     let mut plan: Plan = tasks::build(&Robot::reference(), TaskKind::PegInHole, 3)
         .unwrap()

@@ -157,8 +157,9 @@ fn invalid_plans_are_refused_with_a_reason_and_the_robot_stays_put() {
         let sample = replies.recv().unwrap().into_result().unwrap();
         ComponentInfo::decode(&sample.payload().to_bytes())
             .unwrap()
-            .config["step"]
-            .clone()
+            .config_as::<octotwin::msg::TwinInfo>()
+            .unwrap()
+            .step
     };
     let before = twin_step();
     let good = task_plan(TaskKind::PegInHole, 21);

@@ -376,10 +376,8 @@ fn realtime_over_a_lossy_link_counts_the_misses_and_stays_safe() {
         "the twin stopped"
     );
     let stats = common::twin_stats(&cell.session, &cell.keys);
-    assert_eq!(stats["watchdog_stops"].as_u64(), Some(0), "{stats}");
-    let dropped = stats["dropped_commands"].as_u64().unwrap();
-    let missed = stats["missed_commands"].as_u64().unwrap();
-    let steps = stats["steps"].as_u64().unwrap();
+    assert_eq!(stats.watchdog_stops, 0, "{stats:?}");
+    let (dropped, missed, steps) = (stats.dropped_commands, stats.missed_commands, stats.steps);
     println!(
         "real time, 20 % loss: {steps} periods, {dropped} commands dropped, {missed} periods \
          without a new command, max tracking error {max_error:.2e} rad"

@@ -170,8 +170,12 @@ fn stand_ins(cell: &str) -> StandIns {
     let info = session
         .declare_queryable(keys.info(Component::Viewer))
         .callback(move |query| {
-            let config = serde_json::json!({ "stats": {}, "web_viewer_url": WEB_VIEWER_URL });
-            octotwin::session::reply_info(&query, Component::Viewer, &info_keys, &robot, config);
+            let config = octotwin::msg::ViewerInfo {
+                stats: Default::default(),
+                web_viewer_url: Some(WEB_VIEWER_URL.into()),
+                web_stream_dropped: Some(0),
+            };
+            octotwin::session::reply_info(&query, Component::Viewer, &info_keys, &robot, &config);
         })
         .wait()
         .unwrap();

@@ -4,12 +4,12 @@
 
 mod common;
 
-use octotwin::msg::{Plan, RunOutcome, RunRecord};
+use octotwin::msg::{Plan, RunOutcome, RunRecord, TwinInfo};
 use octotwin::tasks::{self, TaskKind};
 use octotwin::{Component, Robot};
 use zenoh::Wait;
 
-fn run(name: &str, twin: Vec<String>, plan: &Plan) -> (RunRecord, serde_json::Value) {
+fn run(name: &str, twin: Vec<String>, plan: &Plan) -> (RunRecord, TwinInfo) {
     let cell = common::start(
         name,
         &[
@@ -36,7 +36,7 @@ fn run(name: &str, twin: Vec<String>, plan: &Plan) -> (RunRecord, serde_json::Va
     let info = replies.recv().unwrap().into_result().unwrap();
     let info: octotwin::msg::ComponentInfo =
         octotwin::Message::decode(&info.payload().to_bytes()).unwrap();
-    (record, info.config)
+    (record, info.config_as().unwrap())
 }
 
 #[test]
@@ -50,12 +50,9 @@ fn a_hidden_payload_is_carried_reported_in_the_info_and_costs_current() {
     let (nominal, _) = run("perturbed-nominal", vec![], &plan);
     let (loaded, info) = run("perturbed-payload", twin, &plan);
     // The twin states its perturbation and carries the plan's payload plus the hidden one.
-    assert_eq!(
-        info["perturbation"]["payload"],
-        serde_json::json!([0.4, 0.4])
-    );
-    assert_eq!(info["requested_payload"], serde_json::json!(plan.payload));
-    assert_eq!(info["payload"], serde_json::json!([0.4, 0.4]));
+    assert_eq!(info.perturbation["payload"], serde_json::json!([0.4, 0.4]));
+    assert_eq!(info.requested_payload, plan.payload);
+    assert_eq!(info.payload, [0.4, 0.4]);
     // The controller's gravity feed-forward does not know the 0.4 kg: the shoulders, which
     // hold it, draw more current (measured 3.29 → 3.46 A: the lockstep twin without noise is
     // deterministic, so any difference is the plant's), and the tracking is worse (the

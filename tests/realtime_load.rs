@@ -106,15 +106,14 @@ fn realtime_runs_under_load_complete_or_stop_safely_and_every_period_is_accounte
     }
 
     let stats = common::twin_stats(&cell.session, &cell.keys);
-    let count = |k: &str| stats[k].as_u64().unwrap_or_else(|| panic!("{k}: {stats}"));
-    println!("twin under load: {stats}");
+    println!("twin under load: {stats:?}");
     assert_eq!(
-        count("fresh_commands") + count("missed_commands") + count("idle_periods"),
-        count("steps"),
-        "periods not accounted for: {stats}"
+        stats.fresh_commands + stats.missed_commands + stats.idle_periods,
+        stats.steps,
+        "periods not accounted for: {stats:?}"
     );
     // Each aborted run is one watchdog stop the twin counted and flagged on the stream.
-    assert!(count("watchdog_stops") >= watchdog_aborts, "{stats}");
-    assert_eq!(stops > 0, count("watchdog_stops") > 0, "{stats}");
-    assert_eq!(count("resets"), RUNS);
+    assert!(stats.watchdog_stops >= watchdog_aborts, "{stats:?}");
+    assert_eq!(stops > 0, stats.watchdog_stops > 0, "{stats:?}");
+    assert_eq!(stats.resets, RUNS);
 }

@@ -201,7 +201,7 @@ fn peers(s: &Session, want: usize, secs: u64) -> usize {
 }
 
 fn twin_steps(s: &Session, keys: &Keys) -> u64 {
-    common::twin_stats(s, keys)["steps"].as_u64().unwrap()
+    common::twin_stats(s, keys).steps
 }
 
 fn the_cell_obeys_only_its_roles(name: &'static str) {
@@ -308,10 +308,10 @@ fn the_cell_obeys_only_its_roles(name: &'static str) {
         "{name}: {genuine:?}"
     );
     let stats = common::twin_stats(&viewer, &keys);
-    assert!(stats["steps"].as_u64().unwrap() > 1000);
+    assert!(stats.steps > 1000);
     // The run began with the controller's reset query and the twin's answer (without them
     // the controller would have crept to the start pose instead).
-    assert_eq!(stats["resets"], 1, "{name}: {stats}");
+    assert_eq!(stats.resets, 1, "{name}: {stats:?}");
     let on_disk = |id: u64| {
         let path = deployment
             .dir

@@ -8,7 +8,7 @@ mod common;
 use std::sync::mpsc;
 use std::time::Duration;
 
-use octotwin::msg::{AlarmClass, Plan, RunOutcome, ShadowAlarm};
+use octotwin::msg::{AlarmClass, Plan, RunOutcome, ShadowAlarm, ShadowInfo, ShadowStats, TwinInfo};
 use octotwin::tasks::{self, TaskKind};
 use octotwin::{Component, Message, Robot};
 use zenoh::Wait;
@@ -70,12 +70,13 @@ fn cell(
     (cell, rx, sub)
 }
 
-fn info(cell: &common::Cell, component: Component) -> serde_json::Value {
+fn info<T: serde::de::DeserializeOwned>(cell: &common::Cell, component: Component) -> T {
     let replies = cell.session.get(cell.keys.info(component)).wait().unwrap();
     let sample = replies.recv().unwrap().into_result().unwrap();
     octotwin::msg::ComponentInfo::decode(&sample.payload().to_bytes())
         .unwrap()
-        .config
+        .config_as()
+        .unwrap()
 }
 
 /// Runs the B-shape with `fault` injected 1 s into the run; returns the alarms (after the
@@ -84,7 +85,7 @@ fn faulty_run(name: &str, fault: &str) -> (Vec<ShadowAlarm>, f64) {
     let (cell, alarms, _sub) = cell(name, &["--fault", fault], &[]);
     let record = cell.client().run(&b_shape(1)).expect("run");
     std::thread::sleep(Duration::from_millis(300));
-    let onset = info(&cell, Component::Twin)["faults"][0]["onset"]
+    let onset = info::<TwinInfo>(&cell, Component::Twin).faults[0]["onset"]
         .as_f64()
         .expect("the fault struck");
     let alarms: Vec<ShadowAlarm> = alarms.try_iter().collect();
@@ -165,11 +166,7 @@ fn a_controller_told_to_stop_on_collisions_stops_the_run_and_names_the_alarm() {
 }
 
 /// Runs `runs` nominal B-shapes and returns the alarms and the shadow's counters.
-fn nominal_runs(
-    name: &str,
-    twin_args: &[&str],
-    runs: u64,
-) -> (Vec<ShadowAlarm>, serde_json::Value, u64) {
+fn nominal_runs(name: &str, twin_args: &[&str], runs: u64) -> (Vec<ShadowAlarm>, ShadowStats, u64) {
     let (cell, alarms, _sub) = cell(name, twin_args, &[]);
     let mut completed = 0;
     for id in 1..=runs {
@@ -177,18 +174,18 @@ fn nominal_runs(
         completed += u64::from(record.outcome == RunOutcome::Completed);
     }
     std::thread::sleep(Duration::from_millis(300));
-    let stats = info(&cell, Component::Shadow)["stats"].clone();
+    let stats = info::<ShadowInfo>(&cell, Component::Shadow).stats;
     (alarms.try_iter().collect(), stats, completed)
 }
 
 #[test]
 fn twenty_nominal_lockstep_runs_with_noise_raise_no_alarm() {
     let (alarms, stats, completed) = nominal_runs("shadow-nominal", &[], 20);
-    println!("lockstep: {completed}/20 completed, shadow {stats}");
+    println!("lockstep: {completed}/20 completed, shadow {stats:?}");
     assert!(alarms.is_empty(), "{alarms:#?}");
     assert_eq!(completed, 20);
     // The shadow followed the runs (about 5.5 s of states each).
-    assert!(stats["followed"].as_u64().unwrap() > 20 * 1500, "{stats}");
+    assert!(stats.followed > 20 * 1500, "{stats:?}");
 }
 
 #[test]
@@ -198,7 +195,7 @@ fn twenty_nominal_realtime_runs_with_noise_raise_no_alarm() {
         &["--realtime", "--watchdog", "200"],
         20,
     );
-    println!("real time: {completed}/20 completed, shadow {stats}");
+    println!("real time: {completed}/20 completed, shadow {stats:?}");
     assert!(alarms.is_empty(), "{alarms:#?}");
-    assert!(stats["followed"].as_u64().unwrap() > 20 * 1000, "{stats}");
+    assert!(stats.followed > 20 * 1000, "{stats:?}");
 }

@@ -149,8 +149,8 @@ fn a_command_a_setpoint_and_a_residual_have_the_documented_layout() {
     assert_eq!(decoded, residual);
 }
 
-/// `docs/schemas/{kind}.json` holds the schema generated from each JSON message type, and
-/// nothing else; `OCTOTWIN_BLESS=1` rewrites them.
+/// `docs/schemas/{kind}.json` holds the schema generated from each JSON message type and
+/// each component's info `config`, and nothing else; `OCTOTWIN_BLESS=1` rewrites them.
 #[test]
 fn the_committed_json_schemas_are_those_of_the_rust_types() {
     let dir = common::repo_path("docs/schemas");
@@ -159,7 +159,8 @@ fn the_committed_json_schemas_are_those_of_the_rust_types() {
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
     }
-    let schemas = octotwin::msg::json_schemas();
+    let messages = octotwin::msg::json_schemas();
+    let schemas = [messages.clone(), octotwin::msg::info_config_schemas()].concat();
     let mut stale = Vec::new();
     for (kind, schema) in &schemas {
         let path = dir.join(format!("{kind}.json"));
@@ -192,7 +193,7 @@ fn the_committed_json_schemas_are_those_of_the_rust_types() {
          (`OCTOTWIN_BLESS=1 cargo test --workspace --test wire`) and commit docs/schemas"
     );
     // What a client relies on: every message names its schema version and its fields.
-    for (kind, schema) in &schemas {
+    for (kind, schema) in &messages {
         let required = schema["required"].as_array().unwrap();
         assert!(required.contains(&"schema".into()), "{kind}: {schema}");
     }

@@ -788,15 +788,15 @@ impl Node<'_> {
     }
 
     fn info(&self, query: &Query, busy: bool) {
-        let config = serde_json::json!({
-            "node": self.config,
-            "gains": self.controllers.gains(),
-            "busy": busy,
-            "runs": self.runs,
-            "rejected": self.rejected.count(),
-            "handling": self.handling.spread(),
-        });
-        octotwin::session::reply_info(query, Component::Controller, self.keys, self.robot, config);
+        let config = octotwin::msg::ControllerInfo {
+            node: serde_json::json!(self.config),
+            gains: serde_json::json!(self.controllers.gains()),
+            busy,
+            runs: self.runs,
+            rejected: self.rejected.count(),
+            handling: self.handling.spread(),
+        };
+        octotwin::session::reply_info(query, Component::Controller, self.keys, self.robot, &config);
     }
 }
 

@@ -7,7 +7,9 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use octotwin::client::CellClient;
-use octotwin::msg::{ComponentInfo, JointState, RunRecord, StateFlags};
+use octotwin::msg::{
+    ComponentInfo, JointState, PhysicsBench, RunRecord, StateFlags, TwinInfo, TwinStats,
+};
 use octotwin::process::{ChildGuard, ChildLog, LocalCell, LocalLink, sibling_binary, spawn_local};
 use octotwin::session::ZenohArgs;
 use octotwin::tasks::{self, TaskKind};
@@ -52,16 +54,16 @@ pub(super) fn open(cell: &str, local: &LocalCell) -> anyhow::Result<(Session, oc
     Ok((args.open(Component::Launcher)?, args.keys()?))
 }
 
-fn twin_stats(session: &Session, keys: &octotwin::Keys) -> anyhow::Result<Value> {
-    Ok(component_config(session, keys, Component::Twin)?["stats"].clone())
+fn twin_stats(session: &Session, keys: &octotwin::Keys) -> anyhow::Result<TwinStats> {
+    Ok(info_of::<TwinInfo>(session, keys, Component::Twin)?.stats)
 }
 
-/// The configuration and counters in `component`'s info.
-pub(super) fn component_config(
+/// `component`'s info `config`, read as its struct `T` ([`TwinInfo`], …).
+pub(super) fn info_of<T: serde::de::DeserializeOwned>(
     session: &Session,
     keys: &octotwin::Keys,
     component: Component,
-) -> anyhow::Result<Value> {
+) -> anyhow::Result<T> {
     let replies = session
         .get(keys.info(component))
         .wait()
@@ -72,12 +74,7 @@ pub(super) fn component_config(
     let sample = reply
         .into_result()
         .map_err(|_| anyhow::anyhow!("{component:?} info error"))?;
-    Ok(ComponentInfo::decode(&sample.payload().to_bytes())?.config)
-}
-
-/// `v[key]` as a number (NaN when absent).
-pub(super) fn f(v: &Value, key: &str) -> f64 {
-    v[key].as_f64().unwrap_or(f64::NAN)
+    Ok(ComponentInfo::decode(&sample.payload().to_bytes())?.config_as()?)
 }
 
 /// `octotwin echo`: answers every ping with the same bytes from the callback.
@@ -300,19 +297,15 @@ fn lockstep(dir: &Path, t: &mut Table, pings: usize, low_latency: bool) -> anyho
     let simulated = run_task(&session, &keys, TaskKind::BShape, 1)?.achieved_p_tot;
     let wall = started.elapsed().as_secs_f64();
     let s = twin_stats(&session, &keys)?;
-    let period = f(&s, "period_p50_us");
+    let period = s.period_p50_us;
     t.row(
         &format!("lockstep control period{mode}"),
-        format!("{period:.0} µs (p99 {:.0})", f(&s, "period_p99_us")),
+        format!("{period:.0} µs (p99 {:.0})", s.period_p99_us),
         "state → controller → command → twin step → state, measured by the twin",
     );
     t.row(
         &format!("lockstep state → command latency{mode}"),
-        format!(
-            "{:.0} µs (p99 {:.0})",
-            f(&s, "latency_p50_us"),
-            f(&s, "latency_p99_us")
-        ),
+        format!("{:.0} µs (p99 {:.0})", s.latency_p50_us, s.latency_p99_us),
         "",
     );
     t.row(
@@ -333,39 +326,40 @@ fn physics(t: &mut Table) -> anyhow::Result<()> {
     let out = std::process::Command::new(sibling_binary("octotwin-twin")?)
         .arg("bench")
         .output()?;
-    let p: Value = serde_json::from_slice(&out.stdout)?;
+    let p: PhysicsBench = serde_json::from_slice(&out.stdout)?;
     t.row(
         "physics: forward dynamics, both arms",
-        format!("{:.2} µs", f(&p, "forward_dynamics_ns") / 1e3),
+        format!("{:.2} µs", p.forward_dynamics_ns / 1e3),
         "",
     );
     t.row(
         "physics: one substep",
-        format!("{:.2} µs", f(&p, "substep_ns") / 1e3),
+        format!("{:.2} µs", p.substep_ns / 1e3),
         "goal ≤ 2 µs",
     );
     t.row(
         "physics: one control period (10 substeps)",
-        format!("{:.1} µs", f(&p, "period_ns") / 1e3),
+        format!("{:.1} µs", p.period_ns / 1e3),
         "goal ≤ 25 µs",
     );
     t.row(
         "shadow twin: one period (prediction + observer)",
-        format!("{:.1} µs", f(&p, "shadow_step_ns") / 1e3),
+        format!("{:.1} µs", p.shadow_step_ns / 1e3),
         "goal ≤ 25 µs",
     );
-    let d = &p["shadow_detection"];
+    let d = &p.shadow_detection;
+    let ms = |v: Option<f64>| v.map_or("none".into(), |v| format!("{v:.0}"));
     t.row(
         "shadow twin: collision detection delay (24 steps of 20 % peak torque)",
         format!(
-            "{:.0} ms (p90 {:.0}, max {:.0})",
-            f(d, "delay_p50_ms"),
-            f(d, "delay_p90_ms"),
-            f(d, "delay_max_ms")
+            "{} ms (p90 {}, max {})",
+            ms(d.delay_p50_ms),
+            ms(d.delay_p90_ms),
+            ms(d.delay_max_ms)
         ),
         &format!(
             "{} missed, {} misclassified; goal ≤ 20 ms",
-            d["missed"], d["wrong"]
+            d.missed, d.wrong
         ),
     );
     Ok(())
@@ -418,7 +412,7 @@ fn scaling(dir: &Path, t: &mut Table) -> anyhow::Result<()> {
                     scope.spawn(move || -> anyhow::Result<f64> {
                         let (session, keys) = open(name, local)?;
                         run_task(&session, &keys, TaskKind::PegInHole, 1)?;
-                        Ok(f(&twin_stats(&session, &keys)?, "period_p50_us"))
+                        Ok(twin_stats(&session, &keys)?.period_p50_us)
                     })
                 })
                 .collect();
@@ -480,15 +474,15 @@ fn optimise(
     let status = cmd.status()?;
     let wall = started.elapsed().as_secs_f64();
     anyhow::ensure!(status.success(), "the optimiser failed");
-    let text = std::fs::read_to_string(&journal)?;
-    let iterations: Vec<Value> = text
-        .lines()
-        .skip(1)
-        .filter_map(|l| serde_json::from_str(l).ok())
-        .collect();
-    let simulated = iterations
+    let read = octotwin::journal::read::<Value>(&journal)?;
+    anyhow::ensure!(read.problems.is_empty(), "{}", read.problems.join("; "));
+    let simulated: Vec<f64> = read
+        .lines
         .iter()
-        .map(|l| f(&l["record"], "achieved_p_tot"))
-        .sum();
-    Ok((iterations.len(), wall, simulated))
+        .filter_map(|line| match line {
+            octotwin::journal::Line::Iteration { record, .. } => Some(record.achieved_p_tot),
+            octotwin::journal::Line::Header { .. } => None,
+        })
+        .collect();
+    Ok((simulated.len(), wall, simulated.iter().sum()))
 }

@@ -50,7 +50,7 @@ use std::time::{Duration, Instant};
 
 use octotwin::msg::{
     ComponentInfo, ControllerEvent, ControllerStatus, Plan, RunOutcome, RunRecord, ShadowAlarm,
-    Trip,
+    Trip, ViewerInfo,
 };
 use octotwin::session::ZenohArgs;
 use octotwin::{Component, DecodeError, Keys, Message, RejectCounter};
@@ -391,15 +391,12 @@ fn web_viewer_url(keys: &Keys, payload: &[u8]) -> Result<Option<String>, DecodeE
         let reason = format!("info of {} in {}", clip(&info.component), clip(&info.cell));
         return Err(invalid(ComponentInfo::KIND, reason));
     }
-    match info.config.get("web_viewer_url") {
-        None | Some(serde_json::Value::Null) => Ok(None),
-        Some(serde_json::Value::String(url)) if plausible_url(url) => Ok(Some(url.clone())),
+    match info.config_as::<ViewerInfo>()?.web_viewer_url {
+        None => Ok(None),
+        Some(url) if plausible_url(&url) => Ok(Some(url)),
         Some(other) => Err(invalid(
             ComponentInfo::KIND,
-            format!(
-                "web_viewer_url {} is not an http(s) address",
-                clip(&other.to_string())
-            ),
+            format!("web_viewer_url {} is not an http(s) address", clip(&other)),
         )),
     }
 }

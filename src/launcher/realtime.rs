@@ -6,13 +6,13 @@ use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
-use octotwin::histogram::{LatencyHistogram, micros};
+use octotwin::Component;
+use octotwin::histogram::{LatencyHistogram, Spread, micros};
+use octotwin::msg::{ControllerInfo, RealtimeMeasures, RunOutcome, TwinInfo, TwinStats};
 use octotwin::process::{ChildGuard, ChildLog, LocalCell, LocalLink, sibling_binary};
 use octotwin::tasks::TaskKind;
-use octotwin::{Component, msg::RunOutcome};
-use serde_json::Value;
 
-use super::bench::{Table, component_config, open, run_task};
+use super::bench::{Table, info_of, open, run_task};
 
 /// One way of running the real-time cell.
 pub struct Setup {
@@ -72,9 +72,9 @@ impl Setup {
 
 /// What one real-time measurement produced.
 struct Outcome {
-    twin: Value,
-    controller: Value,
-    measures: Value,
+    twin: TwinStats,
+    controller: ControllerInfo,
+    measures: RealtimeMeasures,
     runs: usize,
     completed: usize,
     steal_percent: Option<f64>,
@@ -90,19 +90,22 @@ pub(super) fn measure(
 ) -> anyhow::Result<()> {
     let o = run_for(dir, secs, setup)?;
     let mode = format!(" ({})", setup.label);
-    let steps = num(&o.twin, "steps")?;
-    let misses = num(&o.twin, "deadline_misses")?;
+    let steps = o.twin.steps as f64;
+    let misses = o.twin.deadline_misses as f64;
     t.row(
         &format!("real time 1 kHz, {secs:.0} s: deadline misses{mode}"),
         format!(
             "{misses:.0} of {steps:.0} ({:.3} %)",
             100.0 * misses / steps
         ),
-        &format!("goal ≤ 0.1 %; measures taken: {}", o.measures),
+        &format!(
+            "goal ≤ 0.1 %; measures taken: {}",
+            serde_json::json!(o.measures)
+        ),
     );
     t.row(
         &format!("real time state → command latency{mode}"),
-        spread(&o.twin, "latency")?,
+        show(o.twin.latency()),
         "goal p99 ≤ 200 µs",
     );
     t.row(
@@ -110,12 +113,12 @@ pub(super) fn measure(
         format!("{} of {}", o.completed, o.runs),
         &format!(
             "{} watchdog stops; a watchdog stop aborts a run",
-            num(&o.twin, "watchdog_stops")?
+            o.twin.watchdog_stops
         ),
     );
     t.row(
         &format!("real time period{mode}"),
-        spread(&o.twin, "period")?,
+        show(o.twin.period()),
         "nominal 1000 µs",
     );
     if soak {
@@ -129,38 +132,37 @@ pub(super) fn measure(
 fn stage_rows(t: &mut Table, o: &Outcome, mode: &str) -> anyhow::Result<()> {
     t.row(
         &format!("  twin ready to publish, after its deadline{mode}"),
-        spread(&o.twin, "ready_late")?,
+        show(o.twin.ready_late()),
         "a late wake-up, or a step that overran",
     );
     t.row(
         &format!("  twin step + encode{mode}"),
-        spread(&o.twin, "compute")?,
+        show(o.twin.compute()),
         "physics",
     );
     t.row(
         &format!("  twin publication{mode}"),
-        spread(&o.twin, "publish")?,
+        show(o.twin.publish()),
         "Zenoh put",
     );
     t.row(
         &format!("  twin work over 1 ms (step + publication){mode}"),
         format!(
             "{} periods, {:.1} ms wall",
-            num(&o.twin, "busy_stalls")?,
-            num(&o.twin, "busy_stall_wall_us")? / 1e3
+            o.twin.busy_stalls,
+            o.twin.busy_stall_wall_us / 1e3
         ),
         &format!(
             "of which the loop thread ran {:.1} ms (CPU time without stolen time); it \
              blocked {} and was preempted {} times",
-            num(&o.twin, "busy_stall_cpu_us")? / 1e3,
-            num(&o.twin, "busy_stall_blocked")?,
-            num(&o.twin, "busy_stall_preempted")?
+            o.twin.busy_stall_cpu_us / 1e3,
+            o.twin.busy_stall_blocked,
+            o.twin.busy_stall_preempted
         ),
     );
-    let h = &o.controller["handling"];
     t.row(
         &format!("  controller: state arrival → command sent{mode}"),
-        show(num(h, "p50_us")?, num(h, "p99_us")?, num(h, "max_us")?),
+        show(o.controller.handling),
         "controller loop",
     );
     t.row(
@@ -203,11 +205,11 @@ fn run_for(dir: &Path, secs: f64, setup: &Setup) -> anyhow::Result<Outcome> {
         }
         _ => None,
     };
-    let twin = component_config(&session, &keys, Component::Twin)?;
-    let controller = component_config(&session, &keys, Component::Controller)?;
+    let twin: TwinInfo = info_of(&session, &keys, Component::Twin)?;
+    let controller = info_of(&session, &keys, Component::Controller)?;
     Ok(Outcome {
-        measures: twin["node"]["realtime"].clone(),
-        twin: twin["stats"].clone(),
+        measures: twin.node.realtime,
+        twin: twin.stats,
         controller,
         runs,
         completed,
@@ -239,7 +241,6 @@ pub(super) fn soak(dir: &Path, t: &mut Table, secs: f64, load: usize) -> anyhow:
     let probe = std::thread::spawn(move || timer_probe(secs))
         .join()
         .map_err(|_| anyhow::anyhow!("the timer probe panicked"))?;
-    let (p50, p99, max) = probe.lateness.summary();
     let policy = match probe.fifo {
         true => format!("SCHED_FIFO {}", octotwin::realtime::DEFAULT_RT_PRIORITY),
         false => "default scheduler".into(),
@@ -247,7 +248,7 @@ pub(super) fn soak(dir: &Path, t: &mut Table, secs: f64, load: usize) -> anyhow:
     let mode = format!(" ({policy}, load {load})");
     t.row(
         &format!("bare 1 kHz timer thread, {secs:.0} s: wake-up lateness{mode}"),
-        show(p50, p99, max),
+        show(probe.lateness.spread()),
         "no Zenoh, no cell: sleep to each deadline, nothing else",
     );
     t.row(
@@ -391,20 +392,10 @@ fn cpu_ticks() -> Vec<(u64, u64)> {
         .collect()
 }
 
-/// A number of a component's info, or an error naming the missing key.
-fn num(v: &Value, key: &str) -> anyhow::Result<f64> {
-    v[key]
-        .as_f64()
-        .ok_or_else(|| anyhow::anyhow!("`{key}` missing from a component's info: {v}"))
-}
-
-/// Median, p99 and maximum of the twin's histogram `name` (`{name}_p50_us`, …).
-fn spread(stats: &Value, name: &str) -> anyhow::Result<String> {
-    let q = |k: &str| num(stats, &format!("{name}_{k}_us"));
-    Ok(show(q("p50")?, q("p99")?, q("max")?))
-}
-
 /// A median, p99 and maximum in µs as the table shows them.
-fn show(p50: f64, p99: f64, max: f64) -> String {
-    format!("{p50:.0} µs (p99 {p99:.0}, max {max:.0})")
+fn show(s: Spread) -> String {
+    format!(
+        "{:.0} µs (p99 {:.0}, max {:.0})",
+        s.p50_us, s.p99_us, s.max_us
+    )
 }

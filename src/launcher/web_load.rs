@@ -12,11 +12,11 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use octotwin::Component;
+use octotwin::msg::{StreamCounts, StreamLoadLine, TwinInfo, ViewerInfo};
 use octotwin::process::{ChildLog, free_loopback_port, sibling_binary, spawn_local};
 use octotwin::tasks::TaskKind;
-use serde_json::Value;
 
-use super::bench::{Table, component_config, f, open, run_task};
+use super::bench::{Table, info_of, open, run_task};
 
 /// Rounds per setup, alternated (without, with, without, …) so that a drift of the host's
 /// speed falls on both.
@@ -30,9 +30,9 @@ struct Round {
     wall: f64,
     simulated: f64,
     /// States the viewer logged, messages its queue dropped, chunks the stream dropped.
-    states: f64,
-    dropped: f64,
-    stream_dropped: f64,
+    states: u64,
+    dropped: u64,
+    stream_dropped: u64,
     /// Per client: bytes and messages received during the run.
     clients: Vec<(f64, f64)>,
 }
@@ -65,14 +65,14 @@ pub(super) fn measure(dir: &Path, t: &mut Table, clients: usize) -> anyhow::Resu
     t.row(
         &format!("viewer messages dropped with {clients} stream clients"),
         format!(
-            "{:.0} queue + {:.0} stream (of {:.0} states)",
-            loaded.iter().map(|r| r.dropped).sum::<f64>(),
-            loaded.iter().map(|r| r.stream_dropped).sum::<f64>(),
-            loaded.iter().map(|r| r.states).sum::<f64>()
+            "{} queue + {} stream (of {} states)",
+            loaded.iter().map(|r| r.dropped).sum::<u64>(),
+            loaded.iter().map(|r| r.stream_dropped).sum::<u64>(),
+            loaded.iter().map(|r| r.states).sum::<u64>()
         ),
         &format!(
-            "goal 0; without clients {:.0}; every client received the same messages: {}",
-            alone.iter().map(lost).sum::<f64>(),
+            "goal 0; without clients {}; every client received the same messages: {}",
+            alone.iter().map(lost).sum::<u64>(),
             loaded
                 .iter()
                 .all(|r| r.clients.windows(2).all(|w| w[0].1 == w[1].1))
@@ -127,20 +127,22 @@ fn round(dir: &Path, index: usize, clients: usize) -> anyhow::Result<Round> {
     let started = Instant::now();
     let simulated = run_task(&session, &keys, TaskKind::BShape, 1)?.achieved_p_tot;
     let wall = started.elapsed().as_secs_f64();
-    let twin = component_config(&session, &keys, Component::Twin)?;
+    let twin: TwinInfo = info_of(&session, &keys, Component::Twin)?;
     // Answered after every message queued before it: the viewer has logged the run.
-    let viewer = component_config(&session, &keys, Component::Viewer)?;
+    let viewer: ViewerInfo = info_of(&session, &keys, Component::Viewer)?;
     let received = match load.as_mut() {
         Some(l) => l.finish()?,
         None => Vec::new(),
     };
     Ok(Round {
-        period_us: f(&twin["stats"], "period_p50_us"),
+        period_us: twin.stats.period_p50_us,
         wall,
         simulated,
-        states: f(&viewer["stats"], "states"),
-        dropped: f(&viewer["stats"], "dropped"),
-        stream_dropped: f(&viewer, "web_stream_dropped"),
+        states: viewer.stats.states,
+        dropped: viewer.stats.dropped,
+        stream_dropped: viewer
+            .web_stream_dropped
+            .ok_or(anyhow::anyhow!("the viewer serves no stream"))?,
         clients: received,
     })
 }
@@ -152,7 +154,7 @@ type Lines = std::io::Lines<BufReader<std::process::ChildStdout>>;
 struct StreamLoad {
     child: octotwin::process::ChildGuard,
     lines: Lines,
-    ready: Vec<Value>,
+    ready: Vec<StreamCounts>,
 }
 
 impl StreamLoad {
@@ -168,7 +170,9 @@ impl StreamLoad {
         );
         let stdout = child.0.stdout.take().ok_or(anyhow::anyhow!("no stdout"))?;
         let mut lines = BufReader::new(stdout).lines();
-        let ready = Self::line(&mut lines, "ready")?;
+        let StreamLoadLine::Ready(ready) = Self::line(&mut lines)? else {
+            anyhow::bail!("the stream clients stopped before all had data");
+        };
         Ok(StreamLoad {
             child,
             lines,
@@ -180,29 +184,24 @@ impl StreamLoad {
     fn finish(&mut self) -> anyhow::Result<Vec<(f64, f64)>> {
         std::thread::sleep(Duration::from_millis(500));
         drop(self.child.0.stdin.take());
-        let done = Self::line(&mut self.lines, "done")?;
+        let StreamLoadLine::Done(done) = Self::line(&mut self.lines)? else {
+            anyhow::bail!("the stream clients printed a second ready line");
+        };
         let _ = self.child.0.wait();
+        let since = |d: u64, r: u64| d.saturating_sub(r) as f64;
         Ok(done
             .iter()
             .zip(&self.ready)
-            .map(|(d, r)| {
-                (
-                    f(d, "bytes") - f(r, "bytes"),
-                    f(d, "messages") - f(r, "messages"),
-                )
-            })
+            .map(|(d, r)| (since(d.bytes, r.bytes), since(d.messages, r.messages)))
             .collect())
     }
 
-    /// The array under `key` in the next output line.
-    fn line(lines: &mut Lines, key: &str) -> anyhow::Result<Vec<Value>> {
+    /// The next output line.
+    fn line(lines: &mut Lines) -> anyhow::Result<StreamLoadLine> {
         let line = lines
             .next()
             .ok_or(anyhow::anyhow!("the stream clients stopped"))??;
-        let v: Value = serde_json::from_str(&line)?;
-        v[key]
-            .as_array()
-            .cloned()
-            .ok_or(anyhow::anyhow!("stream clients printed {line}"))
+        serde_json::from_str(&line)
+            .map_err(|e| anyhow::anyhow!("stream clients printed {line}: {e}"))
     }
 }

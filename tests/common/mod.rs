@@ -91,8 +91,8 @@ impl Cell {
     }
 }
 
-/// The twin's counters (`NodeStats`), read from its `info` queryable.
-pub fn twin_stats(session: &Session, keys: &Keys) -> serde_json::Value {
+/// The twin's counters, read from its `info` queryable.
+pub fn twin_stats(session: &Session, keys: &Keys) -> octotwin::msg::TwinStats {
     use octotwin::Message;
     use zenoh::Wait;
     let replies = session
@@ -106,8 +106,9 @@ pub fn twin_stats(session: &Session, keys: &Keys) -> serde_json::Value {
         .expect("an info reply");
     octotwin::msg::ComponentInfo::decode(&sample.payload().to_bytes())
         .expect("a valid info reply")
-        .config["stats"]
-        .clone()
+        .config_as::<octotwin::msg::TwinInfo>()
+        .expect("the twin's info")
+        .stats
 }
 
 /// `rel` inside this repository. The directory comes from the environment cargo sets when it

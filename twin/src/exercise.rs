@@ -109,7 +109,7 @@ fn computed_torque(robot: &Robot, model: &RobotModel, s: &JointState, t: f64) ->
 /// swing, a torque step of 20 % of the joint's peak torque, sensor noise on), as JSON:
 /// median, 90th percentile and maximum delay from onset to alarm (ms), and how many were
 /// missed or alarmed with another class or joint within 100 ms.
-pub fn detection_latency(robot: &Robot) -> serde_json::Value {
+pub fn detection_latency(robot: &Robot) -> octotwin::msg::DetectionBench {
     let mut delays = Vec::new();
     let mut per_joint = vec![Vec::new(); JOINTS];
     let (mut missed, mut wrong) = (0, Vec::new());
@@ -151,19 +151,18 @@ pub fn detection_latency(robot: &Robot) -> serde_json::Value {
         delays
             .get(((delays.len() as f64 - 1.0) * p).round() as usize)
             .copied()
-            .unwrap_or(f64::NAN)
     };
-    serde_json::json!({
-        "collisions": 3 * JOINTS,
-        "detected": delays.len(),
-        "missed": missed,
-        "wrong": wrong.len(),
-        "wrong_alarms": wrong,
-        "delays_ms_per_joint": per_joint,
-        "delay_p50_ms": at(0.5),
-        "delay_p90_ms": at(0.9),
-        "delay_max_ms": at(1.0),
-    })
+    octotwin::msg::DetectionBench {
+        collisions: 3 * JOINTS,
+        detected: delays.len(),
+        missed,
+        wrong: wrong.len(),
+        delay_p50_ms: at(0.5),
+        delay_p90_ms: at(0.9),
+        delay_max_ms: at(1.0),
+        wrong_alarms: wrong,
+        delays_ms_per_joint: per_joint,
+    }
 }
 
 /// One period of the shadow twin (prediction, momentum observer, checks) following the

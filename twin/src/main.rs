@@ -4,10 +4,11 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use clap::{Parser, Subcommand};
+use octotwin::msg::{Clock, TwinNode};
 use octotwin::session::{ZenohArgs, init_logging};
 use octotwin::{Component, JOINTS, Robot};
 use octotwin_twin::dynamics::RobotModel;
-use octotwin_twin::node::{self, Clock, NodeConfig};
+use octotwin_twin::node;
 use octotwin_twin::plant::PlantConfig;
 use octotwin_twin::sim::{Sim, SimConfig};
 
@@ -79,7 +80,8 @@ fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     let robot = Robot::load_or_reference(cli.robot.as_deref())?;
     if let Some(Command::Bench) = cli.command {
-        println!("{}", octotwin_twin::plant::time_physics(&robot));
+        let figures = octotwin_twin::plant::time_physics(&robot);
+        println!("{}", serde_json::to_string(&figures)?);
         return Ok(());
     }
     if let Some(Command::Model) = cli.command {
@@ -128,7 +130,7 @@ fn main() -> anyhow::Result<()> {
     let sim = Sim::perturbed(&robot, &sim_config, &perturbation)?.with_faults(&cli.faults);
     let keys = cli.zenoh.keys()?;
     let realtime = cli.realtime_args.apply(cli.realtime)?;
-    let node_config = NodeConfig {
+    let node_config = TwinNode {
         clock: if cli.realtime {
             Clock::Realtime
         } else {
@@ -141,10 +143,10 @@ fn main() -> anyhow::Result<()> {
         spin: if realtime.fifo_priority.is_some() {
             Duration::ZERO
         } else {
-            NodeConfig::default().spin
+            TwinNode::default().spin
         },
         realtime,
-        ..NodeConfig::default()
+        ..TwinNode::default()
     };
     let session = cli.zenoh.open(Component::Twin)?;
     node_config.realtime.enter_loop()?;

@@ -11,10 +11,9 @@ use std::time::{Duration, Instant};
 
 use octotwin::codec::RejectCounter;
 use octotwin::histogram::{LatencyHistogram, micros};
-use octotwin::msg::{JointCommand, ResetRequest};
+use octotwin::msg::{Clock, JointCommand, ResetRequest, TwinInfo, TwinNode, TwinStats};
 use octotwin::realtime::{ThreadMark, ThreadSpan};
 use octotwin::{Component, Keys, Message, Robot};
-use serde::Serialize;
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::query::{Query, Queryable};
@@ -25,143 +24,6 @@ use rand_chacha::rand_core::SeedableRng;
 use rand_distr::{Distribution, StandardUniform};
 
 use crate::sim::{Sim, StopCause};
-
-/// How the twin advances time.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Clock {
-    /// Publish state k, wait for command k, integrate, publish state k+1.
-    Lockstep,
-    /// Step on the wall clock, holding the last command; watchdog on.
-    Realtime,
-}
-
-/// Options of the twin node.
-#[derive(Clone, Debug, Serialize)]
-pub struct NodeConfig {
-    /// Lockstep or real time.
-    pub clock: Clock,
-    /// Real time: a command older than this many periods triggers a protective stop.
-    pub watchdog_periods: u64,
-    /// Lockstep: republish the pending state when no command came for this long, so a lost
-    /// message does not stall the loop.
-    #[serde(with = "secs")]
-    pub republish: Duration,
-    /// Stop after this many control periods (None: run until killed).
-    pub max_steps: Option<u64>,
-    /// Fault injection for tests of lossy links: drop this fraction of the arriving
-    /// commands, chosen by a generator seeded with `drop_seed`.
-    pub drop_commands: f64,
-    /// Seed of the command-drop generator.
-    pub drop_seed: u64,
-    /// Real time: the last part of each period is waited for by spinning instead of
-    /// sleeping, against late wake-ups under the default scheduler. Under SCHED_FIFO the
-    /// wake-up is prompt and a spinning thread would keep Zenoh's threads (same priority,
-    /// same core) from delivering the command, so it is zero there.
-    #[serde(with = "secs")]
-    pub spin: Duration,
-    /// The real-time measures taken at start-up.
-    pub realtime: octotwin::realtime::RealtimeMeasures,
-}
-
-mod secs {
-    pub fn serialize<S: serde::Serializer>(
-        d: &std::time::Duration,
-        s: S,
-    ) -> Result<S::Ok, S::Error> {
-        s.serialize_f64(d.as_secs_f64())
-    }
-}
-
-impl Default for NodeConfig {
-    fn default() -> Self {
-        NodeConfig {
-            clock: Clock::Lockstep,
-            watchdog_periods: 5,
-            republish: Duration::from_millis(20),
-            max_steps: None,
-            drop_commands: 0.0,
-            drop_seed: 0,
-            spin: Duration::from_micros(200),
-            realtime: octotwin::realtime::RealtimeMeasures::default(),
-        }
-    }
-}
-
-/// Counters reported in `info` and in the log when the node stops.
-#[derive(Clone, Debug, Default, Serialize)]
-pub struct NodeStats {
-    /// Control periods integrated.
-    pub steps: u64,
-    /// Commands that did not decode or validate.
-    pub rejected: u64,
-    /// Commands not applied: for another step than the pending one (lockstep), or older
-    /// than the last applied one or for a future state (real time).
-    pub stale_commands: u64,
-    /// Lockstep: states republished after the timeout.
-    pub republished: u64,
-    /// Real time: periods whose work finished after their deadline.
-    pub deadline_misses: u64,
-    /// Real time: watchdog stops.
-    pub watchdog_stops: u64,
-    /// Real time: periods, with the drives enabled, that began without a new command (the
-    /// previous one was held): lost, late or bunched commands.
-    pub missed_commands: u64,
-    /// Real time: periods, with the drives enabled, that began with a new command.
-    pub fresh_commands: u64,
-    /// Real time: periods with the drives off. With `fresh_commands` and
-    /// `missed_commands` this accounts for every period: their sum is `steps`.
-    pub idle_periods: u64,
-    /// Valid commands discarded by the `drop_commands` fault injection.
-    pub dropped_commands: u64,
-    /// Resets done (answered with the new state).
-    pub resets: u64,
-    /// Median state → command latency (publication of state k to arrival of command k), µs.
-    pub latency_p50_us: f64,
-    /// 99th percentile state → command latency, µs.
-    pub latency_p99_us: f64,
-    /// Maximum state → command latency, µs.
-    pub latency_max_us: f64,
-    /// Median interval between consecutive state publications (lockstep: one whole loop;
-    /// real time: the period plus jitter), µs.
-    pub period_p50_us: f64,
-    /// 99th percentile of that interval, µs.
-    pub period_p99_us: f64,
-    /// Maximum of that interval, µs.
-    pub period_max_us: f64,
-    /// Real time: median lateness past its deadline at which the loop was ready to publish,
-    /// µs: a late wake-up (the scheduler), or a step that overran.
-    pub ready_late_p50_us: f64,
-    /// 99th percentile of that lateness, µs.
-    pub ready_late_p99_us: f64,
-    /// Maximum of that lateness, µs.
-    pub ready_late_max_us: f64,
-    /// Real time: median time to integrate a period and encode its state, µs.
-    pub compute_p50_us: f64,
-    /// 99th percentile of that time, µs.
-    pub compute_p99_us: f64,
-    /// Maximum of that time, µs.
-    pub compute_max_us: f64,
-    /// Real time: periods whose work (step, encode, publication) took over 1 ms of wall
-    /// time: stalls.
-    pub busy_stalls: u64,
-    /// Wall time of those stalls' work, summed, µs.
-    pub busy_stall_wall_us: f64,
-    /// CPU time the loop thread ran during that work, summed, µs: far below the wall time
-    /// means the thread was not running (preempted, or its CPU taken by the hypervisor).
-    pub busy_stall_cpu_us: f64,
-    /// Times the loop thread blocked (voluntary context switches) during that work.
-    pub busy_stall_blocked: u64,
-    /// Times the loop thread was preempted (involuntary context switches) during that work:
-    /// with neither, time off the CPU was taken by the hypervisor.
-    pub busy_stall_preempted: u64,
-    /// Real time: median time to hand a state to Zenoh, µs.
-    pub publish_p50_us: f64,
-    /// 99th percentile of that time, µs.
-    pub publish_p99_us: f64,
-    /// Maximum of that time, µs.
-    pub publish_max_us: f64,
-}
 
 enum Event {
     Command(JointCommand, Instant),
@@ -175,8 +37,8 @@ pub fn run(
     keys: &Keys,
     robot: &Robot,
     mut sim: Sim,
-    config: &NodeConfig,
-) -> anyhow::Result<NodeStats> {
+    config: &TwinNode,
+) -> anyhow::Result<TwinStats> {
     let (tx, rx) = mpsc::channel();
     let rejected = Arc::new(RejectCounter::default());
     let dropped = Arc::new(AtomicU64::new(0));
@@ -234,7 +96,7 @@ pub fn run(
 fn declare_command_subscriber(
     session: &Session,
     key: String,
-    config: &NodeConfig,
+    config: &TwinNode,
     tx: Sender<Event>,
     rejected: Arc<RejectCounter>,
     dropped: Arc<AtomicU64>,
@@ -300,10 +162,10 @@ fn declare_state_publisher(session: &Session, keys: &Keys) -> anyhow::Result<Pub
 struct Node<'a> {
     keys: &'a Keys,
     robot: &'a Robot,
-    config: &'a NodeConfig,
+    config: &'a TwinNode,
     rejected: Arc<RejectCounter>,
     dropped: Arc<AtomicU64>,
-    stats: NodeStats,
+    stats: TwinStats,
     latencies: LatencyHistogram,
     periods: LatencyHistogram,
     stages: Stages,
@@ -322,7 +184,7 @@ impl<'a> Node<'a> {
     fn new(
         keys: &'a Keys,
         robot: &'a Robot,
-        config: &'a NodeConfig,
+        config: &'a TwinNode,
         rejected: Arc<RejectCounter>,
         dropped: Arc<AtomicU64>,
     ) -> Self {
@@ -332,7 +194,7 @@ impl<'a> Node<'a> {
             config,
             rejected,
             dropped,
-            stats: NodeStats::default(),
+            stats: TwinStats::default(),
             latencies: LatencyHistogram::default(),
             periods: LatencyHistogram::default(),
             stages: Stages::default(),
@@ -351,7 +213,14 @@ impl<'a> Node<'a> {
         // measured only between two such states, not across idle gaps).
         let mut streaming = false;
         while !self.done(sim) {
-            match rx.recv_timeout(self.config.republish) {
+            // Counted from the last publication, so that stale commands or info queries
+            // arriving more often than `republish` cannot hold the republication off.
+            let wait = self.config.republish.saturating_sub(published_at.elapsed());
+            let event = match wait.is_zero() {
+                true => Err(RecvTimeoutError::Timeout),
+                false => rx.recv_timeout(wait),
+            };
+            match event {
                 Ok(Event::Command(cmd, arrived)) if cmd.step == sim.step() => {
                     self.latencies
                         .record(micros(arrived.saturating_duration_since(published_at)));
@@ -536,19 +405,20 @@ impl<'a> Node<'a> {
 
     fn info(&mut self, sim: &Sim, query: &Query) {
         self.finish_stats();
-        let config = serde_json::json!({
-            "node": self.config,
-            "period": self.config_period(sim),
-            "substep": sim.plant().config().substep,
-            "friction": sim.plant().config().friction,
-            "payload": sim.plant().payload,
-            "requested_payload": sim.requested_payload(),
-            "perturbation": sim.perturbation(),
-            "faults": sim.faults(),
-            "step": sim.step(),
-            "stats": self.stats,
-        });
-        octotwin::session::reply_info(query, Component::Twin, self.keys, self.robot, config);
+        let plant = sim.plant().config();
+        let config = TwinInfo {
+            node: self.config.clone(),
+            period: self.config_period(sim),
+            substep: plant.substep,
+            friction: serde_json::json!(plant.friction),
+            payload: sim.plant().payload,
+            requested_payload: sim.requested_payload(),
+            perturbation: serde_json::json!(sim.perturbation()),
+            faults: serde_json::json!(sim.faults()),
+            step: sim.step(),
+            stats: self.stats.clone(),
+        };
+        octotwin::session::reply_info(query, Component::Twin, self.keys, self.robot, &config);
     }
 
     fn finish_stats(&mut self) {

@@ -294,7 +294,7 @@ impl Plant {
 /// Median time of forward dynamics, one substep and one control period (10 substeps), ns,
 /// as JSON: 50 batches, each timed over many calls. For `octotwin bench`; criterion's
 /// `cargo bench -p octotwin-twin` gives the same figures with confidence intervals.
-pub fn time_physics(robot: &Robot) -> serde_json::Value {
+pub fn time_physics(robot: &Robot) -> octotwin::msg::PhysicsBench {
     use std::hint::black_box;
     use std::time::Instant;
     let q = [0.3, -0.5, 0.8, 0.2, -0.4, 0.6, -0.9, -0.3];
@@ -339,11 +339,11 @@ pub fn time_physics(robot: &Robot) -> serde_json::Value {
         200,
     );
     let shadow = median(crate::exercise::shadow_step(robot, q), 200);
-    serde_json::json!({
-        "forward_dynamics_ns": fd,
-        "substep_ns": substep,
-        "period_ns": period,
-        "shadow_step_ns": shadow,
-        "shadow_detection": crate::exercise::detection_latency(robot),
-    })
+    octotwin::msg::PhysicsBench {
+        forward_dynamics_ns: fd,
+        substep_ns: substep,
+        period_ns: period,
+        shadow_step_ns: shadow,
+        shadow_detection: crate::exercise::detection_latency(robot),
+    }
 }

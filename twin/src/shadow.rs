@@ -40,7 +40,7 @@ use std::collections::{HashSet, VecDeque};
 use nalgebra::{Matrix4, Vector4};
 use octotwin::SCHEMA_VERSION;
 use octotwin::msg::{
-    AlarmClass, JointCommand, JointState, ShadowAlarm, ShadowResidual, StateFlags,
+    AlarmClass, JointCommand, JointState, ShadowAlarm, ShadowResidual, ShadowStats, StateFlags,
 };
 use octotwin::robot::{ARM_JOINTS, Arm, JOINTS, JointVec, Robot};
 use serde::Serialize;
@@ -184,29 +184,6 @@ pub fn noise_gains(gains: &[f64], period: f64) -> (f64, f64) {
         sum_t += x_t * x_t;
     }
     (sum_p.sqrt(), sum_t.sqrt())
-}
-
-/// Counters reported in the shadow's `info`.
-#[derive(Clone, Debug, Default, PartialEq, Serialize)]
-pub struct ShadowStats {
-    /// States taken.
-    pub states: u64,
-    /// States the shadow followed (a residual was published).
-    pub followed: u64,
-    /// Jumps in the state steps (late start, lost or skipped states): the shadow restarted.
-    pub gaps: u64,
-    /// States missed in those gaps.
-    pub missing_states: u64,
-    /// States older than or equal to the last one (reordered or republished): ignored.
-    pub reordered: u64,
-    /// States whose period had no command to predict with.
-    pub missing_commands: u64,
-    /// States out of the joints' reach or speed (validated messages, but no robot's).
-    pub implausible: u64,
-    /// Times the shadow stopped following (gaps, drives off, resets, missing commands).
-    pub restarts: u64,
-    /// Alarms raised.
-    pub alarms: u64,
 }
 
 /// What the shadow makes of one state.

@@ -17,7 +17,7 @@ use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
 use std::time::{Duration, Instant};
 
 use octotwin::codec::RejectCounter;
-use octotwin::msg::{JointCommand, JointState, Plan, StateFlags};
+use octotwin::msg::{JointCommand, JointState, Plan, ShadowInfo, StateFlags};
 use octotwin::{Component, Keys, Message, Robot};
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::CongestionControl;
@@ -194,15 +194,15 @@ impl Follower<'_> {
                 }
             },
             Event::Info(query) => {
-                let config = serde_json::json!({
-                    "shadow": self.shadow.config(),
-                    "thresholds": self.shadow.thresholds(),
-                    "stats": self.shadow.stats(),
-                    "rejected": inputs.rejected.count(),
-                    "dropped": inputs.dropped.load(Ordering::Relaxed),
-                });
+                let config = ShadowInfo {
+                    shadow: serde_json::json!(self.shadow.config()),
+                    thresholds: serde_json::json!(self.shadow.thresholds()),
+                    stats: self.shadow.stats().clone(),
+                    rejected: inputs.rejected.count(),
+                    dropped: inputs.dropped.load(Ordering::Relaxed),
+                };
                 let (keys, robot) = (self.keys, self.robot);
-                octotwin::session::reply_info(&query, Component::Shadow, keys, robot, config);
+                octotwin::session::reply_info(&query, Component::Shadow, keys, robot, &config);
             }
         }
     }

@@ -5,10 +5,10 @@
 
 use std::process::{Command, Stdio};
 use std::sync::mpsc;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use octotwin::msg::{
-    ComponentInfo, JointCommand, JointState, ResetReply, ResetRequest, StateFlags,
+    ComponentInfo, JointCommand, JointState, ResetReply, ResetRequest, StateFlags, TwinInfo,
 };
 use octotwin::process::{ChildGuard, free_loopback_port};
 use octotwin::session::ZenohArgs;
@@ -221,13 +221,9 @@ fn bad_input_is_counted_and_refused_without_harm() {
     assert!(garbage.is_err());
     std::thread::sleep(Duration::from_millis(300));
     let info: ComponentInfo = cell.query(&cell.keys.info(Component::Twin), None).unwrap();
-    let stats = &info.config["stats"];
-    assert_eq!(stats["rejected"], 6, "{stats}");
-    assert_eq!(
-        info.config["step"], 0,
-        "a rejected message moved the twin: {}",
-        info.config
-    );
+    let twin: TwinInfo = info.config_as().unwrap();
+    assert_eq!(twin.stats.rejected, 6, "{:?}", twin.stats);
+    assert_eq!(twin.step, 0, "a rejected message moved the twin: {twin:?}");
 }
 
 /// Name, scheduling policy and real-time priority of every thread of process `pid`, from
@@ -290,4 +286,55 @@ fn rt_priority_puts_the_loop_and_every_zenoh_thread_of_the_twin_under_sched_fifo
         "{policies:?}"
     );
     assert_eq!(policies.iter().filter(|(n, ..)| n == logger).count(), 1);
+}
+
+/// A lockstep twin waiting for command k republishes state k every `republish` (20 ms)
+/// counted from its last publication, even while stale commands (for another step) keep
+/// arriving faster than that: they must not hold the republication off.
+#[test]
+fn stale_commands_do_not_hold_off_the_republication() {
+    let cell = start("twin-stale-flood", &[]);
+    let _: ComponentInfo = cell.query(&cell.keys.info(Component::Twin), None).unwrap();
+    let (tx, rx) = mpsc::channel();
+    let _sub = cell
+        .session
+        .declare_subscriber(cell.keys.twin_state())
+        .callback(move |s| {
+            let _ = tx.send(JointState::decode(&s.payload().to_bytes()).map(|s| s.step));
+        })
+        .wait()
+        .unwrap();
+    let publisher = cell
+        .session
+        .declare_publisher(cell.keys.command())
+        .wait()
+        .unwrap();
+    let stale = JointCommand {
+        schema: SCHEMA_VERSION,
+        step: 1_000_000,
+        current: [0.0; JOINTS],
+        enable: false,
+    }
+    .encode();
+    let flood = Duration::from_millis(600);
+    let started = Instant::now();
+    while started.elapsed() < flood {
+        publisher.put(stale.clone()).wait().unwrap();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let states: Vec<u64> = rx.try_iter().map(|s| s.unwrap()).collect();
+    let info: ComponentInfo = cell.query(&cell.keys.info(Component::Twin), None).unwrap();
+    let twin: TwinInfo = info.config_as().unwrap();
+    println!("{} states during the flood, {:?}", states.len(), twin.stats);
+    assert!(
+        states.iter().all(|&k| k == 0),
+        "the twin stepped: {states:?}"
+    );
+    assert!(twin.stats.stale_commands > 60, "{:?}", twin.stats);
+    // 600 ms of 20 ms republication: about 30; a loaded host may delay some, never all.
+    assert!(
+        states.len() >= 10,
+        "republication held off: {} states",
+        states.len()
+    );
 }

@@ -37,16 +37,7 @@ enum Event {
     Exit,
 }
 
-/// Counters reported in `{p}/viewer/info` and when the viewer stops.
-#[derive(Debug, Default, serde::Serialize)]
-pub struct ViewerStats {
-    /// States logged.
-    pub states: u64,
-    /// Messages (and info queries) dropped because the queue was full.
-    pub dropped: u64,
-    /// Payloads that did not decode or validate (a plan outside the robot's range included).
-    pub rejected: u64,
-}
+pub use octotwin::msg::ViewerStats;
 
 /// How the viewer runs and what its info reports besides its counters.
 pub struct Options {
@@ -257,7 +248,7 @@ impl CellLogger<'_> {
             dropped: self.dropped.load(Ordering::Relaxed),
             rejected: self.rejected.count(),
         };
-        info(query, self.keys, self.robot, &stats, self.web.as_ref());
+        info(query, self.keys, self.robot, stats, self.web.as_ref());
     }
 
     /// Warns if the callbacks dropped messages since the last warning.
@@ -295,13 +286,13 @@ fn plan_in_reach(p: &Plan, keys: &Keys, robot: &Robot, rejected: &RejectCounter)
         .is_ok()
 }
 
-fn info(query: &Query, keys: &Keys, robot: &Robot, stats: &ViewerStats, web: Option<&WebStatus>) {
-    let config = serde_json::json!({
-        "stats": stats,
-        "web_viewer_url": web.map(|w| &w.url),
-        "web_stream_dropped": web.map(|w| w.dropped.load(Ordering::Relaxed)),
-    });
-    octotwin::session::reply_info(query, Component::Viewer, keys, robot, config);
+fn info(query: &Query, keys: &Keys, robot: &Robot, stats: ViewerStats, web: Option<&WebStatus>) {
+    let config = octotwin::msg::ViewerInfo {
+        stats,
+        web_viewer_url: web.map(|w| w.url.clone()),
+        web_stream_dropped: web.map(|w| w.dropped.load(Ordering::Relaxed)),
+    };
+    octotwin::session::reply_info(query, Component::Viewer, keys, robot, &config);
 }
 
 fn decode<T: Message>(bytes: &[u8], key: &str, rejected: &RejectCounter) -> Option<T> {

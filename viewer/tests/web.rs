@@ -151,10 +151,9 @@ fn a_stream_client_that_joins_10_s_into_a_run_receives_it_from_its_first_state()
     // debug build on a loaded host (as in tests/faults.rs).
     let cell = Served::start("viewer-web-late", &["--realtime", "--watchdog", "200"]);
     let (ports, client) = (&cell.ports, cell.client());
-    let url = viewer_info(&cell)["web_viewer_url"]
-        .as_str()
-        .expect("web_viewer_url in the viewer's info")
-        .to_string();
+    let url = viewer_info(&cell)
+        .web_viewer_url
+        .expect("web_viewer_url in the viewer's info");
     let stream = format!(
         "rerun%2Bhttp%3A%2F%2F127%2E0%2E0%2E1%3A{}%2Fproxy",
         ports.grpc
@@ -184,8 +183,8 @@ fn a_stream_client_that_joins_10_s_into_a_run_receives_it_from_its_first_state()
     });
     assert_eq!(record.outcome, RunOutcome::Completed, "{record:?}");
     let info = viewer_info(&cell);
-    println!("viewer after the run with a stalled client: {info}");
-    assert_eq!(info["stats"]["dropped"], 0, "{info}");
+    println!("viewer after the run with a stalled client: {info:?}");
+    assert_eq!(info.stats.dropped, 0, "{info:?}");
     // Stopped as an operator stops it, the viewer finishes and exits while the stalled
     // client is still connected.
     let mut local = cell.local;
@@ -232,20 +231,17 @@ fn headless_chromium_shows_both_arms_in_the_served_viewer() {
     plan.run_id = 8;
     let record = cell.client().run(&plan).unwrap();
     assert_eq!(record.outcome, RunOutcome::Completed, "{record:?}");
-    let url = viewer_info(&cell)["web_viewer_url"]
-        .as_str()
-        .unwrap()
-        .to_string();
+    let url = viewer_info(&cell).web_viewer_url.unwrap();
     browser_renders_the_arms(&cell.dir, &url, cell.ports.web);
     // A browser that reads slowly costs the stream data, never the viewer's own queue.
     let info = viewer_info(&cell);
-    println!("viewer after the browser: {info}");
-    assert_eq!(info["stats"]["dropped"], 0, "{info}");
+    println!("viewer after the browser: {info:?}");
+    assert_eq!(info.stats.dropped, 0, "{info:?}");
     drop(cell.local);
 }
 
 /// The viewer's info's `config`.
-fn viewer_info(cell: &Served) -> serde_json::Value {
+fn viewer_info(cell: &Served) -> octotwin::msg::ViewerInfo {
     let replies = cell
         .session
         .get(cell.keys.info(Component::Viewer))
@@ -255,7 +251,7 @@ fn viewer_info(cell: &Served) -> serde_json::Value {
         .unwrap();
     let reply = replies.recv().unwrap();
     let bytes = reply.result().unwrap().payload().to_bytes();
-    ComponentInfo::decode(&bytes).unwrap().config
+    ComponentInfo::decode(&bytes).unwrap().config_as().unwrap()
 }
 
 /// What a stream client received of the run: the earliest state and the run's start, both

@@ -242,7 +242,17 @@ fn the_table_holds_at_most_max_cells() {
 
 /// The info reply of cell `cell`'s viewer serving `url`.
 fn serving(cell: &str, url: &str) -> Vec<u8> {
-    viewer_info(cell, serde_json::json!({ "web_viewer_url": url }))
+    viewer_info(cell, typed_viewer_info(Some(url)))
+}
+
+/// A viewer's info `config` as the viewer writes it.
+fn typed_viewer_info(url: Option<&str>) -> serde_json::Value {
+    serde_json::to_value(ViewerInfo {
+        stats: Default::default(),
+        web_viewer_url: url.map(String::from),
+        web_stream_dropped: url.map(|_| 0),
+    })
+    .unwrap()
 }
 
 const URL: &str = "http://ops-pc:9090/?url=rerun%2Bhttp://ops-pc:9876/proxy";
@@ -256,10 +266,7 @@ fn a_viewer_is_asked_for_its_web_page_until_it_gives_one() {
     assert!(state.viewers_due(now).is_empty(), "asked twice at once");
     // No answer, then an answer without an address: asked again ASK_AGAIN later.
     state.viewer_info("a", None);
-    let without = viewer_info(
-        "a",
-        serde_json::json!({"stats": {}, "web_viewer_url": null}),
-    );
+    let without = viewer_info("a", typed_viewer_info(None));
     state.viewer_info("a", Some(&without));
     assert!(state.viewers_due(now + ASK_AGAIN / 2).is_empty());
     assert_eq!(state.viewers_due(now + ASK_AGAIN), ["a"]);

@@ -4,8 +4,8 @@
 //! Each client makes the call a browser's viewer makes (rerun's message proxy,
 //! `ReadMessages`) and counts the messages and their encoded bytes; unlike a browser it does
 //! not decode or render them, so the measured cost is the serving host's alone. When every
-//! client has received its first message it prints `{"ready": [...]}`; when its standard
-//! input closes it prints `{"done": [...]}` (one `{messages, bytes}` per client) and exits.
+//! client has received its first message it prints a `ready` line; when its standard input
+//! closes, a `done` line (`octotwin::msg::StreamLoadLine`), and exits.
 
 use std::io::Read as _;
 use std::sync::Arc;
@@ -13,6 +13,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use clap::Parser;
+use octotwin::msg::{StreamCounts, StreamLoadLine};
 use prost::Message as _;
 use re_protos::sdk_comms::v1alpha1::ReadMessagesRequest;
 use re_protos::sdk_comms::v1alpha1::message_proxy_service_client::MessageProxyServiceClient;
@@ -40,11 +41,11 @@ struct Counts {
 }
 
 impl Counts {
-    fn json(&self) -> serde_json::Value {
-        serde_json::json!({
-            "messages": self.messages.load(Ordering::Relaxed),
-            "bytes": self.bytes.load(Ordering::Relaxed),
-        })
+    fn now(&self) -> StreamCounts {
+        StreamCounts {
+            messages: self.messages.load(Ordering::Relaxed),
+            bytes: self.bytes.load(Ordering::Relaxed),
+        }
     }
 }
 
@@ -90,9 +91,15 @@ fn main() -> anyhow::Result<()> {
         anyhow::ensure!(Instant::now() < deadline, "a client received nothing");
         std::thread::sleep(Duration::from_millis(20));
     }
-    let all = |counts: &[Arc<Counts>]| counts.iter().map(|c| c.json()).collect::<Vec<_>>();
-    println!("{}", serde_json::json!({ "ready": all(&counts) }));
+    let all = |counts: &[Arc<Counts>]| counts.iter().map(|c| c.now()).collect::<Vec<_>>();
+    println!(
+        "{}",
+        serde_json::to_string(&StreamLoadLine::Ready(all(&counts)))?
+    );
     let _ = std::io::stdin().read_to_end(&mut Vec::new());
-    println!("{}", serde_json::json!({ "done": all(&counts) }));
+    println!(
+        "{}",
+        serde_json::to_string(&StreamLoadLine::Done(all(&counts)))?
+    );
     Ok(())
 }
