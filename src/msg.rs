@@ -183,9 +183,11 @@ impl Message for ResetReply {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct JointInfo {
     /// Joint name, `left_1` … `right_4`: the one scheme of the URDF, the viewer's entity
-    /// paths and the reports ([`crate::robot::joint_name`]).
+    /// paths and the reports.
     pub name: String,
-    /// What the joint's drive is called in the drive table (`shoulder`).
+    /// What the joint's drive is called in the drive table (`shoulder`); empty from a
+    /// component built before this field.
+    #[serde(default)]
     pub drive: String,
     /// Position limits, rad.
     pub lower: f64,
@@ -227,7 +229,8 @@ pub struct ComponentInfo {
     pub cell: String,
     /// Component-specific configuration and live counters: one of [`TwinInfo`],
     /// [`ControllerInfo`], [`ViewerInfo`], [`ShadowInfo`] (read it with
-    /// [`ComponentInfo::config_as`]).
+    /// [`ComponentInfo::config_as`]); `null` if the component could not serialise it (logged
+    /// there).
     pub config: serde_json::Value,
     /// URDF robot name.
     pub robot: String,
@@ -1137,7 +1140,7 @@ pub fn json_schemas() -> Vec<(&'static str, serde_json::Value)> {
 }
 
 /// The JSON Schema of each component's info `config` (inside [`ComponentInfo`], which
-/// carries the schema version), by struct name; committed beside [`json_schemas`]'.
+/// carries the schema version), by struct name; committed beside [`json_schemas`].
 pub fn info_config_schemas() -> Vec<(&'static str, serde_json::Value)> {
     fn of<T: JsonSchema>(name: &'static str) -> (&'static str, serde_json::Value) {
         (name, schemars::schema_for!(T).as_value().clone())

@@ -2,8 +2,8 @@
 //! one struct per component, written by it and read back through the same struct by the
 //! launcher, the fleet page and the tests. Counters and the figures other processes use are
 //! typed; a component's own settings that only people read (the twin's friction model,
-//! perturbation and faults, the controller's gains, the shadow's configuration) are carried
-//! as the component describes them.
+//! perturbation and faults, the controller's options and gains, the shadow's configuration
+//! and thresholds) are carried as the component describes them.
 
 use std::time::Duration;
 
@@ -30,8 +30,9 @@ pub struct TwinNode {
     pub clock: Clock,
     /// Real time: a command older than this many periods triggers a protective stop.
     pub watchdog_periods: u64,
-    /// Lockstep: republish the pending state when no command came for this long, so a lost
-    /// message does not stall the loop (seconds on the wire).
+    /// Lockstep: republish the pending state this long after its last publication while its
+    /// command has not come, so a lost message does not stall the loop (seconds on the
+    /// wire).
     #[serde(with = "secs")]
     #[schemars(with = "f64")]
     pub republish: Duration,

@@ -106,7 +106,7 @@ fn computed_torque(robot: &Robot, model: &RobotModel, s: &JointState, t: f64) ->
 }
 
 /// Detection latency of the shadow over 24 collisions (every joint, three onsets in the
-/// swing, a torque step of 20 % of the joint's peak torque, sensor noise on), as JSON:
+/// swing, a torque step of 20 % of the joint's peak torque, sensor noise on):
 /// median, 90th percentile and maximum delay from onset to alarm (ms), and how many were
 /// missed or alarmed with another class or joint within 100 ms.
 pub fn detection_latency(robot: &Robot) -> octotwin::msg::DetectionBench {

@@ -49,7 +49,7 @@ struct Cli {
     #[arg(long)]
     steps: Option<u64>,
     /// Fault injection (tests of lossy links): drop this fraction of arriving commands.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, value_parser = fraction)]
     drop_commands: f64,
     /// Seed of the injected command loss.
     #[arg(long, default_value_t = 0)]
@@ -73,6 +73,14 @@ enum Command {
     /// Time the physics (median of 50 batches) and print JSON: ns per forward dynamics,
     /// per substep, per control period.
     Bench,
+}
+
+/// A number in [0, 1].
+fn fraction(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(x) if (0.0..=1.0).contains(&x) => Ok(x),
+        _ => Err(format!("{text} is not a fraction in [0, 1]")),
+    }
 }
 
 fn main() -> anyhow::Result<()> {

@@ -6,7 +6,7 @@
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender, TryRecvError};
 use std::time::{Duration, Instant};
 
 use octotwin::codec::RejectCounter;
@@ -214,10 +214,14 @@ impl<'a> Node<'a> {
         let mut streaming = false;
         while !self.done(sim) {
             // Counted from the last publication, so that stale commands or info queries
-            // arriving more often than `republish` cannot hold the republication off.
+            // arriving more often than `republish` cannot hold the republication off; when
+            // it is due, what is already queued (command k, perhaps) is taken first.
             let wait = self.config.republish.saturating_sub(published_at.elapsed());
             let event = match wait.is_zero() {
-                true => Err(RecvTimeoutError::Timeout),
+                true => rx.try_recv().map_err(|e| match e {
+                    TryRecvError::Empty => RecvTimeoutError::Timeout,
+                    TryRecvError::Disconnected => RecvTimeoutError::Disconnected,
+                }),
                 false => rx.recv_timeout(wait),
             };
             match event {

@@ -291,8 +291,8 @@ impl Plant {
     }
 }
 
-/// Median time of forward dynamics, one substep and one control period (10 substeps), ns,
-/// as JSON: 50 batches, each timed over many calls. For `octotwin bench`; criterion's
+/// Median time of forward dynamics, one substep and one control period (10 substeps), ns
+/// (printed as JSON by `octotwin-twin bench`): 50 batches, each timed over many calls. For `octotwin bench`; criterion's
 /// `cargo bench -p octotwin-twin` gives the same figures with confidence intervals.
 pub fn time_physics(robot: &Robot) -> octotwin::msg::PhysicsBench {
     use std::hint::black_box;

@@ -290,7 +290,8 @@ fn rt_priority_puts_the_loop_and_every_zenoh_thread_of_the_twin_under_sched_fifo
 
 /// A lockstep twin waiting for command k republishes state k every `republish` (20 ms)
 /// counted from its last publication, even while stale commands (for another step) keep
-/// arriving faster than that: they must not hold the republication off.
+/// arriving faster than that (every 2 ms here): they must not hold the republication off
+/// (before that was fixed, each stale command restarted the 20 ms wait and no state came).
 #[test]
 fn stale_commands_do_not_hold_off_the_republication() {
     let cell = start("twin-stale-flood", &[]);
@@ -307,6 +308,7 @@ fn stale_commands_do_not_hold_off_the_republication() {
     let publisher = cell
         .session
         .declare_publisher(cell.keys.command())
+        .congestion_control(zenoh::qos::CongestionControl::Block)
         .wait()
         .unwrap();
     let stale = JointCommand {
@@ -318,19 +320,29 @@ fn stale_commands_do_not_hold_off_the_republication() {
     .encode();
     let flood = Duration::from_millis(600);
     let started = Instant::now();
+    let (mut sent, mut last, mut longest_gap) = (0u64, Instant::now(), Duration::ZERO);
     while started.elapsed() < flood {
         publisher.put(stale.clone()).wait().unwrap();
-        std::thread::sleep(Duration::from_millis(5));
+        sent += 1;
+        longest_gap = longest_gap.max(last.elapsed());
+        last = Instant::now();
+        std::thread::sleep(Duration::from_millis(2));
     }
     let states: Vec<u64> = rx.try_iter().map(|s| s.unwrap()).collect();
     let info: ComponentInfo = cell.query(&cell.keys.info(Component::Twin), None).unwrap();
     let twin: TwinInfo = info.config_as().unwrap();
-    println!("{} states during the flood, {:?}", states.len(), twin.stats);
+    println!(
+        "{} states during the flood of {sent} stale commands (longest gap {longest_gap:?}), \
+         {:?}",
+        states.len(),
+        twin.stats
+    );
     assert!(
         states.iter().all(|&k| k == 0),
         "the twin stepped: {states:?}"
     );
-    assert!(twin.stats.stale_commands > 60, "{:?}", twin.stats);
+    // Every stale command arrived and was counted (the info query came after them).
+    assert_eq!(twin.stats.stale_commands, sent, "{:?}", twin.stats);
     // 600 ms of 20 ms republication: about 30; a loaded host may delay some, never all.
     assert!(
         states.len() >= 10,

@@ -299,7 +299,11 @@ fn unsafe_addresses_and_foreign_info_are_refused() {
         serving("a", "javascript:alert(1)"),
         serving("a", "http://x/\"><script>"),
         serving("a", &format!("http://x/{}", "a".repeat(MAX_URL))),
-        viewer_info("a", json!({"web_viewer_url": 9090})),
+        viewer_info(
+            "a",
+            json!({"stats": {"states": 0, "dropped": 0, "rejected": 0},
+                "web_viewer_url": 9090, "web_stream_dropped": 0}),
+        ),
         serving("b", URL),
         twin.encode(),
         b"not json".to_vec(),
