@@ -54,6 +54,14 @@ enum Command {
         /// Stream clients of the web-load measurement.
         #[arg(long, default_value_t = 5)]
         web_clients: usize,
+        /// Measure only the embedded evaluation (`octotwin-optimizer bench`: one run, one and
+        /// two cells, robust optimisations), then stop.
+        #[arg(long, conflicts_with_all = ["realtime_only", "soak", "web_load"])]
+        embedded: bool,
+        /// Measure only the lockstep rows (round trips and a lockstep run, default and
+        /// low-latency transport), then stop.
+        #[arg(long, conflicts_with_all = ["realtime_only", "soak", "web_load", "embedded"])]
+        lockstep_only: bool,
     },
     /// Keep one CPU busy until killed: the soak's load (internal).
     #[command(hide = true)]
@@ -168,6 +176,8 @@ fn main() -> anyhow::Result<()> {
             load,
             web_load,
             web_clients,
+            embedded,
+            lockstep_only,
         } => launcher::bench::bench(&launcher::bench::BenchOptions {
             realtime_secs,
             pings,
@@ -176,6 +186,8 @@ fn main() -> anyhow::Result<()> {
             load,
             web_load,
             web_clients,
+            embedded,
+            lockstep_only,
         }),
         Command::Fleet(args) => launcher::fleet::serve::run(&args),
         Command::Load => launcher::realtime::busy(),

@@ -9,8 +9,9 @@ use crate::robot::{JOINTS, JointVec, Robot};
 
 mod info;
 pub use info::{
-    Clock, ControllerInfo, DetectionBench, PhysicsBench, ShadowInfo, ShadowStats, StreamCounts,
-    StreamLoadLine, TwinInfo, TwinNode, TwinStats, ViewerInfo, ViewerStats,
+    Clock, ControllerInfo, DetectionBench, EmbeddedBench, PhysicsBench, RobustBench, ShadowInfo,
+    ShadowStats, StreamCounts, StreamLoadLine, TwinInfo, TwinNode, TwinStats, ViewerInfo,
+    ViewerStats,
 };
 
 /// Status bits of the twin, carried in every [`JointState`].

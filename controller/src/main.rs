@@ -24,16 +24,16 @@ struct Cli {
     #[arg(long)]
     robot: Option<PathBuf>,
     /// Joint-controller bandwidth (triple pole), Hz.
-    #[arg(long, default_value_t = 5.0)]
+    #[arg(long, default_value_t = NodeConfig::default().bandwidth_hz)]
     bandwidth: f64,
     /// Turn off the gravity feed-forward.
     #[arg(long)]
     no_gravity_ff: bool,
     /// Velocity and current trip at this factor over their limits.
-    #[arg(long, default_value_t = 1.2)]
+    #[arg(long, default_value_t = RunConfig::default().trip_factor)]
     trip_factor: f64,
     /// Following-error trip, rad.
-    #[arg(long, default_value_t = 0.2)]
+    #[arg(long, default_value_t = RunConfig::default().following_limit)]
     following_limit: f64,
     /// Control period of the twin, s.
     #[arg(long, default_value_t = octotwin::CONTROL_PERIOD)]

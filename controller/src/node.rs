@@ -63,6 +63,25 @@ impl Default for NodeConfig {
     }
 }
 
+impl NodeConfig {
+    /// The joint controllers these options make for `robot`.
+    pub fn controllers(&self, robot: &Robot) -> JointControllers {
+        JointControllers::new(robot, self.bandwidth_hz, self.run.period, self.gravity_ff)
+    }
+}
+
+/// The reset that brings the twin to rest at the start of `plan`, with its payload.
+pub fn reset_request(plan: &Plan) -> ResetRequest {
+    ResetRequest {
+        schema: SCHEMA_VERSION,
+        q: Some(plan.via[0]),
+        payload: Some(plan.payload),
+    }
+}
+
+/// Why a run ends when the twin reports a protective stop during it.
+pub const PROTECTIVE_STOP_REASON: &str = "the twin made a protective stop";
+
 enum Event {
     /// A state, with the instant its sample arrived.
     State(JointState, Instant),
@@ -120,12 +139,7 @@ pub fn run(
         keys,
         robot,
         config,
-        controllers: JointControllers::new(
-            robot,
-            config.bandwidth_hz,
-            config.run.period,
-            config.gravity_ff,
-        ),
+        controllers: config.controllers(robot),
         command,
         setpoint,
         rejected,
@@ -533,12 +547,7 @@ impl Node<'_> {
         self.controllers.reset();
         self.last_command = None;
         self.runs += 1;
-        let req = ResetRequest {
-            schema: SCHEMA_VERSION,
-            q: Some(plan.via[0]),
-            payload: Some(plan.payload),
-        };
-        match self.reset_twin(&req) {
+        match self.reset_twin(&reset_request(&plan)) {
             Ok(reply) => {
                 tracing::info!(run = plan.run_id, step = reply.step, label = %plan.label, "run started after reset");
                 self.status(plan.run_id, ControllerEvent::Started, None);
@@ -629,7 +638,7 @@ impl Node<'_> {
             return Some(phase);
         }
         if state.flags.contains(StateFlags::PROTECTIVE_STOP) && state.step > run.start_step {
-            return self.abort(Some(phase), "the twin made a protective stop");
+            return self.abort(Some(phase), PROTECTIVE_STOP_REASON);
         }
         let (mut run, next) = match phase {
             Phase::Approach(run, plan) => (run, Some(plan)),

@@ -11,6 +11,7 @@ use octotwin::session::ZenohArgs;
 use octotwin::tasks::{self, TaskKind};
 use octotwin::{Component, Robot, tuning};
 
+use crate::cell::{Cell, Distributed};
 use crate::node::{LoopOptions, Outcome, optimize};
 use crate::retime::{RetimeOptions, Retimed, retime};
 use crate::tuner::{Iteration, Method, Settings};
@@ -109,11 +110,15 @@ pub fn compare(robot: &Robot, options: &CompareOptions) -> anyhow::Result<Vec<Ro
         session: &session,
         keys: &keys,
     };
+    let mut cell = Distributed {
+        client: &client,
+        wait: Duration::from_secs(20),
+    };
     let mut rows = Vec::new();
     for &task in tasks_ {
         let first = rows.len();
         for &method in methods {
-            rows.push(method_row(&client, robot, task, method, options)?);
+            rows.push(method_row(&mut cell, robot, task, method, options)?);
         }
         // The time-optimal timing of the task's safe path, and of the fastest path an
         // optimiser method found (its geometry depends on its timing).
@@ -127,7 +132,7 @@ pub fn compare(robot: &Robot, options: &CompareOptions) -> anyhow::Result<Vec<Ro
         for (path, plan) in [("", Some(safe)), (" on best", best)] {
             if let Some(plan) = plan {
                 rows.extend(topp_rows(
-                    &client,
+                    &mut cell,
                     robot,
                     task,
                     (&plan, start_p_tot),
@@ -145,7 +150,7 @@ pub fn compare(robot: &Robot, options: &CompareOptions) -> anyhow::Result<Vec<Ro
 
 /// One optimiser method on one task from the safe start.
 fn method_row(
-    client: &CellClient,
+    cell: &mut dyn Cell,
     robot: &Robot,
     task: TaskKind,
     method: Method,
@@ -161,10 +166,9 @@ fn method_row(
     let loop_options = LoopOptions {
         journal: None,
         resume: false,
-        wait: Duration::from_secs(20),
         progress: false,
     };
-    let outcome = optimize(client, robot, start, settings, &loop_options)?;
+    let outcome = optimize(cell, robot, start, settings, &loop_options)?;
     eprintln!(
         "{task:?} {}: {} runs, best p_tot {:?}",
         method.name(),
@@ -177,7 +181,7 @@ fn method_row(
 /// The time-optimal timing of `plan`'s path alone and corrected run after run; the rows'
 /// start is the task's safe plan (`start_p_tot`), as for every row of the task.
 fn topp_rows(
-    client: &CellClient,
+    cell: &mut dyn Cell,
     robot: &Robot,
     task: TaskKind,
     (plan, start_p_tot): (&Plan, f64),
@@ -192,9 +196,8 @@ fn topp_rows(
             margin: options.margin,
             max_runs: runs,
             tolerance: tuning::TOLERANCE,
-            wait: Duration::from_secs(20),
         };
-        let retimed = retime(client, robot, &start, &retime_options)?;
+        let retimed = retime(cell, robot, &start, &retime_options)?;
         eprintln!(
             "{task:?} {name}{path}: {} runs, best {:?}",
             retimed.history.len(),

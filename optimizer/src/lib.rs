@@ -7,7 +7,9 @@
 //! - [`tuner`]: the search with its safety rules and stopping rule, and a Nelder–Mead
 //!   black-box baseline;
 //! - [`journal`]: the JSON-lines log that makes `--resume` exact;
-//! - [`node`]: the loop over Zenoh; [`compare`]: every method on every task, one table;
+//! - [`node`]: the loop; [`cell`]: where its plans run — a distributed cell over Zenoh, or
+//!   cells embedded in this process, on one plant or on K perturbed plants (robust plans);
+//! - [`compare`]: every method on every task, one table;
 //! - [`retime`]: the time-optimal (TOPP-RA) timing of a path, run and corrected from the
 //!   measured currents.
 //!
@@ -16,6 +18,8 @@
 //! of the runs through tracking error and measurement noise, and a run over a limit is never
 //! accepted.
 
+pub mod bench;
+pub mod cell;
 pub mod compare;
 pub mod journal;
 pub mod methods;

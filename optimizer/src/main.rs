@@ -5,11 +5,13 @@ use std::time::Duration;
 
 use clap::{Args, Parser, Subcommand};
 use octotwin::client::{CellClient, fresh_run_id};
+use octotwin::msg::Plan;
 use octotwin::session::{ZenohArgs, init_logging};
 use octotwin::tasks::{self, TaskKind};
 use octotwin::{Component, Robot, tuning};
+use octotwin_optimizer::cell::{Distributed, Embedded, Spread};
 use octotwin_optimizer::compare;
-use octotwin_optimizer::node::{LoopOptions, optimize, print_table};
+use octotwin_optimizer::node::{LoopOptions, Outcome, optimize, print_table};
 use octotwin_optimizer::tuner::{Method, Settings};
 
 /// Run-after-run minimum-time optimiser of the octotwin dual-arm robot.
@@ -24,6 +26,10 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// Plans evaluated by cells embedded in this process: one B-shape run's speed, the
+    /// throughput of one and two cells, robust optimisations against the nominal one (one
+    /// JSON object, read by `octotwin bench`).
+    Bench,
     /// Every method, and the time-optimal timing alone and corrected run after run, on the
     /// B-shaped and peg-in-hole tasks against a private lockstep twin: runs used, p_tot,
     /// bound and gap, limit margins, accuracy, trips (a Markdown table).
@@ -92,6 +98,23 @@ struct OptimizeArgs {
     /// How long to wait for an absent twin or controller, s.
     #[arg(long, default_value_t = 30.0)]
     wait: f64,
+    /// Run the plans in this process — the twin's simulation and the controller, called
+    /// directly — on the nominal plant, instead of on a cell over Zenoh (nothing is
+    /// published; for planning, never for a real robot).
+    #[arg(long)]
+    embedded: bool,
+    /// A robust plan: run every plan embedded on this many perturbed plants and accept only
+    /// plans within every limit on all of them, with room for plants not among them (the
+    /// peaks taken at the plants' mean plus three standard deviations where that is higher).
+    #[arg(long, value_name = "K", value_parser = clap::value_parser!(u64).range(1..=1000))]
+    robust: Option<u64>,
+    /// How far the robust plants differ from the description: as built against the data
+    /// sheet, or left unknown after identification.
+    #[arg(long, value_enum, default_value = "as-built", requires = "robust")]
+    spread: Spread,
+    /// Seed of the first robust plant (the others follow).
+    #[arg(long, default_value_t = 1, requires = "robust")]
+    plant_seed: u64,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -103,6 +126,11 @@ fn main() -> anyhow::Result<()> {
         (0.0..0.5).contains(&args.margin),
         "the margin must be in [0, 0.5)"
     );
+    if let Some(Command::Bench) = cli.command {
+        let figures = octotwin_optimizer::bench::bench(&robot)?;
+        println!("{}", serde_json::to_string(&figures)?);
+        return Ok(());
+    }
     if let Some(Command::Compare {
         max_runs,
         margin,
@@ -145,6 +173,38 @@ fn main() -> anyhow::Result<()> {
         gap_tolerance: args.stop_at_gap,
         ..Settings::new(args.method)
     };
+    let options = LoopOptions {
+        journal: Some(&args.journal),
+        resume: args.resume,
+        progress: true,
+    };
+    let outcome = match (args.embedded, args.robust) {
+        (false, None) => distributed(&args, &robot, start, settings, &options)?,
+        (_, robust) => {
+            let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+            let mut cell = match robust {
+                Some(k) => Embedded::drawn(&robot, args.spread, (k, args.plant_seed), threads)?,
+                None => Embedded::nominal(&robot)?,
+            };
+            optimize(&mut cell, &robot, start, settings, &options)?
+        }
+    };
+    print_table(&outcome);
+    if let Some((plan, _)) = &outcome.best {
+        std::fs::write(&args.out, serde_json::to_vec_pretty(plan)?)?;
+        println!("  best plan written to {}", args.out.display());
+    }
+    Ok(())
+}
+
+/// The search on the cell over Zenoh.
+fn distributed(
+    args: &OptimizeArgs,
+    robot: &Robot,
+    start: Plan,
+    settings: Settings,
+    options: &LoopOptions,
+) -> anyhow::Result<Outcome> {
     let keys = args.zenoh.keys()?;
     let session = args.zenoh.open(Component::Optimizer)?;
     let _alive = zenoh::Wait::wait(
@@ -157,18 +217,11 @@ fn main() -> anyhow::Result<()> {
         session: &session,
         keys: &keys,
     };
-    let options = LoopOptions {
-        journal: Some(&args.journal),
-        resume: args.resume,
+    let mut cell = Distributed {
+        client: &client,
         wait: Duration::from_secs_f64(args.wait),
-        progress: true,
     };
-    let outcome = optimize(&client, &robot, start, settings, &options)?;
-    print_table(&outcome);
-    if let Some((plan, _)) = &outcome.best {
-        std::fs::write(&args.out, serde_json::to_vec_pretty(plan)?)?;
-        println!("  best plan written to {}", args.out.display());
-    }
+    let outcome = optimize(&mut cell, robot, start, settings, options);
     let _ = zenoh::Wait::wait(session.close());
-    Ok(())
+    outcome
 }

@@ -5,9 +5,10 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use indicatif::{ProgressBar, ProgressStyle};
-use octotwin::client::{CellClient, SubmitError};
-use octotwin::msg::{OptimizerStatus, Plan, RunOutcome, RunRecord};
-use octotwin::{Component, Robot, SCHEMA_VERSION};
+use octotwin::msg::{OptimizerStatus, Plan, RunRecord};
+use octotwin::{Robot, SCHEMA_VERSION};
+
+use crate::cell::Cell;
 
 use crate::journal::{Journal, Line};
 use crate::tuner::{Iteration, Next, Settings, Tuner};
@@ -38,15 +39,13 @@ pub struct LoopOptions<'a> {
     pub journal: Option<&'a Path>,
     /// Continue from the journal instead of starting over.
     pub resume: bool,
-    /// How long to wait for an absent twin or controller before giving up, s.
-    pub wait: Duration,
     /// Show a progress bar.
     pub progress: bool,
 }
 
 /// Runs the search from `start` (ignored when resuming) until the tuner stops.
 pub fn optimize(
-    client: &CellClient,
+    cell: &mut dyn Cell,
     robot: &Robot,
     start: Plan,
     settings: Settings,
@@ -68,7 +67,7 @@ pub fn optimize(
     let mut aborted = 0;
     let mut simulated: f64 = done.iter().map(|(_, r)| r.achieved_p_tot).sum();
     while stopped.is_none() {
-        let record = run_with_retries(client, &plan, options.wait, &mut aborted)?;
+        let record = cell.run(&plan, &mut aborted)?;
         simulated += record.achieved_p_tot;
         let run = tuner.history().len() as u32 + 1;
         if let Some(j) = &mut journal {
@@ -80,7 +79,7 @@ pub fn optimize(
         }
         let next = tuner.observe(&plan, &record);
         let converged = matches!(next, Next::Done(_));
-        report_iteration(client, &settings, &tuner, &plan, converged, bar.as_ref());
+        report_iteration(&*cell, &settings, &tuner, &plan, converged, bar.as_ref());
         match next {
             Next::Run(p) => plan = *p,
             Next::Done(why) => stopped = Some(why.to_string()),
@@ -180,7 +179,7 @@ fn progress_bar(settings: &Settings, start: &Plan, done: usize) -> ProgressBar {
 /// Reports the iteration the tuner just observed (of `plan`): publishes its status and
 /// moves the progress bar, if any, to it.
 fn report_iteration(
-    client: &CellClient,
+    cell: &dyn Cell,
     settings: &Settings,
     tuner: &Tuner,
     plan: &Plan,
@@ -189,7 +188,7 @@ fn report_iteration(
 ) {
     let last = tuner.history().last().cloned();
     if let Some(it) = &last {
-        publish_status(client, settings, tuner, plan, it, converged);
+        cell.publish(&status(settings, tuner, plan, it, converged));
         if let Some(bar) = bar {
             show_progress(bar, it);
         }
@@ -212,55 +211,15 @@ fn show_progress(bar: &ProgressBar, it: &Iteration) {
     ));
 }
 
-/// Runs a plan; an aborted run (twin or controller gone) is not data: wait for both to be
-/// back and run the same plan again.
-pub(crate) fn run_with_retries(
-    client: &CellClient,
-    plan: &Plan,
-    wait: Duration,
-    aborted: &mut u32,
-) -> anyhow::Result<RunRecord> {
-    let mut failures = 0;
-    while failures < 10 {
-        client.wait_for(Component::Twin, wait)?;
-        client.wait_for(Component::Controller, wait)?;
-        match client.run(plan) {
-            Ok(record) if record.outcome != RunOutcome::Aborted => return Ok(record),
-            Ok(record) => {
-                *aborted += 1;
-                failures += 1;
-                tracing::warn!(run = plan.run_id, reason = ?record.reason, "run aborted: retrying");
-            }
-            Err(SubmitError::Refused(reason)) => {
-                anyhow::bail!("the controller refused plan {}: {reason}", plan.run_id)
-            }
-            Err(SubmitError::Busy(why)) => {
-                // E.g. the run this optimiser sent before it was restarted is still going:
-                // not a failure, wait as long as it takes.
-                tracing::info!(run = plan.run_id, "{why}: waiting");
-                std::thread::sleep(Duration::from_secs(1));
-                continue;
-            }
-            Err(SubmitError::Unavailable(why)) => {
-                *aborted += 1;
-                failures += 1;
-                tracing::warn!(run = plan.run_id, "no record ({why}): retrying");
-            }
-        }
-        std::thread::sleep(Duration::from_millis(500));
-    }
-    anyhow::bail!("run {} failed ten times", plan.run_id)
-}
-
-fn publish_status(
-    client: &CellClient,
+/// The optimiser's status after iteration `it` (of `plan`).
+fn status(
     settings: &Settings,
     tuner: &Tuner,
     plan: &Plan,
     it: &Iteration,
     converged: bool,
-) {
-    let status = OptimizerStatus {
+) -> OptimizerStatus {
+    OptimizerStatus {
         schema: SCHEMA_VERSION,
         iteration: it.run,
         method: settings.method.name().into(),
@@ -274,8 +233,7 @@ fn publish_status(
         bound: it.bound,
         accepted: it.accepted,
         converged,
-    };
-    octotwin::session::publish(client.session, &client.keys.optimizer_status(), &status);
+    }
 }
 
 /// The per-iteration table.

@@ -17,11 +17,11 @@
 
 use std::time::{Duration, Instant};
 
-use octotwin::client::{CellClient, fresh_run_id};
+use octotwin::client::fresh_run_id;
 use octotwin::msg::{Plan, RunOutcome, RunRecord};
 use octotwin::{JOINTS, JointVec, Robot};
 
-use crate::node::run_with_retries;
+use crate::cell::Cell;
 use crate::tuner::{Iteration, max_error};
 
 /// Grid points of the time-optimal timing sent to the controller.
@@ -51,8 +51,6 @@ pub struct RetimeOptions {
     pub max_runs: u32,
     /// Largest relative change of any factor that still counts as moving.
     pub tolerance: f64,
-    /// How long to wait for an absent twin or controller, s.
-    pub wait: Duration,
 }
 
 /// The correction of the per-joint current factors after a run with peak currents `peak`.
@@ -71,7 +69,7 @@ pub fn corrected_scale(scale: &JointVec, peak: &JointVec, robot: &Robot, margin:
 /// Runs the time-optimal timing of `start`'s path, corrected from each run's peak currents
 /// for up to `options.max_runs` runs.
 pub fn retime(
-    client: &CellClient,
+    cell: &mut dyn Cell,
     robot: &Robot,
     start: &Plan,
     options: &RetimeOptions,
@@ -89,7 +87,7 @@ pub fn retime(
         let (mut plan, _) = octotwin_topp::timed_plan(robot, start, &limits, GRID_POINTS)?;
         plan.run_id = fresh_run_id() * 1000 + u64::from(run);
         plan.label = format!("{} topp run {run}", start.label);
-        let record = run_with_retries(client, &plan, options.wait, &mut aborted)?;
+        let record = cell.run(&plan, &mut aborted)?;
         let accepted = record.within_limits();
         history.push(Iteration {
             run,

@@ -15,6 +15,7 @@ use octotwin::process::{
 use octotwin::session::ZenohArgs;
 use octotwin::tasks::{self, TaskKind};
 use octotwin::{Component, Message, Robot};
+use octotwin_optimizer::cell::Distributed;
 use octotwin_optimizer::node::{LoopOptions, Outcome, optimize};
 use octotwin_optimizer::tuner::{Method, Settings};
 use zenoh::Wait;
@@ -103,11 +104,14 @@ fn optimise(
     let options = LoopOptions {
         journal: None,
         resume: false,
-        wait: Duration::from_secs(20),
         progress: false,
     };
+    let mut cell = Distributed {
+        client: &client,
+        wait: Duration::from_secs(20),
+    };
     let outcome = optimize(
-        &client,
+        &mut cell,
         &robot,
         start.clone(),
         settings(method, max_runs),

@@ -8,7 +8,8 @@ use std::time::{Duration, Instant};
 
 use octotwin::client::CellClient;
 use octotwin::msg::{
-    ComponentInfo, JointState, PhysicsBench, RunRecord, StateFlags, TwinInfo, TwinStats,
+    ComponentInfo, EmbeddedBench, JointState, PhysicsBench, RunRecord, StateFlags, TwinInfo,
+    TwinStats,
 };
 use octotwin::process::{ChildGuard, ChildLog, LocalCell, LocalLink, sibling_binary, spawn_local};
 use octotwin::session::ZenohArgs;
@@ -35,6 +36,10 @@ pub struct BenchOptions {
     pub web_load: bool,
     /// Stream clients of the web-load measurement.
     pub web_clients: usize,
+    /// Measure the embedded evaluation only, then stop.
+    pub embedded: bool,
+    /// Measure the lockstep rows only, then stop.
+    pub lockstep_only: bool,
 }
 
 /// The bench's Markdown table, printed row by row as it is measured.
@@ -248,9 +253,15 @@ fn measure_all(dir: &Path, t: &mut Table, options: &BenchOptions) -> anyhow::Res
     if options.web_load {
         return super::web_load::measure(dir, t, options.web_clients);
     }
+    if options.embedded {
+        return embedded(t);
+    }
     if !options.realtime_only {
         for low_latency in [false, true] {
             lockstep(dir, t, options.pings, low_latency)?;
+        }
+        if options.lockstep_only {
+            return Ok(());
         }
     }
     // Real time at 1 kHz across processes, without and with the real-time measures.
@@ -262,6 +273,7 @@ fn measure_all(dir: &Path, t: &mut Table, options: &BenchOptions) -> anyhow::Res
     }
     physics(t)?;
     optimisation(dir, t)?;
+    embedded(t)?;
     scaling(dir, t)?;
     super::web_load::measure(dir, t, options.web_clients)
 }
@@ -387,6 +399,65 @@ fn optimisation(dir: &Path, t: &mut Table) -> anyhow::Result<()> {
             &format!("optimiser, {n} via points (paper, 10 runs)"),
             format!("{:.2} s wall per run", wall / runs as f64),
             &format!("{:.1} s simulated per run", simulated / runs as f64),
+        );
+    }
+    Ok(())
+}
+
+/// The optimiser's embedded evaluation and robust plans (`octotwin-optimizer bench`).
+fn embedded(t: &mut Table) -> anyhow::Result<()> {
+    let out = std::process::Command::new(sibling_binary("octotwin-optimizer")?)
+        .arg("bench")
+        .output()?;
+    anyhow::ensure!(
+        out.status.success(),
+        "octotwin-optimizer bench: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let e: EmbeddedBench = serde_json::from_slice(&out.stdout)?;
+    t.row(
+        "embedded cell: one B-shape run (safe start, direct calls, one thread)",
+        format!("{:.0}× real time", e.run_simulated_s / e.run_wall_s),
+        &format!(
+            "{:.1} s simulated in {:.3} s (median of 5); goal ≥ 30×",
+            e.run_simulated_s, e.run_wall_s
+        ),
+    );
+    let [one, two] = e.throughput;
+    t.row(
+        "embedded cells: two in parallel (two threads) over one",
+        format!("{:.2}× the runs per second", two / one),
+        &format!("{one:.2} and {two:.2} runs/s; goal ≥ 1.8×"),
+    );
+    for r in &e.robust {
+        t.row(
+            &format!(
+                "robust B-shape optimisation, {} plants ({}, paper)",
+                r.plants, r.spread
+            ),
+            format!("{} runs, {:.1} s wall", r.runs, r.wall_s),
+            "goal ≤ 3 min",
+        );
+        t.row(
+            &format!("price of robustness ({}): p_tot robust / nominal", r.spread),
+            format!(
+                "{:.3} s / {:.3} s = ×{:.3}",
+                r.robust_p_tot,
+                r.nominal_p_tot,
+                r.robust_p_tot / r.nominal_p_tot
+            ),
+            "goal ≤ ×1.05 (identified spreads)",
+        );
+        t.row(
+            &format!(
+                "fresh plants ({}) over a limit: nominal plan, robust plan",
+                r.spread
+            ),
+            format!(
+                "{} and {} of {}",
+                r.nominal_over, r.robust_over, r.fresh_plants
+            ),
+            "goal: robust 0",
         );
     }
     Ok(())

@@ -312,6 +312,43 @@ pub struct ShadowInfo {
     pub dropped: u64,
 }
 
+/// What `octotwin-optimizer bench` prints (one JSON object on stdout), read by
+/// `octotwin bench`: plans evaluated by cells embedded in the optimiser's process.
+#[derive(Clone, Debug, Serialize, Deserialize, JsonSchema)]
+pub struct EmbeddedBench {
+    /// Simulated time of one run of the B-shape's safe start, s.
+    pub run_simulated_s: f64,
+    /// Median wall time of that run on one embedded cell, s.
+    pub run_wall_s: f64,
+    /// Runs per wall second on one cell on one thread, and on two cells on two threads.
+    pub throughput: [f64; 2],
+    /// Robust optimisations of the B-shape on K perturbed plants, one per spread.
+    pub robust: Vec<RobustBench>,
+}
+
+/// A robust optimisation against the nominal one (part of [`EmbeddedBench`]).
+#[derive(Clone, Debug, Serialize, Deserialize, JsonSchema)]
+pub struct RobustBench {
+    /// How far the plants differ from the description (the optimiser's `--spread`).
+    pub spread: String,
+    /// Plants every plan runs on.
+    pub plants: u64,
+    /// Iterations of the robust search.
+    pub runs: usize,
+    /// Wall time of the robust search, s.
+    pub wall_s: f64,
+    /// p_tot of the plan accepted on the nominal plant, s.
+    pub nominal_p_tot: f64,
+    /// p_tot of the robust plan, s.
+    pub robust_p_tot: f64,
+    /// Fresh plants (not the K) each plan was checked on.
+    pub fresh_plants: usize,
+    /// Of those, how many the nominal plan exceeded a limit on.
+    pub nominal_over: usize,
+    /// Of those, how many the robust plan exceeded a limit on.
+    pub robust_over: usize,
+}
+
 /// What `octotwin-twin bench` prints (one JSON object on stdout), read by `octotwin bench`.
 #[derive(Clone, Debug, Serialize, Deserialize, JsonSchema)]
 pub struct PhysicsBench {

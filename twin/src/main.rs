@@ -30,7 +30,7 @@ struct Cli {
     #[arg(long, default_value_t = octotwin::CONTROL_PERIOD)]
     period: f64,
     /// Integration substep, s.
-    #[arg(long, default_value_t = 1e-4)]
+    #[arg(long, default_value_t = PlantConfig::default().substep)]
     substep: f64,
     /// Real time: command watchdog, in control periods.
     #[arg(long, default_value_t = 5)]

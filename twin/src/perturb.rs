@@ -82,6 +82,47 @@ pub struct Spreads {
     pub payload: f64,
 }
 
+impl Spreads {
+    /// The tolerances of a robot as built against its data sheet, drawn with `seed`: link
+    /// masses, inertias, rotor inertias and resistances ±10 %, centres of mass ±5 %, Coulomb
+    /// and viscous friction ±30 % (friction varies most, with temperature and wear), torque
+    /// constants ±5 % (a motor's data-sheet tolerance), and up to 0.2 kg unknown at each TCP
+    /// (a gripper's cabling, a fixture). The robust optimiser's plants are such draws.
+    pub fn as_built(seed: u64) -> Spreads {
+        Spreads {
+            seed,
+            mass: 0.10,
+            com: 0.05,
+            inertia: 0.10,
+            coulomb: 0.30,
+            viscous: 0.30,
+            kt: 0.05,
+            rotor_inertia: 0.10,
+            resistance: 0.10,
+            payload: 0.2,
+        }
+    }
+
+    /// What is left unknown of a robot whose model was identified from its track records
+    /// to within the identification's goals, drawn with `seed`: inertial parameters, rotor
+    /// inertias, resistances and torque constants ±2 %, Coulomb and viscous friction ±5 %,
+    /// and up to 0.05 kg unknown at each TCP.
+    pub fn identified(seed: u64) -> Spreads {
+        Spreads {
+            seed,
+            mass: 0.02,
+            com: 0.02,
+            inertia: 0.02,
+            coulomb: 0.05,
+            viscous: 0.05,
+            kt: 0.02,
+            rotor_inertia: 0.02,
+            resistance: 0.02,
+            payload: 0.05,
+        }
+    }
+}
+
 /// How the plant differs from its description (see the module docs for the file format).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -164,6 +205,19 @@ impl Perturbation {
     /// Parses, checks and resolves a perturbation from TOML text.
     pub fn from_toml(text: &str) -> anyhow::Result<Perturbation> {
         let p: Perturbation = toml::from_str(text).context("parsing the perturbation")?;
+        p.check()?;
+        let p = p.resolved();
+        p.check()?;
+        Ok(p)
+    }
+
+    /// A seeded draw with `spreads` around the description, and no other perturbation (no
+    /// sensor noise, no drive delay).
+    pub fn draw(spreads: Spreads) -> anyhow::Result<Perturbation> {
+        let p = Perturbation {
+            random: Some(spreads),
+            ..Perturbation::default()
+        };
         p.check()?;
         let p = p.resolved();
         p.check()?;
