@@ -1,12 +1,15 @@
 //! The twin on Zenoh: lockstep or real-time loop, `reset` and `info` queryables, liveliness.
 //!
-//! Everything that arrives (commands, queries) is decoded in Zenoh's callbacks and handed to
-//! the loop thread through one channel, so the simulation state has a single owner and a
-//! blocking receive wakes the loop as soon as a command lands.
+//! Everything that arrives is decoded in Zenoh's callbacks. Queries are handed to the loop
+//! thread through a channel. Commands in real time go through the same channel (the loop
+//! applies the newest at its next tick); in lockstep, Zenoh's command callback steps the
+//! simulation and publishes the next state itself, under the mutex that the loop thread
+//! takes for its resets, info replies and republications: one thread hand-off fewer on the
+//! lockstep round trip, and the order of publications is the order of the steps.
 
-use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender, TryRecvError};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
+use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use octotwin::codec::RejectCounter;
@@ -31,6 +34,50 @@ enum Event {
     Info(Query),
 }
 
+/// Where Zenoh's command callback puts a valid command.
+enum CommandSink {
+    /// Real time: to the loop thread.
+    Queue(Sender<Event>),
+    /// Lockstep: step the twin here and publish its next state.
+    Step(Arc<Mutex<Twin>>, Arc<Publisher<'static>>),
+}
+
+impl CommandSink {
+    fn take(&self, cmd: JointCommand, arrived: Instant) {
+        match self {
+            CommandSink::Queue(tx) => {
+                let _ = tx.send(Event::Command(cmd, arrived));
+            }
+            CommandSink::Step(twin, publisher) => {
+                lock(twin).on_command(&cmd, arrived, |b| publish(publisher, b));
+            }
+        }
+    }
+}
+
+/// The simulation and its node, shared by the loop thread and (in lockstep) the command
+/// callback.
+struct Twin {
+    node: Node,
+    sim: Sim,
+    /// Lockstep: the last state published, when, and whether right after a command (loop
+    /// periods are measured only between two such states, not across idle gaps).
+    pending: Vec<u8>,
+    published_at: Instant,
+    streaming: bool,
+}
+
+/// The twin, whatever a thread that panicked while holding it left (its counters at worst).
+fn lock(twin: &Mutex<Twin>) -> MutexGuard<'_, Twin> {
+    twin.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+fn publish(publisher: &Publisher<'_>, bytes: &[u8]) {
+    if let Err(e) = publisher.put(bytes).wait() {
+        tracing::warn!("publishing state: {e}");
+    }
+}
+
 /// Runs the twin until `max_steps` or until the process is stopped.
 pub fn run(
     session: &Session,
@@ -42,15 +89,22 @@ pub fn run(
     let (tx, rx) = mpsc::channel();
     let rejected = Arc::new(RejectCounter::default());
     let dropped = Arc::new(AtomicU64::new(0));
-
-    let _commands = declare_command_subscriber(
-        session,
-        keys.command(),
-        config,
-        tx.clone(),
-        rejected.clone(),
-        dropped.clone(),
-    )?;
+    sim.set_realtime(config.clock == Clock::Realtime);
+    let node = Node::new(keys, robot, config, rejected.clone(), dropped.clone());
+    let publisher = Arc::new(declare_state_publisher(session, keys)?);
+    let twin = Arc::new(Mutex::new(Twin {
+        pending: Vec::new(),
+        published_at: Instant::now(),
+        streaming: false,
+        node,
+        sim,
+    }));
+    let sink = match config.clock {
+        Clock::Lockstep => CommandSink::Step(twin.clone(), publisher.clone()),
+        Clock::Realtime => CommandSink::Queue(tx.clone()),
+    };
+    let _commands =
+        declare_command_subscriber(session, keys.command(), config, sink, rejected, dropped)?;
     let _reset = declare_event_queryable(
         session,
         keys.twin_reset(),
@@ -66,38 +120,115 @@ pub fn run(
         "info",
     )?;
     drop(tx);
-    let publisher = declare_state_publisher(session, keys)?;
     let _alive = session
         .liveliness()
         .declare_token(keys.alive(Component::Twin))
         .wait()
         .map_err(|e| anyhow::anyhow!("declaring liveliness token: {e}"))?;
-
-    let mut node = Node::new(keys, robot, config, rejected, dropped);
-    sim.set_realtime(config.clock == Clock::Realtime);
     tracing::info!(cell = keys.prefix(), clock = ?config.clock, "twin running");
-    let publish = |bytes: &[u8]| {
-        if let Err(e) = publisher.put(bytes).wait() {
-            tracing::warn!("publishing state: {e}");
-        }
-    };
+    let publish = |bytes: &[u8]| publish(&publisher, bytes);
     match config.clock {
-        Clock::Lockstep => node.lockstep(&mut sim, &rx, publish),
-        Clock::Realtime => node.realtime(&mut sim, &rx, publish),
+        Clock::Lockstep => lockstep(&twin, &rx, publish),
+        Clock::Realtime => {
+            let mut guard = lock(&twin);
+            let Twin { node, sim, .. } = &mut *guard;
+            node.realtime(sim, &rx, publish);
+        }
     }
-    node.finish_stats();
-    tracing::info!(stats = ?node.stats, "twin stopped");
-    Ok(node.stats)
+    let mut guard = lock(&twin);
+    guard.node.finish_stats();
+    tracing::info!(stats = ?guard.node.stats, "twin stopped");
+    Ok(guard.node.stats.clone())
+}
+
+/// Lockstep on the loop thread: publishes the first state, then answers resets and info
+/// queries and republishes the pending state when no command has come for `republish`
+/// (counted from the last publication, so that stale commands or queries cannot hold it
+/// off); the command callback does the stepping.
+fn lockstep(twin: &Mutex<Twin>, rx: &Receiver<Event>, publish: impl Fn(&[u8])) {
+    {
+        let mut t = lock(twin);
+        if t.pending.is_empty() {
+            t.pending = t.sim.state().encode(); // unless a command came first
+        }
+        publish(&t.pending);
+        t.published_at = Instant::now();
+    }
+    loop {
+        let wait = {
+            let t = lock(twin);
+            if t.node.done(&t.sim) {
+                break;
+            }
+            let republish = t.node.config.republish;
+            republish.saturating_sub(t.published_at.elapsed())
+        };
+        match rx.recv_timeout(wait) {
+            Ok(Event::Command(cmd, arrived)) => lock(twin).on_command(&cmd, arrived, &publish),
+            Ok(Event::Reset(query)) => lock(twin).on_reset(&query, &publish),
+            Ok(Event::Info(query)) => {
+                let mut t = lock(twin);
+                let Twin { node, sim, .. } = &mut *t;
+                node.info(sim, &query);
+            }
+            Err(RecvTimeoutError::Timeout) => lock(twin).republish_if_due(&publish),
+            Err(RecvTimeoutError::Disconnected) => break,
+        }
+    }
+}
+
+impl Twin {
+    /// Lockstep: command k for the current step k is applied, one period integrated and
+    /// state k + 1 published; any other is stale and counted. Nothing after `max_steps`.
+    fn on_command(&mut self, cmd: &JointCommand, arrived: Instant, publish: impl Fn(&[u8])) {
+        if self.node.done(&self.sim) {
+            return;
+        }
+        if cmd.step != self.sim.step() {
+            self.node.stats.stale_commands += 1;
+            return;
+        }
+        let since = arrived.saturating_duration_since(self.published_at);
+        self.node.latencies.record(micros(since));
+        self.sim.command(cmd);
+        self.sim.advance();
+        self.node.stats.steps += 1;
+        self.pending = self.sim.state().encode();
+        publish(&self.pending);
+        let now = Instant::now();
+        if self.streaming {
+            self.node.periods.record(micros(now - self.published_at));
+        }
+        (self.published_at, self.streaming) = (now, true);
+    }
+
+    /// Lockstep: a reset query; a reset that changed the state publishes the new one.
+    fn on_reset(&mut self, query: &Query, publish: impl Fn(&[u8])) {
+        if self.node.reset(&mut self.sim, query) {
+            self.pending = self.sim.state().encode();
+            publish(&self.pending);
+            (self.published_at, self.streaming) = (Instant::now(), false);
+        }
+    }
+
+    /// Lockstep: republishes the pending state if no publication for `republish`.
+    fn republish_if_due(&mut self, publish: impl Fn(&[u8])) {
+        if self.published_at.elapsed() >= self.node.config.republish {
+            self.node.stats.republished += 1;
+            publish(&self.pending);
+            (self.published_at, self.streaming) = (Instant::now(), false);
+        }
+    }
 }
 
 /// Declares the command subscriber on `key`: decodes each command in Zenoh's callback,
 /// counts undecodable ones in `rejected`, drops the `drop_commands` fraction of the valid
-/// ones (counted in `dropped`) and hands the rest to the loop with their arrival instant.
+/// ones (counted in `dropped`) and gives the rest to `sink` with their arrival instant.
 fn declare_command_subscriber(
     session: &Session,
     key: String,
     config: &TwinNode,
-    tx: Sender<Event>,
+    sink: CommandSink,
     rejected: Arc<RejectCounter>,
     dropped: Arc<AtomicU64>,
 ) -> anyhow::Result<Subscriber<()>> {
@@ -118,9 +249,7 @@ fn declare_command_subscriber(
                 {
                     dropped.fetch_add(1, Ordering::Relaxed);
                 }
-                Ok(cmd) => {
-                    let _ = tx.send(Event::Command(cmd, arrived));
-                }
+                Ok(cmd) => sink.take(cmd, arrived),
                 Err(e) => rejected.reject(&reject_key, &e),
             }
         })
@@ -159,10 +288,10 @@ fn declare_state_publisher(session: &Session, keys: &Keys) -> anyhow::Result<Pub
         .map_err(|e| anyhow::anyhow!("declaring state publisher: {e}"))
 }
 
-struct Node<'a> {
-    keys: &'a Keys,
-    robot: &'a Robot,
-    config: &'a TwinNode,
+struct Node {
+    keys: Keys,
+    robot: Robot,
+    config: TwinNode,
     rejected: Arc<RejectCounter>,
     dropped: Arc<AtomicU64>,
     stats: TwinStats,
@@ -179,19 +308,19 @@ struct Stages {
     publish: LatencyHistogram,
 }
 
-impl<'a> Node<'a> {
+impl Node {
     /// A node with its counters at zero and its histograms empty.
     fn new(
-        keys: &'a Keys,
-        robot: &'a Robot,
-        config: &'a TwinNode,
+        keys: &Keys,
+        robot: &Robot,
+        config: &TwinNode,
         rejected: Arc<RejectCounter>,
         dropped: Arc<AtomicU64>,
     ) -> Self {
         Node {
-            keys,
-            robot,
-            config,
+            keys: keys.clone(),
+            robot: robot.clone(),
+            config: config.clone(),
             rejected,
             dropped,
             stats: TwinStats::default(),
@@ -203,59 +332,6 @@ impl<'a> Node<'a> {
 
     fn done(&self, sim: &Sim) -> bool {
         self.config.max_steps.is_some_and(|n| self.stats.steps >= n) && sim.step() > 0
-    }
-
-    fn lockstep(&mut self, sim: &mut Sim, rx: &Receiver<Event>, publish: impl Fn(&[u8])) {
-        let mut pending = sim.state().encode();
-        publish(&pending);
-        let mut published_at = Instant::now();
-        // Whether the last state was published right after a command (loop periods are
-        // measured only between two such states, not across idle gaps).
-        let mut streaming = false;
-        while !self.done(sim) {
-            // Counted from the last publication, so that stale commands or info queries
-            // arriving more often than `republish` cannot hold the republication off; when
-            // it is due, what is already queued (command k, perhaps) is taken first.
-            let wait = self.config.republish.saturating_sub(published_at.elapsed());
-            let event = match wait.is_zero() {
-                true => rx.try_recv().map_err(|e| match e {
-                    TryRecvError::Empty => RecvTimeoutError::Timeout,
-                    TryRecvError::Disconnected => RecvTimeoutError::Disconnected,
-                }),
-                false => rx.recv_timeout(wait),
-            };
-            match event {
-                Ok(Event::Command(cmd, arrived)) if cmd.step == sim.step() => {
-                    self.latencies
-                        .record(micros(arrived.saturating_duration_since(published_at)));
-                    sim.command(&cmd);
-                    sim.advance();
-                    self.stats.steps += 1;
-                    pending = sim.state().encode();
-                    publish(&pending);
-                    let now = Instant::now();
-                    if streaming {
-                        self.periods.record(micros(now - published_at));
-                    }
-                    (published_at, streaming) = (now, true);
-                }
-                Ok(Event::Command(..)) => self.stats.stale_commands += 1,
-                Ok(Event::Reset(query)) => {
-                    if self.reset(sim, &query) {
-                        pending = sim.state().encode();
-                        publish(&pending);
-                        (published_at, streaming) = (Instant::now(), false);
-                    }
-                }
-                Ok(Event::Info(query)) => self.info(sim, &query),
-                Err(RecvTimeoutError::Timeout) => {
-                    self.stats.republished += 1;
-                    publish(&pending);
-                    (published_at, streaming) = (Instant::now(), false);
-                }
-                Err(RecvTimeoutError::Disconnected) => break,
-            }
-        }
     }
 
     fn realtime(&mut self, sim: &mut Sim, rx: &Receiver<Event>, publish: impl Fn(&[u8])) {
@@ -422,7 +498,7 @@ impl<'a> Node<'a> {
             step: sim.step(),
             stats: self.stats.clone(),
         };
-        octotwin::session::reply_info(query, Component::Twin, self.keys, self.robot, &config);
+        octotwin::session::reply_info(query, Component::Twin, &self.keys, &self.robot, &config);
     }
 
     fn finish_stats(&mut self) {
