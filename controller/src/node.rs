@@ -2,13 +2,23 @@
 //! robot to rest at P_0 (the twin's `reset`, or a slow safe move where there is none), runs
 //! the plan against the state stream, and writes then publishes the run record.
 //!
-//! All inputs are decoded in Zenoh's callbacks and handed to one loop thread through one
-//! channel; the loop owns the controllers and the run.
+//! All inputs are decoded in Zenoh's callbacks. A lockstep state (one without the
+//! `REALTIME` flag) is acted on in the state callback itself: the control step and the
+//! command, one thread hand-off fewer on the lockstep round trip. Everything else — plans,
+//! queries, liveliness, alarms and real-time states, of which the newest is taken when the
+//! loop falls behind — goes through one channel to the loop thread. Both take the node's
+//! mutex; the loop thread never holds it while it waits for the twin's reset answer (which
+//! arrives on Zenoh's threads, perhaps behind a state waiting for the mutex).
+//!
+//! What acting in the callback costs: while the step runs (and its command is published,
+//! blocking on congestion), Zenoh's receiving thread for the twin's link reads nothing else;
+//! and in real-time mode with `--zenoh-priority` below `--rt-priority` the lockstep step
+//! would run at Zenoh's priority (the loop thread's only applies to real-time states).
 
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
+use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use octotwin::cartesian::Floors;
@@ -118,44 +128,51 @@ pub fn run(
     std::fs::create_dir_all(&config.runs_dir)?;
     let (tx, rx) = mpsc::channel();
     let rejected = Arc::new(RejectCounter::default());
-    let _inputs = Inputs::declare(session, keys, config, &tx, &rejected)?;
-    drop(tx);
     let (command, setpoint) = declare_publishers(session, keys)?;
-    let _alive = session
-        .liveliness()
-        .declare_token(keys.alive(Component::Controller))
-        .wait()
-        .map_err(zerr("liveliness token"))?;
-
     let (recorder, recorder_thread) = RecordWriter {
         session: session.clone(),
         keys: keys.clone(),
         runs_dir: config.runs_dir.clone(),
     }
     .spawn()?;
-    let mut node = Node {
+    let node = Arc::new(Mutex::new(Node {
         recorder,
-        session,
-        keys,
-        robot,
-        config,
+        session: session.clone(),
+        keys: keys.clone(),
+        robot: robot.clone(),
+        config: config.clone(),
         controllers: config.controllers(robot),
         command,
         setpoint,
-        rejected,
+        rejected: rejected.clone(),
         last_state: None,
         last_command: None,
         disabling: false,
         runs: 0,
         handling: LatencyHistogram::default(),
-    };
+        phase: None,
+        last_progress: Instant::now(),
+    }));
+    let inputs = Inputs::declare(session, keys, config, (&tx, &node), &rejected)?;
+    drop(tx);
+    let _alive = session
+        .liveliness()
+        .declare_token(keys.alive(Component::Controller))
+        .wait()
+        .map_err(zerr("liveliness token"))?;
     tracing::info!(cell = keys.prefix(), runs_dir = %config.runs_dir.display(), "controller ready");
-    node.event_loop(&rx);
+    event_loop(&node, &rx, Duration::from_secs_f64(config.twin_timeout));
+    drop(inputs); // undeclared: no new callback takes the node
     drop(node); // closes the recorder's channel: it writes what is queued, then ends
     if recorder_thread.join().is_err() {
         tracing::error!("the recorder thread panicked");
     }
     Ok(())
+}
+
+/// The node, whatever a thread that panicked while holding it left.
+fn lock(node: &Mutex<Node>) -> MutexGuard<'_, Node> {
+    node.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
 /// Maps a Zenoh error of declaring `what` to an error that names it.
@@ -164,7 +181,8 @@ fn zerr(what: &str) -> impl FnOnce(zenoh::Error) -> anyhow::Error {
     move |e: zenoh::Error| anyhow::anyhow!("{what}: {e}")
 }
 
-/// The subscribers and queryables that feed the loop's channel, held for the node's life.
+/// The subscribers and queryables that feed the node (lockstep states) and the loop's
+/// channel (everything else), held for the node's life.
 ///
 /// Fields are listed in the reverse order of their declaration so that they drop (are
 /// undeclared) last-declared first, as the separate locals they replace did.
@@ -180,15 +198,16 @@ struct Inputs {
 impl Inputs {
     /// Declares, in this order, the state subscriber, the plan queryable and subscriber, the
     /// info queryable, the twin-liveliness subscriber and (when `stop_on` is set) the shadow
-    /// alarm subscriber; each forwards its decoded input to `tx`.
+    /// alarm subscriber; each forwards its decoded input to `tx`, but for lockstep states,
+    /// which the state subscriber acts on itself.
     fn declare(
         session: &Session,
         keys: &Keys,
         config: &NodeConfig,
-        tx: &Sender<Event>,
+        (tx, node): (&Sender<Event>, &Arc<Mutex<Node>>),
         rejected: &Arc<RejectCounter>,
     ) -> anyhow::Result<Self> {
-        let _state = declare_state_subscriber(session, keys, tx, rejected)?;
+        let _state = declare_state_subscriber(session, keys, (tx, node), rejected)?;
         let _plan_query = forward(session, &keys.plan(), tx, Event::PlanQuery)?;
         let _plan_put = {
             let tx = tx.clone();
@@ -230,21 +249,24 @@ impl Inputs {
     }
 }
 
-/// Declares the subscriber that decodes the twin's states and sends each, with the instant
-/// it arrived, to `tx` (a payload that does not decode is counted as rejected).
+/// Declares the subscriber that decodes the twin's states: a lockstep state is acted on
+/// here, a real-time one is sent with the instant it arrived to `tx` (a payload that does
+/// not decode is counted as rejected).
 fn declare_state_subscriber(
     session: &Session,
     keys: &Keys,
-    tx: &Sender<Event>,
+    (tx, node): (&Sender<Event>, &Arc<Mutex<Node>>),
     rejected: &Arc<RejectCounter>,
 ) -> anyhow::Result<Subscriber<()>> {
-    let (tx, rejected, key) = (tx.clone(), rejected.clone(), keys.twin_state());
+    let (tx, node) = (tx.clone(), node.clone());
+    let (rejected, key) = (rejected.clone(), keys.twin_state());
     session
         .declare_subscriber(keys.twin_state())
         .callback(move |s| match JointState::decode(&s.payload().to_bytes()) {
-            Ok(state) => {
+            Ok(state) if state.flags.contains(StateFlags::REALTIME) => {
                 let _ = tx.send(Event::State(state, Instant::now()));
             }
+            Ok(state) => lock(&node).on_state(state, Instant::now()),
             Err(e) => rejected.reject(&key, &e),
         })
         .wait()
@@ -276,10 +298,10 @@ fn declare_alarm_subscriber(
 
 /// Declares the command publisher (express, real-time priority, blocking on congestion) and
 /// the setpoint publisher (express, dropped on congestion).
-fn declare_publishers<'a>(
-    session: &'a Session,
+fn declare_publishers(
+    session: &Session,
     keys: &Keys,
-) -> anyhow::Result<(Publisher<'a>, Publisher<'a>)> {
+) -> anyhow::Result<(Publisher<'static>, Publisher<'static>)> {
     let command = session
         .declare_publisher(keys.command())
         .encoding(JointCommand::encoding())
@@ -331,16 +353,16 @@ fn newest_state(
     (state, arrived)
 }
 
-struct Node<'a> {
+struct Node {
     /// Finished runs to the recorder thread.
     recorder: Sender<Finished>,
-    session: &'a Session,
-    keys: &'a Keys,
-    robot: &'a Robot,
-    config: &'a NodeConfig,
+    session: Session,
+    keys: Keys,
+    robot: Robot,
+    config: NodeConfig,
     controllers: JointControllers,
-    command: Publisher<'a>,
-    setpoint: Publisher<'a>,
+    command: Publisher<'static>,
+    setpoint: Publisher<'static>,
     rejected: Arc<RejectCounter>,
     last_state: Option<JointState>,
     /// The last command sent, sent again if the twin repeats its state.
@@ -353,123 +375,186 @@ struct Node<'a> {
     runs: u64,
     /// Arrival of a state during a run to its command sent (and the setpoint), µs.
     handling: LatencyHistogram,
+    /// The plan waiting for, or in, execution.
+    phase: Option<Phase>,
+    /// When the run last saw a new state step (or started).
+    last_progress: Instant,
 }
 
-impl Node<'_> {
-    fn event_loop(&mut self, rx: &Receiver<Event>) {
-        let mut phase: Option<Phase> = None;
-        let timeout = Duration::from_secs_f64(self.config.twin_timeout);
-        let mut last_progress = Instant::now();
-        // Events taken out of the channel while looking for the newest state.
-        let mut backlog = VecDeque::new();
-        loop {
-            let next = backlog.pop_front().map(Ok).unwrap_or_else(|| {
-                rx.recv_timeout(if phase.is_some() {
-                    timeout
-                } else {
-                    Duration::from_secs(3600)
-                })
-            });
-            let event = match next {
-                Ok(e) => Some(e),
-                Err(RecvTimeoutError::Timeout) => None,
-                Err(RecvTimeoutError::Disconnected) => return,
-            };
-            // No new state step for the timeout (silence, or the twin repeating a state
-            // whose command it keeps refusing): the run cannot go on.
-            if phase.is_some() && last_progress.elapsed() >= timeout {
-                phase = self.abort(
-                    phase.take(),
-                    "no new state from the twin within the timeout",
-                );
+/// The loop thread: every event but lockstep states, until the channel closes. A run that
+/// sees no new state step for `timeout` is aborted (silence, or the twin repeating a state
+/// whose command it keeps refusing).
+fn event_loop(node: &Mutex<Node>, rx: &Receiver<Event>, timeout: Duration) {
+    // Events taken out of the channel while looking for the newest state.
+    let mut backlog = VecDeque::new();
+    loop {
+        // Lockstep states do not come through here: wake when the run's timeout falls due.
+        let wait = match &*lock(node) {
+            Node {
+                phase: Some(_),
+                last_progress,
+                ..
+            } => timeout.saturating_sub(last_progress.elapsed()),
+            _ => Duration::from_secs(3600),
+        };
+        let event = match backlog
+            .pop_front()
+            .map(Ok)
+            .unwrap_or_else(|| rx.recv_timeout(wait))
+        {
+            Ok(e) => Some(e),
+            Err(RecvTimeoutError::Timeout) => None,
+            Err(RecvTimeoutError::Disconnected) => return,
+        };
+        lock(node).check_progress(timeout);
+        let Some(event) = event else { continue };
+        match event {
+            Event::State(state, arrived) => {
+                // Act on the newest state only: when the loop falls behind a real-time
+                // twin, older states are history (their commands would be stale).
+                let (state, arrived) = newest_state(rx, &mut backlog, state, arrived);
+                lock(node).on_state(state, arrived);
             }
-            let Some(event) = event else { continue };
-            match event {
-                Event::State(state, arrived) => {
-                    // Act on the newest state only: when the loop falls behind a real-time
-                    // twin, older states are history (their commands would be stale).
-                    let (state, arrived) = newest_state(rx, &mut backlog, state, arrived);
-                    self.on_state(&mut phase, &mut last_progress, state, arrived);
+            Event::PlanQuery(query) => on_plan_query(node, &query),
+            Event::PlanPut(bytes) => {
+                let (_, plan) = lock(node).check_plan(&bytes);
+                if let Some(plan) = plan {
+                    start(node, plan);
                 }
-                Event::PlanQuery(query) => {
-                    self.on_plan_query(&mut phase, &mut last_progress, &query);
-                }
-                Event::PlanPut(bytes) => {
-                    let (_, plan) = self.check_plan(&bytes, phase.is_some());
-                    if let Some(plan) = plan {
-                        phase = self.start(plan);
-                        last_progress = Instant::now();
-                    }
-                }
-                Event::Info(query) => self.info(&query, phase.is_some()),
-                Event::TwinGone => {
-                    if phase.is_some() {
-                        phase = self.abort(phase.take(), "the twin's liveliness token disappeared");
-                    }
-                }
-                Event::Alarm(alarm) => phase = self.on_alarm(phase.take(), alarm),
             }
+            Event::Info(query) => lock(node).info(&query),
+            Event::TwinGone => lock(node).abort_run("the twin's liveliness token disappeared"),
+            Event::Alarm(alarm) => {
+                let mut n = lock(node);
+                let phase = n.phase.take();
+                n.phase = n.on_alarm(phase, alarm);
+            }
+        }
+    }
+}
+
+/// A plan by query: checks it, replies with the verdict (an error reply if refused), then
+/// starts it if accepted.
+fn on_plan_query(node: &Mutex<Node>, query: &Query) {
+    let bytes = query
+        .payload()
+        .map(|p| p.to_bytes().into_owned())
+        .unwrap_or_default();
+    let (reply, plan) = lock(node).check_plan(&bytes);
+    if reply.accepted {
+        octotwin::session::reply(query, &reply);
+    } else {
+        octotwin::session::reply_err(query, &reply);
+    }
+    if let Some(plan) = plan {
+        start(node, plan);
+    }
+}
+
+/// Starts an accepted plan: resets the twin to its start (without holding the node), then
+/// executes it, or moves slowly to its start where there is no twin reset.
+fn start(node: &Mutex<Node>, plan: Plan) {
+    let (session, key, timeout) = lock(node).prepare(&plan);
+    let has_state = || lock(node).last_state.is_some();
+    let reply = reset_twin(&session, &key, &reset_request(&plan), timeout, has_state);
+    lock(node).begin(plan, reply);
+}
+
+/// Resets the twin to the plan's start. Before the first state, a query that no twin
+/// answers is asked again for up to `timeout`: a twin that has just started (or a
+/// controller that has just connected) may not have announced its reset queryable yet.
+/// (A twin declares it before it publishes a state, so once states arrive, silence means
+/// there is no twin reset: a real robot.)
+fn reset_twin(
+    session: &Session,
+    key: &str,
+    req: &ResetRequest,
+    timeout: Duration,
+    has_state: impl Fn() -> bool,
+) -> Result<ResetReply, String> {
+    let until = Instant::now() + timeout;
+    loop {
+        // Asked before the query: a state that arrives while it is out does not mean that
+        // the twin had no reset queryable when it was sent.
+        let had_state = has_state();
+        match query_reset(session, key, req) {
+            Err(ResetError::NoReply) if !had_state && Instant::now() < until => {
+                std::thread::sleep(Duration::from_millis(100));
+            }
+            Err(ResetError::NoReply) => return Err("no reply".into()),
+            Err(ResetError::Refused(why)) => return Err(why),
+            Ok(reply) => return Ok(reply),
+        }
+    }
+}
+
+fn query_reset(session: &Session, key: &str, req: &ResetRequest) -> Result<ResetReply, ResetError> {
+    let replies = session
+        .get(key)
+        .payload(req.encode())
+        .timeout(Duration::from_secs(5))
+        .wait()
+        .map_err(|e| ResetError::Refused(e.to_string()))?;
+    let reply = replies.recv().map_err(|_| ResetError::NoReply)?;
+    match reply.result() {
+        Ok(sample) => ResetReply::decode(&sample.payload().to_bytes())
+            .map_err(|e| ResetError::Refused(e.to_string())),
+        Err(err) => Err(ResetError::Refused(
+            String::from_utf8_lossy(&err.payload().to_bytes()).into_owned(),
+        )),
+    }
+}
+
+impl Node {
+    /// Aborts a run that has seen no new state step for `timeout`.
+    fn check_progress(&mut self, timeout: Duration) {
+        if self.phase.is_some() && self.last_progress.elapsed() >= timeout {
+            self.abort_run("no new state from the twin within the timeout");
+        }
+    }
+
+    /// Aborts the run, if any, for `reason`.
+    fn abort_run(&mut self, reason: &str) {
+        if self.phase.is_some() {
+            let phase = self.phase.take();
+            self.phase = self.abort(phase, reason);
         }
     }
 
     /// One (newest) state: keeps it as the last state, repeats drives-off while the twin
-    /// still reports its drives on after a run, and advances the run, if any (a new step
-    /// counts as progress; the handling time is recorded while the run goes on).
-    fn on_state(
-        &mut self,
-        phase: &mut Option<Phase>,
-        last_progress: &mut Instant,
-        state: JointState,
-        arrived: Instant,
-    ) {
+    /// still reports its drives on after a run, and advances the run, if any.
+    fn on_state(&mut self, state: JointState, arrived: Instant) {
         let new_step = self
             .last_state
             .as_ref()
             .is_none_or(|s| s.step != state.step);
         self.last_state = Some(state.clone());
-        if phase.is_none() && self.disabling {
+        if self.phase.is_none() && self.disabling {
             self.disabling = state.flags.contains(StateFlags::ENABLED);
             if self.disabling {
                 self.send(state.step, [0.0; JOINTS], false);
             }
         }
-        if let Some(p) = phase.take() {
+        self.drive(&state, new_step, arrived);
+    }
+
+    /// Advances the run, if any, by `state` (a new step counts as progress; the handling
+    /// time is recorded while the run goes on).
+    fn drive(&mut self, state: &JointState, new_step: bool, arrived: Instant) {
+        if let Some(p) = self.phase.take() {
             if new_step {
-                *last_progress = Instant::now();
+                self.last_progress = Instant::now();
             }
-            *phase = self.advance(p, &state);
-            if phase.is_some() {
+            self.phase = self.advance(p, state);
+            if self.phase.is_some() {
                 self.handling.record(micros(arrived.elapsed()));
             }
         }
     }
 
-    /// A plan by query: checks it, replies with the verdict (an error reply if refused),
-    /// then starts it if accepted.
-    fn on_plan_query(
-        &mut self,
-        phase: &mut Option<Phase>,
-        last_progress: &mut Instant,
-        query: &Query,
-    ) {
-        let bytes = query
-            .payload()
-            .map(|p| p.to_bytes().into_owned())
-            .unwrap_or_default();
-        let (reply, plan) = self.check_plan(&bytes, phase.is_some());
-        if reply.accepted {
-            octotwin::session::reply(query, &reply);
-        } else {
-            octotwin::session::reply_err(query, &reply);
-        }
-        if let Some(plan) = plan {
-            *phase = self.start(plan);
-            *last_progress = Instant::now();
-        }
-    }
-
     /// Decodes and validates a plan; publishes the verdict on the status key.
-    fn check_plan(&self, bytes: &[u8], busy: bool) -> (PlanReply, Option<Plan>) {
+    fn check_plan(&self, bytes: &[u8]) -> (PlanReply, Option<Plan>) {
+        let busy = self.phase.is_some();
         let result = Plan::decode(bytes)
             .map_err(|e| {
                 self.rejected.reject(&self.keys.plan(), &e);
@@ -477,7 +562,7 @@ impl Node<'_> {
             })
             .and_then(|p| {
                 // Outside this robot's limits: as much a rejected payload as a malformed one.
-                p.check_limits(self.robot).map(|_| p).map_err(|reason| {
+                p.check_limits(&self.robot).map(|_| p).map_err(|reason| {
                     let e = octotwin::DecodeError::Invalid {
                         kind: Plan::KIND,
                         reason,
@@ -537,89 +622,65 @@ impl Node<'_> {
     }
 
     fn status(&self, run_id: u64, event: ControllerEvent, detail: Option<String>) {
-        publish_status(self.session, self.keys, run_id, event, detail);
+        publish_status(&self.session, &self.keys, run_id, event, detail);
     }
 
-    /// Brings the robot to rest at P_0: reset in simulation, else a slow move.
-    fn start(&mut self, plan: Plan) -> Option<Phase> {
+    /// Readies the node for `plan`: announces it, resets the controllers; returns what the
+    /// twin reset needs (session, key, how long to retry before the first state).
+    fn prepare(&mut self, plan: &Plan) -> (Session, String, Duration) {
         self.disabling = false;
-        octotwin::session::publish(self.session, &self.keys.active_plan(), &plan);
+        octotwin::session::publish(&self.session, &self.keys.active_plan(), plan);
         self.controllers.reset();
         self.last_command = None;
         self.runs += 1;
-        match self.reset_twin(&reset_request(&plan)) {
+        let timeout = Duration::from_secs_f64(self.config.twin_timeout);
+        (self.session.clone(), self.keys.twin_reset(), timeout)
+    }
+
+    /// Brings the robot to rest at P_0 after the twin's `reset` answer: executes the plan
+    /// from the reset state (acted on at once if it came while the reset was awaited), or,
+    /// without a reset, moves slowly to P_0 first.
+    fn begin(&mut self, plan: Plan, reset: Result<ResetReply, String>) {
+        self.last_progress = Instant::now();
+        match reset {
             Ok(reply) => {
                 tracing::info!(run = plan.run_id, step = reply.step, label = %plan.label, "run started after reset");
                 self.status(plan.run_id, ControllerEvent::Started, None);
-                Some(Phase::Execute(Run::new(
-                    plan,
-                    self.robot,
-                    self.config.run.clone(),
-                    reply.step,
-                )))
-            }
-            Err(why) => {
-                let Some(state) = self.last_state.clone() else {
-                    self.abort_plan(
-                        &plan,
-                        &format!("no twin reset ({why}) and no robot state yet"),
-                    );
-                    return None;
-                };
-                tracing::info!(
-                    run = plan.run_id,
-                    "no twin reset ({why}): slow safe move to P_0"
-                );
-                let mut start = state.step;
-                if state.flags.contains(StateFlags::PROTECTIVE_STOP) {
-                    // A new plan is the operator's explicit re-enable: acknowledge the stop.
-                    self.send(state.step, [0.0; JOINTS], false);
-                    start += 1;
+                let run = Run::new(plan, &self.robot, self.config.run.clone(), reply.step);
+                self.phase = Some(Phase::Execute(run));
+                // Its handling time counts from here: the state's arrival was before the run.
+                if let Some(state) = self.last_state.clone().filter(|s| s.step == reply.step) {
+                    self.drive(&state, true, Instant::now());
                 }
-                let approach = approach_plan(self.robot, &state.q, &plan);
-                Some(Phase::Approach(
-                    Run::new(approach, self.robot, self.config.run.clone(), start),
-                    Box::new(plan),
-                ))
             }
+            Err(why) => self.phase = self.approach(plan, &why),
         }
     }
 
-    /// Resets the twin to the plan's start. Before the first state, a query that no twin
-    /// answers is asked again for up to the twin timeout: a twin that has just started (or a
-    /// controller that has just connected) may not have announced its reset queryable yet.
-    /// (A twin declares it before it publishes a state, so once states arrive, silence means
-    /// there is no twin reset: a real robot.)
-    fn reset_twin(&self, req: &ResetRequest) -> Result<ResetReply, String> {
-        let until = Instant::now() + Duration::from_secs_f64(self.config.twin_timeout);
-        loop {
-            match self.query_reset(req) {
-                Err(ResetError::NoReply) if self.last_state.is_none() && Instant::now() < until => {
-                    std::thread::sleep(Duration::from_millis(100));
-                }
-                Err(ResetError::NoReply) => return Err("no reply".into()),
-                Err(ResetError::Refused(why)) => return Err(why),
-                Ok(reply) => return Ok(reply),
-            }
+    /// Without a twin reset: the slow safe move from the last state to P_0 of `plan`.
+    fn approach(&mut self, plan: Plan, why: &str) -> Option<Phase> {
+        let Some(state) = self.last_state.clone() else {
+            self.abort_plan(
+                &plan,
+                &format!("no twin reset ({why}) and no robot state yet"),
+            );
+            return None;
+        };
+        tracing::info!(
+            run = plan.run_id,
+            "no twin reset ({why}): slow safe move to P_0"
+        );
+        let mut start = state.step;
+        if state.flags.contains(StateFlags::PROTECTIVE_STOP) {
+            // A new plan is the operator's explicit re-enable: acknowledge the stop.
+            self.send(state.step, [0.0; JOINTS], false);
+            start += 1;
         }
-    }
-
-    fn query_reset(&self, req: &ResetRequest) -> Result<ResetReply, ResetError> {
-        let replies = self
-            .session
-            .get(self.keys.twin_reset())
-            .payload(req.encode())
-            .timeout(Duration::from_secs(5))
-            .wait()
-            .map_err(|e| ResetError::Refused(e.to_string()))?;
-        let reply = replies.recv().map_err(|_| ResetError::NoReply)?;
-        match reply.result() {
-            Ok(sample) => ResetReply::decode(&sample.payload().to_bytes())
-                .map_err(|e| ResetError::Refused(e.to_string())),
-            Err(err) => Err(ResetError::Refused(
-                String::from_utf8_lossy(&err.payload().to_bytes()).into_owned(),
-            )),
-        }
+        let approach = approach_plan(&self.robot, &state.q, &plan);
+        Some(Phase::Approach(
+            Run::new(approach, &self.robot, self.config.run.clone(), start),
+            Box::new(plan),
+        ))
     }
 
     /// One state during a run.
@@ -672,7 +733,7 @@ impl Node<'_> {
                     self.status(plan.run_id, ControllerEvent::Started, None);
                     Some(Phase::Execute(Run::new(
                         *plan,
-                        self.robot,
+                        &self.robot,
                         self.config.run.clone(),
                         state.step.saturating_add(1),
                     )))
@@ -735,7 +796,7 @@ impl Node<'_> {
             Some(Phase::Execute(run)) => run,
             // Stopped before it started: the record is the plan's, with no samples.
             Some(Phase::Approach(_, plan)) => {
-                Run::new(*plan, self.robot, self.config.run.clone(), 0)
+                Run::new(*plan, &self.robot, self.config.run.clone(), 0)
             }
             None => return None,
         };
@@ -760,7 +821,7 @@ impl Node<'_> {
 
     /// Records and publishes an aborted run that never started.
     fn abort_plan(&mut self, plan: &Plan, reason: &str) {
-        let run = Run::new(plan.clone(), self.robot, self.config.run.clone(), 0);
+        let run = Run::new(plan.clone(), &self.robot, self.config.run.clone(), 0);
         self.finish(run, RunOutcome::Aborted, Some(reason.into()), None);
     }
 
@@ -796,7 +857,8 @@ impl Node<'_> {
         }
     }
 
-    fn info(&self, query: &Query, busy: bool) {
+    fn info(&self, query: &Query) {
+        let busy = self.phase.is_some();
         let config = octotwin::msg::ControllerInfo {
             node: serde_json::json!(self.config),
             gains: serde_json::json!(self.controllers.gains()),
@@ -805,7 +867,13 @@ impl Node<'_> {
             rejected: self.rejected.count(),
             handling: self.handling.spread(),
         };
-        octotwin::session::reply_info(query, Component::Controller, self.keys, self.robot, &config);
+        octotwin::session::reply_info(
+            query,
+            Component::Controller,
+            &self.keys,
+            &self.robot,
+            &config,
+        );
     }
 }
 
@@ -832,8 +900,9 @@ struct Finished {
 
 /// Writes finished runs' records (JSON) and samples (CSV), then publishes the record and the
 /// controller status. It runs on a thread of its own under the normal scheduling policy: a
-/// run's files take tens of milliseconds, which on the loop thread (under SCHED_FIFO,
-/// perhaps pinned to the twin's CPU) would stall the loop, and the twin with it.
+/// run's files take tens of milliseconds, which on the thread that ends the run (Zenoh's
+/// callback in lockstep, the loop thread in real time, perhaps under SCHED_FIFO and pinned
+/// to the twin's CPU) would stall the cell.
 struct RecordWriter {
     session: Session,
     keys: Keys,

@@ -278,27 +278,90 @@ fn measure_all(dir: &Path, t: &mut Table, options: &BenchOptions) -> anyhow::Res
     super::web_load::measure(dir, t, options.web_clients)
 }
 
-/// Zenoh's round trip over TCP and a unix socket, and one lockstep B-shape run against it.
+/// Rounds of the lockstep measurement: round trip and lockstep run alternate, so that the
+/// ratio compares the two under the same conditions (this host's round trip moves by a
+/// third between runs).
+const LOCKSTEP_ROUNDS: usize = 3;
+
+/// Zenoh's round trip over TCP and a unix socket, and lockstep B-shape runs against it: the
+/// TCP round trip and a run on a fresh cell alternate [`LOCKSTEP_ROUNDS`] times; medians.
 fn lockstep(dir: &Path, t: &mut Table, pings: usize, low_latency: bool) -> anyhow::Result<()> {
     let mode = if low_latency {
         " (low-latency transport)"
     } else {
         ""
     };
-    let (rtt50, rtt99) = ping_pong(dir, pings, low_latency, LocalLink::Tcp)?;
+    let mut rounds = Vec::new();
+    for round in 0..LOCKSTEP_ROUNDS {
+        let rtt = ping_pong(dir, pings / LOCKSTEP_ROUNDS, low_latency, LocalLink::Tcp)?;
+        rounds.push((rtt, lockstep_run(dir, round, low_latency)?));
+    }
+    let median = |f: &dyn Fn(&Round) -> f64| {
+        let mut v: Vec<f64> = rounds.iter().map(f).collect();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let (rtt50, rtt99) = (median(&|r| r.0.0), median(&|r| r.0.1));
     t.row(
         &format!("Zenoh ping-pong round trip, 2 processes{mode}"),
         format!("{rtt50:.0} µs (p99 {rtt99:.0})"),
-        "JointState payload, callback + blocking receive",
+        "JointState payload, callback + blocking receive; median of the rounds",
     );
-    let (unix50, unix99) = ping_pong(dir, pings, low_latency, LocalLink::Unix)?;
+    let (unix50, unix99) = ping_pong(dir, pings / LOCKSTEP_ROUNDS, low_latency, LocalLink::Unix)?;
     t.row(
         &format!("Zenoh ping-pong round trip over a unix socket{mode}"),
         format!("{unix50:.0} µs (p99 {unix99:.0})"),
         "same, unixsock-stream instead of TCP on 127.0.0.1",
     );
-    // One lockstep control period across processes.
-    let cell = format!("benchlock{}{low_latency}", std::process::id());
+    let period = median(&|r| r.1.stats.period_p50_us);
+    t.row(
+        &format!("lockstep control period{mode}"),
+        format!(
+            "{period:.0} µs (p99 {:.0})",
+            median(&|r| r.1.stats.period_p99_us)
+        ),
+        "state → controller → command → twin step → state, measured by the twin",
+    );
+    t.row(
+        &format!("lockstep state → command latency{mode}"),
+        format!(
+            "{:.0} µs (p99 {:.0})",
+            median(&|r| r.1.stats.latency_p50_us),
+            median(&|r| r.1.stats.latency_p99_us)
+        ),
+        "",
+    );
+    let ratios: Vec<String> = rounds
+        .iter()
+        .map(|(rtt, run)| format!("{:.2}", run.stats.period_p50_us / rtt.0))
+        .collect();
+    t.row(
+        &format!("ratio lockstep period / Zenoh round trip{mode}"),
+        format!("{:.2}", period / rtt50),
+        &format!("goal ≤ 1.25; per round {}", ratios.join(", ")),
+    );
+    t.row(
+        &format!("lockstep speed-up over real time{mode}"),
+        format!("{:.1}×", median(&|r| r.1.simulated / r.1.wall)),
+        "B-shape, one run incl. reset",
+    );
+    Ok(())
+}
+
+/// One round of the lockstep measurement: the round trip (p50, p99 µs) and the run.
+type Round = ((f64, f64), LockstepRun);
+
+/// One lockstep B-shape run on a fresh cell.
+struct LockstepRun {
+    /// The twin's counters after the run.
+    stats: TwinStats,
+    /// Simulated and wall time of the run, s.
+    simulated: f64,
+    wall: f64,
+}
+
+fn lockstep_run(dir: &Path, round: usize, low_latency: bool) -> anyhow::Result<LockstepRun> {
+    let cell = format!("benchlock{}{low_latency}{round}", std::process::id());
     let both: Vec<String> = low_latency
         .then(|| "--low-latency".to_string())
         .into_iter()
@@ -308,29 +371,11 @@ fn lockstep(dir: &Path, t: &mut Table, pings: usize, low_latency: bool) -> anyho
     let started = Instant::now();
     let simulated = run_task(&session, &keys, TaskKind::BShape, 1)?.achieved_p_tot;
     let wall = started.elapsed().as_secs_f64();
-    let s = twin_stats(&session, &keys)?;
-    let period = s.period_p50_us;
-    t.row(
-        &format!("lockstep control period{mode}"),
-        format!("{period:.0} µs (p99 {:.0})", s.period_p99_us),
-        "state → controller → command → twin step → state, measured by the twin",
-    );
-    t.row(
-        &format!("lockstep state → command latency{mode}"),
-        format!("{:.0} µs (p99 {:.0})", s.latency_p50_us, s.latency_p99_us),
-        "",
-    );
-    t.row(
-        &format!("ratio lockstep period / Zenoh round trip{mode}"),
-        format!("{:.2}", period / rtt50),
-        "goal ≤ 1.25",
-    );
-    t.row(
-        &format!("lockstep speed-up over real time{mode}"),
-        format!("{:.1}×", simulated / wall),
-        "B-shape, one run incl. reset",
-    );
-    Ok(())
+    Ok(LockstepRun {
+        stats: twin_stats(&session, &keys)?,
+        simulated,
+        wall,
+    })
 }
 
 /// The twin's own physics and shadow-twin benchmark (`octotwin-twin bench`).

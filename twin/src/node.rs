@@ -5,7 +5,9 @@
 //! applies the newest at its next tick); in lockstep, Zenoh's command callback steps the
 //! simulation and publishes the next state itself, under the mutex that the loop thread
 //! takes for its resets, info replies and republications: one thread hand-off fewer on the
-//! lockstep round trip, and the order of publications is the order of the steps.
+//! lockstep round trip, and the order of publications is the order of the steps. While a
+//! step runs and its state is published (blocking on congestion: a slow subscriber of the
+//! state slows the twin, as it did before), that Zenoh receiving thread reads nothing else.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
