@@ -4,6 +4,8 @@
 //! Each component (twin, controller, optimizer, viewer)
 //! is its own crate and binary talking over the Zenoh key space defined in [`keys`].
 
+#![warn(missing_docs)]
+
 pub mod cartesian;
 pub mod client;
 pub mod codec;

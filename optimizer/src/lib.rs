@@ -18,6 +18,8 @@
 //! of the runs through tracking error and measurement noise, and a run over a limit is never
 //! accepted.
 
+#![warn(missing_docs)]
+
 pub mod bench;
 pub mod cell;
 pub mod compare;

@@ -291,9 +291,10 @@ fn lockstep(dir: &Path, t: &mut Table, pings: usize, low_latency: bool) -> anyho
     } else {
         ""
     };
+    let per_round = (pings / LOCKSTEP_ROUNDS).max(1);
     let mut rounds = Vec::new();
     for round in 0..LOCKSTEP_ROUNDS {
-        let rtt = ping_pong(dir, pings / LOCKSTEP_ROUNDS, low_latency, LocalLink::Tcp)?;
+        let rtt = ping_pong(dir, per_round, low_latency, LocalLink::Tcp)?;
         rounds.push((rtt, lockstep_run(dir, round, low_latency)?));
     }
     let median = |f: &dyn Fn(&Round) -> f64| {
@@ -307,7 +308,7 @@ fn lockstep(dir: &Path, t: &mut Table, pings: usize, low_latency: bool) -> anyho
         format!("{rtt50:.0} µs (p99 {rtt99:.0})"),
         "JointState payload, callback + blocking receive; median of the rounds",
     );
-    let (unix50, unix99) = ping_pong(dir, pings / LOCKSTEP_ROUNDS, low_latency, LocalLink::Unix)?;
+    let (unix50, unix99) = ping_pong(dir, per_round, low_latency, LocalLink::Unix)?;
     t.row(
         &format!("Zenoh ping-pong round trip over a unix socket{mode}"),
         format!("{unix50:.0} µs (p99 {unix99:.0})"),

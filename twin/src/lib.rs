@@ -6,6 +6,8 @@
 //! [`shadow`] follows a live robot with the same model and flags divergence
 //! ([`shadow_node`] on Zenoh).
 
+#![warn(missing_docs)]
+
 pub mod dynamics;
 pub mod exercise;
 pub mod fault;

@@ -2,6 +2,8 @@
 //! record (position, velocity, torque, current of every joint) live, or saves it as `.rrd`.
 //! Only this crate depends on rerun. See [`bridge`] for the entity paths.
 
+#![warn(missing_docs)]
+
 pub mod bridge;
 pub mod node;
 pub mod web;
