@@ -262,12 +262,15 @@ fn declare_state_subscriber(
     let (rejected, key) = (rejected.clone(), keys.twin_state());
     session
         .declare_subscriber(keys.twin_state())
-        .callback(move |s| match JointState::decode(&s.payload().to_bytes()) {
-            Ok(state) if state.flags.contains(StateFlags::REALTIME) => {
-                let _ = tx.send(Event::State(state, Instant::now()));
+        .callback(move |s| {
+            let arrived = Instant::now(); // before any wait for the node
+            match JointState::decode(&s.payload().to_bytes()) {
+                Ok(state) if state.flags.contains(StateFlags::REALTIME) => {
+                    let _ = tx.send(Event::State(state, arrived));
+                }
+                Ok(state) => lock(&node).on_state(state, arrived),
+                Err(e) => rejected.reject(&key, &e),
             }
-            Ok(state) => lock(&node).on_state(state, Instant::now()),
-            Err(e) => rejected.reject(&key, &e),
         })
         .wait()
         .map_err(zerr("state subscriber"))

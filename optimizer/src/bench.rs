@@ -10,7 +10,7 @@ use octotwin::{CONTROL_PERIOD, Robot};
 use octotwin_controller::embedded::EmbeddedCell;
 use octotwin_twin::perturb::Perturbation;
 
-use crate::cell::{Cell, Embedded, Spread};
+use crate::cell::{Cell, Embedded, Spread, cores};
 use crate::node::{LoopOptions, Outcome, optimize};
 use crate::tuner::{Method, Settings};
 
@@ -27,7 +27,7 @@ pub fn bench(robot: &Robot) -> anyhow::Result<EmbeddedBench> {
     safe.run_id = 1;
     let (run_simulated_s, run_wall_s) = one_run(robot, &safe)?;
     let throughput = [throughput(robot, &safe, 1)?, throughput(robot, &safe, 2)?];
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let threads = cores();
     let nominal = search(&mut Embedded::nominal(robot)?, robot)?;
     let nominal = best(&nominal)?;
     let robust = [Spread::Identified, Spread::AsBuilt]
@@ -79,7 +79,7 @@ fn throughput(robot: &Robot, plan: &Plan, cells: usize) -> anyhow::Result<f64> {
 }
 
 /// The paper's rule on the B-shape from its safe start, on `cell`.
-fn search(cell: &mut dyn Cell, robot: &Robot) -> anyhow::Result<Outcome> {
+pub fn search(cell: &mut dyn Cell, robot: &Robot) -> anyhow::Result<Outcome> {
     let mut start = tasks::build(robot, TaskKind::BShape, 2)?.plan;
     start.run_id = 1000;
     let options = LoopOptions {
@@ -90,7 +90,8 @@ fn search(cell: &mut dyn Cell, robot: &Robot) -> anyhow::Result<Outcome> {
     optimize(cell, robot, start, Settings::new(Method::Paper), &options)
 }
 
-fn best(outcome: &Outcome) -> anyhow::Result<Plan> {
+/// The fastest accepted plan of a search, or why there is none.
+pub fn best(outcome: &Outcome) -> anyhow::Result<Plan> {
     let best = outcome.best.as_ref().map(|(plan, _)| plan.clone());
     best.ok_or_else(|| anyhow::anyhow!("no accepted plan: {}", outcome.reason))
 }

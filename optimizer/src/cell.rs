@@ -78,6 +78,11 @@ fn run_with_retries(
     anyhow::bail!("run {} failed ten times", plan.run_id)
 }
 
+/// Threads for embedded cells: one per core.
+pub fn cores() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
 /// Embedded cells, one per plant: a plan runs on every one (on up to `threads` threads) and
 /// the tuner sees their worst case ([`worst_case`]), so an accepted plan is within every
 /// limit on every plant, with room for the plants not among them.

@@ -181,7 +181,7 @@ fn main() -> anyhow::Result<()> {
     let outcome = match (args.embedded, args.robust) {
         (false, None) => distributed(&args, &robot, start, settings, &options)?,
         (_, robust) => {
-            let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+            let threads = octotwin_optimizer::cell::cores();
             let mut cell = match robust {
                 Some(k) => Embedded::drawn(&robot, args.spread, (k, args.plant_seed), threads)?,
                 None => Embedded::nominal(&robot)?,

@@ -18,23 +18,15 @@ use octotwin::session::ZenohArgs;
 use octotwin::tasks::{self, TaskKind};
 use octotwin::{Component, Robot};
 use octotwin_controller::embedded::EmbeddedCell;
-use octotwin_optimizer::cell::{Cell, Embedded, Spread};
-use octotwin_optimizer::node::{LoopOptions, optimize};
-use octotwin_optimizer::tuner::{Method, Settings};
+use octotwin_optimizer::bench::{best, search};
+use octotwin_optimizer::cell::{Cell, Embedded, Spread, cores};
 use octotwin_twin::perturb::Perturbation;
 
-/// A fresh scratch directory under the target directory.
+mod common;
+
+/// The scratch directory of test `name`.
 fn scratch(name: &str) -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let dir = exe
-        .parent()
-        .and_then(|d| d.parent())
-        .expect("target directory")
-        .join("test-scratch")
-        .join(format!("embedded-{name}"));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    common::scratch(&format!("embedded-{name}"))
 }
 
 /// Three plans run one after the other: the B-shape's safe start, the same path at 60 % of
@@ -141,17 +133,9 @@ fn an_embedded_cell_gives_the_records_of_a_distributed_one_on_a_noisy_perturbed_
     );
 }
 
-/// The fastest B-shape plan that `cell` accepts with the paper's rule.
+/// The fastest B-shape plan that `cell` accepts with the paper's rule (the bench's search).
 fn optimised(cell: &mut dyn Cell, robot: &Robot) -> Plan {
-    let mut start = tasks::build(robot, TaskKind::BShape, 2).unwrap().plan;
-    start.run_id = 9000;
-    let options = LoopOptions {
-        journal: None,
-        resume: false,
-        progress: false,
-    };
-    let outcome = optimize(cell, robot, start, Settings::new(Method::Paper), &options).unwrap();
-    outcome.best.expect("an accepted plan").0
+    best(&search(cell, robot).unwrap()).unwrap()
 }
 
 // Robust plans (the optimiser's `--robust 16 --spread identified`): the plan accepted on 16
@@ -161,7 +145,7 @@ fn optimised(cell: &mut dyn Cell, robot: &Robot) -> Plan {
 #[test]
 fn a_robust_b_shape_plan_stays_within_the_limits_on_fresh_plants() {
     let robot = Robot::reference();
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let threads = cores();
     let nominal = optimised(&mut Embedded::nominal(&robot).unwrap(), &robot);
     let mut sixteen = Embedded::drawn(&robot, Spread::Identified, (16, 1), threads).unwrap();
     let robust = optimised(&mut sixteen, &robot);

@@ -20,19 +20,11 @@ use octotwin_optimizer::node::{LoopOptions, Outcome, optimize};
 use octotwin_optimizer::tuner::{Method, Settings};
 use zenoh::Wait;
 
-/// A fresh scratch directory under the target directory, one per test name (the next run
-/// of the test clears it; nothing piles up in the system's temporary directory).
+mod common;
+
+/// The scratch directory of test `name`.
 fn scratch(name: &str) -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let dir = exe
-        .parent()
-        .and_then(|d| d.parent())
-        .expect("target directory")
-        .join("test-scratch")
-        .join(format!("opt-{name}"));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    common::scratch(&format!("opt-{name}"))
 }
 
 /// Twin + controller; the twin with `perturb` (a file of `robot/perturbed/`) if given.

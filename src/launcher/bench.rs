@@ -297,11 +297,7 @@ fn lockstep(dir: &Path, t: &mut Table, pings: usize, low_latency: bool) -> anyho
         let rtt = ping_pong(dir, per_round, low_latency, LocalLink::Tcp)?;
         rounds.push((rtt, lockstep_run(dir, round, low_latency)?));
     }
-    let median = |f: &dyn Fn(&Round) -> f64| {
-        let mut v: Vec<f64> = rounds.iter().map(f).collect();
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
+    let median = |f: &dyn Fn(&Round) -> f64| quantiles(rounds.iter().map(f).collect()).0;
     let (rtt50, rtt99) = (median(&|r| r.0.0), median(&|r| r.0.1));
     t.row(
         &format!("Zenoh ping-pong round trip, 2 processes{mode}"),
