@@ -8,7 +8,7 @@ use anyhow::{Context, bail};
 use zenoh::{Session, Wait};
 
 use crate::keys::{Component, Keys};
-use crate::msg::{Plan, PlanReply, RunRecord};
+use crate::msg::{ComponentInfo, Plan, PlanReply, RunRecord};
 use crate::{DecodeError, Message};
 
 /// A handle on one cell: its session and keys.
@@ -34,6 +34,25 @@ pub enum SubmitError {
 }
 
 impl CellClient<'_> {
+    /// `component`'s info reply, its `config` read as `T` (the component's typed info, e.g.
+    /// [`crate::msg::TwinInfo`]); waits up to 30 s for the answer (a component answers in
+    /// turn after the messages queued before the query).
+    pub fn info<T: serde::de::DeserializeOwned>(&self, component: Component) -> anyhow::Result<T> {
+        let replies = self
+            .session
+            .get(self.keys.info(component))
+            .timeout(Duration::from_secs(30))
+            .wait()
+            .map_err(|e| anyhow::anyhow!("info query: {e}"))?;
+        let reply = replies
+            .recv()
+            .map_err(|_| anyhow::anyhow!("no {} answers info", component.name()))?;
+        let sample = reply
+            .into_result()
+            .map_err(|e| anyhow::anyhow!("{} info error: {e:?}", component.name()))?;
+        Ok(ComponentInfo::decode(&sample.payload().to_bytes())?.config_as()?)
+    }
+
     /// Waits until `component`'s liveliness token is seen, up to `timeout`.
     pub fn wait_for(&self, component: Component, timeout: Duration) -> Result<(), SubmitError> {
         let deadline = Instant::now() + timeout;

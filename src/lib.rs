@@ -9,6 +9,7 @@
 pub mod cartesian;
 pub mod client;
 pub mod codec;
+pub mod excitation;
 pub mod histogram;
 pub mod journal;
 pub mod keys;
@@ -17,6 +18,7 @@ pub mod motion;
 pub mod msg;
 pub mod process;
 pub mod realtime;
+pub mod regressor;
 pub mod robot;
 pub mod samples;
 pub mod session;

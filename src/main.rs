@@ -62,6 +62,10 @@ enum Command {
         /// low-latency transport), then stop.
         #[arg(long, conflicts_with_all = ["realtime_only", "soak", "web_load", "embedded"])]
         lockstep_only: bool,
+        /// Measure only the identification (`octotwin-identify` from one to three recorded
+        /// excitation runs), then stop.
+        #[arg(long, conflicts_with_all = ["realtime_only", "soak", "web_load", "embedded", "lockstep_only"])]
+        identification: bool,
     },
     /// Keep one CPU busy until killed: the soak's load (internal).
     #[command(hide = true)]
@@ -178,6 +182,7 @@ fn main() -> anyhow::Result<()> {
             web_clients,
             embedded,
             lockstep_only,
+            identification,
         } => launcher::bench::bench(&launcher::bench::BenchOptions {
             realtime_secs,
             pings,
@@ -188,6 +193,7 @@ fn main() -> anyhow::Result<()> {
             web_clients,
             embedded,
             lockstep_only,
+            identification,
         }),
         Command::Fleet(args) => launcher::fleet::serve::run(&args),
         Command::Load => launcher::realtime::busy(),
@@ -203,6 +209,11 @@ fn main() -> anyhow::Result<()> {
 const DEMO_JOURNAL: &str = "octotwin-demo-journal.jsonl";
 
 fn demo(args: DemoArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        args.task != TaskKind::Excitation,
+        "the excitation task is for identification, not for the demo's optimisation: run it \
+         with `octotwin run --task excitation`"
+    );
     let cell = format!("demo{}", std::process::id());
     let dir = std::env::current_dir()?;
     let sink = if args.spawn {
@@ -255,8 +266,10 @@ fn demo(args: DemoArgs) -> anyhow::Result<()> {
         optimise_and_report(&args, &cell, &local.endpoints, &robot)?;
     }
     // Stop the controller: the viewer (--exit-with controller) then finishes the file.
-    local.children.remove(1);
-    let viewer = &mut local.children[1].0;
+    local.stop("octotwin-controller");
+    let viewer = local
+        .child("octotwin-viewer")
+        .ok_or_else(|| anyhow::anyhow!("the viewer was not started"))?;
     let deadline = std::time::Instant::now() + Duration::from_secs(60);
     while viewer.try_wait()?.is_none() && std::time::Instant::now() < deadline {
         std::thread::sleep(Duration::from_millis(100));
@@ -330,6 +343,23 @@ fn report(
 fn run(args: RunArgs) -> anyhow::Result<()> {
     let robot = Robot::load_or_reference(args.robot.as_deref())?;
     let mut task = match (&args.task, &args.plan, &args.path) {
+        (Some(TaskKind::Excitation), _, _) => {
+            let opts = octotwin::excitation::ExcitationOptions::default();
+            let (task, e) = octotwin::excitation::build(&robot, &opts)?;
+            // On stderr: `--json` keeps stdout for the record.
+            eprintln!(
+                "excitation: {} periods of {} s; condition number of the base regressor {:.1} \
+                 (left), {:.1} (right); peak speed {:.2} of S_limit, nominal peak current {:.2} \
+                 of D_limit",
+                opts.periods,
+                opts.period,
+                e.condition[0],
+                e.condition[1],
+                e.speed_ratio,
+                e.current_ratio
+            );
+            task
+        }
         (Some(kind), _, _) => tasks::build(&robot, *kind, args.cycles)?,
         (None, Some(file), _) => Task {
             plan: read_plan(file)?,

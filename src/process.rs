@@ -51,13 +51,40 @@ pub fn free_loopback_port() -> std::io::Result<u16> {
         .port())
 }
 
-/// Component processes started on one host on private loopback ports.
+/// Component processes started on one host on private loopback ports, found by the
+/// binary each runs.
 #[derive(Debug)]
 pub struct LocalCell {
-    /// The processes, killed when this is dropped.
-    pub children: Vec<ChildGuard>,
+    /// The processes with their binaries, in start order; killed when this is dropped.
+    children: Vec<(String, ChildGuard)>,
     /// The endpoint each one listens on, in start order.
     pub endpoints: Vec<String>,
+}
+
+impl LocalCell {
+    /// The process running `binary` (e.g. `octotwin-viewer`), unless it was never started
+    /// or has been stopped.
+    pub fn child(&mut self, binary: &str) -> Option<&mut Child> {
+        self.children
+            .iter_mut()
+            .find(|(b, _)| b == binary)
+            .map(|(_, guard)| &mut guard.0)
+    }
+
+    /// Kills the process running `binary` at once (SIGKILL, as a crash would) and forgets
+    /// it; false if there is none.
+    pub fn stop(&mut self, binary: &str) -> bool {
+        let Some(i) = self.children.iter().position(|(b, _)| b == binary) else {
+            return false;
+        };
+        self.children.remove(i); // the guard kills and reaps it
+        true
+    }
+
+    /// Every process still held.
+    pub fn processes(&mut self) -> impl Iterator<Item = &mut Child> {
+        self.children.iter_mut().map(|(_, guard)| &mut guard.0)
+    }
 }
 
 /// What the children of [`spawn_local`] log, on the launcher's stderr.
@@ -152,7 +179,9 @@ pub fn spawn_local_linked(
             .current_dir(dir)
             .stdin(std::process::Stdio::null());
         log.apply(&mut cmd);
-        local.children.push(ChildGuard(cmd.spawn()?));
+        local
+            .children
+            .push((binary.to_string(), ChildGuard(cmd.spawn()?)));
         local.endpoints.push(endpoint);
     }
     Ok(local)

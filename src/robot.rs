@@ -215,7 +215,7 @@ pub struct Electronics {
 
 /// The drive table file: electronics plus one `[[joint]]` row per joint of one arm (used for
 /// both arms) or eight rows.
-#[derive(Deserialize)]
+#[derive(Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 struct DriveFile {
     electronics: Electronics,
@@ -309,6 +309,60 @@ impl Robot {
             electronics,
             limits,
         })
+    }
+
+    /// The embedded reference description: (URDF text, drive-table text).
+    pub fn reference_texts() -> (&'static str, &'static str) {
+        (REFERENCE_URDF, REFERENCE_DRIVES)
+    }
+
+    /// The drive table of this robot (eight rows) as TOML that [`Robot::from_strs`] reads.
+    pub fn drives_toml(&self) -> anyhow::Result<String> {
+        let file = DriveFile {
+            electronics: self.electronics.clone(),
+            joint: self.drives.clone(),
+        };
+        toml::to_string(&file).context("writing the drive table")
+    }
+
+    /// `urdf` (the description this robot was read from) with every arm link's mass, centre
+    /// of mass and inertia replaced by this robot's; geometry and limits are kept.
+    pub fn write_urdf(&self, urdf: &str) -> anyhow::Result<String> {
+        let mut model = urdf_rs::read_from_string(urdf).context("parsing URDF")?;
+        for arm in Arm::BOTH {
+            let names: Vec<String> = joints_to_tcp(&model, arm)?
+                .iter()
+                .filter(|j| matches!(j.joint_type, urdf_rs::JointType::Revolute))
+                .map(|j| j.child.link.clone())
+                .collect();
+            ensure!(
+                names.len() == ARM_JOINTS,
+                "arm `{}` has {} revolute joints",
+                arm.name(),
+                names.len()
+            );
+            for (k, name) in names.iter().enumerate() {
+                let link = &self.arm(arm).links[k];
+                let target = model
+                    .links
+                    .iter_mut()
+                    .find(|l| &l.name == name)
+                    .with_context(|| format!("URDF has no link `{name}`"))?;
+                let i = &link.inertia;
+                target.inertial.mass.value = link.mass;
+                target.inertial.origin.xyz = urdf_rs::Vec3([link.com.x, link.com.y, link.com.z]);
+                target.inertial.origin.rpy = urdf_rs::Vec3([0.0; 3]);
+                target.inertial.inertia = urdf_rs::Inertia {
+                    ixx: i[(0, 0)],
+                    ixy: i[(0, 1)],
+                    ixz: i[(0, 2)],
+                    iyy: i[(1, 1)],
+                    iyz: i[(1, 2)],
+                    izz: i[(2, 2)],
+                };
+            }
+        }
+        urdf_rs::write_to_string(&model).context("writing URDF")
     }
 
     /// The chain of one arm.
@@ -520,6 +574,21 @@ mod tests {
             [1.5, 2.0, 1.0, 2.5, 1.5, 2.0, 1.0, 2.5]
         );
         assert!((r.limits[1].upper - 100f64.to_radians()).abs() < 1e-6);
+    }
+
+    #[test]
+    fn written_description_reads_back() {
+        let mut r = Robot::reference();
+        r.arms[1].links[3].mass = 2.3;
+        r.arms[1].links[3].com.x = 0.04;
+        r.drives[2].viscous = 0.61;
+        let urdf = r.write_urdf(REFERENCE_URDF).unwrap();
+        let back = Robot::from_strs(&urdf, &r.drives_toml().unwrap()).unwrap();
+        assert_eq!(back.arms[1].links[3].mass, 2.3);
+        assert!((back.arms[1].links[3].com.x - 0.04).abs() < 1e-12);
+        assert_eq!(back.drives[2].viscous, 0.61);
+        assert_eq!(back.limits, r.limits);
+        assert_eq!(back.arms[0], r.arms[0]);
     }
 
     #[test]

@@ -345,6 +345,8 @@ pub enum TaskKind {
     PegInHole,
     /// ISO 9283 poses P1–P5 on the diagonal plane of a test cube, repeated N cycles.
     Repeatability,
+    /// Periodic multi-joint Fourier motion for dynamic identification (see `excitation`).
+    Excitation,
 }
 
 /// A task turned into a plan, with what its report needs.
@@ -539,6 +541,7 @@ pub fn build(robot: &Robot, kind: TaskKind, cycles: usize) -> anyhow::Result<Tas
             iso: None,
         }),
         TaskKind::Repeatability => repeatability(robot, cycles),
+        TaskKind::Excitation => crate::excitation::task(robot),
     }
 }
 

@@ -75,14 +75,11 @@ fn garbage(n: usize) -> Vec<Vec<u8>> {
 }
 
 fn rejected(cell: &common::Cell, component: Component) -> u64 {
-    let replies = cell.session.get(cell.keys.info(component)).wait().unwrap();
-    let sample = replies.recv().unwrap().into_result().unwrap();
-    let info = octotwin::msg::ComponentInfo::decode(&sample.payload().to_bytes()).unwrap();
     match component {
-        Component::Twin => info.config_as::<TwinInfo>().unwrap().stats.rejected,
-        Component::Controller => info.config_as::<ControllerInfo>().unwrap().rejected,
-        Component::Viewer => info.config_as::<ViewerInfo>().unwrap().stats.rejected,
-        Component::Shadow => info.config_as::<ShadowInfo>().unwrap().rejected,
+        Component::Twin => common::info::<TwinInfo>(cell, component).stats.rejected,
+        Component::Controller => common::info::<ControllerInfo>(cell, component).rejected,
+        Component::Viewer => common::info::<ViewerInfo>(cell, component).stats.rejected,
+        Component::Shadow => common::info::<ShadowInfo>(cell, component).rejected,
         other => panic!("{other:?} has no info"),
     }
 }

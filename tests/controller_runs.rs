@@ -8,9 +8,7 @@ use std::process::Command;
 
 use octotwin::client::SubmitError;
 use octotwin::kinematics::arm_q;
-use octotwin::msg::{
-    ComponentInfo, Constraint, LimitKind, PathTiming, Plan, RunOutcome, RunRecord,
-};
+use octotwin::msg::{Constraint, LimitKind, PathTiming, Plan, RunOutcome, RunRecord};
 use octotwin::process::sibling_binary;
 use octotwin::tasks::{self, SAFE_SPEED, TaskKind};
 use octotwin::{Arm, Component, JOINTS, Message, Robot, SCHEMA_VERSION};
@@ -148,19 +146,7 @@ fn the_peg_reaches_the_bottom_of_the_hole_and_rests_there() {
 #[test]
 fn invalid_plans_are_refused_with_a_reason_and_the_robot_stays_put() {
     let cell = common::twin_and_controller("ctl-invalid");
-    let twin_step = || {
-        let replies = cell
-            .session
-            .get(cell.keys.info(Component::Twin))
-            .wait()
-            .unwrap();
-        let sample = replies.recv().unwrap().into_result().unwrap();
-        ComponentInfo::decode(&sample.payload().to_bytes())
-            .unwrap()
-            .config_as::<octotwin::msg::TwinInfo>()
-            .unwrap()
-            .step
-    };
+    let twin_step = || common::info::<octotwin::msg::TwinInfo>(&cell, Component::Twin).step;
     let before = twin_step();
     let good = task_plan(TaskKind::PegInHole, 21);
     let mut short = good.clone();
@@ -306,7 +292,7 @@ fn the_run_command_prints_a_summary_and_the_iso_report() {
         "--cell",
         &cell.name,
     ]);
-    for e in &cell.endpoints {
+    for e in &cell.local.endpoints {
         cmd.args(["-e", e]);
     }
     let stdout = common::stdout_of_success(&mut cmd);

@@ -134,7 +134,7 @@ fn a_killed_controller_makes_the_realtime_twin_stop_and_hold() {
         assert!(Instant::now() < enabled, "the run never enabled the drives");
     }
     std::thread::sleep(Duration::from_millis(500));
-    cell.children.remove(1); // SIGKILL the controller
+    assert!(cell.local.stop("octotwin-controller")); // SIGKILL
     let killed = Instant::now();
     // The controller is dead: drain its commands until 300 ms pass without one (this test's
     // subscriber may lag behind the stream).
@@ -213,7 +213,7 @@ fn a_killed_twin_aborts_the_run_with_a_record() {
         .unwrap();
     submit(&cell, &plan);
     std::thread::sleep(Duration::from_secs(1));
-    cell.children.remove(0); // SIGKILL the twin
+    assert!(cell.local.stop("octotwin-twin")); // SIGKILL
     let killed = Instant::now();
     let (at, record) = rx
         .recv_timeout(Duration::from_secs(10))

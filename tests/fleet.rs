@@ -292,7 +292,7 @@ fn three_cells_and_a_fleet(names: [&str; 3]) -> (Vec<common::Cell>, StandIns, Fl
     // Nobody connects to the fleet: any port (a free one picked now could be taken by the
     // time it starts).
     let mut zenoh = vec!["-l".to_string(), "tcp/127.0.0.1:0".into()];
-    let endpoints = cells.iter().flat_map(|c| &c.endpoints);
+    let endpoints = cells.iter().flat_map(|c| &c.local.endpoints);
     for endpoint in endpoints.chain([&extras.endpoint]) {
         zenoh.extend(["-e".into(), endpoint.clone()]);
     }
@@ -393,7 +393,7 @@ fn assert_page(browser: &Browser, names: [&str; 3]) {
 /// Kills `c`'s twin and returns how long until `/fleet.json` showed it down (at most
 /// [`SHOWN_DOWN_WITHIN`]), and the table then.
 fn kill_twin(http: SocketAddr, c: &mut common::Cell) -> (Duration, Value) {
-    c.children[0].0.kill().unwrap();
+    assert!(c.local.stop("octotwin-twin"));
     let killed = Instant::now();
     let down = wait_for(http, SHOWN_DOWN_WITHIN, |f| {
         presence(f, &c.name, "twin") == "down"

@@ -7,7 +7,6 @@ mod common;
 use octotwin::msg::{Plan, RunOutcome, RunRecord, TwinInfo};
 use octotwin::tasks::{self, TaskKind};
 use octotwin::{Component, Robot};
-use zenoh::Wait;
 
 fn run(name: &str, twin: Vec<String>, plan: &Plan) -> (RunRecord, TwinInfo) {
     let cell = common::start(
@@ -28,15 +27,7 @@ fn run(name: &str, twin: Vec<String>, plan: &Plan) -> (RunRecord, TwinInfo) {
     }
     let record = client.run(plan).expect("run");
     assert_eq!(record.outcome, RunOutcome::Completed, "{:?}", record.reason);
-    let replies = cell
-        .session
-        .get(cell.keys.info(Component::Twin))
-        .wait()
-        .unwrap();
-    let info = replies.recv().unwrap().into_result().unwrap();
-    let info: octotwin::msg::ComponentInfo =
-        octotwin::Message::decode(&info.payload().to_bytes()).unwrap();
-    (record, info.config_as().unwrap())
+    (record, common::info(&cell, Component::Twin))
 }
 
 #[test]

@@ -140,7 +140,7 @@ fn the_python_client_decodes_a_state_runs_a_plan_and_reports_a_refusal() {
     std::thread::sleep(Duration::from_millis(200)); // a few republished states
 
     let mut args = vec!["--cell".to_string(), cell.name.clone()];
-    for e in &cell.endpoints {
+    for e in &cell.local.endpoints {
         args.extend(["-e".to_string(), e.clone()]);
     }
     args.extend(["--run-id".into(), "61".into()]);

@@ -30,7 +30,7 @@ fn optimised() -> &'static Optimised {
             .args(["--method", "paper", "--max-runs", "3"])
             .args(["--journal", "journal.jsonl", "--out", "best.json"])
             .current_dir(&cell.dir);
-        for e in &cell.endpoints {
+        for e in &cell.local.endpoints {
             cmd.args(["-e", e]);
         }
         common::stdout_of_success(&mut cmd);

@@ -70,14 +70,7 @@ fn cell(
     (cell, rx, sub)
 }
 
-fn info<T: serde::de::DeserializeOwned>(cell: &common::Cell, component: Component) -> T {
-    let replies = cell.session.get(cell.keys.info(component)).wait().unwrap();
-    let sample = replies.recv().unwrap().into_result().unwrap();
-    octotwin::msg::ComponentInfo::decode(&sample.payload().to_bytes())
-        .unwrap()
-        .config_as()
-        .unwrap()
-}
+use common::info;
 
 /// Runs the B-shape with `fault` injected 1 s into the run; returns the alarms (after the
 /// shadow had time to refine them) and the fault's onset.

@@ -161,7 +161,14 @@ fn main() -> anyhow::Result<()> {
     );
     let mut start = match &args.path {
         Some(file) => tasks::from_json(&robot, &std::fs::read_to_string(file)?)?.plan,
-        None => tasks::build(&robot, args.task, 2)?.plan,
+        None => {
+            anyhow::ensure!(
+                args.task != TaskKind::Excitation,
+                "the excitation task is for identification, not for optimising: run it with \
+                 `octotwin run --task excitation`"
+            );
+            tasks::build(&robot, args.task, 2)?.plan
+        }
     };
     start.run_id = fresh_run_id() * 1000;
     let settings = Settings {

@@ -22,6 +22,7 @@ use octotwin_optimizer::bench::{best, search};
 use octotwin_optimizer::cell::{Cell, Embedded, Spread, cores};
 use octotwin_twin::perturb::Perturbation;
 
+#[path = "../../tests/common/mod.rs"]
 mod common;
 
 /// The scratch directory of test `name`.

@@ -20,6 +20,7 @@ use octotwin_optimizer::node::{LoopOptions, Outcome, optimize};
 use octotwin_optimizer::tuner::{Method, Settings};
 use zenoh::Wait;
 
+#[path = "../../tests/common/mod.rs"]
 mod common;
 
 /// The scratch directory of test `name`.
@@ -229,7 +230,7 @@ fn journal_lines(path: &Path) -> usize {
 }
 
 fn optimizer(
-    local: &LocalCell,
+    endpoints: &[String],
     name: &str,
     dir: &Path,
     journal: &str,
@@ -249,7 +250,7 @@ fn optimizer(
         "--out",
         out,
     ]);
-    for e in &local.endpoints {
+    for e in endpoints {
         cmd.args(["-e", e]);
     }
     if resume {
@@ -271,13 +272,13 @@ fn resume_after_a_killed_optimizer_gives_the_same_final_plan() {
     let dir = scratch(name);
     let local = cell(name, &dir, None);
     // Uninterrupted.
-    let status = optimizer(&local, name, &dir, "a.jsonl", "a.json", false)
+    let status = optimizer(&local.endpoints, name, &dir, "a.jsonl", "a.json", false)
         .status()
         .unwrap();
     assert!(status.success());
     // Killed after its third iteration was journaled, then resumed.
     let child = ChildGuard(
-        optimizer(&local, name, &dir, "b.jsonl", "b.json", false)
+        optimizer(&local.endpoints, name, &dir, "b.jsonl", "b.json", false)
             .spawn()
             .unwrap(),
     );
@@ -287,7 +288,7 @@ fn resume_after_a_killed_optimizer_gives_the_same_final_plan() {
         std::thread::sleep(Duration::from_millis(20));
     }
     drop(child); // SIGKILL
-    let status = optimizer(&local, name, &dir, "b.jsonl", "b.json", true)
+    let status = optimizer(&local.endpoints, name, &dir, "b.jsonl", "b.json", true)
         .status()
         .unwrap();
     assert!(status.success());
@@ -328,12 +329,9 @@ fn a_twin_killed_mid_run_is_waited_for_and_its_aborted_run_not_counted() {
             .spawn()
             .unwrap(),
     );
-    let local = LocalCell {
-        children: Vec::new(),
-        endpoints: vec![twin_ep.clone(), controller_ep.clone()],
-    };
+    let endpoints = [twin_ep.clone(), controller_ep.clone()];
     // Every record the controller publishes, as the optimiser sees them.
-    let args = ZenohArgs::endpoints(name, &[], &local.endpoints);
+    let args = ZenohArgs::endpoints(name, &[], &endpoints);
     let session = args.open(Component::Launcher).unwrap();
     let keys = args.keys().unwrap();
     let (tx, records) = std::sync::mpsc::channel();
@@ -346,7 +344,7 @@ fn a_twin_killed_mid_run_is_waited_for_and_its_aborted_run_not_counted() {
         .unwrap();
 
     // Uninterrupted.
-    let status = optimizer(&local, name, &dir, "a.jsonl", "a.json", false)
+    let status = optimizer(&endpoints, name, &dir, "a.jsonl", "a.json", false)
         .status()
         .unwrap();
     assert!(status.success());
@@ -371,7 +369,7 @@ fn a_twin_killed_mid_run_is_waited_for_and_its_aborted_run_not_counted() {
         .wait()
         .unwrap();
     let child = ChildGuard(
-        optimizer(&local, name, &dir, "b.jsonl", "b.json", false)
+        optimizer(&endpoints, name, &dir, "b.jsonl", "b.json", false)
             .spawn()
             .unwrap(),
     );

@@ -8,8 +8,7 @@ use std::time::{Duration, Instant};
 
 use octotwin::client::CellClient;
 use octotwin::msg::{
-    ComponentInfo, EmbeddedBench, JointState, PhysicsBench, RunRecord, StateFlags, TwinInfo,
-    TwinStats,
+    EmbeddedBench, JointState, PhysicsBench, RunRecord, StateFlags, TwinInfo, TwinStats,
 };
 use octotwin::process::{ChildGuard, ChildLog, LocalCell, LocalLink, sibling_binary, spawn_local};
 use octotwin::session::ZenohArgs;
@@ -40,6 +39,8 @@ pub struct BenchOptions {
     pub embedded: bool,
     /// Measure the lockstep rows only, then stop.
     pub lockstep_only: bool,
+    /// Measure the identification rows only, then stop.
+    pub identification: bool,
 }
 
 /// The bench's Markdown table, printed row by row as it is measured.
@@ -69,17 +70,7 @@ pub(super) fn info_of<T: serde::de::DeserializeOwned>(
     keys: &octotwin::Keys,
     component: Component,
 ) -> anyhow::Result<T> {
-    let replies = session
-        .get(keys.info(component))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let reply = replies
-        .recv()
-        .map_err(|_| anyhow::anyhow!("no {component:?} info"))?;
-    let sample = reply
-        .into_result()
-        .map_err(|_| anyhow::anyhow!("{component:?} info error"))?;
-    Ok(ComponentInfo::decode(&sample.payload().to_bytes())?.config_as()?)
+    CellClient { session, keys }.info(component)
 }
 
 /// `octotwin echo`: answers every ping with the same bytes from the callback.
@@ -107,7 +98,7 @@ pub fn echo(cell: &str, listen: &str, low_latency: bool) -> anyhow::Result<()> {
     }
 }
 
-fn quantiles(mut v: Vec<f64>) -> (f64, f64) {
+pub(super) fn quantiles(mut v: Vec<f64>) -> (f64, f64) {
     v.sort_by(f64::total_cmp);
     let at = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
     (at(0.5), at(0.99))
@@ -189,7 +180,7 @@ fn ping_pong(
 }
 
 /// Twin + controller; `twin` extra arguments for the twin, `both` for both of them.
-fn cell_of(
+pub(super) fn cell_of(
     dir: &Path,
     cell: &str,
     twin: Vec<String>,
@@ -256,6 +247,9 @@ fn measure_all(dir: &Path, t: &mut Table, options: &BenchOptions) -> anyhow::Res
     if options.embedded {
         return embedded(t);
     }
+    if options.identification {
+        return super::ident_bench::measure(dir, t);
+    }
     if !options.realtime_only {
         for low_latency in [false, true] {
             lockstep(dir, t, options.pings, low_latency)?;
@@ -274,6 +268,7 @@ fn measure_all(dir: &Path, t: &mut Table, options: &BenchOptions) -> anyhow::Res
     physics(t)?;
     optimisation(dir, t)?;
     embedded(t)?;
+    super::ident_bench::measure(dir, t)?;
     scaling(dir, t)?;
     super::web_load::measure(dir, t, options.web_clients)
 }

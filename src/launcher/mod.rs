@@ -2,6 +2,7 @@
 
 pub mod bench;
 pub mod fleet;
+mod ident_bench;
 pub mod realtime;
 pub mod report;
 pub mod svg;

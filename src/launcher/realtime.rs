@@ -185,8 +185,8 @@ fn run_for(dir: &Path, secs: f64, setup: &Setup) -> anyhow::Result<Outcome> {
     let mut local = realtime_cell(dir, &cell, setup)?;
     // A component that may not take an explicitly asked measure exits at once.
     std::thread::sleep(Duration::from_millis(500));
-    for child in &mut local.children {
-        if let Some(status) = child.0.try_wait()? {
+    for child in local.processes() {
+        if let Some(status) = child.try_wait()? {
             anyhow::bail!("a real-time component exited at start ({status})");
         }
     }

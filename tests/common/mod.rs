@@ -6,23 +6,21 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use octotwin::process::{ChildGuard, ChildLog, spawn_local};
+use octotwin::process::{ChildLog, LocalCell, spawn_local};
 use octotwin::session::ZenohArgs;
 use octotwin::{Component, Keys};
 use zenoh::Session;
 
 /// A cell of real processes for one test.
 pub struct Cell {
-    /// Running component processes (killed on drop).
-    pub children: Vec<ChildGuard>,
+    /// Running component processes, by binary (killed on drop).
+    pub local: LocalCell,
     /// The test's own session, connected to every component.
     pub session: Session,
     /// The cell's keys.
     pub keys: Keys,
     /// The cell name.
     pub name: String,
-    /// Endpoint per component, in start order.
-    pub endpoints: Vec<String>,
     /// Scratch directory of this cell (runs, logs).
     pub dir: PathBuf,
 }
@@ -50,11 +48,10 @@ pub fn start(name: &str, components: &[(&str, Vec<String>)]) -> Cell {
     let session = args.open(Component::Launcher).expect("test session");
     let keys = args.keys().expect("keys");
     Cell {
-        children: local.children,
+        local,
         session,
         keys,
         name: name.into(),
-        endpoints: local.endpoints,
         dir,
     }
 }
@@ -93,22 +90,18 @@ impl Cell {
 
 /// The twin's counters, read from its `info` queryable.
 pub fn twin_stats(session: &Session, keys: &Keys) -> octotwin::msg::TwinStats {
-    use octotwin::Message;
-    use zenoh::Wait;
-    let replies = session
-        .get(keys.info(Component::Twin))
-        .wait()
-        .expect("info query");
-    let sample = replies
-        .recv()
-        .expect("the twin answers info")
-        .into_result()
-        .expect("an info reply");
-    octotwin::msg::ComponentInfo::decode(&sample.payload().to_bytes())
-        .expect("a valid info reply")
-        .config_as::<octotwin::msg::TwinInfo>()
+    let client = octotwin::client::CellClient { session, keys };
+    client
+        .info::<octotwin::msg::TwinInfo>(Component::Twin)
         .expect("the twin's info")
         .stats
+}
+
+/// `component`'s typed info (its `config`), from the test session.
+pub fn info<T: serde::de::DeserializeOwned>(cell: &Cell, component: Component) -> T {
+    cell.client()
+        .info(component)
+        .unwrap_or_else(|e| panic!("{component:?} info: {e:#}"))
 }
 
 /// `rel` inside this repository. The directory comes from the environment cargo sets when it

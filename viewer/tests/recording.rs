@@ -15,6 +15,9 @@ use octotwin::tasks::{self, TaskKind};
 use octotwin::{Component, Robot};
 use zenoh::Wait;
 
+#[path = "../../tests/common/mod.rs"]
+mod common;
+
 /// Rows per entity path in an `.rrd` file.
 fn rows_per_entity(path: &Path) -> HashMap<String, usize> {
     let file = std::io::BufReader::new(std::fs::File::open(path).unwrap());
@@ -76,17 +79,7 @@ fn blueprint_text(path: &Path) -> String {
 #[test]
 fn a_saved_run_reads_back_with_both_arms_and_the_track_records() {
     let name = "viewer-rrd";
-    // Under the target directory, cleared by the next run: nothing piles up in /tmp.
-    let exe = std::env::current_exe().unwrap();
-    let dir = exe
-        .parent()
-        .unwrap()
-        .parent()
-        .unwrap()
-        .join("test-scratch")
-        .join(name);
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::scratch(name);
     let mut local = spawn_local(
         name,
         &[
@@ -120,7 +113,7 @@ fn a_saved_run_reads_back_with_both_arms_and_the_track_records() {
     send_progress(&session, &keys, plan.p_tot());
     std::thread::sleep(Duration::from_millis(500)); // let the viewer drain its queue
     // Stop the viewer the way an operator does (SIGTERM); it finishes the file.
-    let viewer = &mut local.children[2].0;
+    let viewer = local.child("octotwin-viewer").unwrap();
     let killed = Command::new("kill")
         .args(["-TERM", &viewer.id().to_string()])
         .status()

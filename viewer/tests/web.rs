@@ -9,23 +9,16 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use octotwin::client::CellClient;
-use octotwin::msg::{ComponentInfo, Plan, RunOutcome};
+use octotwin::msg::{Plan, RunOutcome};
 use octotwin::process::{ChildLog, LocalCell, free_loopback_port, spawn_local};
 use octotwin::session::ZenohArgs;
 use octotwin::tasks::{self, TaskKind};
-use octotwin::{Component, Message, Robot};
+use octotwin::{Component, Robot};
 use octotwin_viewer::bridge::{LEFT_ARM_COLOR, RIGHT_ARM_COLOR};
-use zenoh::Wait;
 
-/// A scratch directory under the target directory, emptied.
-fn scratch(name: &str) -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let dir = exe.parent().unwrap().parent().unwrap();
-    let dir = dir.join("test-scratch").join(name);
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
+#[path = "../../tests/common/mod.rs"]
+mod common;
+use common::scratch;
 
 /// The served viewer's ports.
 struct Ports {
@@ -188,7 +181,7 @@ fn a_stream_client_that_joins_10_s_into_a_run_receives_it_from_its_first_state()
     // Stopped as an operator stops it, the viewer finishes and exits while the stalled
     // client is still connected.
     let mut local = cell.local;
-    let viewer = &mut local.children[2].0;
+    let viewer = local.child("octotwin-viewer").unwrap();
     let term = Command::new("kill")
         .args(["-TERM", &viewer.id().to_string()])
         .status()
@@ -242,16 +235,7 @@ fn headless_chromium_shows_both_arms_in_the_served_viewer() {
 
 /// The viewer's info's `config`.
 fn viewer_info(cell: &Served) -> octotwin::msg::ViewerInfo {
-    let replies = cell
-        .session
-        .get(cell.keys.info(Component::Viewer))
-        // Answered in turn after the messages queued before it (a debug-build viewer lags).
-        .timeout(Duration::from_secs(30))
-        .wait()
-        .unwrap();
-    let reply = replies.recv().unwrap();
-    let bytes = reply.result().unwrap().payload().to_bytes();
-    ComponentInfo::decode(&bytes).unwrap().config_as().unwrap()
+    cell.client().info(Component::Viewer).unwrap()
 }
 
 /// What a stream client received of the run: the earliest state and the run's start, both

@@ -1,0 +1,284 @@
+//! Identification from real twin + controller processes: a perturbed plant with sensor
+//! noise runs the excitation task three times; `octotwin-identify` on the three samples
+//! files recovers the true base parameters and predicts the measured current to the noise
+//! level; the controller with the identified description tracks the B-shape on the
+//! perturbed plant several times better than with the nominal one; bad input is refused
+//! and writes nothing.
+
+#[path = "../../tests/common/mod.rs"]
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use octotwin::msg::{Plan, RunOutcome, RunRecord};
+use octotwin::process::sibling_binary;
+use octotwin::regressor::{BaseStructure, coulomb_col, standard_parameters, viscous_col};
+use octotwin::tasks::{self, TaskKind};
+use octotwin::{ARM_JOINTS, Arm, Robot};
+use octotwin_ident::identify::{Report, read_report};
+use octotwin_twin::perturb::Perturbation;
+
+/// The perturbed plant (payloads unknown to the controller, links, friction and rotor
+/// inertias off, the drive table's sensor noise on), shared with the bench.
+const PLANT: &str = include_str!("../../robot/perturbed/identification.toml");
+
+/// The injected current-sensor noise σ (the drive table's), A.
+fn noise() -> f64 {
+    Robot::reference().electronics.noise_current
+}
+
+fn write_plant(dir: &Path) -> PathBuf {
+    let path = dir.join("plant.toml");
+    std::fs::write(&path, PLANT).unwrap();
+    path
+}
+
+fn cell(name: &str, plant: &Path, robot: Option<&Path>) -> common::Cell {
+    let mut controller = vec!["--runs-dir".to_string(), "runs".to_string()];
+    if let Some(dir) = robot {
+        controller.extend(["--robot".to_string(), dir.display().to_string()]);
+    }
+    let twin = vec!["--perturb".to_string(), plant.display().to_string()];
+    let cell = common::start(
+        name,
+        &[("octotwin-twin", twin), ("octotwin-controller", controller)],
+    );
+    let client = cell.client();
+    for c in [octotwin::Component::Twin, octotwin::Component::Controller] {
+        client
+            .wait_for(c, std::time::Duration::from_secs(30))
+            .expect("component up");
+    }
+    cell
+}
+
+fn run(cell: &common::Cell, mut plan: Plan, id: u64) -> (RunRecord, PathBuf) {
+    plan.run_id = id;
+    let record = cell.client().run(&plan).expect("the run completes");
+    assert_eq!(record.outcome, RunOutcome::Completed, "{:?}", record.reason);
+    let csv = cell
+        .dir
+        .join(record.samples_file.as_ref().expect("a samples file"));
+    (record, csv)
+}
+
+fn identify(csvs: &[PathBuf], out: &Path) -> std::process::Output {
+    Command::new(sibling_binary("octotwin-identify").unwrap())
+        .args(csvs)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap()
+}
+
+/// A base parameter whose true torque contribution (|β|·column RMS over the fitted rows) is
+/// below this is judged in torque terms, N·m: 2 % of a value near zero (the products of
+/// inertia of a symmetric link) is no measure.
+const SIGNIFICANT: f64 = 0.05;
+
+/// The parameters outside the goal's tolerance, with a table of all of them: a significant
+/// parameter within 2 % of the true plant's (friction 5 %); any other within 3 standard
+/// errors of the truth, with 3 standard errors worth less than `SIGNIFICANT` of torque (the
+/// identification knows it is insignificant).
+fn check_parameters(report: &Report, truth: &Robot, payload: [f64; 2]) -> Vec<String> {
+    let mut failures = Vec::new();
+    for (a, arm) in Arm::BOTH.into_iter().enumerate() {
+        let base = BaseStructure::of(truth.arm(arm), 60);
+        let beta = base.base_of(&standard_parameters(truth, arm, payload[a]));
+        let friction: Vec<usize> = (0..ARM_JOINTS)
+            .flat_map(|k| [viscous_col(k), coulomb_col(k)])
+            .collect();
+        for (i, est) in report.arms[a].parameters.iter().enumerate() {
+            let err = (est.value - beta[i]).abs();
+            let tol = if friction.contains(&base.independent[i]) {
+                0.05
+            } else {
+                0.02
+            };
+            let significant = beta[i].abs() * est.column_rms >= SIGNIFICANT;
+            let ok = if significant {
+                err <= tol * beta[i].abs()
+            } else {
+                err <= 3.0 * est.std_err && 3.0 * est.std_err * est.column_rms < SIGNIFICANT
+            };
+            println!(
+                "{:>5} {:<60} true {:>9.5} identified {:>9.5} ± {:.5} {}",
+                arm.name(),
+                est.name,
+                beta[i],
+                est.value,
+                est.std_err,
+                if significant {
+                    format!(
+                        "error {:.2} % (tolerance {} %)",
+                        100.0 * err / beta[i].abs(),
+                        100.0 * tol
+                    )
+                } else {
+                    format!("insignificant: error {:.1} σ", err / est.std_err)
+                }
+            );
+            if !ok {
+                failures.push(format!("{} {}", arm.name(), est.name));
+            }
+        }
+    }
+    failures
+}
+
+#[test]
+fn identification_recovers_the_perturbed_plant() {
+    let scratch = common::scratch("ident-plant");
+    let plant = write_plant(&scratch);
+    let robot = Robot::reference();
+    let excitation = tasks::build(&robot, TaskKind::Excitation, 1).unwrap().plan;
+    let c = cell("ident-runs", &plant, None);
+    let csvs: Vec<PathBuf> = (1..=3)
+        .map(|id| run(&c, excitation.clone(), id).1)
+        .collect();
+    drop(c);
+    let out = scratch.join("identified");
+    let output = identify(&csvs, &out);
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        output.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    println!("{stdout}");
+    assert!(!stdout.contains("NaN"));
+    let report = read_report(&out).unwrap();
+    let perturbation = Perturbation::from_toml(PLANT).unwrap();
+    assert!(
+        perturbation.noise_seed.is_some(),
+        "the plant has sensor noise on"
+    );
+    let truth = perturbation.apply(&robot);
+    let failures = check_parameters(&report, &truth, perturbation.payload);
+    assert!(failures.is_empty(), "outside tolerance: {failures:?}");
+    // The current the motion determines, predicted to the noise: measured and predicted
+    // current low-passed alike (the part above the band is the controller's answer to
+    // encoder noise, 0.2–0.3 A RMS on waist and shoulder, which no model of the motion
+    // predicts). Within the goal's 1.2 σ, and within twice what of the sensor's white noise
+    // passes the band filter (σ·√(2·B·dt), B = 3π/(8√2)·f_c its noise bandwidth), which the
+    // nominal description must exceed on every joint, or the check proves nothing.
+    let bandwidth =
+        3.0 * std::f64::consts::PI / (8.0 * std::f64::consts::SQRT_2) * report.options.band_hz;
+    let floor = noise() * (2.0 * bandwidth * 1e-3).sqrt();
+    for a in &report.arms {
+        println!(
+            "{}: band-limited current RMS error {:?} A identified, {:?} A nominal; raw {:?} A",
+            a.arm.name(),
+            a.band_current_rms,
+            a.nominal_band_current_rms,
+            a.current_rms
+        );
+        assert!(
+            a.band_current_rms
+                .iter()
+                .all(|e| *e <= 1.2 * noise() && *e <= 2.0 * floor),
+            "{:?} (band-limited noise {floor:.5} A)",
+            a.band_current_rms
+        );
+        assert!(
+            a.nominal_band_current_rms.iter().all(|e| *e > 2.0 * floor),
+            "{:?}",
+            a.nominal_band_current_rms
+        );
+    }
+    // The written directory is a description the robot loader accepts.
+    Robot::load(&out).unwrap();
+}
+
+/// The B-shape with a timing planned on the description's model at half the limits: the
+/// controller feeds that model's inverse dynamics forward (an RCCL plan gets the per-joint
+/// feed-forward, which leaves the coupled dynamics to the PID whatever the description).
+fn timed_b_shape(robot: &Robot) -> Plan {
+    let plan = tasks::build(robot, TaskKind::BShape, 1).unwrap().plan;
+    let limits = octotwin_topp::Limits {
+        margin: 0.5,
+        ..Default::default()
+    };
+    octotwin_topp::timed_plan(robot, &plan, &limits, 1000)
+        .unwrap()
+        .0
+}
+
+#[test]
+fn identified_description_tracks_the_perturbed_plant_better() {
+    let scratch = common::scratch("ident-tracking");
+    let plant = write_plant(&scratch);
+    let robot = Robot::reference();
+    let excitation = tasks::build(&robot, TaskKind::Excitation, 1).unwrap().plan;
+    let bshape = timed_b_shape(&robot);
+    let c = cell("ident-track-nominal", &plant, None);
+    let csvs: Vec<PathBuf> = (1..=3)
+        .map(|id| run(&c, excitation.clone(), id).1)
+        .collect();
+    let (nominal, _) = run(&c, bshape.clone(), 10);
+    drop(c);
+    let out = scratch.join("identified");
+    let output = identify(&csvs, &out);
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let c = cell("ident-track-identified", &plant, Some(&out));
+    let (identified, _) = run(&c, bshape, 11);
+    drop(c);
+    let worst = |r: &RunRecord| r.max_error.iter().copied().fold(0.0, f64::max);
+    let (e_nom, e_id) = (worst(&nominal), worst(&identified));
+    println!(
+        "timed B-shape on the perturbed plant: max tracking error {e_nom:.3e} rad with the \
+         nominal description, {e_id:.3e} rad with the identified one ({:.1}× smaller)",
+        e_nom / e_id
+    );
+    assert!(e_nom >= 3.0 * e_id, "{e_nom} vs {e_id}");
+}
+
+#[test]
+fn bad_input_is_refused_and_writes_nothing() {
+    let dir = common::scratch("ident-bad");
+    let good_header = octotwin::samples::SampleRow::header();
+    let row = |t: f64| {
+        let mut s = format!("{t},1");
+        for _ in 0..64 {
+            s.push_str(",0.1");
+        }
+        s
+    };
+    let short: String = std::iter::once(good_header.clone())
+        .chain((0..500).map(|i| row(i as f64 * 1e-3)))
+        .collect::<Vec<_>>()
+        .join("\n");
+    let mut truncated = short.clone();
+    truncated.truncate(short.len() - 7);
+    let nan = short.replacen(",0.1,0.1", ",NaN,0.1", 3);
+    let six = good_header
+        .split(',')
+        .filter(|c| !c.ends_with('7') && !c.ends_with('8'))
+        .collect::<Vec<_>>()
+        .join(",");
+    let cases = [
+        ("empty", String::new(), "empty"),
+        ("truncated", truncated, "truncated"),
+        ("nan", nan, "non-finite"),
+        ("short", short, "at least"),
+        ("six-joints", six, "header"),
+    ];
+    for (name, text, expect) in cases {
+        let csv = dir.join(format!("{name}.csv"));
+        std::fs::write(&csv, text).unwrap();
+        let out = dir.join(format!("out-{name}"));
+        let output = identify(&[csv], &out);
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(!output.status.success(), "{name}: accepted");
+        assert!(stderr.contains(expect), "{name}: {stderr}");
+        assert!(!stderr.contains("panicked"), "{name}: {stderr}");
+        assert!(!out.exists(), "{name}: wrote {}", out.display());
+    }
+    let output = identify(&[dir.join("missing.csv")], &dir.join("out-missing"));
+    assert!(!output.status.success());
+}
