@@ -12,9 +12,9 @@
 //! a₁, a₂ take up a drive that lags by one or two more periods; b the current loop's error
 //! while the back-EMF ramps (its integral action removes a constant EMF, not a changing one:
 //! on the elbow this error alone makes the rotor inertia look 2.7 % heavier when the
-//! setpoint is taken for the current). The gain at rest is one by construction: a free
-//! coefficient on u[s−1] trades with the friction feed-forward inside the setpoint (tried:
-//! it moved the waist's identified viscous friction by 6 %). Three coefficients fitted over
+//! setpoint is taken for the current). The gain at rest is one by construction: free
+//! weights on the last setpoints with a velocity term trade with the friction feed-forward
+//! inside the setpoint (tried: the waist's identified viscous friction moved 5–10 %). Three coefficients fitted over
 //! thousands of samples carry almost none of the sensor noise, so the fitted current keeps
 //! what in the measurement repeats with the setpoints and the motion and drops the noise.
 //!
