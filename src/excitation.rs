@@ -16,6 +16,7 @@
 use anyhow::{Context, ensure};
 use nalgebra::{DMatrix, Vector3};
 
+use crate::kinematics::arm_q;
 use crate::regressor::{ARM_PARAMS, BaseStructure, arm_regressor, standard_parameters};
 use crate::robot::{ARM_JOINTS, Arm, JOINTS, JointVec, Robot};
 use crate::tasks::Task;
@@ -232,13 +233,12 @@ fn check(robot: &Robot, opts: &ExcitationOptions, e: &Excitation) -> (f64, f64, 
             speed = speed.max(qd[j].abs() / lim.velocity);
         }
         for arm in Arm::BOTH {
-            let o = arm.offset();
-            let part = |v: &JointVec| -> [f64; ARM_JOINTS] { std::array::from_fn(|k| v[o + k]) };
+            let part = |v: &JointVec| arm_q(v, arm);
             // The blends' acceleration peaks at 1.5× the series'.
             let ripple = part(&qdd).map(|a| 1.5 * a);
             let y = arm_regressor(robot.arm(arm), &part(&q), &part(&qd), &ripple);
             for k in 0..ARM_JOINTS {
-                let d = &robot.drives[o + k];
+                let d = &robot.drives[arm.offset() + k];
                 let tau: f64 = y[k]
                     .iter()
                     .zip(&theta[arm.index()])
@@ -279,11 +279,10 @@ fn clear(robot: &Robot, q: &JointVec) -> bool {
 pub fn condition(robot: &Robot, arm: Arm, base: &BaseStructure, e: &Excitation) -> f64 {
     let n = 200;
     let period = std::f64::consts::TAU / e.omega;
-    let o = arm.offset();
     let mut w = DMatrix::zeros(n * ARM_JOINTS, base.rank());
     for s in 0..n {
         let (q, qd, qdd) = e.sample(period * s as f64 / n as f64);
-        let part = |v: &JointVec| -> [f64; ARM_JOINTS] { std::array::from_fn(|k| v[o + k]) };
+        let part = |v: &JointVec| arm_q(v, arm);
         let y = arm_regressor(robot.arm(arm), &part(&q), &part(&qd), &part(&qdd));
         for k in 0..ARM_JOINTS {
             for (c, &col) in base.independent.iter().enumerate() {

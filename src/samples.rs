@@ -58,6 +58,16 @@ impl SampleRow {
         cols.join(",")
     }
 
+    /// Whether every value of the row is finite (the parser reads `NaN` and `inf` as
+    /// numbers; readers that compute with the rows refuse them).
+    pub fn is_finite(&self) -> bool {
+        self.t.is_finite()
+            && self
+                .groups()
+                .iter()
+                .all(|g| g.iter().all(|x| x.is_finite()))
+    }
+
     fn groups(&self) -> [&JointVec; 8] {
         [
             &self.q_des,

@@ -62,6 +62,12 @@ impl Butterworth {
     }
 }
 
+/// Equivalent noise bandwidth of [`Butterworth::filtfilt`] at cut-off `cutoff_hz`, Hz: the
+/// two passes give |H|⁴ = 1/(1 + (f/f_c)⁴)², whose integral over f is 3π/(8√2)·f_c.
+pub fn noise_bandwidth(cutoff_hz: f64) -> f64 {
+    3.0 * std::f64::consts::PI / (8.0 * std::f64::consts::SQRT_2) * cutoff_hz
+}
+
 /// Central first and second differences of `x` sampled every `dt` (one-sided at the ends).
 pub fn derivatives(x: &[f64], dt: f64) -> (Vec<f64>, Vec<f64>) {
     let n = x.len();

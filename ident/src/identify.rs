@@ -33,8 +33,9 @@
 use std::path::Path;
 
 use anyhow::{Context, ensure};
+use octotwin::kinematics::arm_q;
 use octotwin::regressor::{
-    ARM_PARAMS, BaseStructure, arm_regressor, link_parameters, param_name, standard_parameters,
+    ARM_PARAMS, BaseStructure, arm_regressor, link_parameters, standard_parameters,
 };
 use octotwin::robot::{ARM_JOINTS, Arm, JOINTS, Robot};
 use octotwin::samples::SampleRow;
@@ -321,9 +322,9 @@ fn arm_system(
     for s in 0..n {
         let y = arm_regressor(
             chain,
-            &part(&run.q[s], arm),
-            &part(&run.qd[s], arm),
-            &part(&run.qdd[s], arm),
+            &arm_q(&run.q[s], arm),
+            &arm_q(&run.qd[s], arm),
+            &arm_q(&run.qdd[s], arm),
         );
         for (k, joint) in raw.iter_mut().enumerate() {
             let d = &nominal.drives[arm.offset() + k];
@@ -365,10 +366,6 @@ fn clear_of_reversals(qd: &[[f64; JOINTS]], j: usize, min_speed: f64, guard: usi
     clear
 }
 
-fn part(v: &[f64; JOINTS], arm: Arm) -> [f64; ARM_JOINTS] {
-    std::array::from_fn(|k| v[arm.offset() + k])
-}
-
 /// Reads one run's samples file for identification: every line must parse and every value
 /// be finite; an empty file, a foreign header or a truncated line is an error naming it.
 pub fn read_run(path: &Path) -> anyhow::Result<Vec<SampleRow>> {
@@ -385,23 +382,8 @@ pub fn read_run(path: &Path) -> anyhow::Result<Vec<SampleRow>> {
         "{}: empty, no samples",
         path.display()
     );
-    for (i, row) in read.rows.iter().enumerate() {
-        let groups = [
-            &row.q_des,
-            &row.q,
-            &row.qd_des,
-            &row.qd,
-            &row.qdd_des,
-            &row.current,
-            &row.current_cmd,
-            &row.torque,
-        ];
-        ensure!(
-            row.t.is_finite() && groups.iter().all(|g| g.iter().all(|x| x.is_finite())),
-            "{}: line {}: a non-finite value",
-            path.display(),
-            i + 2
-        );
+    if let Some(i) = read.rows.iter().position(|row| !row.is_finite()) {
+        anyhow::bail!("{}: line {}: a non-finite value", path.display(), i + 2);
     }
     Ok(read.rows)
 }
@@ -549,15 +531,15 @@ fn identify_arm(
 /// square root of the long-run variance of the weighted residuals over their variance,
 /// 1 + 2·Σ_k (1 − k/(L+1))·ρ_k (Newey–West, Bartlett weights), from each joint's residual
 /// series over lags up to L, twice the band filter's correlation length. That length is
-/// 1/(2B) with B the equivalent noise bandwidth of the band filter: a second-order
-/// Butterworth run forwards and backwards has |H|⁴ = 1/(1 + (f/f_c)⁴)², B = 3π/(8√2)·f_c.
+/// 1/(2B) with B the equivalent noise bandwidth of the band filter
+/// ([`crate::filter::noise_bandwidth`]).
 fn residual_inflation(
     systems: &[ArmSystem],
     sol: &crate::wls::Solution,
     opts: &Options,
     dt: f64,
 ) -> f64 {
-    let bandwidth = 3.0 * std::f64::consts::PI / (8.0 * std::f64::consts::SQRT_2) * opts.band_hz;
+    let bandwidth = crate::filter::noise_bandwidth(opts.band_hz);
     let lags = (1.0 / (bandwidth * opts.decimate as f64 * dt)).ceil() as usize;
     let (mut c0, mut c) = (0.0, vec![0.0; lags + 1]);
     for sys in systems {
@@ -685,9 +667,4 @@ pub fn write_dir(
     write(octotwin::robot::DRIVES_FILE, &drives)?;
     write(REPORT_FILE, &json)?;
     Ok(())
-}
-
-/// Name of standard parameter `i` (re-exported for reports).
-pub fn standard_name(i: usize) -> String {
-    param_name(i)
 }

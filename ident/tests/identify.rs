@@ -161,10 +161,9 @@ fn identification_recovers_the_perturbed_plant() {
     // current low-passed alike (the part above the band is the controller's answer to
     // encoder noise, 0.2–0.3 A RMS on waist and shoulder, which no model of the motion
     // predicts). Within the goal's 1.2 σ, and within twice what of the sensor's white noise
-    // passes the band filter (σ·√(2·B·dt), B = 3π/(8√2)·f_c its noise bandwidth), which the
+    // passes the band filter (σ·√(2·B·dt), B its noise bandwidth), which the
     // nominal description must exceed on every joint, or the check proves nothing.
-    let bandwidth =
-        3.0 * std::f64::consts::PI / (8.0 * std::f64::consts::SQRT_2) * report.options.band_hz;
+    let bandwidth = octotwin_ident::filter::noise_bandwidth(report.options.band_hz);
     let floor = noise() * (2.0 * bandwidth * 1e-3).sqrt();
     for a in &report.arms {
         println!(
