@@ -9,12 +9,12 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use octotwin::client::{CellClient, fresh_run_id, read_plan};
-use octotwin::msg::{RunOutcome, RunRecord};
-use octotwin::process::ChildLog;
-use octotwin::session::{ZenohArgs, init_logging};
-use octotwin::tasks::{self, Task, TaskKind};
-use octotwin::{Component, Robot};
+use octotwin_core::client::{CellClient, fresh_run_id, read_plan};
+use octotwin_core::msg::{RunOutcome, RunRecord};
+use octotwin_core::process::{ChildLog, LocalCell};
+use octotwin_core::session::{ZenohArgs, init_logging};
+use octotwin_core::tasks::{self, Task, TaskKind};
+use octotwin_core::{Component, Robot};
 
 /// octotwin: distributed digital twin of an eight-joint dual-arm robot.
 #[derive(Parser, Debug)]
@@ -119,7 +119,7 @@ struct DemoArgs {
     #[arg(long, default_value = "paper")]
     method: String,
     /// Most optimiser runs.
-    #[arg(long, default_value_t = octotwin::tuning::MAX_RUNS)]
+    #[arg(long, default_value_t = octotwin_core::tuning::MAX_RUNS)]
     max_runs: u32,
     /// Cycles of the repeatability task.
     #[arg(long, default_value_t = 30)]
@@ -231,10 +231,7 @@ fn demo(args: DemoArgs) -> anyhow::Result<()> {
     };
     let components = [
         ("octotwin-twin", twin_args),
-        (
-            "octotwin-controller",
-            vec!["--runs-dir".into(), "runs".into()],
-        ),
+        ("octotwin-controller", vec![]),
         ("octotwin-viewer", viewer_args),
     ];
     let log = if args.verbose {
@@ -242,7 +239,7 @@ fn demo(args: DemoArgs) -> anyhow::Result<()> {
     } else {
         ChildLog::Warnings
     };
-    let mut local = octotwin::process::spawn_local(&cell, &components, &dir, log)?;
+    let mut local = octotwin_core::process::spawn_local(&cell, &components, &dir, log)?;
     let zenoh = ZenohArgs::endpoints(&cell, &[], &local.endpoints);
     let keys = zenoh.keys()?;
     let session = zenoh.open(Component::Launcher)?;
@@ -263,7 +260,7 @@ fn demo(args: DemoArgs) -> anyhow::Result<()> {
             print_iso(&tasks::iso9283_report(&robot, layout, &record)?);
         }
     } else {
-        optimise_and_report(&args, &cell, &local.endpoints, &robot)?;
+        optimise_and_report(&args, &cell, &mut local, &robot)?;
     }
     // Stop the controller: the viewer (--exit-with controller) then finishes the file.
     local.stop("octotwin-controller");
@@ -285,12 +282,12 @@ fn demo(args: DemoArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The demo's optimisation: the optimiser binary on the demo's cell, then the report of its
-/// runs and journal beside the recording.
+/// The demo's optimisation: the optimiser binary on the demo's cell (stopped if a component
+/// of the cell exits first), then the report of its runs and journal beside the recording.
 fn optimise_and_report(
     args: &DemoArgs,
     cell: &str,
-    endpoints: &[String],
+    local: &mut LocalCell,
     robot: &Robot,
 ) -> anyhow::Result<()> {
     let task = args
@@ -298,7 +295,7 @@ fn optimise_and_report(
         .to_possible_value()
         .map(|v| v.get_name().to_string())
         .unwrap_or_default();
-    let optimizer = octotwin::process::sibling_binary("octotwin-optimizer")?;
+    let optimizer = octotwin_core::process::sibling_binary("octotwin-optimizer")?;
     let mut cmd = std::process::Command::new(optimizer);
     cmd.args(["--cell", cell, "--task", &task, "--method", &args.method])
         .args(["--max-runs", &args.max_runs.to_string()])
@@ -308,13 +305,13 @@ fn optimise_and_report(
             "--out",
             "octotwin-demo-best-plan.json",
         ]);
-    for e in endpoints {
+    for e in &local.endpoints {
         cmd.args(["-e", e]);
     }
     if !args.verbose {
         ChildLog::Warnings.apply(&mut cmd);
     }
-    let status = cmd.status()?;
+    let status = launcher::supervise::run_beside(cmd, local)?;
     anyhow::ensure!(status.success(), "the optimiser failed");
     report(
         std::path::Path::new("runs"),
@@ -344,8 +341,8 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
     let robot = Robot::load_or_reference(args.robot.as_deref())?;
     let mut task = match (&args.task, &args.plan, &args.path) {
         (Some(TaskKind::Excitation), _, _) => {
-            let opts = octotwin::excitation::ExcitationOptions::default();
-            let (task, e) = octotwin::excitation::build(&robot, &opts)?;
+            let opts = octotwin_core::excitation::ExcitationOptions::default();
+            let (task, e) = octotwin_core::excitation::build(&robot, &opts)?;
             // On stderr: `--json` keeps stdout for the record.
             eprintln!(
                 "excitation: {} periods of {} s; condition number of the base regressor {:.1} \

@@ -7,12 +7,12 @@ mod common;
 
 use std::time::{Duration, Instant};
 
-use octotwin::msg::{
+use octotwin_core::msg::{
     ControllerInfo, JointCommand, JointState, Plan, RunOutcome, ShadowInfo, StateFlags, TwinInfo,
     ViewerInfo,
 };
-use octotwin::tasks::{self, TaskKind};
-use octotwin::{Component, JOINTS, Message, Robot, SCHEMA_VERSION};
+use octotwin_core::tasks::{self, TaskKind};
+use octotwin_core::{Component, JOINTS, Message, Robot, SCHEMA_VERSION};
 use zenoh::Wait;
 use zenoh::qos::CongestionControl;
 
@@ -90,10 +90,7 @@ fn every_component_counts_garbage_and_keeps_working() {
         "bad-input",
         &[
             ("octotwin-twin", vec![]),
-            (
-                "octotwin-controller",
-                vec!["--runs-dir".into(), "runs".into()],
-            ),
+            ("octotwin-controller", vec![]),
             (
                 "octotwin-viewer",
                 vec!["--save".into(), "bad-input.rrd".into()],

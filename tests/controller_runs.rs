@@ -6,12 +6,12 @@ mod common;
 
 use std::process::Command;
 
-use octotwin::client::SubmitError;
-use octotwin::kinematics::arm_q;
-use octotwin::msg::{Constraint, LimitKind, PathTiming, Plan, RunOutcome, RunRecord};
-use octotwin::process::sibling_binary;
-use octotwin::tasks::{self, SAFE_SPEED, TaskKind};
-use octotwin::{Arm, Component, JOINTS, Message, Robot, SCHEMA_VERSION};
+use octotwin_core::client::SubmitError;
+use octotwin_core::kinematics::arm_q;
+use octotwin_core::msg::{Constraint, LimitKind, PathTiming, Plan, RunOutcome, RunRecord};
+use octotwin_core::process::sibling_binary;
+use octotwin_core::tasks::{self, SAFE_SPEED, TaskKind};
+use octotwin_core::{Arm, Component, JOINTS, Message, Robot, SCHEMA_VERSION};
 use zenoh::Wait;
 
 fn task_plan(kind: TaskKind, run_id: u64) -> Plan {
@@ -125,7 +125,7 @@ fn the_peg_reaches_the_bottom_of_the_hole_and_rests_there() {
             .filter(|z| (**z - tasks::PEG_BOTTOM).abs() <= 5e-4)
             .count();
         assert!(
-            at_bottom as f64 * octotwin::CONTROL_PERIOD >= tasks::PEG_DWELL,
+            at_bottom as f64 * octotwin_core::CONTROL_PERIOD >= tasks::PEG_DWELL,
             "{arm:?}: {at_bottom} periods at the bottom"
         );
         let acc = record.tcp_accuracy.as_ref().unwrap();
@@ -146,7 +146,7 @@ fn the_peg_reaches_the_bottom_of_the_hole_and_rests_there() {
 #[test]
 fn invalid_plans_are_refused_with_a_reason_and_the_robot_stays_put() {
     let cell = common::twin_and_controller("ctl-invalid");
-    let twin_step = || common::info::<octotwin::msg::TwinInfo>(&cell, Component::Twin).step;
+    let twin_step = || common::info::<octotwin_core::msg::TwinInfo>(&cell, Component::Twin).step;
     let before = twin_step();
     let good = task_plan(TaskKind::PegInHole, 21);
     let mut short = good.clone();

@@ -2,12 +2,12 @@
 //! payloads, and must answer with a value or an error, never a panic. CI runs proptest's
 //! default number of cases; the fuzz run in docs/tests.md sets `PROPTEST_CASES=1000000`.
 
-use octotwin::msg::{
+use octotwin_core::msg::{
     ControllerStatus, JointCommand, JointState, OptimizerStatus, Plan, PlanReply, ResetRequest,
     RunRecord, Setpoint, ShadowAlarm, ShadowResidual, StateFlags,
 };
-use octotwin::tasks::{self, TaskKind};
-use octotwin::{JOINTS, Message, Robot, SCHEMA_VERSION};
+use octotwin_core::tasks::{self, TaskKind};
+use octotwin_core::{JOINTS, Message, Robot, SCHEMA_VERSION};
 use proptest::prelude::*;
 
 fn state() -> Vec<u8> {
@@ -53,7 +53,7 @@ fn timed_plan() -> Vec<u8> {
     let sd = (0..n)
         .map(|k| if k == 0 || k == n - 1 { 0.0 } else { 1.0 })
         .collect();
-    plan.timing = Some(octotwin::msg::PathTiming { s, sd });
+    plan.timing = Some(octotwin_core::msg::PathTiming { s, sd });
     plan.validate().unwrap();
     plan.encode()
 }
@@ -121,7 +121,7 @@ proptest! {
         decode_all(&bytes);
         if let Ok(p) = Plan::decode(&bytes) {
             // What the controller does with an accepted plan: sample it every period.
-            let motion = octotwin::motion::Motion::new(&p);
+            let motion = octotwin_core::motion::Motion::new(&p);
             let end = motion.duration();
             prop_assert!(end.is_finite());
             for k in 0..=100 {

@@ -5,10 +5,10 @@ mod common;
 
 use std::process::Command;
 
-use octotwin::Message;
-use octotwin::msg::Plan;
-use octotwin::process::sibling_binary;
-use octotwin::tasks::{self, TaskKind};
+use octotwin_core::Message;
+use octotwin_core::msg::Plan;
+use octotwin_core::process::sibling_binary;
+use octotwin_core::tasks::{self, TaskKind};
 
 #[test]
 fn the_demo_converges_and_writes_a_recording() {
@@ -21,7 +21,7 @@ fn the_demo_converges_and_writes_a_recording() {
     assert!(stdout.contains("converged"), "{stdout}");
     let best =
         Plan::decode(&std::fs::read(dir.join("octotwin-demo-best-plan.json")).unwrap()).unwrap();
-    let start = tasks::build(&octotwin::Robot::reference(), TaskKind::BShape, 2)
+    let start = tasks::build(&octotwin_core::Robot::reference(), TaskKind::BShape, 2)
         .unwrap()
         .plan;
     assert!(

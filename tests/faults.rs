@@ -6,10 +6,10 @@ mod common;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use octotwin::Message;
-use octotwin::msg::{JointCommand, JointState, RunOutcome, StateFlags};
-use octotwin::tasks::{self, TaskKind};
-use octotwin::{JOINTS, Robot};
+use octotwin_core::Message;
+use octotwin_core::msg::{JointCommand, JointState, RunOutcome, StateFlags};
+use octotwin_core::tasks::{self, TaskKind};
+use octotwin_core::{JOINTS, Robot};
 use zenoh::Wait;
 
 /// The real-time tests of this file take turns: two real-time twins and controllers at
@@ -22,7 +22,7 @@ fn realtime_turn() -> std::sync::MutexGuard<'static, ()> {
         .unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
-fn plan(kind: TaskKind, run_id: u64) -> octotwin::msg::Plan {
+fn plan(kind: TaskKind, run_id: u64) -> octotwin_core::msg::Plan {
     let mut plan = tasks::build(&Robot::reference(), kind, 3).unwrap().plan;
     plan.run_id = run_id;
     plan
@@ -31,9 +31,9 @@ fn plan(kind: TaskKind, run_id: u64) -> octotwin::msg::Plan {
 /// A run that holds the peg-in-hole task's second pose for `seconds`: no motion, so a slow
 /// debug-build controller skipping states cannot trip the limit monitor before the fault
 /// under test.
-fn hold(run_id: u64, seconds: f64) -> octotwin::msg::Plan {
+fn hold(run_id: u64, seconds: f64) -> octotwin_core::msg::Plan {
     let pose = plan(TaskKind::PegInHole, run_id).via[1];
-    octotwin::msg::Plan {
+    octotwin_core::msg::Plan {
         via: vec![pose, pose],
         segment_times: vec![seconds],
         transition_times: vec![0.2, 0.2],
@@ -54,13 +54,13 @@ fn realtime_cell(name: &str, twin_args: &[&str]) -> common::Cell {
         name,
         &[
             ("octotwin-twin", twin.collect()),
-            (
-                "octotwin-controller",
-                vec!["--runs-dir".into(), "runs".into(), "--realtime".into()],
-            ),
+            ("octotwin-controller", vec!["--realtime".into()]),
         ],
     );
-    for component in [octotwin::Component::Twin, octotwin::Component::Controller] {
+    for component in [
+        octotwin_core::Component::Twin,
+        octotwin_core::Component::Controller,
+    ] {
         cell.client()
             .wait_for(component, Duration::from_secs(20))
             .unwrap();
@@ -69,7 +69,7 @@ fn realtime_cell(name: &str, twin_args: &[&str]) -> common::Cell {
 }
 
 /// Sends `plan` and checks that the controller accepted it, without waiting for its record.
-fn submit(cell: &common::Cell, plan: &octotwin::msg::Plan) {
+fn submit(cell: &common::Cell, plan: &octotwin_core::msg::Plan) {
     let replies = cell
         .session
         .get(cell.keys.plan())
@@ -206,7 +206,7 @@ fn a_killed_twin_aborts_the_run_with_a_record() {
         .callback(move |s| {
             let _ = tx.send((
                 Instant::now(),
-                octotwin::msg::RunRecord::decode(&s.payload().to_bytes()).unwrap(),
+                octotwin_core::msg::RunRecord::decode(&s.payload().to_bytes()).unwrap(),
             ));
         })
         .wait()
@@ -251,14 +251,14 @@ fn lockstep_completes_over_a_lossy_link_with_the_same_record() {
                         "3".into(),
                     ],
                 ),
-                (
-                    "octotwin-controller",
-                    vec!["--runs-dir".into(), "runs".into()],
-                ),
+                ("octotwin-controller", vec![]),
             ],
         );
         cell.client()
-            .wait_for(octotwin::Component::Controller, Duration::from_secs(20))
+            .wait_for(
+                octotwin_core::Component::Controller,
+                Duration::from_secs(20),
+            )
             .unwrap();
         let mut record = cell.client().run(&plan(TaskKind::PegInHole, 5)).unwrap();
         record.samples_file = None;
@@ -291,7 +291,7 @@ fn after_a_watchdog_stop_only_an_explicit_re_enable_restarts_the_drives() {
         .unwrap();
     let send = |step: u64, enable: bool| {
         let cmd = JointCommand {
-            schema: octotwin::SCHEMA_VERSION,
+            schema: octotwin_core::SCHEMA_VERSION,
             step,
             current: [0.3; JOINTS],
             enable,

@@ -12,10 +12,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use octotwin::msg::{AlarmClass, Plan, ShadowAlarm};
-use octotwin::process::{ChildGuard, free_loopback_port, sibling_binary};
-use octotwin::session::ZenohArgs;
-use octotwin::{Component, JOINTS, Keys, Message, Robot, SCHEMA_VERSION};
+use octotwin_core::msg::{AlarmClass, Plan, ShadowAlarm};
+use octotwin_core::process::{ChildGuard, free_loopback_port, sibling_binary};
+use octotwin_core::session::ZenohArgs;
+use octotwin_core::{Component, JOINTS, Keys, Message, Robot, SCHEMA_VERSION};
 use serde_json::Value;
 use zenoh::Wait;
 
@@ -170,12 +170,18 @@ fn stand_ins(cell: &str) -> StandIns {
     let info = session
         .declare_queryable(keys.info(Component::Viewer))
         .callback(move |query| {
-            let config = octotwin::msg::ViewerInfo {
+            let config = octotwin_core::msg::ViewerInfo {
                 stats: Default::default(),
                 web_viewer_url: Some(WEB_VIEWER_URL.into()),
                 web_stream_dropped: Some(0),
             };
-            octotwin::session::reply_info(&query, Component::Viewer, &info_keys, &robot, &config);
+            octotwin_core::session::reply_info(
+                &query,
+                Component::Viewer,
+                &info_keys,
+                &robot,
+                &config,
+            );
         })
         .wait()
         .unwrap();
@@ -493,7 +499,7 @@ fn the_fleet_watches_a_mutual_tls_cell_with_the_viewers_role() {
         )
     };
     let _twin = spawn("twin", "octotwin-twin", &["-l", &twin]);
-    let args = ["-e", &twin, "-l", &controller, "--runs-dir", "runs"];
+    let args = ["-e", &twin, "-l", &controller];
     let _controller = spawn("controller", "octotwin-controller", &args);
     // The fleet with the viewer's certificate and configuration (listening elsewhere than a
     // viewer on the same host would: nobody connects to it here, so on any port).

@@ -6,7 +6,7 @@ mod common;
 
 use std::process::Command;
 
-use octotwin::process::sibling_binary;
+use octotwin_core::process::sibling_binary;
 
 fn namespaces_available() -> Result<(), String> {
     let probe = format!("octoprobe{}", std::process::id());

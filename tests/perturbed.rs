@@ -4,20 +4,14 @@
 
 mod common;
 
-use octotwin::msg::{Plan, RunOutcome, RunRecord, TwinInfo};
-use octotwin::tasks::{self, TaskKind};
-use octotwin::{Component, Robot};
+use octotwin_core::msg::{Plan, RunOutcome, RunRecord, TwinInfo};
+use octotwin_core::tasks::{self, TaskKind};
+use octotwin_core::{Component, Robot};
 
 fn run(name: &str, twin: Vec<String>, plan: &Plan) -> (RunRecord, TwinInfo) {
     let cell = common::start(
         name,
-        &[
-            ("octotwin-twin", twin),
-            (
-                "octotwin-controller",
-                vec!["--runs-dir".into(), "runs".into()],
-            ),
-        ],
+        &[("octotwin-twin", twin), ("octotwin-controller", vec![])],
     );
     let client = cell.client();
     for c in [Component::Twin, Component::Controller] {

@@ -10,8 +10,8 @@ use std::process::{Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use octotwin::msg::{JointState, Plan, RunOutcome, RunRecord, StateFlags};
-use octotwin::{JOINTS, Message, SCHEMA_VERSION};
+use octotwin_core::msg::{JointState, Plan, RunOutcome, RunRecord, StateFlags};
+use octotwin_core::{JOINTS, Message, SCHEMA_VERSION};
 use zenoh::Wait;
 
 const CLIENT: &str = "examples/python/octotwin_client.py";

@@ -11,10 +11,10 @@ mod common;
 use std::sync::mpsc;
 use std::time::Duration;
 
-use octotwin::msg::{JointState, RunOutcome, StateFlags};
-use octotwin::process::{ChildGuard, sibling_binary};
-use octotwin::tasks::{self, TaskKind};
-use octotwin::{Component, Message, Robot};
+use octotwin_core::msg::{JointState, RunOutcome, StateFlags};
+use octotwin_core::process::{ChildGuard, sibling_binary};
+use octotwin_core::tasks::{self, TaskKind};
+use octotwin_core::{Component, Message, Robot};
 use zenoh::Wait;
 
 const RUNS: u64 = 4;
@@ -35,10 +35,7 @@ fn realtime_runs_under_load_complete_or_stop_safely_and_every_period_is_accounte
         "realtime-load",
         &[
             ("octotwin-twin", vec!["--realtime".into()]),
-            (
-                "octotwin-controller",
-                vec!["--runs-dir".into(), "runs".into(), "--realtime".into()],
-            ),
+            ("octotwin-controller", vec!["--realtime".into()]),
         ],
     );
     for component in [Component::Twin, Component::Controller] {

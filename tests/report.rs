@@ -8,10 +8,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::OnceLock;
 
-use octotwin::journal::{self, Line};
-use octotwin::msg::RunRecord;
-use octotwin::process::sibling_binary;
-use octotwin::robot::joint_name;
+use octotwin_core::journal::{self, Line};
+use octotwin_core::msg::RunRecord;
+use octotwin_core::process::sibling_binary;
+use octotwin_core::robot::joint_name;
 
 /// A finished optimisation: its runs directory and journal.
 struct Optimised {

@@ -13,11 +13,11 @@ use std::process::Command;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use octotwin::client::CellClient;
-use octotwin::msg::{JointCommand, JointState, RunOutcome, RunRecord};
-use octotwin::process::{ChildGuard, free_loopback_port, sibling_binary};
-use octotwin::tasks::{self, TaskKind};
-use octotwin::{Component, JOINTS, Keys, Message, Robot, SCHEMA_VERSION};
+use octotwin_core::client::CellClient;
+use octotwin_core::msg::{JointCommand, JointState, RunOutcome, RunRecord};
+use octotwin_core::process::{ChildGuard, free_loopback_port, sibling_binary};
+use octotwin_core::tasks::{self, TaskKind};
+use octotwin_core::{Component, JOINTS, Keys, Message, Robot, SCHEMA_VERSION};
 use zenoh::{Config, Session, Wait};
 
 fn deploy(rel: &str) -> PathBuf {
@@ -211,7 +211,7 @@ fn the_cell_obeys_only_its_roles(name: &'static str) {
     let _controller = deployment.spawn(
         "octotwin-controller",
         "controller",
-        &["-e", &twin_ep, "-l", &controller_ep, "--runs-dir", "runs"],
+        &["-e", &twin_ep, "-l", &controller_ep],
     );
     let keys = Keys::new(name).unwrap();
     let both = [twin_ep.as_str(), controller_ep.as_str()];

@@ -8,9 +8,11 @@ mod common;
 use std::sync::mpsc;
 use std::time::Duration;
 
-use octotwin::msg::{AlarmClass, Plan, RunOutcome, ShadowAlarm, ShadowInfo, ShadowStats, TwinInfo};
-use octotwin::tasks::{self, TaskKind};
-use octotwin::{Component, Message, Robot};
+use octotwin_core::msg::{
+    AlarmClass, Plan, RunOutcome, ShadowAlarm, ShadowInfo, ShadowStats, TwinInfo,
+};
+use octotwin_core::tasks::{self, TaskKind};
+use octotwin_core::{Component, Message, Robot};
 use zenoh::Wait;
 
 /// The detection goal: an alarm within 20 ms of the fault's onset.
@@ -42,7 +44,7 @@ fn cell(
 ) {
     let mut twin: Vec<String> = vec!["--noise-seed".into(), "1".into()];
     twin.extend(twin_args.iter().map(|a| a.to_string()));
-    let mut controller: Vec<String> = vec!["--runs-dir".into(), "runs".into()];
+    let mut controller: Vec<String> = vec![];
     controller.extend(controller_args.iter().map(|a| a.to_string()));
     let cell = common::start(
         name,

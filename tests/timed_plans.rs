@@ -7,9 +7,9 @@ mod common;
 
 use std::sync::mpsc;
 
-use octotwin::msg::{JointState, Plan, RunOutcome, RunRecord, StateFlags};
-use octotwin::tasks::{self, TaskKind};
-use octotwin::{Message, Robot};
+use octotwin_core::msg::{JointState, Plan, RunOutcome, RunRecord, StateFlags};
+use octotwin_core::tasks::{self, TaskKind};
+use octotwin_core::{Message, Robot};
 use octotwin_topp::{Limits, timed_plan};
 use zenoh::Wait;
 
@@ -76,7 +76,7 @@ fn time_optimal_timings_run_within_the_limits_and_keep_the_tasks() {
                     "lowest {lowest}"
                 );
                 for c in &plan.constraints {
-                    if let octotwin::msg::Constraint::MaxTcpSpeed { segment, speed } = c {
+                    if let octotwin_core::msg::Constraint::MaxTcpSpeed { segment, speed } = c {
                         let peak = record.segments[segment - 1].peak_tcp_speed;
                         assert!(
                             peak.iter().all(|v| v <= speed),
@@ -109,8 +109,7 @@ fn a_voltage_aware_timing_runs_where_the_current_only_one_saturates_the_bus() {
     let dir = common::scratch("timed-voltage-robot");
     let robot = low_voltage_robot(&dir);
     let robot_arg = vec!["--robot".to_string(), dir.display().to_string()];
-    let mut controller = robot_arg.clone();
-    controller.extend(["--runs-dir".to_string(), "runs".to_string()]);
+    let controller = robot_arg.clone();
     let cell = common::start(
         "timed-voltage",
         &[
@@ -119,7 +118,10 @@ fn a_voltage_aware_timing_runs_where_the_current_only_one_saturates_the_bus() {
         ],
     );
     let client = cell.client();
-    for c in [octotwin::Component::Twin, octotwin::Component::Controller] {
+    for c in [
+        octotwin_core::Component::Twin,
+        octotwin_core::Component::Controller,
+    ] {
         client
             .wait_for(c, std::time::Duration::from_secs(20))
             .unwrap();

@@ -5,8 +5,8 @@
 
 mod common;
 
-use octotwin::msg::{JointCommand, JointState, Setpoint, ShadowResidual, StateFlags};
-use octotwin::{JOINTS, Message, SCHEMA_VERSION};
+use octotwin_core::msg::{JointCommand, JointState, Setpoint, ShadowResidual, StateFlags};
+use octotwin_core::{JOINTS, Message, SCHEMA_VERSION};
 
 /// A reader of the documented primitives.
 struct Bytes<'a>(&'a [u8]);
@@ -159,8 +159,8 @@ fn the_committed_json_schemas_are_those_of_the_rust_types() {
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
     }
-    let messages = octotwin::msg::json_schemas();
-    let schemas = [messages.clone(), octotwin::msg::info_config_schemas()].concat();
+    let messages = octotwin_core::msg::json_schemas();
+    let schemas = [messages.clone(), octotwin_core::msg::info_config_schemas()].concat();
     let mut stale = Vec::new();
     for (kind, schema) in &schemas {
         let path = dir.join(format!("{kind}.json"));
@@ -188,7 +188,7 @@ fn the_committed_json_schemas_are_those_of_the_rust_types() {
     }
     assert!(
         stale.is_empty(),
-        "these JSON Schemas differ from the types in src/msg.rs: {stale:?}; regenerate them \
+        "these JSON Schemas differ from the types in core/src/msg.rs: {stale:?}; regenerate them \
          by running this test with OCTOTWIN_BLESS=1 \
          (`OCTOTWIN_BLESS=1 cargo test --workspace --test wire`) and commit docs/schemas"
     );

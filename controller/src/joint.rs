@@ -13,9 +13,9 @@
 //! dynamics: without it the coupling the per-joint term leaves out is made up by the PID
 //! from tracking error, and the current overshoots the planned one.
 
-use octotwin::kinematics::arm_q;
-use octotwin::msg::Plan;
-use octotwin::{ARM_JOINTS, Arm, JOINTS, JointVec, Robot};
+use octotwin_core::kinematics::arm_q;
+use octotwin_core::msg::Plan;
+use octotwin_core::{ARM_JOINTS, Arm, JOINTS, JointVec, Robot};
 use octotwin_twin::dynamics::RobotModel;
 
 /// What the controllers feed forward besides friction.
@@ -210,9 +210,9 @@ impl JointControllers {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use octotwin::CONTROL_PERIOD;
-    use octotwin::SCHEMA_VERSION;
-    use octotwin::msg::PathTiming;
+    use octotwin_core::CONTROL_PERIOD;
+    use octotwin_core::SCHEMA_VERSION;
+    use octotwin_core::msg::PathTiming;
 
     const BANDWIDTH_HZ: f64 = 5.0;
     const ZERO: JointVec = [0.0; JOINTS];

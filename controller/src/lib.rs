@@ -1,11 +1,13 @@
-//! octotwin controller: follows a plan's trajectory ([`octotwin::trajectory`]) with eight
+//! octotwin controller: follows a plan's trajectory ([`octotwin_core::trajectory`]) with eight
 //! independent joint controllers ([`joint`]), the limit monitor and run recorder ([`run`]),
-//! and the Zenoh node that executes plans against the twin ([`node`]); [`embedded`] runs
-//! the same controller and the twin's simulation in one process, without Zenoh.
+//! the run lifecycle as a state machine without I/O ([`lifecycle`]) and the Zenoh node that
+//! wires it to the twin ([`node`]); [`embedded`] wires the same lifecycle to the twin's
+//! simulation in one process, without Zenoh.
 
 #![warn(missing_docs)]
 
 pub mod embedded;
 pub mod joint;
+pub mod lifecycle;
 pub mod node;
 pub mod run;

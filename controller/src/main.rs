@@ -3,10 +3,10 @@
 use std::path::PathBuf;
 
 use clap::Parser;
-use octotwin::session::{ZenohArgs, init_logging};
-use octotwin::{Component, Robot};
 use octotwin_controller::node::{self, NodeConfig};
 use octotwin_controller::run::RunConfig;
+use octotwin_core::session::{ZenohArgs, init_logging};
+use octotwin_core::{Component, Robot};
 
 /// Trajectory generator and joint controllers of the octotwin dual-arm robot.
 #[derive(Parser, Debug)]
@@ -15,7 +15,7 @@ struct Cli {
     #[command(flatten)]
     zenoh: ZenohArgs,
     #[command(flatten)]
-    realtime_args: octotwin::realtime::RealtimeArgs,
+    realtime_args: octotwin_core::realtime::RealtimeArgs,
     /// The cell runs on the wall clock (a real-time twin, or a robot): take the real-time
     /// measures (SCHED_FIFO, locked memory) where the host permits.
     #[arg(long)]
@@ -36,15 +36,15 @@ struct Cli {
     #[arg(long, default_value_t = RunConfig::default().following_limit)]
     following_limit: f64,
     /// Control period of the twin, s.
-    #[arg(long, default_value_t = octotwin::CONTROL_PERIOD)]
+    #[arg(long, default_value_t = octotwin_core::CONTROL_PERIOD)]
     period: f64,
     /// Where run records (JSON) and samples (CSV) are written.
-    #[arg(long, default_value = "runs")]
+    #[arg(long, default_value_os_t = NodeConfig::default().runs_dir)]
     runs_dir: PathBuf,
     /// Stop a run on these shadow-twin alarm classes (comma-separated: collision,
     /// payload_change, friction_change, encoder_jump, model_lost).
     #[arg(long, value_delimiter = ',', value_name = "CLASSES")]
-    stop_on: Vec<octotwin::msg::AlarmClass>,
+    stop_on: Vec<octotwin_core::msg::AlarmClass>,
 }
 
 fn main() -> anyhow::Result<()> {

@@ -1,6 +1,8 @@
 //! The controller on Zenoh: takes plans (queryable and subscriber on `{p}/plan`), brings the
 //! robot to rest at P_0 (the twin's `reset`, or a slow safe move where there is none), runs
-//! the plan against the state stream, and writes then publishes the run record.
+//! the plan against the state stream, and writes then publishes the run record. What to do
+//! with each input is the [`Lifecycle`]'s; this module only wires it to Zenoh (decoding,
+//! publishing, the reset query) and to the file system (the recorder thread).
 //!
 //! All inputs are decoded in Zenoh's callbacks. A lockstep state (one without the
 //! `REALTIME` flag) is acted on in the state callback itself: the control step and the
@@ -21,15 +23,13 @@ use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
-use octotwin::cartesian::Floors;
-use octotwin::codec::RejectCounter;
-use octotwin::histogram::{LatencyHistogram, micros};
-use octotwin::msg::{
-    AlarmClass, ControllerEvent, ControllerStatus, JointCommand, JointState, Plan, PlanReply,
-    ResetReply, ResetRequest, RunOutcome, RunRecord, Setpoint, ShadowAlarm, StateFlags,
+use octotwin_core::codec::RejectCounter;
+use octotwin_core::histogram::{LatencyHistogram, micros};
+use octotwin_core::msg::{
+    AlarmClass, ControllerEvent, ControllerStatus, JointCommand, JointState, ResetReply,
+    ResetRequest, RunOutcome, RunRecord, Setpoint, ShadowAlarm, StateFlags,
 };
-use octotwin::tasks::safe_timing;
-use octotwin::{Component, JOINTS, JointVec, Keys, Message, Robot, SCHEMA_VERSION};
+use octotwin_core::{Component, Keys, Message, Robot, SCHEMA_VERSION};
 use serde::Serialize;
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::{CongestionControl, Priority};
@@ -38,7 +38,8 @@ use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
 use crate::joint::JointControllers;
-use crate::run::{Run, RunConfig, Step};
+use crate::lifecycle::{Admission, Finished, Lifecycle, Output};
+use crate::run::RunConfig;
 
 /// Options of the controller node.
 #[derive(Clone, Debug, Serialize)]
@@ -56,7 +57,7 @@ pub struct NodeConfig {
     /// Shadow-twin alarm classes that stop a run (protective stop: drives off, brakes on).
     pub stop_on: Vec<AlarmClass>,
     /// The real-time measures taken at start-up.
-    pub realtime: octotwin::realtime::RealtimeMeasures,
+    pub realtime: octotwin_core::realtime::RealtimeMeasures,
 }
 
 impl Default for NodeConfig {
@@ -68,7 +69,7 @@ impl Default for NodeConfig {
             runs_dir: PathBuf::from("runs"),
             twin_timeout: 2.0,
             stop_on: Vec::new(),
-            realtime: octotwin::realtime::RealtimeMeasures::default(),
+            realtime: octotwin_core::realtime::RealtimeMeasures::default(),
         }
     }
 }
@@ -79,18 +80,6 @@ impl NodeConfig {
         JointControllers::new(robot, self.bandwidth_hz, self.run.period, self.gravity_ff)
     }
 }
-
-/// The reset that brings the twin to rest at the start of `plan`, with its payload.
-pub fn reset_request(plan: &Plan) -> ResetRequest {
-    ResetRequest {
-        schema: SCHEMA_VERSION,
-        q: Some(plan.via[0]),
-        payload: Some(plan.payload),
-    }
-}
-
-/// Why a run ends when the twin reports a protective stop during it.
-pub const PROTECTIVE_STOP_REASON: &str = "the twin made a protective stop";
 
 enum Event {
     /// A state, with the instant its sample arrived.
@@ -108,14 +97,6 @@ enum ResetError {
     NoReply,
     /// A twin answered with an error, or the answer did not decode.
     Refused(String),
-}
-
-/// A plan waiting for, or in, execution.
-enum Phase {
-    /// Slow safe move to P_0 of `plan` (no twin reset available).
-    Approach(Run, Box<Plan>),
-    /// Executing the plan.
-    Execute(Run),
 }
 
 /// Runs the controller until the session closes.
@@ -136,22 +117,16 @@ pub fn run(
     }
     .spawn()?;
     let node = Arc::new(Mutex::new(Node {
+        lifecycle: Lifecycle::new(robot, config),
         recorder,
         session: session.clone(),
         keys: keys.clone(),
         robot: robot.clone(),
         config: config.clone(),
-        controllers: config.controllers(robot),
         command,
         setpoint,
         rejected: rejected.clone(),
-        last_state: None,
-        last_command: None,
-        disabling: false,
-        runs: 0,
         handling: LatencyHistogram::default(),
-        phase: None,
-        last_progress: Instant::now(),
     }));
     let inputs = Inputs::declare(session, keys, config, (&tx, &node), &rejected)?;
     drop(tx);
@@ -161,7 +136,7 @@ pub fn run(
         .wait()
         .map_err(zerr("liveliness token"))?;
     tracing::info!(cell = keys.prefix(), runs_dir = %config.runs_dir.display(), "controller ready");
-    event_loop(&node, &rx, Duration::from_secs_f64(config.twin_timeout));
+    event_loop(&node, &rx);
     drop(inputs); // undeclared: no new callback takes the node
     drop(node); // closes the recorder's channel: it writes what is queued, then ends
     if recorder_thread.join().is_err() {
@@ -356,50 +331,35 @@ fn newest_state(
     (state, arrived)
 }
 
+/// The lifecycle wired to Zenoh: its outputs published, its finished runs to the recorder.
 struct Node {
+    lifecycle: Lifecycle,
     /// Finished runs to the recorder thread.
     recorder: Sender<Finished>,
     session: Session,
     keys: Keys,
     robot: Robot,
     config: NodeConfig,
-    controllers: JointControllers,
     command: Publisher<'static>,
     setpoint: Publisher<'static>,
     rejected: Arc<RejectCounter>,
-    last_state: Option<JointState>,
-    /// The last command sent, sent again if the twin repeats its state.
-    last_command: Option<JointCommand>,
-    /// After a run ends, drives-off answers every state until the twin reports its drives
-    /// off: a lockstep twin may already be a step ahead of the one the stop was sent for (it
-    /// drops a command for an old step), and a lossy link may lose the command; an enabled
-    /// twin left without commands would end in a watchdog stop.
-    disabling: bool,
-    runs: u64,
     /// Arrival of a state during a run to its command sent (and the setpoint), µs.
     handling: LatencyHistogram,
-    /// The plan waiting for, or in, execution.
-    phase: Option<Phase>,
-    /// When the run last saw a new state step (or started).
-    last_progress: Instant,
 }
 
-/// The loop thread: every event but lockstep states, until the channel closes. A run that
-/// sees no new state step for `timeout` is aborted (silence, or the twin repeating a state
-/// whose command it keeps refusing).
-fn event_loop(node: &Mutex<Node>, rx: &Receiver<Event>, timeout: Duration) {
+/// The loop thread: every event but lockstep states, until the channel closes; it wakes
+/// when the run's timeout falls due.
+fn event_loop(node: &Mutex<Node>, rx: &Receiver<Event>) {
     // Events taken out of the channel while looking for the newest state.
     let mut backlog = VecDeque::new();
     loop {
         // Lockstep states do not come through here: wake when the run's timeout falls due.
-        let wait = match &*lock(node) {
-            Node {
-                phase: Some(_),
-                last_progress,
-                ..
-            } => timeout.saturating_sub(last_progress.elapsed()),
-            _ => Duration::from_secs(3600),
-        };
+        let wait = lock(node)
+            .lifecycle
+            .deadline()
+            .map_or(Duration::from_secs(3600), |due| {
+                due.saturating_duration_since(Instant::now())
+            });
         let event = match backlog
             .pop_front()
             .map(Ok)
@@ -409,7 +369,7 @@ fn event_loop(node: &Mutex<Node>, rx: &Receiver<Event>, timeout: Duration) {
             Err(RecvTimeoutError::Timeout) => None,
             Err(RecvTimeoutError::Disconnected) => return,
         };
-        lock(node).check_progress(timeout);
+        lock(node).apply(|l| l.tick(Instant::now()));
         let Some(event) = event else { continue };
         match event {
             Event::State(state, arrived) => {
@@ -420,18 +380,14 @@ fn event_loop(node: &Mutex<Node>, rx: &Receiver<Event>, timeout: Duration) {
             }
             Event::PlanQuery(query) => on_plan_query(node, &query),
             Event::PlanPut(bytes) => {
-                let (_, plan) = lock(node).check_plan(&bytes);
-                if let Some(plan) = plan {
-                    start(node, plan);
+                let reset = lock(node).admit(&bytes).reset;
+                if let Some(reset) = reset {
+                    start(node, &reset);
                 }
             }
             Event::Info(query) => lock(node).info(&query),
-            Event::TwinGone => lock(node).abort_run("the twin's liveliness token disappeared"),
-            Event::Alarm(alarm) => {
-                let mut n = lock(node);
-                let phase = n.phase.take();
-                n.phase = n.on_alarm(phase, alarm);
-            }
+            Event::TwinGone => lock(node).apply(Lifecycle::twin_gone),
+            Event::Alarm(alarm) => lock(node).apply(|l| l.on_alarm(alarm)),
         }
     }
 }
@@ -443,24 +399,28 @@ fn on_plan_query(node: &Mutex<Node>, query: &Query) {
         .payload()
         .map(|p| p.to_bytes().into_owned())
         .unwrap_or_default();
-    let (reply, plan) = lock(node).check_plan(&bytes);
-    if reply.accepted {
-        octotwin::session::reply(query, &reply);
+    let admission = lock(node).admit(&bytes);
+    if admission.reply.accepted {
+        octotwin_core::session::reply(query, &admission.reply);
     } else {
-        octotwin::session::reply_err(query, &reply);
+        octotwin_core::session::reply_err(query, &admission.reply);
     }
-    if let Some(plan) = plan {
-        start(node, plan);
+    if let Some(reset) = admission.reset {
+        start(node, &reset);
     }
 }
 
-/// Starts an accepted plan: resets the twin to its start (without holding the node), then
-/// executes it, or moves slowly to its start where there is no twin reset.
-fn start(node: &Mutex<Node>, plan: Plan) {
-    let (session, key, timeout) = lock(node).prepare(&plan);
-    let has_state = || lock(node).last_state.is_some();
-    let reply = reset_twin(&session, &key, &reset_request(&plan), timeout, has_state);
-    lock(node).begin(plan, reply);
+/// Starts an accepted plan: asks the twin for its reset (without holding the node) and
+/// hands the answer to the lifecycle.
+fn start(node: &Mutex<Node>, reset: &ResetRequest) {
+    let (session, key, timeout) = {
+        let n = lock(node);
+        let timeout = Duration::from_secs_f64(n.config.twin_timeout);
+        (n.session.clone(), n.keys.twin_reset(), timeout)
+    };
+    let has_state = || lock(node).lifecycle.has_state();
+    let reply = reset_twin(&session, &key, reset, timeout, has_state);
+    lock(node).reset_answer(reply);
 }
 
 /// Resets the twin to the plan's start. Before the first state, a query that no twin
@@ -509,368 +469,93 @@ fn query_reset(session: &Session, key: &str, req: &ResetRequest) -> Result<Reset
 }
 
 impl Node {
-    /// Aborts a run that has seen no new state step for `timeout`.
-    fn check_progress(&mut self, timeout: Duration) {
-        if self.phase.is_some() && self.last_progress.elapsed() >= timeout {
-            self.abort_run("no new state from the twin within the timeout");
-        }
+    /// Feeds one input to the lifecycle and carries out what it asks.
+    fn apply<R>(&mut self, input: impl FnOnce(&mut Lifecycle) -> R) -> R {
+        let result = input(&mut self.lifecycle);
+        self.carry_out();
+        result
     }
 
-    /// Aborts the run, if any, for `reason`.
-    fn abort_run(&mut self, reason: &str) {
-        if self.phase.is_some() {
-            let phase = self.phase.take();
-            self.phase = self.abort(phase, reason);
-        }
-    }
-
-    /// One (newest) state: keeps it as the last state, repeats drives-off while the twin
-    /// still reports its drives on after a run, and advances the run, if any.
+    /// One (newest) state; its handling time is recorded while a run goes on.
     fn on_state(&mut self, state: JointState, arrived: Instant) {
-        let new_step = self
-            .last_state
-            .as_ref()
-            .is_none_or(|s| s.step != state.step);
-        self.last_state = Some(state.clone());
-        if self.phase.is_none() && self.disabling {
-            self.disabling = state.flags.contains(StateFlags::ENABLED);
-            if self.disabling {
-                self.send(state.step, [0.0; JOINTS], false);
-            }
-        }
-        self.drive(&state, new_step, arrived);
-    }
-
-    /// Advances the run, if any, by `state` (a new step counts as progress; the handling
-    /// time is recorded while the run goes on).
-    fn drive(&mut self, state: &JointState, new_step: bool, arrived: Instant) {
-        if let Some(p) = self.phase.take() {
-            if new_step {
-                self.last_progress = Instant::now();
-            }
-            self.phase = self.advance(p, state);
-            if self.phase.is_some() {
-                self.handling.record(micros(arrived.elapsed()));
-            }
+        if self.apply(|l| l.on_state(state, Instant::now())) {
+            self.handling.record(micros(arrived.elapsed()));
         }
     }
 
-    /// Decodes and validates a plan; publishes the verdict on the status key.
-    fn check_plan(&self, bytes: &[u8]) -> (PlanReply, Option<Plan>) {
-        let busy = self.phase.is_some();
-        let result = Plan::decode(bytes)
-            .map_err(|e| {
-                self.rejected.reject(&self.keys.plan(), &e);
-                e.to_string()
-            })
-            .and_then(|p| {
-                // Outside this robot's limits: as much a rejected payload as a malformed one.
-                p.check_limits(&self.robot).map(|_| p).map_err(|reason| {
-                    let e = octotwin::DecodeError::Invalid {
-                        kind: Plan::KIND,
-                        reason,
-                    };
-                    self.rejected.reject(&self.keys.plan(), &e);
-                    e.to_string()
-                })
-            });
-        // A valid plan that arrives during a run is refused for now only.
-        let retry = busy && result.is_ok();
-        let result = result.and_then(|p| {
-            if busy {
-                Err(format!("busy with another run; run {} refused", p.run_id))
-            } else {
-                Ok(p)
-            }
-        });
-        let run_id = match &result {
-            Ok(p) => p.run_id,
-            Err(_) => serde_json::from_slice::<serde_json::Value>(bytes)
-                .ok()
-                .and_then(|v| v["run_id"].as_u64())
-                .unwrap_or(0),
-        };
-        let (reply, plan) = match result {
-            Ok(plan) => (
-                PlanReply {
-                    schema: SCHEMA_VERSION,
-                    run_id,
-                    accepted: true,
-                    reason: None,
-                    retry: false,
-                },
-                Some(plan),
-            ),
-            Err(reason) => {
-                tracing::warn!(run_id, "plan refused: {reason}");
-                (
-                    PlanReply {
-                        schema: SCHEMA_VERSION,
-                        run_id,
-                        accepted: false,
-                        reason: Some(reason),
-                        retry,
-                    },
-                    None,
-                )
-            }
-        };
-        let event = if reply.accepted {
-            ControllerEvent::Accepted
-        } else {
-            ControllerEvent::Rejected
-        };
-        self.status(run_id, event, reply.reason.clone());
-        (reply, plan)
+    /// The twin's answer to the reset; the handling time of a state acted on at once counts
+    /// from here (the state's arrival was before the run).
+    fn reset_answer(&mut self, reply: Result<ResetReply, String>) {
+        let now = Instant::now();
+        if self.apply(|l| l.reset_answer(reply, now)) {
+            self.handling.record(micros(now.elapsed()));
+        }
     }
 
-    fn status(&self, run_id: u64, event: ControllerEvent, detail: Option<String>) {
-        publish_status(&self.session, &self.keys, run_id, event, detail);
+    /// A plan's bytes: the lifecycle's verdict, a bad payload counted as rejected.
+    fn admit(&mut self, bytes: &[u8]) -> Admission {
+        let admission = self.apply(|l| l.admit(bytes));
+        if let Some(e) = &admission.invalid {
+            self.rejected.reject(&self.keys.plan(), e);
+        }
+        admission
     }
 
-    /// Readies the node for `plan`: announces it, resets the controllers; returns what the
-    /// twin reset needs (session, key, how long to retry before the first state).
-    fn prepare(&mut self, plan: &Plan) -> (Session, String, Duration) {
-        self.disabling = false;
-        octotwin::session::publish(&self.session, &self.keys.active_plan(), plan);
-        self.controllers.reset();
-        self.last_command = None;
-        self.runs += 1;
-        let timeout = Duration::from_secs_f64(self.config.twin_timeout);
-        (self.session.clone(), self.keys.twin_reset(), timeout)
-    }
-
-    /// Brings the robot to rest at P_0 after the twin's `reset` answer: executes the plan
-    /// from the reset state (acted on at once if it came while the reset was awaited), or,
-    /// without a reset, moves slowly to P_0 first.
-    fn begin(&mut self, plan: Plan, reset: Result<ResetReply, String>) {
-        self.last_progress = Instant::now();
-        match reset {
-            Ok(reply) => {
-                tracing::info!(run = plan.run_id, step = reply.step, label = %plan.label, "run started after reset");
-                self.status(plan.run_id, ControllerEvent::Started, None);
-                let run = Run::new(plan, &self.robot, self.config.run.clone(), reply.step);
-                self.phase = Some(Phase::Execute(run));
-                // Its handling time counts from here: the state's arrival was before the run.
-                if let Some(state) = self.last_state.clone().filter(|s| s.step == reply.step) {
-                    self.drive(&state, true, Instant::now());
+    /// Publishes the lifecycle's outputs in order and hands finished runs to the recorder.
+    fn carry_out(&mut self) {
+        for output in self.lifecycle.outputs() {
+            match output {
+                Output::Command(cmd) => {
+                    if let Err(e) = self.command.put(cmd.encode()).wait() {
+                        tracing::warn!("publishing command: {e}");
+                    }
+                }
+                Output::Setpoint(sp) => {
+                    let _ = self.setpoint.put(sp.encode()).wait();
+                }
+                Output::Status(status) => {
+                    octotwin_core::session::publish(
+                        &self.session,
+                        &self.keys.controller_status(),
+                        &status,
+                    );
+                }
+                Output::ActivePlan(plan) => {
+                    octotwin_core::session::publish(
+                        &self.session,
+                        &self.keys.active_plan(),
+                        &*plan,
+                    );
+                }
+                Output::Finished(finished) => {
+                    if let Err(mpsc::SendError(f)) = self.recorder.send(*finished) {
+                        // The recorder is gone (it panicked): write here rather than lose it.
+                        tracing::error!(
+                            "recorder thread gone; writing run {} here",
+                            f.run.plan.run_id
+                        );
+                        RecordWriter {
+                            session: self.session.clone(),
+                            keys: self.keys.clone(),
+                            runs_dir: self.config.runs_dir.clone(),
+                        }
+                        .write(f);
+                    }
                 }
             }
-            Err(why) => self.phase = self.approach(plan, &why),
-        }
-    }
-
-    /// Without a twin reset: the slow safe move from the last state to P_0 of `plan`.
-    fn approach(&mut self, plan: Plan, why: &str) -> Option<Phase> {
-        let Some(state) = self.last_state.clone() else {
-            self.abort_plan(
-                &plan,
-                &format!("no twin reset ({why}) and no robot state yet"),
-            );
-            return None;
-        };
-        tracing::info!(
-            run = plan.run_id,
-            "no twin reset ({why}): slow safe move to P_0"
-        );
-        let mut start = state.step;
-        if state.flags.contains(StateFlags::PROTECTIVE_STOP) {
-            // A new plan is the operator's explicit re-enable: acknowledge the stop.
-            self.send(state.step, [0.0; JOINTS], false);
-            start += 1;
-        }
-        let approach = approach_plan(&self.robot, &state.q, &plan);
-        Some(Phase::Approach(
-            Run::new(approach, &self.robot, self.config.run.clone(), start),
-            Box::new(plan),
-        ))
-    }
-
-    /// One state during a run.
-    fn advance(&mut self, phase: Phase, state: &JointState) -> Option<Phase> {
-        let run = match &phase {
-            Phase::Approach(run, _) | Phase::Execute(run) => run,
-        };
-        if state.step < run.start_step {
-            return Some(phase); // from before the reset
-        }
-        if let Some(cmd) = &self.last_command
-            && cmd.step == state.step
-        {
-            // The twin repeated a state: our command was lost. Send it again.
-            let _ = self.command.put(cmd.encode()).wait();
-            return Some(phase);
-        }
-        if state.flags.contains(StateFlags::PROTECTIVE_STOP) && state.step > run.start_step {
-            return self.abort(Some(phase), PROTECTIVE_STOP_REASON);
-        }
-        let (mut run, next) = match phase {
-            Phase::Approach(run, plan) => (run, Some(plan)),
-            Phase::Execute(run) => (run, None),
-        };
-        match run.step(state, &mut self.controllers) {
-            Step::Command(out, desired) => {
-                self.send(state.step, out.current, true);
-                let sp = Setpoint {
-                    schema: SCHEMA_VERSION,
-                    step: state.step,
-                    run_id: run.plan.run_id,
-                    time: run.time_of(state),
-                    segment: desired.segment as u32,
-                    q: desired.q,
-                    qd: desired.qd,
-                    qdd: desired.qdd,
-                    current: out.current,
-                };
-                let _ = self.setpoint.put(sp.encode()).wait();
-                Some(match next {
-                    Some(plan) => Phase::Approach(run, plan),
-                    None => Phase::Execute(run),
-                })
-            }
-            Step::Done(outcome) => match next {
-                Some(plan) if outcome == RunOutcome::Completed => {
-                    // At rest at P_0: the real run starts with the next state.
-                    self.controllers.reset();
-                    self.send(state.step, hold_current(&run), true);
-                    self.status(plan.run_id, ControllerEvent::Started, None);
-                    Some(Phase::Execute(Run::new(
-                        *plan,
-                        &self.robot,
-                        self.config.run.clone(),
-                        state.step.saturating_add(1),
-                    )))
-                }
-                Some(plan) => {
-                    self.send(state.step, [0.0; JOINTS], false);
-                    self.disabling = true;
-                    self.abort_plan(&plan, "the slow move to P_0 tripped a limit");
-                    None
-                }
-                None => {
-                    self.send(state.step, [0.0; JOINTS], false);
-                    self.disabling = true;
-                    self.finish(run, outcome, None, None);
-                    None
-                }
-            },
-        }
-    }
-
-    fn send(&mut self, step: u64, current: JointVec, enable: bool) {
-        let cmd = JointCommand {
-            schema: SCHEMA_VERSION,
-            step,
-            current,
-            enable,
-        };
-        if let Err(e) = self.command.put(cmd.encode()).wait() {
-            tracing::warn!("publishing command: {e}");
-        }
-        self.last_command = Some(cmd);
-    }
-
-    /// A shadow alarm of a `stop_on` class during a run (or the approach to its start),
-    /// raised at or after its first state, stops it: drives off, and a record that names
-    /// the alarm.
-    fn on_alarm(&mut self, phase: Option<Phase>, alarm: ShadowAlarm) -> Option<Phase> {
-        let stops = !alarm.refined && self.config.stop_on.contains(&alarm.class);
-        let started = match &phase {
-            Some(Phase::Execute(run) | Phase::Approach(run, _)) => run.start_step,
-            None => return None,
-        };
-        if !stops || alarm.step < started {
-            return phase;
-        }
-        tracing::warn!(?alarm, "protective stop on a shadow alarm");
-        if let Some(step) = self.last_state.as_ref().map(|s| s.step) {
-            self.send(step, [0.0; JOINTS], false);
-        }
-        self.disabling = true;
-        let reason = format!(
-            "protective stop: shadow alarm {} on joint {} ({:.4} over {:.4}) at {:.3} s",
-            alarm.class.name(),
-            alarm.joint,
-            alarm.value,
-            alarm.threshold,
-            alarm.sim_time
-        );
-        let run = match phase {
-            Some(Phase::Execute(run)) => run,
-            // Stopped before it started: the record is the plan's, with no samples.
-            Some(Phase::Approach(_, plan)) => {
-                Run::new(*plan, &self.robot, self.config.run.clone(), 0)
-            }
-            None => return None,
-        };
-        self.finish(run, RunOutcome::Aborted, Some(reason), Some(alarm));
-        None
-    }
-
-    fn abort(&mut self, phase: Option<Phase>, reason: &str) -> Option<Phase> {
-        if let Some(step) = self.last_state.as_ref().map(|s| s.step) {
-            self.send(step, [0.0; JOINTS], false);
-        }
-        self.disabling = true;
-        match phase {
-            Some(Phase::Execute(run)) => {
-                self.finish(run, RunOutcome::Aborted, Some(reason.into()), None)
-            }
-            Some(Phase::Approach(_, plan)) => self.abort_plan(&plan, reason),
-            None => {}
-        }
-        None
-    }
-
-    /// Records and publishes an aborted run that never started.
-    fn abort_plan(&mut self, plan: &Plan, reason: &str) {
-        let run = Run::new(plan.clone(), &self.robot, self.config.run.clone(), 0);
-        self.finish(run, RunOutcome::Aborted, Some(reason.into()), None);
-    }
-
-    /// Hands a finished run to the recorder thread (files and publication off the loop).
-    fn finish(
-        &mut self,
-        run: Run,
-        outcome: RunOutcome,
-        reason: Option<String>,
-        alarm: Option<ShadowAlarm>,
-    ) {
-        let finished = Finished {
-            run,
-            outcome,
-            reason,
-            alarm,
-        };
-        if let Err(mpsc::SendError(f)) = self.recorder.send(finished) {
-            // The recorder is gone (it panicked): write on this thread rather than lose it.
-            tracing::error!(
-                "recorder thread gone; writing run {} here",
-                f.run.plan.run_id
-            );
-            self.record_writer().write(f);
-        }
-    }
-
-    fn record_writer(&self) -> RecordWriter {
-        RecordWriter {
-            session: self.session.clone(),
-            keys: self.keys.clone(),
-            runs_dir: self.config.runs_dir.clone(),
         }
     }
 
     fn info(&self, query: &Query) {
-        let busy = self.phase.is_some();
-        let config = octotwin::msg::ControllerInfo {
+        let config = octotwin_core::msg::ControllerInfo {
             node: serde_json::json!(self.config),
-            gains: serde_json::json!(self.controllers.gains()),
-            busy,
-            runs: self.runs,
+            gains: serde_json::json!(self.lifecycle.controllers().gains()),
+            busy: self.lifecycle.busy(),
+            runs: self.lifecycle.runs(),
             rejected: self.rejected.count(),
             handling: self.handling.spread(),
         };
-        octotwin::session::reply_info(
+        octotwin_core::session::reply_info(
             query,
             Component::Controller,
             &self.keys,
@@ -893,14 +578,6 @@ fn record_stem(dir: &Path, id: u64) -> String {
         .unwrap_or(base) // unreachable: the candidates never end
 }
 
-/// A finished run on its way to disk and the network.
-struct Finished {
-    run: Run,
-    outcome: RunOutcome,
-    reason: Option<String>,
-    alarm: Option<ShadowAlarm>,
-}
-
 /// Writes finished runs' records (JSON) and samples (CSV), then publishes the record and the
 /// controller status. It runs on a thread of its own under the normal scheduling policy: a
 /// run's files take tens of milliseconds, which on the thread that ends the run (Zenoh's
@@ -920,7 +597,7 @@ impl RecordWriter {
         let handle = std::thread::Builder::new()
             .name("recorder".into())
             .spawn(move || {
-                octotwin::realtime::leave_realtime();
+                octotwin_core::realtime::leave_realtime();
                 for finished in rx {
                     self.write(finished);
                 }
@@ -929,18 +606,11 @@ impl RecordWriter {
     }
 
     fn write(&self, f: Finished) {
-        let Finished {
-            run,
-            outcome,
-            reason,
-            alarm,
-        } = f;
-        let mut record = run.record(outcome, reason.clone());
-        record.alarm = alarm;
+        let mut record = f.record();
         let dir = &self.runs_dir;
         let stem = record_stem(dir, record.run_id);
         let csv = dir.join(format!("{stem}.csv"));
-        match run.write_samples(&csv) {
+        match f.run.write_samples(&csv) {
             Ok(()) => record.samples_file = Some(csv.display().to_string()),
             Err(e) => tracing::error!("writing samples of run {}: {e}", record.run_id),
         }
@@ -967,54 +637,20 @@ impl RecordWriter {
         if let Err(e) = put {
             tracing::error!("publishing record: {e}");
         }
-        let event = match outcome {
+        let event = match f.outcome {
             RunOutcome::Completed => ControllerEvent::Completed,
             RunOutcome::Tripped => ControllerEvent::Tripped,
             RunOutcome::Aborted => ControllerEvent::Aborted,
         };
-        let detail = reason.or_else(|| record.trip.as_ref().map(|t| format!("{t:?}")));
-        publish_status(&self.session, &self.keys, record.run_id, event, detail);
+        let detail = f
+            .reason
+            .or_else(|| record.trip.as_ref().map(|t| format!("{t:?}")));
+        let status = ControllerStatus {
+            schema: SCHEMA_VERSION,
+            run_id: record.run_id,
+            event,
+            detail,
+        };
+        octotwin_core::session::publish(&self.session, &self.keys.controller_status(), &status);
     }
-}
-
-/// Publishes a [`ControllerStatus`] event of run `run_id`.
-fn publish_status(
-    session: &Session,
-    keys: &Keys,
-    run_id: u64,
-    event: ControllerEvent,
-    detail: Option<String>,
-) {
-    let status = ControllerStatus {
-        schema: SCHEMA_VERSION,
-        run_id,
-        event,
-        detail,
-    };
-    octotwin::session::publish(session, &keys.controller_status(), &status);
-}
-
-/// The slow safe move from `from` to the plan's P_0 (rest to rest, safe timing).
-fn approach_plan(robot: &Robot, from: &JointVec, plan: &Plan) -> Plan {
-    let via = vec![*from, plan.via[0]];
-    let (segment_times, transition_times) = safe_timing(robot, &via, &Floors::none(1));
-    Plan {
-        schema: SCHEMA_VERSION,
-        run_id: plan.run_id,
-        via,
-        segment_times,
-        transition_times,
-        payload: plan.payload,
-        tcp_path: None,
-        constraints: Vec::new(),
-        timing: None,
-        label: format!("approach for run {}", plan.run_id),
-    }
-}
-
-/// The currents of the last recorded period (to hold the pose between two phases).
-fn hold_current(run: &Run) -> JointVec {
-    run.rows()
-        .last()
-        .map_or([0.0; JOINTS], |r| r.output.current)
 }

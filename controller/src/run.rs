@@ -4,16 +4,16 @@
 use std::path::Path;
 
 use nalgebra::Vector3;
-use octotwin::cartesian::{Corner, Outline, point_segment_distance};
-use octotwin::kinematics::arm_q;
-use octotwin::motion::Motion;
-use octotwin::msg::{
+use octotwin_core::cartesian::{Corner, Outline, point_segment_distance};
+use octotwin_core::kinematics::arm_q;
+use octotwin_core::motion::Motion;
+use octotwin_core::msg::{
     CornerError, JointState, LimitKind, Plan, RunOutcome, RunRecord, SegmentStats, StrokeError,
     TcpAccuracy, TimeBound, TransitionStats, Trip,
 };
-use octotwin::samples::SampleRow;
-use octotwin::trajectory::Sample;
-use octotwin::{Arm, JOINTS, JointVec, Robot, SCHEMA_VERSION, tuning};
+use octotwin_core::samples::SampleRow;
+use octotwin_core::trajectory::Sample;
+use octotwin_core::{Arm, JOINTS, JointVec, Robot, SCHEMA_VERSION, tuning};
 
 use crate::joint::{FeedForward, JointControllers, Output};
 
@@ -48,7 +48,7 @@ pub struct RunConfig {
 impl Default for RunConfig {
     fn default() -> Self {
         RunConfig {
-            period: octotwin::CONTROL_PERIOD,
+            period: octotwin_core::CONTROL_PERIOD,
             trip_factor: 1.2,
             position_margin: 0.01,
             following_limit: 0.2,
@@ -526,7 +526,7 @@ impl Run {
             current_cmd: r.output.current,
             torque: r.torque,
         });
-        octotwin::samples::write_csv(path, rows)
+        octotwin_core::samples::write_csv(path, rows)
     }
 }
 
@@ -551,11 +551,11 @@ fn peak<'a>(values: impl Iterator<Item = &'a JointVec>) -> JointVec {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
-    use octotwin::msg::StateFlags;
-    use octotwin::tasks::{self, TaskKind};
-    use octotwin::{CONTROL_PERIOD, Message};
+    use octotwin_core::msg::StateFlags;
+    use octotwin_core::tasks::{self, TaskKind};
+    use octotwin_core::{CONTROL_PERIOD, Message};
 
     /// A measured state at step `step` equal to the desired motion `d` (perfect tracking),
     /// with every current at `current`.
@@ -641,7 +641,7 @@ mod tests {
 
     /// A three-via plan with dyadic times: transitions [0, 0.5], [1.0, 1.5], [2.0, 2.5] s,
     /// segment spans [0.25, 1.25] and [1.25, 2.25] s, p_tot = 2.5 s.
-    fn small_plan() -> Plan {
+    pub(crate) fn small_plan() -> Plan {
         let plan = Plan {
             schema: SCHEMA_VERSION,
             run_id: 7,

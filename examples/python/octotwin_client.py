@@ -44,7 +44,7 @@ FLAG_NAMES = [
     "realtime",
     "voltage_saturated",
 ]
-# The safe timing of src/tasks.rs: cruise at this fraction of the velocity limit, blend
+# The safe timing of core/src/tasks.rs: cruise at this fraction of the velocity limit, blend
 # over at least this long.
 SAFE_SPEED = 0.3
 SAFE_BLEND = 0.4

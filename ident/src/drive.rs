@@ -22,7 +22,7 @@
 //! of it ([`at_instants`]).
 
 use nalgebra::{SMatrix, SVector};
-use octotwin::samples::SampleRow;
+use octotwin_core::samples::SampleRow;
 use serde::{Deserialize, Serialize};
 
 /// A joint's drive response fitted from one run.

@@ -33,12 +33,12 @@
 use std::path::Path;
 
 use anyhow::{Context, ensure};
-use octotwin::kinematics::arm_q;
-use octotwin::regressor::{
+use octotwin_core::kinematics::arm_q;
+use octotwin_core::regressor::{
     ARM_PARAMS, BaseStructure, arm_regressor, link_parameters, standard_parameters,
 };
-use octotwin::robot::{ARM_JOINTS, Arm, JOINTS, Robot};
-use octotwin::samples::SampleRow;
+use octotwin_core::robot::{ARM_JOINTS, Arm, JOINTS, Robot};
+use octotwin_core::samples::SampleRow;
 use serde::{Deserialize, Serialize};
 
 use crate::drive::{DriveResponse, at_instants};
@@ -369,8 +369,8 @@ fn clear_of_reversals(qd: &[[f64; JOINTS]], j: usize, min_speed: f64, guard: usi
 /// Reads one run's samples file for identification: every line must parse and every value
 /// be finite; an empty file, a foreign header or a truncated line is an error naming it.
 pub fn read_run(path: &Path) -> anyhow::Result<Vec<SampleRow>> {
-    let read =
-        octotwin::samples::read_csv(path).with_context(|| format!("reading {}", path.display()))?;
+    let read = octotwin_core::samples::read_csv(path)
+        .with_context(|| format!("reading {}", path.display()))?;
     if let Some(problem) = read.problem {
         anyhow::bail!(
             "{}: {problem} (a truncated file, or not a samples file)",
@@ -429,7 +429,7 @@ pub fn identify(
             .clone()
             .try_into()
             .map_err(|_| anyhow::anyhow!("internal: wrong parameter count"))?;
-        octotwin::regressor::apply_parameters(&mut robot, arm, &theta)
+        octotwin_core::regressor::apply_parameters(&mut robot, arm, &theta)
             .context("the identified parameters are not physical")?;
         arms.push(report);
     }
@@ -663,8 +663,8 @@ pub fn write_dir(
         let path = dir.join(name);
         std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))
     };
-    write(octotwin::robot::URDF_FILE, &urdf)?;
-    write(octotwin::robot::DRIVES_FILE, &drives)?;
+    write(octotwin_core::robot::URDF_FILE, &urdf)?;
+    write(octotwin_core::robot::DRIVES_FILE, &drives)?;
     write(REPORT_FILE, &json)?;
     Ok(())
 }

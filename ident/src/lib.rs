@@ -4,7 +4,7 @@
 //! [`filter`] smooths and differentiates the measured signals, [`drive`] recovers the current
 //! that acted from the setpoints and the measured current, [`wls`] solves the weighted
 //! least-squares problem with faer, [`identify`] builds the base-parameter regressor rows
-//! from the runs (the regressor itself is `octotwin::regressor`), reports and writes the
+//! from the runs (the regressor itself is `octotwin_core::regressor`), reports and writes the
 //! description.
 
 #![warn(missing_docs)]

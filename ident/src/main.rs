@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::Parser;
-use octotwin::Robot;
+use octotwin_core::Robot;
 use octotwin_ident::identify::{self, Options, Report};
 
 /// Identify base inertial parameters, friction and payload from the samples (CSV) of one or
@@ -44,7 +44,7 @@ fn main() -> anyhow::Result<()> {
     let nominal = Robot::load_or_reference(cli.robot.as_deref())?;
     let urdf = match &cli.robot {
         Some(dir) => {
-            let path = dir.join(octotwin::robot::URDF_FILE);
+            let path = dir.join(octotwin_core::robot::URDF_FILE);
             std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?
         }
         None => Robot::reference_texts().0.to_string(),

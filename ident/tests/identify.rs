@@ -11,11 +11,11 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use octotwin::msg::{Plan, RunOutcome, RunRecord};
-use octotwin::process::sibling_binary;
-use octotwin::regressor::{BaseStructure, coulomb_col, standard_parameters, viscous_col};
-use octotwin::tasks::{self, TaskKind};
-use octotwin::{ARM_JOINTS, Arm, Robot};
+use octotwin_core::msg::{Plan, RunOutcome, RunRecord};
+use octotwin_core::process::sibling_binary;
+use octotwin_core::regressor::{BaseStructure, coulomb_col, standard_parameters, viscous_col};
+use octotwin_core::tasks::{self, TaskKind};
+use octotwin_core::{ARM_JOINTS, Arm, Robot};
 use octotwin_ident::identify::{Report, read_report};
 use octotwin_twin::perturb::Perturbation;
 
@@ -35,7 +35,7 @@ fn write_plant(dir: &Path) -> PathBuf {
 }
 
 fn cell(name: &str, plant: &Path, robot: Option<&Path>) -> common::Cell {
-    let mut controller = vec!["--runs-dir".to_string(), "runs".to_string()];
+    let mut controller: Vec<String> = Vec::new();
     if let Some(dir) = robot {
         controller.extend(["--robot".to_string(), dir.display().to_string()]);
     }
@@ -45,7 +45,10 @@ fn cell(name: &str, plant: &Path, robot: Option<&Path>) -> common::Cell {
         &[("octotwin-twin", twin), ("octotwin-controller", controller)],
     );
     let client = cell.client();
-    for c in [octotwin::Component::Twin, octotwin::Component::Controller] {
+    for c in [
+        octotwin_core::Component::Twin,
+        octotwin_core::Component::Controller,
+    ] {
         client
             .wait_for(c, std::time::Duration::from_secs(30))
             .expect("component up");
@@ -240,7 +243,7 @@ fn identified_description_tracks_the_perturbed_plant_better() {
 #[test]
 fn bad_input_is_refused_and_writes_nothing() {
     let dir = common::scratch("ident-bad");
-    let good_header = octotwin::samples::SampleRow::header();
+    let good_header = octotwin_core::samples::SampleRow::header();
     let row = |t: f64| {
         let mut s = format!("{t},1");
         for _ in 0..64 {

@@ -4,10 +4,10 @@
 
 use std::time::Instant;
 
-use octotwin::msg::{EmbeddedBench, Plan, RobustBench};
-use octotwin::tasks::{self, TaskKind};
-use octotwin::{CONTROL_PERIOD, Robot};
 use octotwin_controller::embedded::EmbeddedCell;
+use octotwin_core::msg::{EmbeddedBench, Plan, RobustBench};
+use octotwin_core::tasks::{self, TaskKind};
+use octotwin_core::{CONTROL_PERIOD, Robot};
 use octotwin_twin::perturb::Perturbation;
 
 use crate::cell::{Cell, Embedded, Spread, cores};

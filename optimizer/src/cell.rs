@@ -5,10 +5,10 @@
 
 use std::time::Duration;
 
-use octotwin::client::{CellClient, SubmitError};
-use octotwin::msg::{OptimizerStatus, Plan, RunOutcome, RunRecord};
-use octotwin::{Component, JOINTS, Robot};
 use octotwin_controller::embedded::EmbeddedCell;
+use octotwin_core::client::{CellClient, SubmitError, block_on};
+use octotwin_core::msg::{OptimizerStatus, Plan, RunOutcome, RunRecord};
+use octotwin_core::{Component, JOINTS, Robot};
 use octotwin_twin::perturb::{Perturbation, Spreads};
 
 /// Something that runs a plan to the record the tuner observes.
@@ -29,28 +29,28 @@ pub struct Distributed<'a> {
 
 impl Cell for Distributed<'_> {
     fn run(&mut self, plan: &Plan, aborted: &mut u32) -> anyhow::Result<RunRecord> {
-        run_with_retries(self.client, plan, self.wait, aborted)
+        block_on(run_with_retries(self.client, plan, self.wait, aborted))?
     }
 
     fn publish(&self, status: &OptimizerStatus) {
         let key = self.client.keys.optimizer_status();
-        octotwin::session::publish(self.client.session, &key, status);
+        octotwin_core::session::publish(self.client.session, &key, status);
     }
 }
 
 /// Runs a plan; an aborted run (twin or controller gone) is not data: wait for both to be
 /// back and run the same plan again.
-fn run_with_retries(
-    client: &CellClient,
+async fn run_with_retries(
+    client: &CellClient<'_>,
     plan: &Plan,
     wait: Duration,
     aborted: &mut u32,
 ) -> anyhow::Result<RunRecord> {
     let mut failures = 0;
     while failures < 10 {
-        client.wait_for(Component::Twin, wait)?;
-        client.wait_for(Component::Controller, wait)?;
-        match client.run(plan) {
+        client.alive(Component::Twin, wait).await?;
+        client.alive(Component::Controller, wait).await?;
+        match client.submit(plan).await {
             Ok(record) if record.outcome != RunOutcome::Aborted => return Ok(record),
             Ok(record) => {
                 *aborted += 1;
@@ -64,7 +64,7 @@ fn run_with_retries(
                 // E.g. the run this optimiser sent before it was restarted is still going:
                 // not a failure, wait as long as it takes.
                 tracing::info!(run = plan.run_id, "{why}: waiting");
-                std::thread::sleep(Duration::from_secs(1));
+                tokio::time::sleep(Duration::from_secs(1)).await;
                 continue;
             }
             Err(SubmitError::Unavailable(why)) => {
@@ -73,7 +73,7 @@ fn run_with_retries(
                 tracing::warn!(run = plan.run_id, "no record ({why}): retrying");
             }
         }
-        std::thread::sleep(Duration::from_millis(500));
+        tokio::time::sleep(Duration::from_millis(500)).await;
     }
     anyhow::bail!("run {} failed ten times", plan.run_id)
 }
@@ -250,13 +250,16 @@ pub fn upper(values: impl Iterator<Item = f64> + Clone) -> f64 {
 mod tests {
     use super::*;
     use crate::methods::tests::record_of;
-    use octotwin::msg::{LimitKind, TransitionStats, Trip};
+    use octotwin_core::msg::{LimitKind, TransitionStats, Trip};
 
     fn plan() -> Plan {
-        let mut plan =
-            octotwin::tasks::build(&Robot::reference(), octotwin::tasks::TaskKind::BShape, 2)
-                .unwrap()
-                .plan;
+        let mut plan = octotwin_core::tasks::build(
+            &Robot::reference(),
+            octotwin_core::tasks::TaskKind::BShape,
+            2,
+        )
+        .unwrap()
+        .plan;
         plan.run_id = 1;
         plan
     }

@@ -4,12 +4,12 @@
 
 use std::time::Duration;
 
-use octotwin::client::{CellClient, fresh_run_id};
-use octotwin::msg::{Plan, RunRecord};
-use octotwin::process::{ChildLog, spawn_local};
-use octotwin::session::ZenohArgs;
-use octotwin::tasks::{self, TaskKind};
-use octotwin::{Component, Robot, tuning};
+use octotwin_core::client::{CellClient, fresh_run_id};
+use octotwin_core::msg::{Plan, RunRecord};
+use octotwin_core::process::{ChildLog, spawn_local};
+use octotwin_core::session::ZenohArgs;
+use octotwin_core::tasks::{self, TaskKind};
+use octotwin_core::{Component, Robot, tuning};
 
 use crate::cell::{Cell, Distributed};
 use crate::node::{LoopOptions, Outcome, optimize};
@@ -95,10 +95,7 @@ pub fn compare(robot: &Robot, options: &CompareOptions) -> anyhow::Result<Vec<Ro
         &cell,
         &[
             ("octotwin-twin", twin_args),
-            (
-                "octotwin-controller",
-                vec!["--runs-dir".into(), "runs".into()],
-            ),
+            ("octotwin-controller", vec![]),
         ],
         &dir,
         ChildLog::Silent,

@@ -8,12 +8,12 @@ use std::io::Write;
 use std::path::Path;
 
 use anyhow::{Context, ensure};
-use octotwin::msg::{Plan, RunRecord};
+use octotwin_core::msg::{Plan, RunRecord};
 
 use crate::tuner::Settings;
 
 /// One line of the journal (the shared format with this optimiser's settings).
-pub type Line = octotwin::journal::Line<Settings>;
+pub type Line = octotwin_core::journal::Line<Settings>;
 
 /// A journal read back for `--resume`.
 pub struct Resumed {
@@ -46,7 +46,7 @@ impl Journal {
 
     /// Reads an existing journal: its header and iterations; opens it for appending.
     pub fn resume(path: &Path) -> anyhow::Result<Resumed> {
-        let read = octotwin::journal::read::<Settings>(path)
+        let read = octotwin_core::journal::read::<Settings>(path)
             .with_context(|| format!("opening {}", path.display()))?;
         // A crash mid-write leaves at most a torn last line: drop it.
         for problem in &read.problems {

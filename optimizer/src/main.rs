@@ -4,11 +4,11 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use clap::{Args, Parser, Subcommand};
-use octotwin::client::{CellClient, fresh_run_id};
-use octotwin::msg::Plan;
-use octotwin::session::{ZenohArgs, init_logging};
-use octotwin::tasks::{self, TaskKind};
-use octotwin::{Component, Robot, tuning};
+use octotwin_core::client::{CellClient, fresh_run_id};
+use octotwin_core::msg::Plan;
+use octotwin_core::session::{ZenohArgs, init_logging};
+use octotwin_core::tasks::{self, TaskKind};
+use octotwin_core::{Component, Robot, tuning};
 use octotwin_optimizer::cell::{Distributed, Embedded, Spread};
 use octotwin_optimizer::compare;
 use octotwin_optimizer::node::{LoopOptions, Outcome, optimize, print_table};
@@ -153,6 +153,17 @@ fn main() -> anyhow::Result<()> {
         compare::print(&rows, &robot, margin);
         return Ok(());
     }
+    let outcome = search(&args, &robot)?;
+    print_table(&outcome);
+    if let Some((plan, _)) = &outcome.best {
+        std::fs::write(&args.out, serde_json::to_vec_pretty(plan)?)?;
+        println!("  best plan written to {}", args.out.display());
+    }
+    Ok(())
+}
+
+/// The optimisation itself: the start plan, the tuner's settings, the cell it runs on.
+fn search(args: &OptimizeArgs, robot: &Robot) -> anyhow::Result<Outcome> {
     let step = args.step.unwrap_or(args.method.default_step());
     anyhow::ensure!(step > 0.0 && step <= 1.0, "the step size must be in (0, 1]");
     anyhow::ensure!(
@@ -160,14 +171,14 @@ fn main() -> anyhow::Result<()> {
         "the gap tolerance must be finite and not negative"
     );
     let mut start = match &args.path {
-        Some(file) => tasks::from_json(&robot, &std::fs::read_to_string(file)?)?.plan,
+        Some(file) => tasks::from_json(robot, &std::fs::read_to_string(file)?)?.plan,
         None => {
             anyhow::ensure!(
                 args.task != TaskKind::Excitation,
                 "the excitation task is for identification, not for optimising: run it with \
                  `octotwin run --task excitation`"
             );
-            tasks::build(&robot, args.task, 2)?.plan
+            tasks::build(robot, args.task, 2)?.plan
         }
     };
     start.run_id = fresh_run_id() * 1000;
@@ -185,23 +196,17 @@ fn main() -> anyhow::Result<()> {
         resume: args.resume,
         progress: true,
     };
-    let outcome = match (args.embedded, args.robust) {
-        (false, None) => distributed(&args, &robot, start, settings, &options)?,
+    match (args.embedded, args.robust) {
+        (false, None) => distributed(args, robot, start, settings, &options),
         (_, robust) => {
             let threads = octotwin_optimizer::cell::cores();
             let mut cell = match robust {
-                Some(k) => Embedded::drawn(&robot, args.spread, (k, args.plant_seed), threads)?,
-                None => Embedded::nominal(&robot)?,
+                Some(k) => Embedded::drawn(robot, args.spread, (k, args.plant_seed), threads)?,
+                None => Embedded::nominal(robot)?,
             };
-            optimize(&mut cell, &robot, start, settings, &options)?
+            optimize(&mut cell, robot, start, settings, &options)
         }
-    };
-    print_table(&outcome);
-    if let Some((plan, _)) = &outcome.best {
-        std::fs::write(&args.out, serde_json::to_vec_pretty(plan)?)?;
-        println!("  best plan written to {}", args.out.display());
     }
-    Ok(())
 }
 
 /// The search on the cell over Zenoh.

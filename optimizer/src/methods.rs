@@ -6,10 +6,10 @@
 //! D_ij,max the peak current of joint j in transition i, D_j the usable current limit,
 //! S_j the usable velocity limit, δq_ij the travel of joint j in segment i.
 
-use octotwin::cartesian::Floors;
-use octotwin::msg::{Plan, RunRecord};
-use octotwin::tuning::MIN_TRANSITION;
-use octotwin::{JOINTS, JointVec};
+use octotwin_core::cartesian::Floors;
+use octotwin_core::msg::{Plan, RunRecord};
+use octotwin_core::tuning::MIN_TRANSITION;
+use octotwin_core::{JOINTS, JointVec};
 
 /// The usable limits: the rated ones less a safety margin, and the task's constraints.
 #[derive(Clone, Debug, PartialEq)]
@@ -195,14 +195,14 @@ pub fn model(plan: &Plan, record: &RunRecord, limits: &Limits, step: f64) -> Pla
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use octotwin::msg::{RunOutcome, SegmentStats, TransitionStats};
+    use octotwin_core::msg::{RunOutcome, SegmentStats, TransitionStats};
 
     /// A one-segment plan (P_0 → P_1, joint 0 moves by `travel`) with T_0 = T_1 = `t`.
     pub(crate) fn one_segment(travel: f64, t: f64) -> Plan {
         let mut p1 = [0.0; JOINTS];
         p1[0] = travel;
         Plan {
-            schema: octotwin::SCHEMA_VERSION,
+            schema: octotwin_core::SCHEMA_VERSION,
             run_id: 1,
             via: vec![[0.0; JOINTS], p1],
             segment_times: vec![(2.0 * t).max(travel)],
@@ -228,7 +228,7 @@ pub(crate) mod tests {
     pub(crate) fn record_of(plan: &Plan, stats: Vec<TransitionStats>) -> RunRecord {
         let n = plan.segment_times.len();
         RunRecord {
-            schema: octotwin::SCHEMA_VERSION,
+            schema: octotwin_core::SCHEMA_VERSION,
             run_id: plan.run_id,
             label: String::new(),
             outcome: RunOutcome::Completed,

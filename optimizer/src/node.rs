@@ -5,8 +5,8 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use indicatif::{ProgressBar, ProgressStyle};
-use octotwin::msg::{OptimizerStatus, Plan, RunRecord};
-use octotwin::{Robot, SCHEMA_VERSION};
+use octotwin_core::msg::{OptimizerStatus, Plan, RunRecord};
+use octotwin_core::{Robot, SCHEMA_VERSION};
 
 use crate::cell::Cell;
 

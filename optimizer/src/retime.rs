@@ -17,9 +17,9 @@
 
 use std::time::{Duration, Instant};
 
-use octotwin::client::fresh_run_id;
-use octotwin::msg::{Plan, RunOutcome, RunRecord};
-use octotwin::{JOINTS, JointVec, Robot};
+use octotwin_core::client::fresh_run_id;
+use octotwin_core::msg::{Plan, RunOutcome, RunRecord};
+use octotwin_core::{JOINTS, JointVec, Robot};
 
 use crate::cell::Cell;
 use crate::tuner::{Iteration, max_error};

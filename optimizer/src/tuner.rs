@@ -5,10 +5,10 @@
 //! [`Tuner::observe`] is a pure function of the records it is fed, so a journal of records
 //! replays to exactly the same state (that is how `--resume` works).
 
-use octotwin::Robot;
-use octotwin::cartesian::Floors;
-use octotwin::msg::{Plan, RunOutcome, RunRecord, TimeBound};
-use octotwin::tuning;
+use octotwin_core::Robot;
+use octotwin_core::cartesian::Floors;
+use octotwin_core::msg::{Plan, RunOutcome, RunRecord, TimeBound};
+use octotwin_core::tuning;
 use serde::{Deserialize, Serialize};
 
 use crate::methods::{self, Limits, with_transitions};
@@ -73,7 +73,7 @@ pub struct Settings {
 }
 
 impl Settings {
-    /// The defaults of [`octotwin::tuning`] for `method`, with its default step.
+    /// The defaults of [`octotwin_core::tuning`] for `method`, with its default step.
     pub fn new(method: Method) -> Settings {
         Settings {
             method,
@@ -453,8 +453,8 @@ impl NelderMead {
 mod tests {
     use super::*;
     use crate::methods::tests::record_of;
-    use octotwin::msg::TransitionStats;
-    use octotwin::tasks::{self, TaskKind};
+    use octotwin_core::msg::TransitionStats;
+    use octotwin_core::tasks::{self, TaskKind};
     use proptest::prelude::*;
 
     fn settings(method: Method, max_runs: u32) -> Settings {
@@ -474,7 +474,7 @@ mod tests {
     fn record_at(tuner: &Tuner, plan: &Plan, ratio: f64, worst: f64) -> RunRecord {
         let stats = TransitionStats {
             peak_current: tuner.limits.current.map(|l| ratio * l),
-            peak_acceleration: [0.0; octotwin::JOINTS],
+            peak_acceleration: [0.0; octotwin_core::JOINTS],
             samples: Vec::new(),
         };
         let mut record = record_of(plan, vec![stats; plan.via.len()]);
@@ -563,7 +563,7 @@ mod tests {
         let mut tuner = Tuner::new(plan.clone(), &robot, settings(Method::Sqrt, 2));
         let _ = tuner.observe(&plan, &record);
         let mut better = record.clone();
-        better.max_error = [1e-6; octotwin::JOINTS];
+        better.max_error = [1e-6; octotwin_core::JOINTS];
         assert!(matches!(
             tuner.observe(&plan, &better),
             Next::Done("run budget used")
@@ -594,7 +594,7 @@ mod tests {
                         Next::Run(next) => plan = *next,
                         Next::Done(_) => break,
                     }
-                    prop_assert_eq!(octotwin::Message::validate(&plan), Ok(()));
+                    prop_assert_eq!(octotwin_core::Message::validate(&plan), Ok(()));
                     prop_assert_eq!(plan.check_limits(&robot), Ok(()));
                     prop_assert_eq!(&plan.constraints, &start.constraints);
                 }

@@ -11,13 +11,13 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use octotwin::client::CellClient;
-use octotwin::msg::{Plan, RunRecord};
-use octotwin::process::{ChildLog, spawn_local};
-use octotwin::session::ZenohArgs;
-use octotwin::tasks::{self, TaskKind};
-use octotwin::{Component, Robot};
 use octotwin_controller::embedded::EmbeddedCell;
+use octotwin_core::client::CellClient;
+use octotwin_core::msg::{Plan, RunRecord};
+use octotwin_core::process::{ChildLog, spawn_local};
+use octotwin_core::session::ZenohArgs;
+use octotwin_core::tasks::{self, TaskKind};
+use octotwin_core::{Component, Robot};
 use octotwin_optimizer::bench::{best, search};
 use octotwin_optimizer::cell::{Cell, Embedded, Spread, cores};
 use octotwin_twin::perturb::Perturbation;
@@ -52,7 +52,7 @@ fn plans(robot: &Robot) -> Vec<Plan> {
 /// `twin_args`.
 fn distributed_records(name: &str, twin_args: Vec<String>, plans: &[Plan]) -> Vec<RunRecord> {
     let dir = scratch(name);
-    let controller = vec!["--runs-dir".to_string(), "runs".to_string()];
+    let controller: Vec<String> = Vec::new();
     let local = spawn_local(
         name,
         &[

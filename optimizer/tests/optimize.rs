@@ -7,14 +7,16 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use octotwin::client::CellClient;
-use octotwin::msg::{Constraint, ControllerEvent, ControllerStatus, Plan, RunOutcome, RunRecord};
-use octotwin::process::{
+use octotwin_core::client::CellClient;
+use octotwin_core::msg::{
+    Constraint, ControllerEvent, ControllerStatus, Plan, RunOutcome, RunRecord,
+};
+use octotwin_core::process::{
     ChildGuard, ChildLog, LocalCell, free_loopback_port, sibling_binary, spawn_local,
 };
-use octotwin::session::ZenohArgs;
-use octotwin::tasks::{self, TaskKind};
-use octotwin::{Component, Message, Robot};
+use octotwin_core::session::ZenohArgs;
+use octotwin_core::tasks::{self, TaskKind};
+use octotwin_core::{Component, Message, Robot};
 use octotwin_optimizer::cell::Distributed;
 use octotwin_optimizer::node::{LoopOptions, Outcome, optimize};
 use octotwin_optimizer::tuner::{Method, Settings};
@@ -30,7 +32,7 @@ fn scratch(name: &str) -> PathBuf {
 
 /// Twin + controller; the twin with `perturb` (a file of `robot/perturbed/`) if given.
 fn cell(name: &str, dir: &Path, perturb: Option<&str>) -> LocalCell {
-    let controller = vec!["--runs-dir".to_string(), "runs".to_string()];
+    let controller: Vec<String> = Vec::new();
     let twin = match perturb {
         Some(file) => {
             // Cargo's run-time value first: a binary built in another checkout sharing the
@@ -323,7 +325,6 @@ fn a_twin_killed_mid_run_is_waited_for_and_its_aborted_run_not_counted() {
     let _controller = ChildGuard(
         Command::new(sibling_binary("octotwin-controller").unwrap())
             .args(["--cell", name, "-l", &controller_ep, "-e", &twin_ep])
-            .args(["--runs-dir", "runs"])
             .current_dir(&dir)
             .stderr(Stdio::null())
             .spawn()

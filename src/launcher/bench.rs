@@ -6,14 +6,16 @@ use std::path::Path;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use octotwin::client::CellClient;
-use octotwin::msg::{
+use octotwin_core::client::CellClient;
+use octotwin_core::msg::{
     EmbeddedBench, JointState, PhysicsBench, RunRecord, StateFlags, TwinInfo, TwinStats,
 };
-use octotwin::process::{ChildGuard, ChildLog, LocalCell, LocalLink, sibling_binary, spawn_local};
-use octotwin::session::ZenohArgs;
-use octotwin::tasks::{self, TaskKind};
-use octotwin::{Component, JOINTS, Message, Robot, SCHEMA_VERSION};
+use octotwin_core::process::{
+    ChildGuard, ChildLog, LocalCell, LocalLink, sibling_binary, spawn_local,
+};
+use octotwin_core::session::ZenohArgs;
+use octotwin_core::tasks::{self, TaskKind};
+use octotwin_core::{Component, JOINTS, Message, Robot, SCHEMA_VERSION};
 use serde_json::Value;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::{Session, Wait};
@@ -55,19 +57,22 @@ impl Table {
 }
 
 /// A session of the launcher connected to every process of `local`.
-pub(super) fn open(cell: &str, local: &LocalCell) -> anyhow::Result<(Session, octotwin::Keys)> {
+pub(super) fn open(
+    cell: &str,
+    local: &LocalCell,
+) -> anyhow::Result<(Session, octotwin_core::Keys)> {
     let args = ZenohArgs::endpoints(cell, &[], &local.endpoints);
     Ok((args.open(Component::Launcher)?, args.keys()?))
 }
 
-fn twin_stats(session: &Session, keys: &octotwin::Keys) -> anyhow::Result<TwinStats> {
+fn twin_stats(session: &Session, keys: &octotwin_core::Keys) -> anyhow::Result<TwinStats> {
     Ok(info_of::<TwinInfo>(session, keys, Component::Twin)?.stats)
 }
 
 /// `component`'s info `config`, read as its struct `T` ([`TwinInfo`], …).
 pub(super) fn info_of<T: serde::de::DeserializeOwned>(
     session: &Session,
-    keys: &octotwin::Keys,
+    keys: &octotwin_core::Keys,
     component: Component,
 ) -> anyhow::Result<T> {
     CellClient { session, keys }.info(component)
@@ -191,12 +196,7 @@ pub(super) fn cell_of(
         .iter()
         .flat_map(|e| ["-e".to_string(), e.clone()])
         .collect();
-    let controller = [
-        vec!["--runs-dir".into(), "runs".into()],
-        connect.clone(),
-        both.clone(),
-    ]
-    .concat();
+    let controller = [vec![], connect.clone(), both.clone()].concat();
     spawn_local(
         cell,
         &[
@@ -211,7 +211,7 @@ pub(super) fn cell_of(
 /// Runs a task's safe plan; returns its record.
 pub(super) fn run_task(
     session: &Session,
-    keys: &octotwin::Keys,
+    keys: &octotwin_core::Keys,
     kind: TaskKind,
     id: u64,
 ) -> anyhow::Result<RunRecord> {
@@ -582,14 +582,14 @@ fn optimise(
     let status = cmd.status()?;
     let wall = started.elapsed().as_secs_f64();
     anyhow::ensure!(status.success(), "the optimiser failed");
-    let read = octotwin::journal::read::<Value>(&journal)?;
+    let read = octotwin_core::journal::read::<Value>(&journal)?;
     anyhow::ensure!(read.problems.is_empty(), "{}", read.problems.join("; "));
     let simulated: Vec<f64> = read
         .lines
         .iter()
         .filter_map(|line| match line {
-            octotwin::journal::Line::Iteration { record, .. } => Some(record.achieved_p_tot),
-            octotwin::journal::Line::Header { .. } => None,
+            octotwin_core::journal::Line::Iteration { record, .. } => Some(record.achieved_p_tot),
+            octotwin_core::journal::Line::Header { .. } => None,
         })
         .collect();
     Ok((simulated.len(), wall, simulated.iter().sum()))

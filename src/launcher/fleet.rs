@@ -48,12 +48,12 @@ use std::collections::btree_map::Entry;
 use std::net::SocketAddr;
 use std::time::{Duration, Instant};
 
-use octotwin::msg::{
+use octotwin_core::msg::{
     ComponentInfo, ControllerEvent, ControllerStatus, Plan, RunOutcome, RunRecord, ShadowAlarm,
     Trip, ViewerInfo,
 };
-use octotwin::session::ZenohArgs;
-use octotwin::{Component, DecodeError, Keys, Message, RejectCounter};
+use octotwin_core::session::ZenohArgs;
+use octotwin_core::{Component, DecodeError, Keys, Message, RejectCounter};
 use serde::Serialize;
 
 /// Command-line arguments of `octotwin fleet`.

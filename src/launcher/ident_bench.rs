@@ -6,8 +6,8 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
-use octotwin::process::sibling_binary;
-use octotwin::tasks::TaskKind;
+use octotwin_core::process::sibling_binary;
+use octotwin_core::tasks::TaskKind;
 
 use super::bench::{Table, cell_of, open, quantiles, run_task};
 
@@ -37,7 +37,7 @@ pub(super) fn measure(dir: &Path, t: &mut Table) -> anyhow::Result<()> {
     for n in 1..=csvs.len() {
         let samples: usize = csvs[..n]
             .iter()
-            .map(|c| octotwin::samples::read_csv(c).map(|r| r.rows.len()))
+            .map(|c| octotwin_core::samples::read_csv(c).map(|r| r.rows.len()))
             .sum::<std::io::Result<_>>()?;
         let wall = (0..REPEATS)
             .map(|k| identify(&csvs[..n], &dir.join(format!("identified-{n}-{k}"))))

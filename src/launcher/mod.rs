@@ -5,5 +5,6 @@ pub mod fleet;
 mod ident_bench;
 pub mod realtime;
 pub mod report;
+pub mod supervise;
 pub mod svg;
 pub mod web_load;

@@ -6,11 +6,11 @@ use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
-use octotwin::Component;
-use octotwin::histogram::{LatencyHistogram, Spread, micros};
-use octotwin::msg::{ControllerInfo, RealtimeMeasures, RunOutcome, TwinInfo, TwinStats};
-use octotwin::process::{ChildGuard, ChildLog, LocalCell, LocalLink, sibling_binary};
-use octotwin::tasks::TaskKind;
+use octotwin_core::Component;
+use octotwin_core::histogram::{LatencyHistogram, Spread, micros};
+use octotwin_core::msg::{ControllerInfo, RealtimeMeasures, RunOutcome, TwinInfo, TwinStats};
+use octotwin_core::process::{ChildGuard, ChildLog, LocalCell, LocalLink, sibling_binary};
+use octotwin_core::tasks::TaskKind;
 
 use super::bench::{Table, info_of, open, run_task};
 
@@ -57,7 +57,7 @@ impl Setup {
             &[],
             LocalLink::Unix,
         ));
-        let cpus = octotwin::realtime::allowed_cpus();
+        let cpus = octotwin_core::realtime::allowed_cpus();
         if let (true, Some(last)) = (cpus.len() > 1, cpus.last()) {
             let last = last.to_string();
             setups.push(Setup {
@@ -220,12 +220,8 @@ fn run_for(dir: &Path, secs: f64, setup: &Setup) -> anyhow::Result<Outcome> {
 /// A real-time twin and a controller of `setup`, silent.
 fn realtime_cell(dir: &Path, cell: &str, setup: &Setup) -> anyhow::Result<LocalCell> {
     let twin = [vec!["--realtime".to_string()], setup.args.clone()].concat();
-    let controller = [
-        vec!["--runs-dir".into(), "runs".into(), "--realtime".into()],
-        setup.args.clone(),
-    ]
-    .concat();
-    octotwin::process::spawn_local_linked(
+    let controller = [vec!["--realtime".into()], setup.args.clone()].concat();
+    octotwin_core::process::spawn_local_linked(
         cell,
         &[("octotwin-twin", twin), ("octotwin-controller", controller)],
         dir,
@@ -242,7 +238,10 @@ pub(super) fn soak(dir: &Path, t: &mut Table, secs: f64, load: usize) -> anyhow:
         .join()
         .map_err(|_| anyhow::anyhow!("the timer probe panicked"))?;
     let policy = match probe.fifo {
-        true => format!("SCHED_FIFO {}", octotwin::realtime::DEFAULT_RT_PRIORITY),
+        true => format!(
+            "SCHED_FIFO {}",
+            octotwin_core::realtime::DEFAULT_RT_PRIORITY
+        ),
         false => "default scheduler".into(),
     };
     let mode = format!(" ({policy}, load {load})");
@@ -295,8 +294,10 @@ struct Probe {
 /// `secs` and records how late it wakes; for each wake-up over 1 ms late it checks whether
 /// the host's steal counters moved since the reading before (taken every 10 ms).
 fn timer_probe(secs: f64) -> Probe {
-    let fifo =
-        octotwin::realtime::set_realtime_priority(octotwin::realtime::DEFAULT_RT_PRIORITY).is_ok();
+    let fifo = octotwin_core::realtime::set_realtime_priority(
+        octotwin_core::realtime::DEFAULT_RT_PRIORITY,
+    )
+    .is_ok();
     let mut probe = Probe {
         fifo,
         lateness: LatencyHistogram::default(),

@@ -13,11 +13,11 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use octotwin::journal::Line;
-use octotwin::kinematics::arm_q;
-use octotwin::msg::{Plan, RunRecord};
-use octotwin::samples::{SampleRow, read_csv};
-use octotwin::{Arm, JOINTS, Message, Robot};
+use octotwin_core::journal::Line;
+use octotwin_core::kinematics::arm_q;
+use octotwin_core::msg::{Plan, RunRecord};
+use octotwin_core::samples::{SampleRow, read_csv};
+use octotwin_core::{Arm, JOINTS, Message, Robot};
 
 use super::svg::{HLine, Plot, Series, escape};
 
@@ -105,7 +105,7 @@ fn read_runs(dir: &Path, problems: &mut Vec<String>) -> BTreeMap<u64, Vec<(PathB
 pub fn read_inputs(runs_dir: &Path, journal: &Path) -> Inputs {
     let mut inputs = Inputs::default();
     let mut runs = read_runs(runs_dir, &mut inputs.problems);
-    match octotwin::journal::read::<serde_json::Value>(journal) {
+    match octotwin_core::journal::read::<serde_json::Value>(journal) {
         Err(e) => inputs
             .problems
             .push(format!("journal {}: {e}", journal.display())),
@@ -350,7 +350,7 @@ fn track_section(tracks: &[Track], robot: &Robot) -> String {
         escape(&captions.join("; "))
     );
     for j in 0..JOINTS {
-        let joint = octotwin::robot::joint_name(j);
+        let joint = octotwin_core::robot::joint_name(j);
         for (key, title, unit) in QUANTITIES {
             let series = tracks
                 .iter()
@@ -444,7 +444,7 @@ fn iteration_section(iterations: &[Iteration]) -> String {
 }
 
 /// The commanded TCP path of the task: the plan of the best run, else the journal's start.
-fn commanded(inputs: &Inputs, tracks: &[Track]) -> Option<Vec<octotwin::msg::TcpPoint>> {
+fn commanded(inputs: &Inputs, tracks: &[Track]) -> Option<Vec<octotwin_core::msg::TcpPoint>> {
     tracks
         .iter()
         .rev()

@@ -11,10 +11,10 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use octotwin::Component;
-use octotwin::msg::{StreamCounts, StreamLoadLine, TwinInfo, ViewerInfo};
-use octotwin::process::{ChildLog, free_loopback_port, sibling_binary, spawn_local};
-use octotwin::tasks::TaskKind;
+use octotwin_core::Component;
+use octotwin_core::msg::{StreamCounts, StreamLoadLine, TwinInfo, ViewerInfo};
+use octotwin_core::process::{ChildLog, free_loopback_port, sibling_binary, spawn_local};
+use octotwin_core::tasks::TaskKind;
 
 use super::bench::{Table, info_of, open, run_task};
 
@@ -106,17 +106,14 @@ fn round(dir: &Path, index: usize, clients: usize) -> anyhow::Result<Round> {
         &cell,
         &[
             ("octotwin-twin", vec![]),
-            (
-                "octotwin-controller",
-                vec!["--runs-dir".into(), "runs".into()],
-            ),
+            ("octotwin-controller", vec![]),
             ("octotwin-viewer", viewer),
         ],
         dir,
         ChildLog::Silent,
     )?;
     let (session, keys) = open(&cell, &local)?;
-    let client = octotwin::client::CellClient {
+    let client = octotwin_core::client::CellClient {
         session: &session,
         keys: &keys,
     };
@@ -152,7 +149,7 @@ type Lines = std::io::Lines<BufReader<std::process::ChildStdout>>;
 
 /// A running `octotwin-stream-load`.
 struct StreamLoad {
-    child: octotwin::process::ChildGuard,
+    child: octotwin_core::process::ChildGuard,
     lines: Lines,
     ready: Vec<StreamCounts>,
 }
@@ -160,7 +157,7 @@ struct StreamLoad {
 impl StreamLoad {
     /// Starts `clients` clients of the stream on port `grpc` and waits until each has data.
     fn start(grpc: &str, clients: usize) -> anyhow::Result<StreamLoad> {
-        let mut child = octotwin::process::ChildGuard(
+        let mut child = octotwin_core::process::ChildGuard(
             Command::new(sibling_binary("octotwin-stream-load")?)
                 .args(["--origin", &format!("http://127.0.0.1:{grpc}")])
                 .args(["--clients", &clients.to_string()])

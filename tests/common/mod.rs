@@ -6,9 +6,9 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use octotwin::process::{ChildLog, LocalCell, spawn_local};
-use octotwin::session::ZenohArgs;
-use octotwin::{Component, Keys};
+use octotwin_core::process::{ChildLog, LocalCell, spawn_local};
+use octotwin_core::session::ZenohArgs;
+use octotwin_core::{Component, Keys};
 use zenoh::Session;
 
 /// A cell of real processes for one test.
@@ -60,13 +60,7 @@ pub fn start(name: &str, components: &[(&str, Vec<String>)]) -> Cell {
 pub fn twin_and_controller(name: &str) -> Cell {
     let cell = start(
         name,
-        &[
-            ("octotwin-twin", vec![]),
-            (
-                "octotwin-controller",
-                vec!["--runs-dir".into(), "runs".into()],
-            ),
-        ],
+        &[("octotwin-twin", vec![]), ("octotwin-controller", vec![])],
     );
     let client = cell.client();
     client
@@ -80,8 +74,8 @@ pub fn twin_and_controller(name: &str) -> Cell {
 
 impl Cell {
     /// A plan client on the test session.
-    pub fn client(&self) -> octotwin::client::CellClient<'_> {
-        octotwin::client::CellClient {
+    pub fn client(&self) -> octotwin_core::client::CellClient<'_> {
+        octotwin_core::client::CellClient {
             session: &self.session,
             keys: &self.keys,
         }
@@ -89,10 +83,10 @@ impl Cell {
 }
 
 /// The twin's counters, read from its `info` queryable.
-pub fn twin_stats(session: &Session, keys: &Keys) -> octotwin::msg::TwinStats {
-    let client = octotwin::client::CellClient { session, keys };
+pub fn twin_stats(session: &Session, keys: &Keys) -> octotwin_core::msg::TwinStats {
+    let client = octotwin_core::client::CellClient { session, keys };
     client
-        .info::<octotwin::msg::TwinInfo>(Component::Twin)
+        .info::<octotwin_core::msg::TwinInfo>(Component::Twin)
         .expect("the twin's info")
         .stats
 }

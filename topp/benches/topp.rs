@@ -5,8 +5,8 @@
 //! voltage on, up to two refinement passes).
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
-use octotwin::Robot;
-use octotwin::robot::{JOINTS, JointVec};
+use octotwin_core::Robot;
+use octotwin_core::robot::{JOINTS, JointVec};
 use octotwin_topp::{Limits, Path, parameterize};
 use octotwin_twin::dynamics::RobotModel;
 

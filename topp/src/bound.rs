@@ -1,7 +1,7 @@
 //! The minimum-time bound of an RCCL plan's geometric path.
 
-use octotwin::msg::Plan;
-use octotwin::{Message, Robot};
+use octotwin_core::msg::Plan;
+use octotwin_core::{Message, Robot};
 use octotwin_twin::dynamics::RobotModel;
 
 use crate::path::Path;
@@ -58,7 +58,7 @@ pub fn time_optimal(
 
 /// `plan` re-timed along its own path by its time-optimal profile made executable
 /// ([`executable_timing`]): the controller follows the timing's path speed (see
-/// [`octotwin::motion`]). Also returns the slow-down λ the smoothing needed.
+/// [`octotwin_core::motion`]). Also returns the slow-down λ the smoothing needed.
 pub fn timed_plan(
     robot: &Robot,
     plan: &Plan,

@@ -101,7 +101,7 @@ pub struct Limits {
     pub refinements: usize,
     /// Per-joint factor on the current limit, on top of (1 − m): a correction learnt from
     /// measured runs (1 by default).
-    pub current_scale: [f64; octotwin::JOINTS],
+    pub current_scale: [f64; octotwin_core::JOINTS],
     /// Grid points on either side over which each point's velocity bound takes its minimum:
     /// 0 (the default) for the exact bound; a timing to be executed uses
     /// [`EXECUTION_VELOCITY_WINDOW`] so the profile does not chatter along the velocity
@@ -119,7 +119,7 @@ impl Default for Limits {
             margin: 0.05,
             voltage: true,
             refinements: 2,
-            current_scale: [1.0; octotwin::JOINTS],
+            current_scale: [1.0; octotwin_core::JOINTS],
             velocity_window: 0,
         }
     }

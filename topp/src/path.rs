@@ -1,11 +1,11 @@
 //! Geometric joint paths q(s) sampled on the parameterisation grid.
 
-use octotwin::Message;
-use octotwin::cartesian::tcp_speed;
-use octotwin::msg::Plan;
-use octotwin::robot::{JOINTS, JointVec, Robot};
-use octotwin::trajectory::Trajectory;
-use octotwin::tuning::TCP_SPEED_MARGIN;
+use octotwin_core::Message;
+use octotwin_core::cartesian::tcp_speed;
+use octotwin_core::msg::Plan;
+use octotwin_core::robot::{JOINTS, JointVec, Robot};
+use octotwin_core::trajectory::Trajectory;
+use octotwin_core::tuning::TCP_SPEED_MARGIN;
 
 use crate::ToppError;
 

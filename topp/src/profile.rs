@@ -1,6 +1,6 @@
 //! The parameterised profile ṡ(s) and the joint trajectory it times.
 
-use octotwin::robot::{JOINTS, JointVec};
+use octotwin_core::robot::{JOINTS, JointVec};
 
 use crate::ToppError;
 use crate::path::Path;

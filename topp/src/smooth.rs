@@ -17,8 +17,8 @@
 //! then slowed down uniformly, ṡ → λ·ṡ (s̈ → λ²·s̈), with the largest λ ≤ 1 at which every
 //! limit holds with the margin at every sample.
 
-use octotwin::msg::PathTiming;
-use octotwin::robot::{JOINTS, JointVec, Robot};
+use octotwin_core::msg::PathTiming;
+use octotwin_core::robot::{JOINTS, JointVec, Robot};
 use octotwin_twin::dynamics::RobotModel;
 
 use crate::path::Path;
@@ -277,13 +277,13 @@ mod tests {
     use super::*;
     use crate::time_optimal;
 
-    fn elbow_move() -> (Robot, octotwin::msg::Plan) {
+    fn elbow_move() -> (Robot, octotwin_core::msg::Plan) {
         let robot = Robot::reference();
         let home = [0.1, 0.3, -0.6, 0.4, -0.1, 0.3, -0.6, 0.4];
         let mut out = home;
         out[2] += 1.5;
         let text = format!("{{\"via\": [{home:?}, {out:?}]}}");
-        let plan = octotwin::tasks::from_json(&robot, &text).unwrap().plan;
+        let plan = octotwin_core::tasks::from_json(&robot, &text).unwrap().plan;
         (robot, plan)
     }
 
@@ -296,12 +296,12 @@ mod tests {
             executable_timing(&robot, plan.payload, &path, &profile, &limits).unwrap();
         // Independently of the checker: the motion the controller follows, sampled every
         // millisecond, within every current and velocity limit by the model.
-        let timed = octotwin::msg::Plan {
+        let timed = octotwin_core::msg::Plan {
             timing: Some(timing),
             ..plan.clone()
         };
-        octotwin::Message::validate(&timed).unwrap();
-        let motion = octotwin::motion::Motion::new(&timed);
+        octotwin_core::Message::validate(&timed).unwrap();
+        let motion = octotwin_core::motion::Motion::new(&timed);
         let model = RobotModel::new(&robot);
         let steps = (motion.duration() / 1e-3) as usize;
         let mut worst: f64 = 0.0;

@@ -1,6 +1,6 @@
 //! The reachability passes: controllable sets backwards, the greedy profile forwards.
 
-use octotwin::Robot;
+use octotwin_core::Robot;
 use octotwin_twin::dynamics::RobotModel;
 
 use crate::lp::StageLp;

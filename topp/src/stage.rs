@@ -1,7 +1,7 @@
 //! Per-grid-point dynamics coefficients and the linear constraint rows built from them.
 
-use octotwin::Robot;
-use octotwin::robot::{ARM_JOINTS, Arm, JOINTS, JointVec};
+use octotwin_core::Robot;
+use octotwin_core::robot::{ARM_JOINTS, Arm, JOINTS, JointVec};
 use octotwin_twin::dynamics::RobotModel;
 
 use crate::Limits;

@@ -1,9 +1,9 @@
 //! TOPP-RA against analytic optima, the twin's own model, grid refinement, the voltage
 //! limit, degenerate input and the reference tasks' plans.
 
-use octotwin::Robot;
-use octotwin::robot::{JOINTS, JointVec};
-use octotwin::tasks::{self, TaskKind};
+use octotwin_core::Robot;
+use octotwin_core::robot::{JOINTS, JointVec};
+use octotwin_core::tasks::{self, TaskKind};
 use octotwin_topp::{Limits, Path, Profile, ToppError, parameterize, plan_bound};
 use octotwin_twin::dynamics::RobotModel;
 use rand_chacha::ChaCha8Rng;
@@ -373,7 +373,7 @@ fn peg_in_hole_rests_at_its_exact_stops() {
 
 /// The time the plan is at rest: on each zero-length segment i between its transitions
 /// (τ_i − T_{i−1} − T_i) and over each transition between two of them (2·T_i).
-fn plan_rest(plan: &octotwin::msg::Plan) -> f64 {
+fn plan_rest(plan: &octotwin_core::msg::Plan) -> f64 {
     let n = plan.via.len() - 1;
     let still = |i: usize| i == 0 || i > n || plan.displacement(i).iter().all(|d| *d == 0.0);
     let segments: f64 = (1..=n)

@@ -4,7 +4,7 @@
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use octotwin::{JOINTS, Robot};
+use octotwin_core::{JOINTS, Robot};
 use octotwin_twin::dynamics::RobotModel;
 use octotwin_twin::plant::{DriveInput, Plant, PlantConfig, PlantState};
 

@@ -11,11 +11,11 @@
 //! so the 8×8 mass matrix is block-diagonal.
 
 use nalgebra::{Matrix3, Matrix4, SMatrix, Vector3, Vector4};
-use octotwin::kinematics::ArmPose;
-use octotwin::robot::{ARM_JOINTS, Arm, ArmChain, JOINTS, JointVec, Robot};
-use octotwin::statics;
+use octotwin_core::kinematics::ArmPose;
+use octotwin_core::robot::{ARM_JOINTS, Arm, ArmChain, JOINTS, JointVec, Robot};
+use octotwin_core::statics;
 
-pub use octotwin::statics::GRAVITY;
+pub use octotwin_core::statics::GRAVITY;
 
 /// Maximum number of bodies on one arm: four links and the payload.
 const BODIES: usize = ARM_JOINTS + 1;

@@ -3,9 +3,9 @@
 //! shadow follows the states in process. The shadow's tests and `octotwin-twin bench`
 //! (detection latency, time per period) run on it.
 
-use octotwin::SCHEMA_VERSION;
-use octotwin::msg::{JointCommand, JointState, ResetRequest, ShadowAlarm};
-use octotwin::robot::{JOINTS, JointVec, Robot};
+use octotwin_core::SCHEMA_VERSION;
+use octotwin_core::msg::{JointCommand, JointState, ResetRequest, ShadowAlarm};
+use octotwin_core::robot::{JOINTS, JointVec, Robot};
 
 use crate::dynamics::RobotModel;
 use crate::fault::Fault;
@@ -109,7 +109,7 @@ fn computed_torque(robot: &Robot, model: &RobotModel, s: &JointState, t: f64) ->
 /// swing, a torque step of 20 % of the joint's peak torque, sensor noise on):
 /// median, 90th percentile and maximum delay from onset to alarm (ms), and how many were
 /// missed or alarmed with another class or joint within 100 ms.
-pub fn detection_latency(robot: &Robot) -> octotwin::msg::DetectionBench {
+pub fn detection_latency(robot: &Robot) -> octotwin_core::msg::DetectionBench {
     let mut delays = Vec::new();
     let mut per_joint = vec![Vec::new(); JOINTS];
     let (mut missed, mut wrong) = (0, Vec::new());
@@ -133,7 +133,7 @@ pub fn detection_latency(robot: &Robot) -> octotwin::msg::DetectionBench {
                     wrong.push(format!("{} before the onset", a.class.name()))
                 }
                 Some(a) if a.sim_time - onset > 0.1 => missed += 1,
-                Some(a) if a.class == octotwin::msg::AlarmClass::Collision && a.joint == j => {
+                Some(a) if a.class == octotwin_core::msg::AlarmClass::Collision && a.joint == j => {
                     delays.push((a.sim_time - onset) * 1e3);
                     per_joint[j].push(((a.sim_time - onset) * 1e3).round());
                 }
@@ -152,7 +152,7 @@ pub fn detection_latency(robot: &Robot) -> octotwin::msg::DetectionBench {
             .get(((delays.len() as f64 - 1.0) * p).round() as usize)
             .copied()
     };
-    octotwin::msg::DetectionBench {
+    octotwin_core::msg::DetectionBench {
         collisions: 3 * JOINTS,
         detected: delays.len(),
         missed,
@@ -177,7 +177,7 @@ pub fn shadow_step(robot: &Robot, q: JointVec) -> Box<dyn FnMut()> {
         return Box::new(|| {});
     };
     let _ = sim.reset(&ResetRequest {
-        schema: octotwin::SCHEMA_VERSION,
+        schema: octotwin_core::SCHEMA_VERSION,
         q: Some(q),
         payload: None,
     });
@@ -188,7 +188,7 @@ pub fn shadow_step(robot: &Robot, q: JointVec) -> Box<dyn FnMut()> {
     for _ in 0..1000 {
         let state = sim.state();
         let cmd = JointCommand {
-            schema: octotwin::SCHEMA_VERSION,
+            schema: octotwin_core::SCHEMA_VERSION,
             step: state.step,
             current,
             enable: true,

@@ -16,7 +16,7 @@
 use std::str::FromStr;
 
 use anyhow::{Context, bail, ensure};
-use octotwin::robot::JOINTS;
+use octotwin_core::robot::JOINTS;
 use serde::Serialize;
 
 /// What goes wrong.

@@ -4,9 +4,9 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use clap::{Parser, Subcommand};
-use octotwin::msg::{Clock, TwinNode};
-use octotwin::session::{ZenohArgs, init_logging};
-use octotwin::{Component, JOINTS, Robot};
+use octotwin_core::msg::{Clock, TwinNode};
+use octotwin_core::session::{ZenohArgs, init_logging};
+use octotwin_core::{Component, JOINTS, Robot};
 use octotwin_twin::dynamics::RobotModel;
 use octotwin_twin::node;
 use octotwin_twin::plant::PlantConfig;
@@ -19,7 +19,7 @@ struct Cli {
     #[command(flatten)]
     zenoh: ZenohArgs,
     #[command(flatten)]
-    realtime_args: octotwin::realtime::RealtimeArgs,
+    realtime_args: octotwin_core::realtime::RealtimeArgs,
     /// Directory with `octotwin.urdf` and `drives.toml` (default: the reference robot).
     #[arg(long, global = true)]
     robot: Option<PathBuf>,
@@ -27,7 +27,7 @@ struct Cli {
     #[arg(long)]
     realtime: bool,
     /// Control period, s.
-    #[arg(long, default_value_t = octotwin::CONTROL_PERIOD)]
+    #[arg(long, default_value_t = octotwin_core::CONTROL_PERIOD)]
     period: f64,
     /// Integration substep, s.
     #[arg(long, default_value_t = PlantConfig::default().substep)]
@@ -107,7 +107,7 @@ fn main() -> anyhow::Result<()> {
             cli.period,
         )?;
         let payload = [cli.payload[0], cli.payload[1]];
-        octotwin::msg::check_payload(&payload).map_err(anyhow::Error::msg)?;
+        octotwin_core::msg::check_payload(&payload).map_err(anyhow::Error::msg)?;
         shadow.set_payload(payload);
         let keys = cli.zenoh.keys()?;
         let measures = cli.realtime_args.apply(false)?;

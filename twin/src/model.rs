@@ -8,8 +8,8 @@
 
 use std::io::{BufRead, Write};
 
-use octotwin::JointVec;
-use octotwin::codec::all_finite;
+use octotwin_core::JointVec;
+use octotwin_core::codec::all_finite;
 use serde::{Deserialize, Serialize};
 
 use crate::dynamics::RobotModel;
@@ -45,7 +45,7 @@ pub fn answer(model: &RobotModel, line: &str) -> Result<String, String> {
     if !all_finite(numbers) {
         return Err("non-finite number".into());
     }
-    octotwin::msg::check_payload(&req.payload)?;
+    octotwin_core::msg::check_payload(&req.payload)?;
     let t = model.terms(&req.q, &req.qd, &req.qdd, req.payload);
     let mass_matrix = (0..t.mass_matrix.nrows())
         .map(|r| std::array::from_fn(|c| t.mass_matrix[(r, c)]))

@@ -14,11 +14,11 @@ use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
-use octotwin::codec::RejectCounter;
-use octotwin::histogram::{LatencyHistogram, micros};
-use octotwin::msg::{Clock, JointCommand, ResetRequest, TwinInfo, TwinNode, TwinStats};
-use octotwin::realtime::{ThreadMark, ThreadSpan};
-use octotwin::{Component, Keys, Message, Robot};
+use octotwin_core::codec::RejectCounter;
+use octotwin_core::histogram::{LatencyHistogram, micros};
+use octotwin_core::msg::{Clock, JointCommand, ResetRequest, TwinInfo, TwinNode, TwinStats};
+use octotwin_core::realtime::{ThreadMark, ThreadSpan};
+use octotwin_core::{Component, Keys, Message, Robot};
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::query::{Query, Queryable};
@@ -282,7 +282,7 @@ fn declare_event_queryable(
 fn declare_state_publisher(session: &Session, keys: &Keys) -> anyhow::Result<Publisher<'static>> {
     session
         .declare_publisher(keys.twin_state())
-        .encoding(octotwin::msg::JointState::encoding())
+        .encoding(octotwin_core::msg::JointState::encoding())
         .express(true)
         .priority(Priority::RealTime)
         .congestion_control(CongestionControl::Block)
@@ -458,7 +458,7 @@ impl Node {
             .unwrap_or_default();
         let result = if bytes.is_empty() {
             Ok(ResetRequest {
-                schema: octotwin::SCHEMA_VERSION,
+                schema: octotwin_core::SCHEMA_VERSION,
                 ..ResetRequest::default()
             })
         } else {
@@ -473,7 +473,7 @@ impl Node {
         match reply {
             Ok(r) => {
                 tracing::info!(step = r.step, q = ?r.q, payload = ?r.payload, "reset");
-                octotwin::session::reply(query, &r);
+                octotwin_core::session::reply(query, &r);
             }
             Err(reason) => {
                 tracing::warn!("reset refused: {reason}");
@@ -500,7 +500,13 @@ impl Node {
             step: sim.step(),
             stats: self.stats.clone(),
         };
-        octotwin::session::reply_info(query, Component::Twin, &self.keys, &self.robot, &config);
+        octotwin_core::session::reply_info(
+            query,
+            Component::Twin,
+            &self.keys,
+            &self.robot,
+            &config,
+        );
     }
 
     fn finish_stats(&mut self) {

@@ -40,7 +40,7 @@
 use std::path::Path;
 
 use anyhow::{Context, ensure};
-use octotwin::robot::{ARM_JOINTS, Arm, JOINTS, JointVec, Robot};
+use octotwin_core::robot::{ARM_JOINTS, Arm, JOINTS, JointVec, Robot};
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
 use rand_distr::{Distribution, Uniform};
@@ -253,7 +253,7 @@ impl Perturbation {
         ] {
             ensure!(v.iter().all(|x| *x > 0.0), "{name} must be > 0, got {v:?}");
         }
-        octotwin::msg::check_payload(&self.payload).map_err(anyhow::Error::msg)?;
+        octotwin_core::msg::check_payload(&self.payload).map_err(anyhow::Error::msg)?;
         ensure!(
             self.drive_delay <= MAX_DRIVE_DELAY,
             "drive_delay must be at most {MAX_DRIVE_DELAY} periods"

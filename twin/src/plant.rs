@@ -20,7 +20,7 @@
 //! Sensors are sampled once per control period (see [`Sensors`]).
 
 use nalgebra::{Matrix4, Vector4};
-use octotwin::robot::{ARM_JOINTS, Arm, JOINTS, JointDrive, JointVec, Robot};
+use octotwin_core::robot::{ARM_JOINTS, Arm, JOINTS, JointDrive, JointVec, Robot};
 
 use crate::dynamics::RobotModel;
 
@@ -294,7 +294,7 @@ impl Plant {
 /// Median time of forward dynamics, one substep and one control period (10 substeps), ns
 /// (printed as JSON by `octotwin-twin bench`): 50 batches, each timed over many calls. For `octotwin bench`; criterion's
 /// `cargo bench -p octotwin-twin` gives the same figures with confidence intervals.
-pub fn time_physics(robot: &Robot) -> octotwin::msg::PhysicsBench {
+pub fn time_physics(robot: &Robot) -> octotwin_core::msg::PhysicsBench {
     use std::hint::black_box;
     use std::time::Instant;
     let q = [0.3, -0.5, 0.8, 0.2, -0.4, 0.6, -0.9, -0.3];
@@ -339,7 +339,7 @@ pub fn time_physics(robot: &Robot) -> octotwin::msg::PhysicsBench {
         200,
     );
     let shadow = median(crate::exercise::shadow_step(robot, q), 200);
-    octotwin::msg::PhysicsBench {
+    octotwin_core::msg::PhysicsBench {
         forward_dynamics_ns: fd,
         substep_ns: substep,
         period_ns: period,

@@ -38,11 +38,11 @@
 use std::collections::{HashSet, VecDeque};
 
 use nalgebra::{Matrix4, Vector4};
-use octotwin::SCHEMA_VERSION;
-use octotwin::msg::{
+use octotwin_core::SCHEMA_VERSION;
+use octotwin_core::msg::{
     AlarmClass, JointCommand, JointState, ShadowAlarm, ShadowResidual, ShadowStats, StateFlags,
 };
-use octotwin::robot::{ARM_JOINTS, Arm, JOINTS, JointVec, Robot};
+use octotwin_core::robot::{ARM_JOINTS, Arm, JOINTS, JointVec, Robot};
 use serde::Serialize;
 
 use crate::dynamics::RobotModel;
@@ -285,7 +285,7 @@ pub struct Shadow {
     stick_velocity: JointVec,
     resistance: JointVec,
     back_emf: JointVec,
-    limits: [octotwin::robot::JointLimit; JOINTS],
+    limits: [octotwin_core::robot::JointLimit; JOINTS],
     /// Step of each joint's last encoder-jump alarm.
     last_jump: [Option<u64>; JOINTS],
     /// Last state and the velocity before it.

@@ -16,9 +16,9 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
 use std::time::{Duration, Instant};
 
-use octotwin::codec::RejectCounter;
-use octotwin::msg::{JointCommand, JointState, Plan, ShadowInfo, StateFlags};
-use octotwin::{Component, Keys, Message, Robot};
+use octotwin_core::codec::RejectCounter;
+use octotwin_core::msg::{JointCommand, JointState, Plan, ShadowInfo, StateFlags};
+use octotwin_core::{Component, Keys, Message, Robot};
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::CongestionControl;
 use zenoh::query::{Query, Queryable};
@@ -88,7 +88,7 @@ fn listen(session: &Session, keys: &Keys) -> anyhow::Result<Inputs> {
     let (tx, rx) = mpsc::sync_channel(QUEUE);
     let rejected = Arc::new(RejectCounter::default());
     let dropped = Arc::new(AtomicU64::new(0));
-    let subscribe = |key: String, wrap: fn(&[u8]) -> Result<Event, octotwin::DecodeError>| {
+    let subscribe = |key: String, wrap: fn(&[u8]) -> Result<Event, octotwin_core::DecodeError>| {
         let (tx, rejected, dropped) = (tx.clone(), rejected.clone(), dropped.clone());
         let name = key.clone();
         session
@@ -168,7 +168,7 @@ impl Follower<'_> {
         }
         for alarm in out.alarms {
             tracing::warn!(?alarm, "shadow alarm");
-            octotwin::session::publish(self.session, &self.keys.shadow_alarm(), &alarm);
+            octotwin_core::session::publish(self.session, &self.keys.shadow_alarm(), &alarm);
         }
     }
 
@@ -186,7 +186,7 @@ impl Follower<'_> {
             Event::Plan(plan) => match plan.check_limits(self.robot) {
                 Ok(()) => self.shadow.set_payload(plan.payload),
                 Err(reason) => {
-                    let e = octotwin::DecodeError::Invalid {
+                    let e = octotwin_core::DecodeError::Invalid {
                         kind: Plan::KIND,
                         reason,
                     };
@@ -202,7 +202,7 @@ impl Follower<'_> {
                     dropped: inputs.dropped.load(Ordering::Relaxed),
                 };
                 let (keys, robot) = (self.keys, self.robot);
-                octotwin::session::reply_info(&query, Component::Shadow, keys, robot, &config);
+                octotwin_core::session::reply_info(&query, Component::Shadow, keys, robot, &config);
             }
         }
     }
@@ -213,7 +213,7 @@ pub fn run(session: &Session, keys: &Keys, robot: &Robot, shadow: Shadow) -> any
     let inputs = listen(session, keys)?;
     let residuals = session
         .declare_publisher(keys.shadow_residual())
-        .encoding(octotwin::msg::ShadowResidual::encoding())
+        .encoding(octotwin_core::msg::ShadowResidual::encoding())
         .congestion_control(CongestionControl::Drop)
         .wait()
         .map_err(|e| anyhow::anyhow!("declaring residual publisher: {e}"))?;

@@ -2,9 +2,9 @@
 //! sensors, and the safety state machine (drives, brakes, latched protective stops).
 //! No networking here: [`crate::node`] puts this on Zenoh.
 
-use octotwin::msg::{JointCommand, JointState, ResetReply, ResetRequest, StateFlags};
-use octotwin::robot::{JOINTS, JointVec, Robot};
-use octotwin::{SCHEMA_VERSION, codec::all_finite};
+use octotwin_core::msg::{JointCommand, JointState, ResetReply, ResetRequest, StateFlags};
+use octotwin_core::robot::{JOINTS, JointVec, Robot};
+use octotwin_core::{SCHEMA_VERSION, codec::all_finite};
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
@@ -33,7 +33,7 @@ pub struct SimConfig {
 impl Default for SimConfig {
     fn default() -> Self {
         SimConfig {
-            period: octotwin::CONTROL_PERIOD,
+            period: octotwin_core::CONTROL_PERIOD,
             plant: PlantConfig::default(),
             noise_seed: None,
             initial_q: [0.0; JOINTS],
@@ -375,7 +375,7 @@ impl Sim {
             return Err(format!("rest position {q:?} is outside the joint limits"));
         }
         let payload = req.payload.unwrap_or(self.requested_payload);
-        octotwin::msg::check_payload(&payload)?;
+        octotwin_core::msg::check_payload(&payload)?;
         self.plant.state = PlantState::at_rest(q);
         self.requested_payload = payload;
         self.plant.payload = std::array::from_fn(|a| payload[a] + self.perturbation.payload[a]);

@@ -2,8 +2,8 @@
 
 #![allow(clippy::needless_range_loop)] // joint loops index several 8-vectors at once
 
-use octotwin::msg::{JointCommand, ResetRequest, StateFlags};
-use octotwin::{JOINTS, Robot, SCHEMA_VERSION};
+use octotwin_core::msg::{JointCommand, ResetRequest, StateFlags};
+use octotwin_core::{JOINTS, Robot, SCHEMA_VERSION};
 use octotwin_twin::dynamics::RobotModel;
 use octotwin_twin::plant::{DriveInput, Plant, PlantConfig, PlantState};
 use octotwin_twin::sim::{Sim, SimConfig, StopCause};
@@ -115,7 +115,7 @@ fn current_loop_tracks_and_clips_to_the_limit() {
 }
 
 fn run_sim(seed: Option<u64>) -> Vec<Vec<u8>> {
-    use octotwin::Message;
+    use octotwin_core::Message;
     let config = SimConfig {
         noise_seed: seed,
         ..SimConfig::default()

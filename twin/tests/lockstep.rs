@@ -3,44 +3,26 @@
 
 #![allow(clippy::needless_range_loop)] // joint loops index several 8-vectors at once
 
-use std::process::{Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use octotwin::msg::{
+use common::Cell;
+use octotwin_core::msg::{
     ComponentInfo, JointCommand, JointState, ResetReply, ResetRequest, StateFlags, TwinInfo,
 };
-use octotwin::process::{ChildGuard, free_loopback_port};
-use octotwin::session::ZenohArgs;
-use octotwin::{Component, JOINTS, JointVec, Keys, Message, Robot, SCHEMA_VERSION};
+use octotwin_core::{Component, JOINTS, JointVec, Message, Robot, SCHEMA_VERSION};
 use octotwin_twin::dynamics::RobotModel;
-use zenoh::{Session, Wait};
+use zenoh::Wait;
+
+#[path = "../../tests/common/mod.rs"]
+mod common;
 
 const TIMEOUT: Duration = Duration::from_secs(10);
 
-struct Cell {
-    _twin: ChildGuard,
-    session: Session,
-    keys: Keys,
-}
-
 /// Starts the twin binary on its own loopback port and a test session connected to it.
 fn start(cell: &str, extra: &[&str]) -> Cell {
-    let port = free_loopback_port().unwrap();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let twin = Command::new(env!("CARGO_BIN_EXE_octotwin-twin"))
-        .args(["--cell", cell, "-l", &endpoint])
-        .args(extra)
-        .stdin(Stdio::null())
-        .spawn()
-        .unwrap();
-    let args = ZenohArgs::endpoints(cell, &[], &[endpoint]);
-    let session = args.open(Component::Launcher).unwrap();
-    Cell {
-        _twin: ChildGuard(twin),
-        session,
-        keys: args.keys().unwrap(),
-    }
+    let args = extra.iter().map(|a| a.to_string()).collect();
+    common::start(cell, &[("octotwin-twin", args)])
 }
 
 impl Cell {
@@ -248,25 +230,26 @@ fn thread_policies(pid: u32) -> Vec<(String, u32, u32)> {
 
 #[test]
 fn rt_priority_puts_the_loop_and_every_zenoh_thread_of_the_twin_under_sched_fifo() {
-    let allowed = std::thread::spawn(|| octotwin::realtime::set_realtime_priority(10))
+    let allowed = std::thread::spawn(|| octotwin_core::realtime::set_realtime_priority(10))
         .join()
         .unwrap();
     if let Err(e) = allowed {
         eprintln!("SKIPPED the SCHED_FIFO test: not permitted here ({e})");
         return;
     }
-    let cell = start(
+    let mut cell = start(
         "lockstep-fifo",
         &["--rt-priority", "10", "--zenoh-priority", "9"],
     );
     // Once the twin answers, its session (and Zenoh's threads) exist.
     let _: ComponentInfo = cell.query(&cell.keys.info(Component::Twin), None).unwrap();
-    let policies = thread_policies(cell._twin.id());
+    let twin = cell.local.child("octotwin-twin").expect("the twin runs");
+    let policies = thread_policies(twin.id());
     assert!(policies.len() > 2, "{policies:?}");
     // SCHED_FIFO = 1 at priority 10 on the loop (the main thread) and at 9 (`--zenoh-priority
     // 9`) on every thread of Zenoh's, so the loop preempts them; the logging thread stays
     // under SCHED_OTHER = 0 so that logging never competes with either.
-    let logger = octotwin::session::LOGGING_THREAD;
+    let logger = octotwin_core::session::LOGGING_THREAD;
     assert!(
         policies
             .iter()

@@ -3,7 +3,7 @@
 use std::io::Write;
 use std::process::{Command, Stdio};
 
-use octotwin::{JOINTS, Robot};
+use octotwin_core::{JOINTS, Robot};
 use octotwin_twin::dynamics::RobotModel;
 
 #[test]

@@ -2,8 +2,8 @@
 //! payload is carried but not reported in the reset reply, the reported torque uses the
 //! nominal Kt, and the plant's own parameters are the scaled ones.
 
-use octotwin::msg::{JointCommand, ResetRequest};
-use octotwin::{JOINTS, Robot, SCHEMA_VERSION};
+use octotwin_core::msg::{JointCommand, ResetRequest};
+use octotwin_core::{JOINTS, Robot, SCHEMA_VERSION};
 use octotwin_twin::perturb::Perturbation;
 use octotwin_twin::sim::{Sim, SimConfig};
 

@@ -3,8 +3,8 @@
 //! arithmetic, payload against the Jacobian, energy against the integrator).
 
 use nalgebra::{SMatrix, Vector3};
-use octotwin::kinematics::arm_q;
-use octotwin::{ARM_JOINTS, Arm, JOINTS, JointVec, Robot};
+use octotwin_core::kinematics::arm_q;
+use octotwin_core::{ARM_JOINTS, Arm, JOINTS, JointVec, Robot};
 use octotwin_twin::dynamics::{GRAVITY, RobotModel};
 use octotwin_twin::plant::{DriveInput, Plant, PlantConfig, PlantState};
 use proptest::prelude::*;
@@ -176,7 +176,7 @@ proptest! {
     fn recursive_algorithms_agree_with_the_closed_static_formulas(
         q in joint_vec(3.0), m in 0.0..5.0f64,
     ) {
-        // The controller's gravity feed-forward and nominal inertias (octotwin::statics) are
+        // The controller's gravity feed-forward and nominal inertias (octotwin_core::statics) are
         // closed sums over bodies; RNEA's gravity and CRBA's diagonal must equal them.
         let robot = Robot::reference();
         let model = RobotModel::new(&robot);

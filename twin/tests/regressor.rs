@@ -2,10 +2,10 @@
 //! inverse dynamics: Y(q, q̇, q̈)·θ equals the RNEA torques at random states, for the
 //! reference robot with payloads and for a perturbed one.
 
-use octotwin::regressor::{
+use octotwin_core::regressor::{
     ARM_PARAMS, arm_regressor, coulomb_col, standard_parameters, viscous_col,
 };
-use octotwin::{ARM_JOINTS, Arm, JOINTS, Robot};
+use octotwin_core::{ARM_JOINTS, Arm, JOINTS, Robot};
 use octotwin_twin::dynamics::RobotModel;
 use octotwin_twin::perturb::Perturbation;
 

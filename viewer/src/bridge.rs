@@ -22,11 +22,11 @@
 use std::collections::VecDeque;
 
 use nalgebra::UnitQuaternion;
-use octotwin::kinematics::arm_q;
-use octotwin::msg::{
+use octotwin_core::kinematics::arm_q;
+use octotwin_core::msg::{
     JointState, OptimizerStatus, Plan, RunRecord, Setpoint, ShadowAlarm, ShadowResidual,
 };
-use octotwin::{ARM_JOINTS, Arm, JOINTS, Robot};
+use octotwin_core::{ARM_JOINTS, Arm, JOINTS, Robot};
 use rerun::{RecordingStream, TimeColumn};
 
 /// Control periods per columnar send of the time series.
@@ -37,7 +37,7 @@ pub const POSE_EVERY: u64 = 20;
 const TRAIL: usize = 2000;
 
 /// Entity name of joint `j` (0..7): `left_1` … `right_4`.
-pub use octotwin::robot::joint_name;
+pub use octotwin_core::robot::joint_name;
 
 /// Columns of one quantity of one joint awaiting a send.
 #[derive(Default)]

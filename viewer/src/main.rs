@@ -5,8 +5,8 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use clap::Parser;
-use octotwin::session::{ZenohArgs, init_logging};
-use octotwin::{Component, Robot};
+use octotwin_core::session::{ZenohArgs, init_logging};
+use octotwin_core::{Component, Robot};
 use octotwin_viewer::bridge::Bridge;
 use octotwin_viewer::web::{QueuedSink, WebArgs, WebViewer};
 use rerun::sink::LogSink;
@@ -35,7 +35,7 @@ struct Cli {
     #[command(flatten)]
     web: WebArgs,
     /// Control period of the twin, s.
-    #[arg(long, default_value_t = octotwin::CONTROL_PERIOD)]
+    #[arg(long, default_value_t = octotwin_core::CONTROL_PERIOD)]
     period: f64,
     /// Stop (and finish the file) when this component's liveliness token disappears.
     #[arg(long, value_enum)]

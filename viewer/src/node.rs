@@ -10,11 +10,11 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender};
 use std::time::Duration;
 
-use octotwin::codec::RejectCounter;
-use octotwin::msg::{
+use octotwin_core::codec::RejectCounter;
+use octotwin_core::msg::{
     JointState, OptimizerStatus, Plan, RunRecord, Setpoint, ShadowAlarm, ShadowResidual,
 };
-use octotwin::{Component, Keys, Message, Robot};
+use octotwin_core::{Component, Keys, Message, Robot};
 use zenoh::pubsub::Subscriber;
 use zenoh::query::{Query, Queryable};
 use zenoh::sample::SampleKind;
@@ -37,7 +37,7 @@ enum Event {
     Exit,
 }
 
-pub use octotwin::msg::ViewerStats;
+pub use octotwin_core::msg::ViewerStats;
 
 /// How the viewer runs and what its info reports besides its counters.
 pub struct Options {
@@ -277,7 +277,7 @@ impl CellLogger<'_> {
 fn plan_in_reach(p: &Plan, keys: &Keys, robot: &Robot, rejected: &RejectCounter) -> bool {
     p.check_limits(robot)
         .map_err(|reason| {
-            let e = octotwin::DecodeError::Invalid {
+            let e = octotwin_core::DecodeError::Invalid {
                 kind: Plan::KIND,
                 reason,
             };
@@ -287,12 +287,12 @@ fn plan_in_reach(p: &Plan, keys: &Keys, robot: &Robot, rejected: &RejectCounter)
 }
 
 fn info(query: &Query, keys: &Keys, robot: &Robot, stats: ViewerStats, web: Option<&WebStatus>) {
-    let config = octotwin::msg::ViewerInfo {
+    let config = octotwin_core::msg::ViewerInfo {
         stats,
         web_viewer_url: web.map(|w| w.url.clone()),
         web_stream_dropped: web.map(|w| w.dropped.load(Ordering::Relaxed)),
     };
-    octotwin::session::reply_info(query, Component::Viewer, keys, robot, &config);
+    octotwin_core::session::reply_info(query, Component::Viewer, keys, robot, &config);
 }
 
 fn decode<T: Message>(bytes: &[u8], key: &str, rejected: &RejectCounter) -> Option<T> {

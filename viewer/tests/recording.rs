@@ -6,13 +6,13 @@ use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
-use octotwin::Message;
-use octotwin::client::CellClient;
-use octotwin::msg::{OptimizerStatus, RunOutcome};
-use octotwin::process::{ChildLog, spawn_local};
-use octotwin::session::ZenohArgs;
-use octotwin::tasks::{self, TaskKind};
-use octotwin::{Component, Robot};
+use octotwin_core::Message;
+use octotwin_core::client::CellClient;
+use octotwin_core::msg::{OptimizerStatus, RunOutcome};
+use octotwin_core::process::{ChildLog, spawn_local};
+use octotwin_core::session::ZenohArgs;
+use octotwin_core::tasks::{self, TaskKind};
+use octotwin_core::{Component, Robot};
 use zenoh::Wait;
 
 #[path = "../../tests/common/mod.rs"]
@@ -84,10 +84,7 @@ fn a_saved_run_reads_back_with_both_arms_and_the_track_records() {
         name,
         &[
             ("octotwin-twin", vec![]),
-            (
-                "octotwin-controller",
-                vec!["--runs-dir".into(), "runs".into()],
-            ),
+            ("octotwin-controller", vec![]),
             ("octotwin-viewer", vec!["--save".into(), "run.rrd".into()]),
         ],
         &dir,
@@ -164,10 +161,10 @@ fn a_saved_run_reads_back_with_both_arms_and_the_track_records() {
 
 /// An optimiser's progress as the viewer receives it: run 7 first, a faster run 8 best,
 /// then it stops.
-fn send_progress(session: &zenoh::Session, keys: &octotwin::Keys, first_p_tot: f64) {
+fn send_progress(session: &zenoh::Session, keys: &octotwin_core::Keys, first_p_tot: f64) {
     for (iteration, run_id, p_tot, converged) in [(1, 7, first_p_tot, false), (2, 8, 1.0, true)] {
         let status = OptimizerStatus {
-            schema: octotwin::SCHEMA_VERSION,
+            schema: octotwin_core::SCHEMA_VERSION,
             iteration,
             method: "paper".into(),
             run_id,

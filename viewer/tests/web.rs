@@ -8,12 +8,12 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use octotwin::client::CellClient;
-use octotwin::msg::{Plan, RunOutcome};
-use octotwin::process::{ChildLog, LocalCell, free_loopback_port, spawn_local};
-use octotwin::session::ZenohArgs;
-use octotwin::tasks::{self, TaskKind};
-use octotwin::{Component, Robot};
+use octotwin_core::client::CellClient;
+use octotwin_core::msg::{Plan, RunOutcome};
+use octotwin_core::process::{ChildLog, LocalCell, free_loopback_port, spawn_local};
+use octotwin_core::session::ZenohArgs;
+use octotwin_core::tasks::{self, TaskKind};
+use octotwin_core::{Component, Robot};
 use octotwin_viewer::bridge::{LEFT_ARM_COLOR, RIGHT_ARM_COLOR};
 
 #[path = "../../tests/common/mod.rs"]
@@ -45,11 +45,7 @@ fn start(name: &str, dir: &Path, ports: &Ports, twin_args: &[&str]) -> LocalCell
             ),
             (
                 "octotwin-controller",
-                ["--runs-dir", "runs"]
-                    .iter()
-                    .chain(twin_args.iter().take(1))
-                    .map(|a| a.to_string())
-                    .collect(),
+                twin_args.iter().take(1).map(|a| a.to_string()).collect(),
             ),
             ("octotwin-viewer", viewer.to_vec()),
         ],
@@ -96,7 +92,7 @@ static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 struct Served {
     local: LocalCell,
     session: zenoh::Session,
-    keys: octotwin::Keys,
+    keys: octotwin_core::Keys,
     ports: Ports,
     dir: PathBuf,
 }
@@ -234,7 +230,7 @@ fn headless_chromium_shows_both_arms_in_the_served_viewer() {
 }
 
 /// The viewer's info's `config`.
-fn viewer_info(cell: &Served) -> octotwin::msg::ViewerInfo {
+fn viewer_info(cell: &Served) -> octotwin_core::msg::ViewerInfo {
     cell.client().info(Component::Viewer).unwrap()
 }
 

@@ -13,7 +13,7 @@ use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
 use super::{Feed, FleetArgs, FleetState, Token};
-use octotwin::{Component, Keys};
+use octotwin_core::{Component, Keys};
 
 /// The page: HTML with its script and style inline.
 const PAGE: &str = include_str!("page.html");

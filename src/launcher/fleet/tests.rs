@@ -1,8 +1,8 @@
 //! The fleet's table on synthetic events with known answers.
 
 use super::*;
-use octotwin::msg::AlarmClass;
-use octotwin::{Robot, SCHEMA_VERSION};
+use octotwin_core::msg::AlarmClass;
+use octotwin_core::{Robot, SCHEMA_VERSION};
 use serde_json::json;
 
 fn keys(cell: &str) -> Keys {

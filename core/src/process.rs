@@ -1,7 +1,7 @@
 //! Child processes: finding the component binaries and stopping them with their parent.
 
 use std::path::PathBuf;
-use std::process::Child;
+use std::process::{Child, ExitStatus};
 
 /// Path of a binary built in the same target directory as the running executable (the
 /// launcher's siblings, or for a test in `target/<profile>/deps` the binaries one level up).
@@ -79,6 +79,14 @@ impl LocalCell {
         };
         self.children.remove(i); // the guard kills and reaps it
         true
+    }
+
+    /// The first process held that has exited, with its binary and exit status.
+    pub fn exited(&mut self) -> Option<(&str, ExitStatus)> {
+        self.children.iter_mut().find_map(|(binary, guard)| {
+            let status = guard.0.try_wait().ok().flatten()?;
+            Some((binary.as_str(), status))
+        })
     }
 
     /// Every process still held.

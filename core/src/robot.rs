@@ -25,8 +25,8 @@ pub const URDF_FILE: &str = "octotwin.urdf";
 /// File name of the drive table inside a robot directory.
 pub const DRIVES_FILE: &str = "drives.toml";
 
-const REFERENCE_URDF: &str = include_str!("../robot/octotwin.urdf");
-const REFERENCE_DRIVES: &str = include_str!("../robot/drives.toml");
+const REFERENCE_URDF: &str = include_str!("../../robot/octotwin.urdf");
+const REFERENCE_DRIVES: &str = include_str!("../../robot/drives.toml");
 
 /// One of the two arms.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
