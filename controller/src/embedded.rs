@@ -53,7 +53,10 @@ impl EmbeddedCell {
 
     /// Runs `plan` from rest at its first via point to its record, as the distributed cell
     /// does (the record names no samples file: nothing is written). A plan the controller
-    /// refuses (outside the robot's limits) is an error and runs nothing.
+    /// refuses (invalid, or outside the robot's limits) is an error and runs nothing. A reset
+    /// the simulation refuses (only a simulation of another robot than the controller's
+    /// description can) is answered as the distributed controller answers a twin that
+    /// refuses its reset: the slow move to the plan's start, then the plan.
     pub fn run(&mut self, plan: &Plan) -> Result<RunRecord, String> {
         // The lifecycle's clock only times out silent twins, which this cell never is.
         let now = Instant::now();

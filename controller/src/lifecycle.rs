@@ -202,7 +202,10 @@ impl Lifecycle {
 
     /// When the run in progress is aborted unless a new state step arrives first.
     pub fn deadline(&self) -> Option<Instant> {
-        self.in_run().then(|| self.last_progress + self.timeout)
+        // No deadline for a timeout too long for the clock (never: it is the node's option).
+        self.in_run()
+            .then(|| self.last_progress.checked_add(self.timeout))
+            .flatten()
     }
 
     /// The outputs queued since they were last taken, oldest first.

@@ -1,8 +1,10 @@
 //! octotwin shared library: wire messages and their codec, the key space, the robot
-//! description, kinematics and the Zenoh session setup shared by every component.
+//! description, kinematics, trajectories and tasks, the Zenoh session setup and the cell
+//! client shared by every component and the launcher.
 //!
-//! Each component (twin, controller, optimizer, viewer)
-//! is its own crate and binary talking over the Zenoh key space defined in [`keys`].
+//! Each component (twin, controller, optimizer, viewer, identification) is its own crate and
+//! binary talking over the Zenoh key space defined in [`keys`]; the launcher `octotwin` is
+//! the workspace's root package.
 
 #![warn(missing_docs)]
 
