@@ -30,43 +30,7 @@ enum Command {
     Run(RunArgs),
     /// Measure loop latency, real-time jitter, physics speed, end-to-end time and scaling
     /// on this host; prints a Markdown table.
-    Bench {
-        /// Duration of the real-time run, s.
-        #[arg(long, default_value_t = 60.0)]
-        realtime_secs: f64,
-        /// Round trips of the bare Zenoh ping-pong.
-        #[arg(long, default_value_t = 5000)]
-        pings: usize,
-        /// Measure only real time (without and with the real-time measures), then stop.
-        #[arg(long)]
-        realtime_only: bool,
-        /// Soak: real time for this many seconds per setup (default scheduler, real-time
-        /// measures over TCP, over unix sockets, pinned) beside `--load` busy processes.
-        #[arg(long, value_name = "SECONDS")]
-        soak: Option<f64>,
-        /// Busy processes beside the soak (each keeps a CPU and its memory bus busy).
-        #[arg(long, default_value_t = 2, requires = "soak")]
-        load: usize,
-        /// Measure only the served web viewer under load (a lockstep cell without and with
-        /// `--web-clients` stream clients), then stop.
-        #[arg(long, conflicts_with_all = ["realtime_only", "soak"])]
-        web_load: bool,
-        /// Stream clients of the web-load measurement.
-        #[arg(long, default_value_t = 5)]
-        web_clients: usize,
-        /// Measure only the embedded evaluation (`octotwin-optimizer bench`: one run, one and
-        /// two cells, robust optimisations), then stop.
-        #[arg(long, conflicts_with_all = ["realtime_only", "soak", "web_load"])]
-        embedded: bool,
-        /// Measure only the lockstep rows (round trips and a lockstep run, default and
-        /// low-latency transport), then stop.
-        #[arg(long, conflicts_with_all = ["realtime_only", "soak", "web_load", "embedded"])]
-        lockstep_only: bool,
-        /// Measure only the identification (`octotwin-identify` from one to three recorded
-        /// excitation runs), then stop.
-        #[arg(long, conflicts_with_all = ["realtime_only", "soak", "web_load", "embedded", "lockstep_only"])]
-        identification: bool,
-    },
+    Bench(launcher::bench::BenchOptions),
     /// Keep one CPU busy until killed: the soak's load (internal).
     #[command(hide = true)]
     Load,
@@ -172,29 +136,7 @@ fn main() -> anyhow::Result<()> {
             let robot = Robot::load_or_reference(args.robot.as_deref())?;
             report(&args.runs, &args.journal, &robot, &args.out)
         }
-        Command::Bench {
-            realtime_secs,
-            pings,
-            realtime_only,
-            soak,
-            load,
-            web_load,
-            web_clients,
-            embedded,
-            lockstep_only,
-            identification,
-        } => launcher::bench::bench(&launcher::bench::BenchOptions {
-            realtime_secs,
-            pings,
-            realtime_only,
-            soak,
-            load,
-            web_load,
-            web_clients,
-            embedded,
-            lockstep_only,
-            identification,
-        }),
+        Command::Bench(options) => launcher::bench::bench(&options),
         Command::Fleet(args) => launcher::fleet::serve::run(&args),
         Command::Load => launcher::realtime::busy(),
         Command::Echo {

@@ -20,28 +20,43 @@ use serde_json::Value;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::{Session, Wait};
 
-/// Options of the bench.
+/// Options of the bench (`octotwin bench`).
+#[derive(clap::Args, Debug)]
 pub struct BenchOptions {
     /// Duration of the real-time run, s.
+    #[arg(long, default_value_t = 60.0)]
     pub realtime_secs: f64,
     /// Round trips of the bare Zenoh ping-pong.
+    #[arg(long, default_value_t = 5000)]
     pub pings: usize,
-    /// Measure real time only (both scheduling modes) and stop.
+    /// Measure only real time (without and with the real-time measures), then stop.
+    #[arg(long)]
     pub realtime_only: bool,
-    /// Soak instead: real time for this many seconds per setup beside `load` busy
-    /// processes, then stop.
+    /// Soak: real time for this many seconds per setup (default scheduler, real-time
+    /// measures over TCP, over unix sockets, pinned) beside `--load` busy processes.
+    #[arg(long, value_name = "SECONDS")]
     pub soak: Option<f64>,
-    /// Busy processes of the soak.
+    /// Busy processes beside the soak (each keeps a CPU and its memory bus busy).
+    #[arg(long, default_value_t = 2, requires = "soak")]
     pub load: usize,
-    /// Measure the served web viewer under load only, then stop.
+    /// Measure only the served web viewer under load (a lockstep cell without and with
+    /// `--web-clients` stream clients), then stop.
+    #[arg(long, conflicts_with_all = ["realtime_only", "soak"])]
     pub web_load: bool,
     /// Stream clients of the web-load measurement.
+    #[arg(long, default_value_t = 5)]
     pub web_clients: usize,
-    /// Measure the embedded evaluation only, then stop.
+    /// Measure only the embedded evaluation (`octotwin-optimizer bench`: one run, one and
+    /// two cells, robust optimisations), then stop.
+    #[arg(long, conflicts_with_all = ["realtime_only", "soak", "web_load"])]
     pub embedded: bool,
-    /// Measure the lockstep rows only, then stop.
+    /// Measure only the lockstep rows (round trips and a lockstep run, default and
+    /// low-latency transport), then stop.
+    #[arg(long, conflicts_with_all = ["realtime_only", "soak", "web_load", "embedded"])]
     pub lockstep_only: bool,
-    /// Measure the identification rows only, then stop.
+    /// Measure only the identification (`octotwin-identify` from one to three recorded
+    /// excitation runs), then stop.
+    #[arg(long, conflicts_with_all = ["realtime_only", "soak", "web_load", "embedded", "lockstep_only"])]
     pub identification: bool,
 }
 
