@@ -388,7 +388,12 @@ impl Lifecycle {
         if state.step < run.start_step {
             return in_phase(run, next); // from before the reset
         }
-        if let Some(cmd) = self.last_command.clone().filter(|c| c.step == state.step) {
+        if let Some(cmd) = self
+            .last_command
+            .as_ref()
+            .filter(|c| c.step == state.step)
+            .cloned()
+        {
             // The twin repeated a state: our command was lost. Send it again.
             self.outputs.push(Output::Command(cmd));
             return in_phase(run, next);

@@ -34,33 +34,33 @@ pub fn run_beside(cmd: Command, cell: &mut LocalCell) -> anyhow::Result<ExitStat
 }
 
 #[cfg(test)]
+#[path = "../../tests/common/mod.rs"]
+mod common;
+
+#[cfg(test)]
 mod tests {
     use super::*;
-    use octotwin_core::process::{ChildLog, spawn_local};
 
     /// A real twin on a loopback port of its own, in a scratch directory.
-    fn twin_cell(name: &str) -> LocalCell {
-        let dir = std::env::temp_dir().join(format!("octotwin-supervise-{name}"));
-        std::fs::create_dir_all(&dir).expect("scratch directory");
-        let twin = [("octotwin-twin", Vec::new())];
-        spawn_local(name, &twin, &dir, ChildLog::Silent).expect("the twin starts")
+    fn twin_cell(name: &str) -> super::common::Cell {
+        super::common::start(name, &[("octotwin-twin", Vec::new())])
     }
 
     #[test]
     fn a_process_that_ends_while_the_cell_lives_gives_its_status() {
         let mut cell = twin_cell("supervise-ends");
-        let status = run_beside(Command::new("true"), &mut cell).expect("runs");
+        let status = run_beside(Command::new("true"), &mut cell.local).expect("runs");
         assert!(status.success());
         let mut failing = Command::new("sh");
         failing.args(["-c", "exit 3"]);
-        let status = run_beside(failing, &mut cell).expect("runs");
+        let status = run_beside(failing, &mut cell.local).expect("runs");
         assert_eq!(status.code(), Some(3));
     }
 
     #[test]
     fn a_component_that_exits_stops_the_process_and_is_named() {
         let mut cell = twin_cell("supervise-crash");
-        let pid = cell.child("octotwin-twin").expect("the twin").id();
+        let pid = cell.local.child("octotwin-twin").expect("the twin").id();
         // The twin is killed a second into a process that would run for ten minutes.
         let killer = std::thread::spawn(move || {
             std::thread::sleep(Duration::from_secs(1));
@@ -70,7 +70,7 @@ mod tests {
         });
         let mut long = Command::new("sleep");
         long.arg("600");
-        let err = run_beside(long, &mut cell).expect_err("the twin exited");
+        let err = run_beside(long, &mut cell.local).expect_err("the twin exited");
         assert!(err.to_string().contains("octotwin-twin exited"), "{err}");
         assert!(killer.join().expect("joins").expect("kill runs").success());
     }
