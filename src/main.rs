@@ -12,7 +12,7 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 use octotwin_core::client::{CellClient, fresh_run_id, read_plan};
 use octotwin_core::msg::{RunOutcome, RunRecord};
 use octotwin_core::process::{ChildLog, LocalCell};
-use octotwin_core::session::{ZenohArgs, init_logging};
+use octotwin_core::session::{ZenohArgs, init_logging_with};
 use octotwin_core::tasks::{self, Task, TaskKind};
 use octotwin_core::{Component, Robot};
 
@@ -94,8 +94,8 @@ struct DemoArgs {
     /// Watch live in a spawned rerun viewer instead of saving.
     #[arg(long)]
     spawn: bool,
-    /// Show the components' and the optimiser's info logs (default: warnings only, unless
-    /// `RUST_LOG` is set).
+    /// Show the components', the optimiser's and Zenoh's info logs (default: errors only,
+    /// unless `RUST_LOG` is set).
     #[arg(long)]
     verbose: bool,
 }
@@ -128,8 +128,11 @@ struct RunArgs {
 }
 
 fn main() -> anyhow::Result<()> {
-    let _log = init_logging();
-    match Cli::parse().command {
+    let cli = Cli::parse();
+    // The demo's output is its story: nobody's log lines unless --verbose (or RUST_LOG).
+    let quiet = matches!(&cli.command, Command::Demo(a) if !a.verbose);
+    let _log = init_logging_with(if quiet { "error" } else { "info" });
+    match cli.command {
         Command::Run(args) => run(args),
         Command::Demo(args) => demo(args),
         Command::Report(args) => {
@@ -149,6 +152,8 @@ fn main() -> anyhow::Result<()> {
 
 /// The demo's optimiser journal, in the working directory.
 const DEMO_JOURNAL: &str = "octotwin-demo-journal.jsonl";
+/// The demo's best plan, in the working directory.
+const DEMO_BEST_PLAN: &str = "octotwin-demo-best-plan.json";
 
 fn demo(args: DemoArgs) -> anyhow::Result<()> {
     anyhow::ensure!(
@@ -179,7 +184,7 @@ fn demo(args: DemoArgs) -> anyhow::Result<()> {
     let log = if args.verbose {
         ChildLog::Inherit
     } else {
-        ChildLog::Warnings
+        ChildLog::Errors
     };
     let mut local = octotwin_core::process::spawn_local(&cell, &components, &dir, log)?;
     let zenoh = ZenohArgs::endpoints(&cell, &[], &local.endpoints);
@@ -221,6 +226,12 @@ fn demo(args: DemoArgs) -> anyhow::Result<()> {
             args.save.display()
         );
     }
+    if args.task != TaskKind::Repeatability {
+        println!(
+            "other update rules: `octotwin demo --method sqrt` or `--method model`; all of them \
+             on both tasks and on perturbed plants: `octotwin-optimizer compare`"
+        );
+    }
     Ok(())
 }
 
@@ -241,17 +252,14 @@ fn optimise_and_report(
     let mut cmd = std::process::Command::new(optimizer);
     cmd.args(["--cell", cell, "--task", &task, "--method", &args.method])
         .args(["--max-runs", &args.max_runs.to_string()])
-        .args([
-            "--journal",
-            DEMO_JOURNAL,
-            "--out",
-            "octotwin-demo-best-plan.json",
-        ]);
+        .args(["--journal", DEMO_JOURNAL, "--out", DEMO_BEST_PLAN])
+        // The seed's method first, then the fastest: the time-optimal timing of its path.
+        .arg("--then-time-optimal");
     for e in &local.endpoints {
         cmd.args(["-e", e]);
     }
     if !args.verbose {
-        ChildLog::Warnings.apply(&mut cmd);
+        ChildLog::Errors.apply(&mut cmd);
     }
     let status = launcher::supervise::run_beside(cmd, local)?;
     anyhow::ensure!(status.success(), "the optimiser failed");

@@ -12,7 +12,7 @@ use octotwin_core::msg::{
     ViewerInfo,
 };
 use octotwin_core::tasks::{self, TaskKind};
-use octotwin_core::{Component, JOINTS, Message, Robot, SCHEMA_VERSION};
+use octotwin_core::{Component, JOINTS, Message, Robot};
 use zenoh::Wait;
 use zenoh::qos::CongestionControl;
 
@@ -29,14 +29,14 @@ fn garbage(n: usize) -> Vec<Vec<u8>> {
         seed.wrapping_mul(0x2545_F491_4F6C_DD1D)
     };
     let nan_command = JointCommand {
-        schema: SCHEMA_VERSION,
+        schema: JointCommand::VERSION,
         step: 0,
         current: [f64::NAN; JOINTS],
         enable: true,
     }
     .encode();
     let nan_state = JointState {
-        schema: SCHEMA_VERSION,
+        schema: JointState::VERSION,
         step: 0,
         sim_time: 0.0,
         q: [f64::INFINITY; JOINTS],
@@ -67,7 +67,7 @@ fn garbage(n: usize) -> Vec<Vec<u8>> {
     while fixed.len() < n {
         let len = (next() % 300) as usize;
         let mut bytes: Vec<u8> = (0..len).map(|_| next() as u8).collect();
-        bytes.insert(0, SCHEMA_VERSION as u8 + 1 + (next() % 100) as u8);
+        bytes.insert(0, JointState::VERSION as u8 + 1 + (next() % 100) as u8);
         fixed.push(bytes);
     }
     fixed.truncate(n);

@@ -8,10 +8,12 @@ use std::process::Command;
 
 use octotwin_core::client::SubmitError;
 use octotwin_core::kinematics::arm_q;
-use octotwin_core::msg::{Constraint, LimitKind, PathTiming, Plan, RunOutcome, RunRecord};
+use octotwin_core::msg::{
+    Constraint, LimitKind, PathTiming, Plan, PlanReply, RunOutcome, RunRecord,
+};
 use octotwin_core::process::sibling_binary;
 use octotwin_core::tasks::{self, SAFE_SPEED, TaskKind};
-use octotwin_core::{Arm, Component, JOINTS, Message, Robot, SCHEMA_VERSION};
+use octotwin_core::{Arm, Component, JOINTS, Message, Robot};
 use zenoh::Wait;
 
 fn task_plan(kind: TaskKind, run_id: u64) -> Plan {
@@ -232,7 +234,7 @@ fn a_too_fast_plan_trips_the_monitor_and_the_record_says_why() {
     let mut end = [0.0; JOINTS];
     end[2] = 1.0; // left elbow 1 rad in 0.4 s: 2.5 rad/s against S_limit = 1.0 rad/s
     let plan = Plan {
-        schema: SCHEMA_VERSION,
+        schema: Plan::VERSION,
         run_id: 31,
         via: vec![[0.0; JOINTS], end],
         segment_times: vec![0.4],
@@ -303,4 +305,38 @@ fn the_run_command_prints_a_summary_and_the_iso_report() {
         10,
         "{stdout}"
     );
+}
+
+/// A client of the first wire: its plan (schema 1, no constraints, no timing), sent as the
+/// bytes that client wrote, is accepted by today's controller and runs to completion.
+#[test]
+fn a_plan_of_the_first_wire_runs_on_todays_controller() {
+    let cell = common::twin_and_controller("ctl-first-wire");
+    let bytes = std::fs::read(common::repo_path("tests/fixtures/wire/Plan.v1.json")).unwrap();
+    let first: serde_json::Value = serde_json::from_slice(&bytes).unwrap();
+    assert_eq!(first["schema"], 1);
+    let run_id = first["run_id"].as_u64().unwrap();
+    let records = cell
+        .session
+        .declare_subscriber(cell.keys.run_record(run_id))
+        .wait()
+        .unwrap();
+    let replies = cell
+        .session
+        .get(cell.keys.plan())
+        .payload(bytes)
+        .timeout(std::time::Duration::from_secs(10))
+        .wait()
+        .unwrap();
+    let reply = replies.recv().expect("the controller answers");
+    let answer = PlanReply::decode(&reply.result().expect("accepted").payload().to_bytes());
+    assert!(answer.as_ref().is_ok_and(|a| a.accepted), "{answer:?}");
+    let sample = records
+        .recv_timeout(std::time::Duration::from_secs(60))
+        .unwrap()
+        .expect("the run's record");
+    let record = RunRecord::decode(&sample.payload().to_bytes()).unwrap();
+    assert_eq!(record.outcome, RunOutcome::Completed, "{:?}", record.reason);
+    assert_eq!(record.label, "first wire");
+    assert!((record.planned_p_tot - 3.0).abs() < 1e-12);
 }

@@ -7,12 +7,12 @@ use octotwin_core::msg::{
     RunRecord, Setpoint, ShadowAlarm, ShadowResidual, StateFlags,
 };
 use octotwin_core::tasks::{self, TaskKind};
-use octotwin_core::{JOINTS, Message, Robot, SCHEMA_VERSION};
+use octotwin_core::{JOINTS, Message, Robot};
 use proptest::prelude::*;
 
 fn state() -> Vec<u8> {
     JointState {
-        schema: SCHEMA_VERSION,
+        schema: JointState::VERSION,
         step: 77,
         sim_time: 0.077,
         q: [0.1; JOINTS],
@@ -26,7 +26,7 @@ fn state() -> Vec<u8> {
 
 fn command() -> Vec<u8> {
     JointCommand {
-        schema: SCHEMA_VERSION,
+        schema: JointCommand::VERSION,
         step: 77,
         current: [0.5; JOINTS],
         enable: true,

@@ -1,5 +1,6 @@
-//! `octotwin demo`: the first command of the README, end to end with every binary: it converges
-//! and writes its recording and its report.
+//! `octotwin demo`: the first command of the README, end to end with every binary: it converges,
+//! tells its story and nothing else (no log lines), runs the time-optimal timing of the best
+//! path after the paper's rule, and writes its recording, its report and the faster plan.
 
 mod common;
 
@@ -13,22 +14,61 @@ use octotwin_core::tasks::{self, TaskKind};
 #[test]
 fn the_demo_converges_and_writes_a_recording() {
     let dir = common::scratch("demo");
-    let stdout = common::stdout_of_success(
-        Command::new(sibling_binary("octotwin").unwrap())
-            .args(["demo", "--method", "paper", "--max-runs", "20"])
-            .current_dir(&dir),
+    // As a user runs it: no RUST_LOG (the CI's own setting would turn the logs back on).
+    let out = Command::new(sibling_binary("octotwin").unwrap())
+        .args(["demo", "--method", "paper", "--max-runs", "20"])
+        .env_remove("RUST_LOG")
+        .current_dir(&dir)
+        .output()
+        .unwrap();
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
     );
+    assert!(out.status.success(), "{stdout}\n{stderr}");
+    println!("{stdout}");
     assert!(stdout.contains("converged"), "{stdout}");
+    // Nobody's log lines: not Zenoh's, not a component's, not the launcher's.
+    let logged: Vec<&str> = [stdout.as_str(), stderr.as_str()]
+        .into_iter()
+        .flat_map(str::lines)
+        .filter(|l| {
+            [" INFO ", " WARN ", " DEBUG ", "zenoh"]
+                .iter()
+                .any(|w| l.contains(w))
+        })
+        .collect();
+    assert!(
+        logged.is_empty(),
+        "log lines in the demo's output: {logged:#?}"
+    );
+    // The table shows every run's bound and gap, the summary both methods against it.
+    assert!(stdout.contains("bound [s]    gap"), "{stdout}");
+    assert!(stdout.contains("paper rule"), "{stdout}");
+    let time_optimal = stdout
+        .lines()
+        .find(|l| l.trim_start().starts_with("time-optimal ") && l.contains(" s in "))
+        .unwrap_or_else(|| panic!("no time-optimal line in the summary: {stdout}"));
+    assert!(time_optimal.contains("above its bound"), "{time_optimal}");
     let best =
         Plan::decode(&std::fs::read(dir.join("octotwin-demo-best-plan.json")).unwrap()).unwrap();
     let start = tasks::build(&octotwin_core::Robot::reference(), TaskKind::BShape, 2)
         .unwrap()
         .plan;
     assert!(
-        best.p_tot() < 0.5 * start.p_tot(),
+        best.duration() < 0.5 * start.p_tot(),
         "{} vs {}",
-        best.p_tot(),
+        best.duration(),
         start.p_tot()
+    );
+    // The faster of the two is the one written: the time-optimal timing of the same path.
+    assert!(
+        best.timing.is_some(),
+        "the best plan is not the time-optimal one"
+    );
+    assert!(
+        stdout.contains(&format!("best plan ({:.3} s) written to", best.duration())),
+        "{stdout}"
     );
     let rrd = std::fs::metadata(dir.join("octotwin-demo.rrd")).unwrap();
     assert!(rrd.len() > 1_000_000, "recording of {} bytes", rrd.len());

@@ -291,7 +291,7 @@ fn after_a_watchdog_stop_only_an_explicit_re_enable_restarts_the_drives() {
         .unwrap();
     let send = |step: u64, enable: bool| {
         let cmd = JointCommand {
-            schema: octotwin_core::SCHEMA_VERSION,
+            schema: JointCommand::VERSION,
             step,
             current: [0.3; JOINTS],
             enable,

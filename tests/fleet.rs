@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 use octotwin_core::msg::{AlarmClass, Plan, ShadowAlarm};
 use octotwin_core::process::{ChildGuard, free_loopback_port, sibling_binary};
 use octotwin_core::session::ZenohArgs;
-use octotwin_core::{Component, JOINTS, Keys, Message, Robot, SCHEMA_VERSION};
+use octotwin_core::{Component, JOINTS, Keys, Message, Robot};
 use serde_json::Value;
 use zenoh::Wait;
 
@@ -39,7 +39,7 @@ fn nudge(run_id: u64) -> Plan {
     let mut end = [0.0; JOINTS];
     end[2] = 0.1;
     Plan {
-        schema: SCHEMA_VERSION,
+        schema: Plan::VERSION,
         run_id,
         via: vec![[0.0; JOINTS], end],
         segment_times: vec![1.0],
@@ -338,7 +338,7 @@ fn assert_listed(http: SocketAddr, names: [&str; 3]) {
 /// One alarm of the stand-in shadow and one unreadable status: counted, nothing breaks.
 fn assert_alarm_and_rejection(http: SocketAddr, extras: &StandIns, name: &str) {
     let alarm = ShadowAlarm {
-        schema: SCHEMA_VERSION,
+        schema: ShadowAlarm::VERSION,
         class: AlarmClass::Collision,
         joint: 6,
         step: 812,

@@ -11,7 +11,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use octotwin_core::msg::{JointState, Plan, RunOutcome, RunRecord, StateFlags};
-use octotwin_core::{JOINTS, Message, SCHEMA_VERSION};
+use octotwin_core::{JOINTS, Message};
 use zenoh::Wait;
 
 const CLIENT: &str = "examples/python/octotwin_client.py";
@@ -110,7 +110,7 @@ fn the_python_client_decodes_a_state_runs_a_plan_and_reports_a_refusal() {
     // has something to get wrong.
     let pose: [f64; JOINTS] = [0.10, 0.20, -0.30, 0.15, -0.10, -0.20, 0.30, -0.15];
     let setup = Plan {
-        schema: SCHEMA_VERSION,
+        schema: Plan::VERSION,
         run_id: 60,
         via: vec![[0.0; JOINTS], pose],
         segment_times: vec![2.0],
@@ -204,7 +204,7 @@ fn the_python_decoder_refuses_what_the_rust_decoder_refuses() {
     }
     let dir = common::scratch("python-decoder");
     let state = JointState {
-        schema: SCHEMA_VERSION,
+        schema: JointState::VERSION,
         step: 1 << 40,
         sim_time: 1099511627.776,
         q: std::array::from_fn(|j| 0.1 * j as f64 - 0.35),
@@ -221,8 +221,8 @@ fn the_python_decoder_refuses_what_the_rust_decoder_refuses() {
         ..state.clone()
     }
     .encode();
-    let old = JointState {
-        schema: 2,
+    let newer = JointState {
+        schema: JointState::VERSION + 1,
         ..state.clone()
     }
     .encode();
@@ -237,7 +237,7 @@ fn the_python_decoder_refuses_what_the_rust_decoder_refuses() {
         ),
         ("trailing", trailing, Some("1 bytes left over")),
         ("nan", nan, Some("non-finite")),
-        ("old-schema", old, Some("schema version 2")),
+        ("newer-version", newer, Some("schema version 4")),
         (
             "overlong-varint",
             overlong,

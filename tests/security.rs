@@ -17,7 +17,7 @@ use octotwin_core::client::CellClient;
 use octotwin_core::msg::{JointCommand, JointState, RunOutcome, RunRecord};
 use octotwin_core::process::{ChildGuard, free_loopback_port, sibling_binary};
 use octotwin_core::tasks::{self, TaskKind};
-use octotwin_core::{Component, JOINTS, Keys, Message, Robot, SCHEMA_VERSION};
+use octotwin_core::{Component, JOINTS, Keys, Message, Robot};
 use zenoh::{Config, Session, Wait};
 
 fn deploy(rel: &str) -> PathBuf {
@@ -248,7 +248,7 @@ fn the_cell_obeys_only_its_roles(name: &'static str) {
 
     for _ in 0..20 {
         let cmd = JointCommand {
-            schema: SCHEMA_VERSION,
+            schema: JointCommand::VERSION,
             step: first.step,
             current: [0.0; JOINTS],
             enable: false,

@@ -6,7 +6,7 @@
 mod common;
 
 use octotwin_core::msg::{JointCommand, JointState, Setpoint, ShadowResidual, StateFlags};
-use octotwin_core::{JOINTS, Message, SCHEMA_VERSION};
+use octotwin_core::{JOINTS, Message};
 
 /// A reader of the documented primitives.
 struct Bytes<'a>(&'a [u8]);
@@ -51,7 +51,7 @@ fn vector(base: f64) -> [f64; JOINTS] {
 #[test]
 fn a_state_has_the_documented_layout() {
     let state = JointState {
-        schema: SCHEMA_VERSION,
+        schema: JointState::VERSION,
         step: 300, // two varint bytes: AC 02
         sim_time: 0.3,
         q: vector(1.0),
@@ -82,7 +82,7 @@ fn a_state_has_the_documented_layout() {
 #[test]
 fn a_command_a_setpoint_and_a_residual_have_the_documented_layout() {
     let command = JointCommand {
-        schema: SCHEMA_VERSION,
+        schema: JointCommand::VERSION,
         step: 1 << 40,
         current: vector(0.5),
         enable: true,
@@ -99,7 +99,7 @@ fn a_command_a_setpoint_and_a_residual_have_the_documented_layout() {
     assert_eq!(decoded, command);
 
     let setpoint = Setpoint {
-        schema: SCHEMA_VERSION,
+        schema: Setpoint::VERSION,
         step: 7,
         run_id: 123_456,
         time: 1.5,
@@ -126,7 +126,7 @@ fn a_command_a_setpoint_and_a_residual_have_the_documented_layout() {
     assert_eq!(decoded, setpoint);
 
     let residual = ShadowResidual {
-        schema: SCHEMA_VERSION,
+        schema: ShadowResidual::VERSION,
         step: 99,
         sim_time: 0.099,
         q: vector(1.0),

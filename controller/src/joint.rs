@@ -13,10 +13,10 @@
 //! dynamics: without it the coupling the per-joint term leaves out is made up by the PID
 //! from tracking error, and the current overshoots the planned one.
 
+use octotwin_core::dynamics::RobotModel;
 use octotwin_core::kinematics::arm_q;
 use octotwin_core::msg::Plan;
 use octotwin_core::{ARM_JOINTS, Arm, JOINTS, JointVec, Robot};
-use octotwin_twin::dynamics::RobotModel;
 
 /// What the controllers feed forward besides friction.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -211,7 +211,7 @@ impl JointControllers {
 mod tests {
     use super::*;
     use octotwin_core::CONTROL_PERIOD;
-    use octotwin_core::SCHEMA_VERSION;
+    use octotwin_core::Message;
     use octotwin_core::msg::PathTiming;
 
     const BANDWIDTH_HZ: f64 = 5.0;
@@ -409,7 +409,7 @@ mod tests {
     #[test]
     fn a_timed_plan_gets_the_rigid_body_feed_forward_and_an_rccl_plan_the_per_joint_one() {
         let mut plan = Plan {
-            schema: SCHEMA_VERSION,
+            schema: Plan::VERSION,
             run_id: 1,
             via: vec![ZERO, [0.1; JOINTS]],
             segment_times: vec![1.0],

@@ -32,10 +32,9 @@ use octotwin_core::msg::{
     ResetReply, ResetRequest, RunOutcome, RunRecord, Setpoint, ShadowAlarm, StateFlags,
 };
 use octotwin_core::tasks::safe_timing;
-use octotwin_core::{JOINTS, JointVec, Message, Robot, SCHEMA_VERSION};
+use octotwin_core::{JOINTS, JointVec, Message, Robot};
 
 use crate::joint::JointControllers;
-use crate::node::NodeConfig;
 use crate::run::{Run, RunConfig, Step};
 
 /// Why a run ends when the twin reports a protective stop during it.
@@ -137,15 +136,50 @@ pub struct Lifecycle {
 /// The reset that brings the twin to rest at the start of `plan`, with its payload.
 pub fn reset_request(plan: &Plan) -> ResetRequest {
     ResetRequest {
-        schema: SCHEMA_VERSION,
+        schema: ResetRequest::VERSION,
         q: Some(plan.via[0]),
         payload: Some(plan.payload),
     }
 }
 
+/// Options of the run lifecycle: the joint controllers' tuning, the limit monitor, how long
+/// the twin may stay silent and which shadow alarms stop a run.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct LifecycleConfig {
+    /// Joint-controller bandwidth, Hz.
+    pub bandwidth_hz: f64,
+    /// Gravity feed-forward from the robot description.
+    pub gravity_ff: bool,
+    /// Limit monitor and settling.
+    pub run: RunConfig,
+    /// A run is aborted when no state arrives for this long, s.
+    pub twin_timeout: f64,
+    /// Shadow-twin alarm classes that stop a run (protective stop: drives off, brakes on).
+    pub stop_on: Vec<AlarmClass>,
+}
+
+impl Default for LifecycleConfig {
+    fn default() -> Self {
+        LifecycleConfig {
+            bandwidth_hz: 5.0,
+            gravity_ff: true,
+            run: RunConfig::default(),
+            twin_timeout: 2.0,
+            stop_on: Vec::new(),
+        }
+    }
+}
+
+impl LifecycleConfig {
+    /// The joint controllers these options make for `robot`.
+    pub fn controllers(&self, robot: &Robot) -> JointControllers {
+        JointControllers::new(robot, self.bandwidth_hz, self.run.period, self.gravity_ff)
+    }
+}
+
 impl Lifecycle {
     /// An idle lifecycle of a controller with `config` that knows `robot`.
-    pub fn new(robot: &Robot, config: &NodeConfig) -> Lifecycle {
+    pub fn new(robot: &Robot, config: &LifecycleConfig) -> Lifecycle {
         Lifecycle {
             robot: robot.clone(),
             run_config: config.run.clone(),
@@ -238,7 +272,7 @@ impl Lifecycle {
             _ => None,
         };
         let reply = PlanReply {
-            schema: SCHEMA_VERSION,
+            schema: PlanReply::VERSION,
             run_id,
             accepted: refusal.is_none(),
             // A valid plan that arrives during a run is refused for now only.
@@ -411,7 +445,7 @@ impl Lifecycle {
             Step::Command(out, desired) => {
                 self.send(state.step, out.current, true);
                 self.outputs.push(Output::Setpoint(Setpoint {
-                    schema: SCHEMA_VERSION,
+                    schema: Setpoint::VERSION,
                     step: state.step,
                     run_id: run.plan.run_id,
                     time: run.time_of(state),
@@ -519,7 +553,7 @@ impl Lifecycle {
 
     fn send(&mut self, step: u64, current: JointVec, enable: bool) {
         let cmd = JointCommand {
-            schema: SCHEMA_VERSION,
+            schema: JointCommand::VERSION,
             step,
             current,
             enable,
@@ -530,7 +564,7 @@ impl Lifecycle {
 
     fn status(&mut self, run_id: u64, event: ControllerEvent, detail: Option<String>) {
         self.outputs.push(Output::Status(ControllerStatus {
-            schema: SCHEMA_VERSION,
+            schema: ControllerStatus::VERSION,
             run_id,
             event,
             detail,
@@ -559,7 +593,7 @@ fn approach_plan(robot: &Robot, from: &JointVec, plan: &Plan) -> Plan {
     let via = vec![*from, plan.via[0]];
     let (segment_times, transition_times) = safe_timing(robot, &via, &Floors::none(1));
     Plan {
-        schema: SCHEMA_VERSION,
+        schema: Plan::VERSION,
         run_id: plan.run_id,
         via,
         segment_times,
@@ -589,9 +623,9 @@ mod tests {
     const RESET_STEP: u64 = 10;
 
     fn lifecycle() -> Lifecycle {
-        let config = NodeConfig {
+        let config = LifecycleConfig {
             stop_on: vec![AlarmClass::Collision],
-            ..NodeConfig::default()
+            ..LifecycleConfig::default()
         };
         Lifecycle::new(&Robot::reference(), &config)
     }
@@ -607,7 +641,7 @@ mod tests {
     /// A state at step `step`, at rest at `q`, drives on.
     fn at_rest(step: u64, q: JointVec) -> JointState {
         JointState {
-            schema: SCHEMA_VERSION,
+            schema: JointState::VERSION,
             step,
             sim_time: step as f64 * CONTROL_PERIOD,
             q,
@@ -630,7 +664,7 @@ mod tests {
     fn reset_reply(step: u64) -> Result<ResetReply, String> {
         let plan = plan();
         Ok(ResetReply {
-            schema: SCHEMA_VERSION,
+            schema: ResetReply::VERSION,
             step,
             q: plan.via[0],
             payload: plan.payload,
@@ -674,7 +708,7 @@ mod tests {
 
     fn drives_off(step: u64) -> JointCommand {
         JointCommand {
-            schema: SCHEMA_VERSION,
+            schema: JointCommand::VERSION,
             step,
             current: [0.0; JOINTS],
             enable: false,
@@ -1012,7 +1046,7 @@ mod tests {
     fn a_run_without_a_new_state_step_is_aborted_at_its_deadline() {
         let t0 = Instant::now();
         let mut l = executing(t0);
-        let due = t0 + Duration::from_secs_f64(NodeConfig::default().twin_timeout);
+        let due = t0 + Duration::from_secs_f64(LifecycleConfig::default().twin_timeout);
         assert_eq!(l.deadline(), Some(due));
         l.tick(due - Duration::from_millis(1));
         assert!(taken(&mut l).is_empty());
@@ -1026,7 +1060,7 @@ mod tests {
 
     fn alarm(class: AlarmClass, step: u64, refined: bool) -> ShadowAlarm {
         ShadowAlarm {
-            schema: SCHEMA_VERSION,
+            schema: ShadowAlarm::VERSION,
             class,
             joint: 1,
             step,

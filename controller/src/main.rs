@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 
 use clap::Parser;
+use octotwin_controller::lifecycle::LifecycleConfig;
 use octotwin_controller::node::{self, NodeConfig};
 use octotwin_controller::run::RunConfig;
 use octotwin_core::session::{ZenohArgs, init_logging};
@@ -24,7 +25,7 @@ struct Cli {
     #[arg(long)]
     robot: Option<PathBuf>,
     /// Joint-controller bandwidth (triple pole), Hz.
-    #[arg(long, default_value_t = NodeConfig::default().bandwidth_hz)]
+    #[arg(long, default_value_t = LifecycleConfig::default().bandwidth_hz)]
     bandwidth: f64,
     /// Turn off the gravity feed-forward.
     #[arg(long)]
@@ -59,18 +60,20 @@ fn main() -> anyhow::Result<()> {
     let keys = cli.zenoh.keys()?;
     let realtime = cli.realtime_args.apply(cli.realtime)?;
     let config = NodeConfig {
-        bandwidth_hz: cli.bandwidth,
-        gravity_ff: !cli.no_gravity_ff,
-        run: RunConfig {
-            period: cli.period,
-            trip_factor: cli.trip_factor,
-            following_limit: cli.following_limit,
-            ..RunConfig::default()
+        lifecycle: LifecycleConfig {
+            bandwidth_hz: cli.bandwidth,
+            gravity_ff: !cli.no_gravity_ff,
+            run: RunConfig {
+                period: cli.period,
+                trip_factor: cli.trip_factor,
+                following_limit: cli.following_limit,
+                ..RunConfig::default()
+            },
+            stop_on: cli.stop_on,
+            ..LifecycleConfig::default()
         },
         runs_dir: cli.runs_dir,
-        stop_on: cli.stop_on,
         realtime,
-        ..NodeConfig::default()
     };
     let session = cli.zenoh.open(Component::Controller)?;
     config.realtime.enter_loop()?;

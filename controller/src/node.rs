@@ -26,10 +26,10 @@ use std::time::{Duration, Instant};
 use octotwin_core::codec::RejectCounter;
 use octotwin_core::histogram::{LatencyHistogram, micros};
 use octotwin_core::msg::{
-    AlarmClass, ControllerEvent, ControllerStatus, JointCommand, JointState, ResetReply,
-    ResetRequest, RunOutcome, RunRecord, Setpoint, ShadowAlarm, StateFlags,
+    ControllerEvent, ControllerStatus, JointCommand, JointState, ResetReply, ResetRequest,
+    RunOutcome, RunRecord, Setpoint, ShadowAlarm, StateFlags,
 };
-use octotwin_core::{Component, Keys, Message, Robot, SCHEMA_VERSION};
+use octotwin_core::{Component, Keys, Message, Robot};
 use serde::Serialize;
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::{CongestionControl, Priority};
@@ -37,25 +37,16 @@ use zenoh::query::{Query, Queryable};
 use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
-use crate::joint::JointControllers;
-use crate::lifecycle::{Admission, Finished, Lifecycle, Output};
-use crate::run::RunConfig;
+use crate::lifecycle::{Admission, Finished, Lifecycle, LifecycleConfig, Output};
 
-/// Options of the controller node.
+/// Options of the controller node: the lifecycle's, and where its records go.
 #[derive(Clone, Debug, Serialize)]
 pub struct NodeConfig {
-    /// Joint-controller bandwidth, Hz.
-    pub bandwidth_hz: f64,
-    /// Gravity feed-forward from the robot description.
-    pub gravity_ff: bool,
-    /// Limit monitor and settling.
-    pub run: RunConfig,
+    /// The run lifecycle's options (flattened: the info's JSON names them at its top level).
+    #[serde(flatten)]
+    pub lifecycle: LifecycleConfig,
     /// Where run records and samples are written.
     pub runs_dir: PathBuf,
-    /// A run is aborted when no state arrives for this long, s.
-    pub twin_timeout: f64,
-    /// Shadow-twin alarm classes that stop a run (protective stop: drives off, brakes on).
-    pub stop_on: Vec<AlarmClass>,
     /// The real-time measures taken at start-up.
     pub realtime: octotwin_core::realtime::RealtimeMeasures,
 }
@@ -63,21 +54,10 @@ pub struct NodeConfig {
 impl Default for NodeConfig {
     fn default() -> Self {
         NodeConfig {
-            bandwidth_hz: 5.0,
-            gravity_ff: true,
-            run: RunConfig::default(),
+            lifecycle: LifecycleConfig::default(),
             runs_dir: PathBuf::from("runs"),
-            twin_timeout: 2.0,
-            stop_on: Vec::new(),
             realtime: octotwin_core::realtime::RealtimeMeasures::default(),
         }
-    }
-}
-
-impl NodeConfig {
-    /// The joint controllers these options make for `robot`.
-    pub fn controllers(&self, robot: &Robot) -> JointControllers {
-        JointControllers::new(robot, self.bandwidth_hz, self.run.period, self.gravity_ff)
     }
 }
 
@@ -117,7 +97,7 @@ pub fn run(
     }
     .spawn()?;
     let node = Arc::new(Mutex::new(Node {
-        lifecycle: Lifecycle::new(robot, config),
+        lifecycle: Lifecycle::new(robot, &config.lifecycle),
         recorder,
         session: session.clone(),
         keys: keys.clone(),
@@ -208,7 +188,7 @@ impl Inputs {
                 .wait()
                 .map_err(zerr("liveliness subscriber"))?
         };
-        let _alarms = if config.stop_on.is_empty() {
+        let _alarms = if config.lifecycle.stop_on.is_empty() {
             None
         } else {
             Some(declare_alarm_subscriber(session, keys, tx, rejected)?)
@@ -415,7 +395,7 @@ fn on_plan_query(node: &Mutex<Node>, query: &Query) {
 fn start(node: &Mutex<Node>, reset: &ResetRequest) {
     let (session, key, timeout) = {
         let n = lock(node);
-        let timeout = Duration::from_secs_f64(n.config.twin_timeout);
+        let timeout = Duration::from_secs_f64(n.config.lifecycle.twin_timeout);
         (n.session.clone(), n.keys.twin_reset(), timeout)
     };
     let has_state = || lock(node).lifecycle.has_state();
@@ -646,7 +626,7 @@ impl RecordWriter {
             .reason
             .or_else(|| record.trip.as_ref().map(|t| format!("{t:?}")));
         let status = ControllerStatus {
-            schema: SCHEMA_VERSION,
+            schema: ControllerStatus::VERSION,
             run_id: record.run_id,
             event,
             detail,

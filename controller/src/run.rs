@@ -13,7 +13,7 @@ use octotwin_core::msg::{
 };
 use octotwin_core::samples::SampleRow;
 use octotwin_core::trajectory::Sample;
-use octotwin_core::{Arm, JOINTS, JointVec, Robot, SCHEMA_VERSION, tuning};
+use octotwin_core::{Arm, JOINTS, JointVec, Message, Robot, tuning};
 
 use crate::joint::{FeedForward, JointControllers, Output};
 
@@ -333,7 +333,7 @@ impl Run {
         let (max_error, rms_error, final_error) = self.tracking_errors();
         let (peak_current, worst_current_ratio, worst_velocity_ratio) = self.peaks();
         RunRecord {
-            schema: SCHEMA_VERSION,
+            schema: RunRecord::VERSION,
             run_id: self.plan.run_id,
             label: self.plan.label.clone(),
             outcome,
@@ -561,7 +561,7 @@ pub(crate) mod tests {
     /// with every current at `current`.
     fn measured(step: u64, d: &Sample, current: f64) -> JointState {
         JointState {
-            schema: SCHEMA_VERSION,
+            schema: JointState::VERSION,
             step,
             sim_time: step as f64 * CONTROL_PERIOD,
             q: d.q,
@@ -643,7 +643,7 @@ pub(crate) mod tests {
     /// segment spans [0.25, 1.25] and [1.25, 2.25] s, p_tot = 2.5 s.
     pub(crate) fn small_plan() -> Plan {
         let plan = Plan {
-            schema: SCHEMA_VERSION,
+            schema: Plan::VERSION,
             run_id: 7,
             via: vec![[0.0; JOINTS], [0.125; JOINTS], [-0.125; JOINTS]],
             segment_times: vec![1.0, 1.0],

@@ -1,17 +1,23 @@
 //! Encoding and decoding of wire messages: postcard for the high-rate
-//! streams, JSON for the low-rate, human-facing ones. Every message carries a schema version
-//! as its first field and is validated after decoding; anything that fails is an error to
-//! count and log, never a panic.
+//! streams, JSON for the low-rate, human-facing ones. Every message carries its kind's
+//! version as its first field and is validated after decoding; anything that fails is an
+//! error to count and log, never a panic.
+//!
+//! # Versions
+//!
+//! Each message kind has a version of its own ([`Message::VERSION`]), bumped only when that
+//! kind changes, and the oldest version this build still reads ([`Message::OLDEST`]). A
+//! message of any version in `OLDEST..=VERSION` is read (fields an older version lacks take
+//! their defaults) and then carries this build's version; a newer one, or one older than
+//! `OLDEST`, is refused with both versions named. Adding an optional field (with a default)
+//! keeps `OLDEST`; anything an older reader would misread (a new required field, a new enum
+//! value it does not know, any change of a postcard layout) bumps `VERSION`, and a change
+//! that makes older messages unreadable also raises `OLDEST`.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use serde::{Deserialize, Serialize, de::DeserializeOwned};
 use zenoh::bytes::Encoding;
-
-/// Version of the wire schema; bumped on any incompatible change of a message (2: plans
-/// carry task constraints, records their Cartesian accuracy; 3: plans may carry their own
-/// timing, records the time-optimal bound).
-pub const SCHEMA_VERSION: u16 = 3;
 
 /// How a message type is encoded.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -33,13 +39,24 @@ pub enum DecodeError {
         /// Decoder's reason.
         reason: String,
     },
-    /// The message carries a schema version this build does not speak.
-    #[error("{kind} has schema version {got}, this build speaks {SCHEMA_VERSION}")]
+    /// The message carries a version of its kind this build does not read.
+    #[error(
+        "{kind} has schema version {got}, {}",
+        if got > newest {
+            format!("newer than this build's {newest}")
+        } else {
+            format!("older than the oldest this build reads ({oldest}; it writes {newest})")
+        }
+    )]
     Schema {
         /// Message type name.
         kind: &'static str,
         /// The version found.
         got: u16,
+        /// The oldest version this build reads.
+        oldest: u16,
+        /// The version this build writes (and the newest it reads).
+        newest: u16,
     },
     /// The message decoded but its content is invalid.
     #[error("invalid {kind}: {reason}")]
@@ -57,9 +74,26 @@ pub trait Message: Serialize + DeserializeOwned {
     const KIND: &'static str;
     /// Wire format of this type.
     const FORMAT: Format;
+    /// The version of this kind that this build writes.
+    const VERSION: u16;
+    /// The oldest version of this kind that this build reads.
+    const OLDEST: u16;
 
     /// Schema version carried by this value.
     fn schema(&self) -> u16;
+
+    /// Stamps the value with this build's version (after reading an older one).
+    fn set_schema(&mut self, version: u16);
+
+    /// The refusal of version `got`, or `None` when this build reads it.
+    fn unreadable(got: u16) -> Option<DecodeError> {
+        (!(Self::OLDEST..=Self::VERSION).contains(&got)).then_some(DecodeError::Schema {
+            kind: Self::KIND,
+            got,
+            oldest: Self::OLDEST,
+            newest: Self::VERSION,
+        })
+    }
 
     /// Content checks beyond the type system (finite numbers, lengths, ranges).
     fn validate(&self) -> Result<(), String> {
@@ -83,22 +117,20 @@ pub trait Message: Serialize + DeserializeOwned {
         }
     }
 
-    /// Decodes and validates a payload.
+    /// Decodes and validates a payload of any version this build reads; the result carries
+    /// this build's version.
     fn decode(bytes: &[u8]) -> Result<Self, DecodeError> {
         let malformed = |reason: String| DecodeError::Malformed {
             kind: Self::KIND,
             reason,
         };
-        let msg: Self = match Self::FORMAT {
+        let mut msg: Self = match Self::FORMAT {
             Format::Postcard => {
                 // The schema version is the first field: check it before the layout.
                 let (schema, _) = postcard::take_from_bytes::<u16>(bytes)
                     .map_err(|e| malformed(e.to_string()))?;
-                if schema != SCHEMA_VERSION {
-                    return Err(DecodeError::Schema {
-                        kind: Self::KIND,
-                        got: schema,
-                    });
+                if let Some(refusal) = Self::unreadable(schema) {
+                    return Err(refusal);
                 }
                 let (msg, rest) =
                     postcard::take_from_bytes(bytes).map_err(|e| malformed(e.to_string()))?;
@@ -113,20 +145,15 @@ pub trait Message: Serialize + DeserializeOwned {
                     schema: u16,
                 }
                 match serde_json::from_slice::<Header>(bytes) {
-                    Ok(h) if h.schema != SCHEMA_VERSION => DecodeError::Schema {
-                        kind: Self::KIND,
-                        got: h.schema,
-                    },
+                    Ok(h) => Self::unreadable(h.schema).unwrap_or_else(|| malformed(e.to_string())),
                     _ => malformed(e.to_string()),
                 }
             })?,
         };
-        if msg.schema() != SCHEMA_VERSION {
-            return Err(DecodeError::Schema {
-                kind: Self::KIND,
-                got: msg.schema(),
-            });
+        if let Some(refusal) = Self::unreadable(msg.schema()) {
+            return Err(refusal);
         }
+        msg.set_schema(Self::VERSION);
         msg.validate().map_err(|reason| DecodeError::Invalid {
             kind: Self::KIND,
             reason,

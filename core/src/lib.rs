@@ -11,6 +11,7 @@
 pub mod cartesian;
 pub mod client;
 pub mod codec;
+pub mod dynamics;
 pub mod excitation;
 pub mod histogram;
 pub mod journal;
@@ -29,7 +30,7 @@ pub mod tasks;
 pub mod trajectory;
 pub mod tuning;
 
-pub use codec::{DecodeError, Message, RejectCounter, SCHEMA_VERSION};
+pub use codec::{DecodeError, Message, RejectCounter};
 
 /// Control period of the cell, s (1 kHz): the default of every component.
 pub const CONTROL_PERIOD: f64 = 1e-3;

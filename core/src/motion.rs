@@ -311,13 +311,13 @@ pub fn grid_velocities(plan: &Plan, timing: &PathTiming) -> Vec<(usize, JointVec
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::{JOINTS, SCHEMA_VERSION};
+    use crate::{JOINTS, Message};
 
     fn plan() -> Plan {
         let a = [0.0; JOINTS];
         let b: JointVec = std::array::from_fn(|j| 0.3 - 0.05 * j as f64);
         Plan {
-            schema: SCHEMA_VERSION,
+            schema: Plan::VERSION,
             run_id: 1,
             via: vec![a, b, b, a],
             segment_times: vec![1.0, 0.8, 1.2],

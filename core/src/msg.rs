@@ -1,10 +1,35 @@
 //! The wire messages of the cell. Only this module defines wire types; every message
-//! carries [`SCHEMA_VERSION`](crate::SCHEMA_VERSION) in its `schema` field.
+//! carries its kind's version ([`Message::VERSION`]) in its `schema` field, and each kind's
+//! versions (written, oldest read) stand in its `wire_message!` line (the rule in
+//! [`crate::codec`]).
 
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::codec::{Format, Message, all_finite};
+
+/// Implements [`Message`] for a wire type with a `schema: u16` field: its format, the
+/// version this build writes, the oldest it reads, and optionally its inherent `check`
+/// (content checks beyond the type system) as the validation.
+macro_rules! wire_message {
+    ($ty:ident, $format:ident, version $version:literal, oldest $oldest:literal $(, $check:ident)?) => {
+        impl Message for $ty {
+            const KIND: &'static str = stringify!($ty);
+            const FORMAT: Format = Format::$format;
+            const VERSION: u16 = $version;
+            const OLDEST: u16 = $oldest;
+            fn schema(&self) -> u16 {
+                self.schema
+            }
+            fn set_schema(&mut self, version: u16) {
+                self.schema = version;
+            }
+            $(fn validate(&self) -> Result<(), String> {
+                self.$check()
+            })?
+        }
+    };
+}
 use crate::robot::{JOINTS, JointVec, Robot};
 
 mod info;
@@ -70,13 +95,11 @@ pub struct JointState {
     pub flags: StateFlags,
 }
 
-impl Message for JointState {
-    const KIND: &'static str = "JointState";
-    const FORMAT: Format = Format::Postcard;
-    fn schema(&self) -> u16 {
-        self.schema
-    }
-    fn validate(&self) -> Result<(), String> {
+wire_message!(JointState, Postcard, version 3, oldest 1, check);
+
+impl JointState {
+    /// Content checks beyond the type system.
+    fn check(&self) -> Result<(), String> {
         check_per_period(
             self.sim_time,
             [&self.q, &self.qd, &self.current, &self.torque],
@@ -106,13 +129,11 @@ pub struct JointCommand {
     pub enable: bool,
 }
 
-impl Message for JointCommand {
-    const KIND: &'static str = "JointCommand";
-    const FORMAT: Format = Format::Postcard;
-    fn schema(&self) -> u16 {
-        self.schema
-    }
-    fn validate(&self) -> Result<(), String> {
+wire_message!(JointCommand, Postcard, version 3, oldest 1, check);
+
+impl JointCommand {
+    /// Content checks beyond the type system.
+    fn check(&self) -> Result<(), String> {
         if !all_finite(&self.current) {
             return Err("non-finite current setpoint".into());
         }
@@ -145,13 +166,11 @@ pub struct ResetRequest {
     pub payload: Option<[f64; 2]>,
 }
 
-impl Message for ResetRequest {
-    const KIND: &'static str = "ResetRequest";
-    const FORMAT: Format = Format::Json;
-    fn schema(&self) -> u16 {
-        self.schema
-    }
-    fn validate(&self) -> Result<(), String> {
+wire_message!(ResetRequest, Json, version 3, oldest 1, check);
+
+impl ResetRequest {
+    /// Content checks beyond the type system.
+    fn check(&self) -> Result<(), String> {
         if self.q.is_some_and(|q| !all_finite(&q)) {
             return Err("non-finite rest position".into());
         }
@@ -172,13 +191,7 @@ pub struct ResetReply {
     pub payload: [f64; 2],
 }
 
-impl Message for ResetReply {
-    const KIND: &'static str = "ResetReply";
-    const FORMAT: Format = Format::Json;
-    fn schema(&self) -> u16 {
-        self.schema
-    }
-}
+wire_message!(ResetReply, Json, version 3, oldest 1);
 
 /// Summary of one joint in [`ComponentInfo`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
@@ -262,7 +275,7 @@ impl ComponentInfo {
             })
             .collect();
         ComponentInfo {
-            schema: crate::SCHEMA_VERSION,
+            schema: ComponentInfo::VERSION,
             component: component.into(),
             version: env!("CARGO_PKG_VERSION").into(),
             cell: cell.into(),
@@ -273,13 +286,7 @@ impl ComponentInfo {
     }
 }
 
-impl Message for ComponentInfo {
-    const KIND: &'static str = "ComponentInfo";
-    const FORMAT: Format = Format::Json;
-    fn schema(&self) -> u16 {
-        self.schema
-    }
-}
+wire_message!(ComponentInfo, Json, version 3, oldest 1);
 
 /// Commanded TCP positions (left, right) at one via point, m.
 pub type TcpPoint = [[f64; 3]; 2];
@@ -582,13 +589,11 @@ impl Plan {
     }
 }
 
-impl Message for Plan {
-    const KIND: &'static str = "Plan";
-    const FORMAT: Format = Format::Json;
-    fn schema(&self) -> u16 {
-        self.schema
-    }
-    fn validate(&self) -> Result<(), String> {
+wire_message!(Plan, Json, version 3, oldest 1, check);
+
+impl Plan {
+    /// Content checks beyond the type system.
+    fn check(&self) -> Result<(), String> {
         let n = self.via.len();
         if !(2..=MAX_VIA_POINTS).contains(&n) {
             return Err(format!(
@@ -663,13 +668,7 @@ pub struct PlanReply {
     pub retry: bool,
 }
 
-impl Message for PlanReply {
-    const KIND: &'static str = "PlanReply";
-    const FORMAT: Format = Format::Json;
-    fn schema(&self) -> u16 {
-        self.schema
-    }
-}
+wire_message!(PlanReply, Json, version 3, oldest 1);
 
 /// Desired motion of one control period (controller → viewer). Postcard.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -695,13 +694,7 @@ pub struct Setpoint {
     pub current: JointVec,
 }
 
-impl Message for Setpoint {
-    const KIND: &'static str = "Setpoint";
-    const FORMAT: Format = Format::Postcard;
-    fn schema(&self) -> u16 {
-        self.schema
-    }
-}
+wire_message!(Setpoint, Postcard, version 3, oldest 1);
 
 /// Which limit a trip concerns.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
@@ -907,13 +900,7 @@ impl RunRecord {
     }
 }
 
-impl Message for RunRecord {
-    const KIND: &'static str = "RunRecord";
-    const FORMAT: Format = Format::Json;
-    fn schema(&self) -> u16 {
-        self.schema
-    }
-}
+wire_message!(RunRecord, Json, version 3, oldest 1);
 
 /// What the controller is doing (controller → anyone), on `{p}/controller/status`. JSON.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
@@ -946,13 +933,7 @@ pub enum ControllerEvent {
     Aborted,
 }
 
-impl Message for ControllerStatus {
-    const KIND: &'static str = "ControllerStatus";
-    const FORMAT: Format = Format::Json;
-    fn schema(&self) -> u16 {
-        self.schema
-    }
-}
+wire_message!(ControllerStatus, Json, version 3, oldest 1);
 
 /// Progress of the optimiser, one per iteration, on `{p}/optimizer/status`. JSON.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
@@ -986,13 +967,7 @@ pub struct OptimizerStatus {
     pub converged: bool,
 }
 
-impl Message for OptimizerStatus {
-    const KIND: &'static str = "OptimizerStatus";
-    const FORMAT: Format = Format::Json;
-    fn schema(&self) -> u16 {
-        self.schema
-    }
-}
+wire_message!(OptimizerStatus, Json, version 3, oldest 1);
 
 /// What the shadow twin predicted against what the robot did, one per control period it
 /// could follow (shadow → viewer, anyone), on `{p}/shadow/residual`. Postcard.
@@ -1014,13 +989,11 @@ pub struct ShadowResidual {
     pub external_torque: JointVec,
 }
 
-impl Message for ShadowResidual {
-    const KIND: &'static str = "ShadowResidual";
-    const FORMAT: Format = Format::Postcard;
-    fn schema(&self) -> u16 {
-        self.schema
-    }
-    fn validate(&self) -> Result<(), String> {
+wire_message!(ShadowResidual, Postcard, version 3, oldest 3, check);
+
+impl ShadowResidual {
+    /// Content checks beyond the type system.
+    fn check(&self) -> Result<(), String> {
         check_per_period(
             self.sim_time,
             [&self.q, &self.qd, &self.current, &self.external_torque],
@@ -1101,13 +1074,11 @@ pub struct ShadowAlarm {
     pub refined: bool,
 }
 
-impl Message for ShadowAlarm {
-    const KIND: &'static str = "ShadowAlarm";
-    const FORMAT: Format = Format::Json;
-    fn schema(&self) -> u16 {
-        self.schema
-    }
-    fn validate(&self) -> Result<(), String> {
+wire_message!(ShadowAlarm, Json, version 3, oldest 3, check);
+
+impl ShadowAlarm {
+    /// Content checks beyond the type system.
+    fn check(&self) -> Result<(), String> {
         if self.joint >= JOINTS
             || ![self.sim_time, self.value, self.threshold]
                 .iter()
@@ -1157,11 +1128,11 @@ pub fn info_config_schemas() -> Vec<(&'static str, serde_json::Value)> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::{DecodeError, SCHEMA_VERSION};
+    use crate::{DecodeError, Message};
 
     fn state() -> JointState {
         JointState {
-            schema: SCHEMA_VERSION,
+            schema: JointState::VERSION,
             step: 42,
             sim_time: 0.042,
             q: [0.1; 8],
@@ -1204,7 +1175,7 @@ mod tests {
 
     fn plan() -> Plan {
         Plan {
-            schema: SCHEMA_VERSION,
+            schema: Plan::VERSION,
             run_id: 3,
             via: vec![[0.0; 8], [0.5; 8], [0.2; 8]],
             segment_times: vec![1.0, 1.0],
@@ -1305,14 +1276,25 @@ mod tests {
     }
 
     #[test]
-    fn a_plan_of_the_old_schema_is_refused_with_the_reason() {
-        // Schema 1 had no constraints; it would run without them, so it is refused.
-        let old = br#"{"schema":1,"run_id":1,"via":[[0,0,0,0,0,0,0,0],[1,0,0,0,0,0,0,0]],"segment_times":[1],"transition_times":[0.2,0.2]}"#;
-        let err = Plan::decode(old).unwrap_err();
-        assert!(matches!(err, DecodeError::Schema { got: 1, .. }));
+    fn a_plan_of_the_first_schema_is_read_and_an_unknown_version_refused_naming_both() {
+        // Schema 1 had no constraints and no timing: it reads with none, as it meant.
+        let first = r#"{"schema":1,"run_id":1,"via":[[0,0,0,0,0,0,0,0],[1,0,0,0,0,0,0,0]],"segment_times":[1],"transition_times":[0.2,0.2]}"#;
+        let plan = Plan::decode(first.as_bytes()).unwrap();
+        assert_eq!(plan.schema, Plan::VERSION);
+        assert!(plan.constraints.is_empty() && plan.timing.is_none());
+        let newer = first.replace(r#""schema":1"#, r#""schema":4"#);
+        let err = Plan::decode(newer.as_bytes()).unwrap_err();
+        assert!(matches!(err, DecodeError::Schema { got: 4, .. }));
         assert!(
             err.to_string()
-                .contains("schema version 1, this build speaks 3"),
+                .contains("Plan has schema version 4, newer than this build's 3"),
+            "{err}"
+        );
+        let older = first.replace(r#""schema":1"#, r#""schema":0"#);
+        let err = Plan::decode(older.as_bytes()).unwrap_err();
+        assert!(
+            err.to_string()
+                .contains("schema version 0, older than the oldest this build reads (1"),
             "{err}"
         );
     }

@@ -100,9 +100,9 @@ impl LocalCell {
 pub enum ChildLog {
     /// As configured by `RUST_LOG` (default: info).
     Inherit,
-    /// Warnings and errors only, unless `RUST_LOG` says otherwise (the demo's default, so
-    /// its own output stays readable).
-    Warnings,
+    /// Errors only, unless `RUST_LOG` says otherwise (the demo's default, so its own
+    /// output is its story).
+    Errors,
     /// Nothing: stderr discarded.
     Silent,
 }
@@ -112,10 +112,10 @@ impl ChildLog {
     pub fn apply(self, cmd: &mut std::process::Command) {
         match self {
             ChildLog::Inherit => {}
-            ChildLog::Warnings if std::env::var_os("RUST_LOG").is_none() => {
-                cmd.env("RUST_LOG", "warn");
+            ChildLog::Errors if std::env::var_os("RUST_LOG").is_none() => {
+                cmd.env("RUST_LOG", "error");
             }
-            ChildLog::Warnings => {}
+            ChildLog::Errors => {}
             ChildLog::Silent => {
                 cmd.stderr(std::process::Stdio::null());
             }

@@ -238,8 +238,14 @@ pub const LOGGING_THREAD: &str = "logger";
 /// until the process ends: dropping it flushes what is queued.
 #[must_use = "dropping the guard stops the logging thread"]
 pub fn init_logging() -> tracing_appender::non_blocking::WorkerGuard {
+    init_logging_with("info")
+}
+
+/// [`init_logging`] with `default` as the filter when `RUST_LOG` is not set.
+#[must_use = "dropping the guard stops the logging thread"]
+pub fn init_logging_with(default: &str) -> tracing_appender::non_blocking::WorkerGuard {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
     let (writer, guard) = tracing_appender::non_blocking::NonBlockingBuilder::default()
         .thread_name(LOGGING_THREAD)
         .finish(std::io::stderr());

@@ -7,6 +7,7 @@ use anyhow::{Context, bail, ensure};
 use nalgebra::Vector3;
 use serde::Deserialize;
 
+use crate::Message;
 use crate::cartesian::Floors;
 use crate::kinematics::arm_q;
 use crate::msg::{Constraint, Plan, RunRecord, TcpPoint};
@@ -385,7 +386,7 @@ fn plan_from(
     let (via, tcp, constraints) = cartesian_path(robot, points)?;
     let n = via.len() - 1;
     let mut plan = Plan {
-        schema: crate::SCHEMA_VERSION,
+        schema: Plan::VERSION,
         run_id: 0,
         via,
         segment_times: vec![1.0; n],
@@ -562,7 +563,7 @@ pub fn from_json(robot: &Robot, text: &str) -> anyhow::Result<Task> {
     let file: PathFile = serde_json::from_str(text).context("parsing the path file")?;
     let n = file.via.len().saturating_sub(1);
     let mut plan = Plan {
-        schema: crate::SCHEMA_VERSION,
+        schema: Plan::VERSION,
         run_id: 0,
         segment_times: vec![1.0; n],
         transition_times: vec![0.1; n + 1],
@@ -770,7 +771,7 @@ mod tests {
         }
         let zeros = [0.0; JOINTS];
         let record: RunRecord = serde_json::from_value(serde_json::json!({
-            "schema": crate::SCHEMA_VERSION, "run_id": 1, "label": "iso", "outcome": "completed",
+            "schema": <crate::msg::RunRecord as crate::Message>::VERSION, "run_id": 1, "label": "iso", "outcome": "completed",
             "trip": null, "reason": null, "planned_p_tot": 1.0, "achieved_p_tot": 1.0,
             "segment_times": [], "transition_times": [], "transitions": [],
             "segments": segments, "max_error": zeros, "rms_error": zeros,

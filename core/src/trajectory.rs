@@ -200,7 +200,7 @@ impl Trajectory {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::SCHEMA_VERSION;
+    use crate::Message;
 
     fn plan() -> Plan {
         let mut a = [0.0; JOINTS];
@@ -212,7 +212,7 @@ mod tests {
             c[j] = b[j] - 0.4 + 0.1 * j as f64;
         }
         Plan {
-            schema: SCHEMA_VERSION,
+            schema: Plan::VERSION,
             run_id: 1,
             via: vec![a, b, c, b],
             segment_times: vec![1.2, 0.9, 1.5],

@@ -5,8 +5,8 @@ It joins a running cell over Zenoh (eclipse-zenoh 1.10.2, the version of the Rus
 components), then
 
 1. decodes one ``JointState`` from ``twin/state`` by the documented postcard layout
-   (unsigned varints, little-endian f64, fixed 8-joint arrays), checking the schema
-   version, the length and that every number is finite;
+   (unsigned varints, little-endian f64, fixed 8-joint arrays), checking the
+   version of the kind, the length and that every number is finite;
 2. asks the controller's ``info`` for the joint limits and builds a small, slow plan
    within them (both shoulders and elbows out and back, cruising at 30 % of the velocity
    limit), sends it as a query on ``plan`` and reads the ``PlanReply``: an ordinary reply
@@ -33,7 +33,15 @@ import struct
 import sys
 import time
 
-SCHEMA_VERSION = 3
+# Versions of each message kind this client reads (oldest, newest) and writes: each kind has
+# its own version (docs/wire.md, "Versions").
+READS = {
+    "JointState": (1, 3),
+    "PlanReply": (1, 3),
+    "RunRecord": (1, 3),
+    "ComponentInfo": (1, 3),
+}
+PLAN_VERSION = 3
 JOINTS = 8
 # Bits of JointState.flags (docs/wire.md).
 FLAG_NAMES = [
@@ -105,11 +113,7 @@ class Reader:
 def decode_joint_state(payload):
     """A JointState dict from a `twin/state` payload, or WireError."""
     r = Reader(payload)
-    schema = r.varint(16)
-    if schema != SCHEMA_VERSION:
-        raise WireError(
-            f"JointState of schema version {schema}, this client speaks {SCHEMA_VERSION}"
-        )
+    schema = check_version("JointState", r.varint(16))
     state = {
         "schema": schema,
         "step": r.varint(64),
@@ -145,19 +149,25 @@ def _no_constant(name):
 
 
 def load_json(payload, kind):
-    """A JSON object of message `kind` with the current schema, or WireError."""
+    """A JSON object of message `kind` of a version this client reads, or WireError."""
     try:
         value = json.loads(bytes(payload).decode("utf-8"), parse_constant=_no_constant)
     except (UnicodeDecodeError, ValueError) as e:
         raise WireError(f"{kind}: not JSON ({e})") from None
     if not isinstance(value, dict):
         raise WireError(f"{kind}: a JSON {type(value).__name__}, not an object")
-    schema = value.get("schema")
-    if schema != SCHEMA_VERSION:
-        raise WireError(
-            f"{kind} of schema version {schema!r}, this client speaks {SCHEMA_VERSION}"
-        )
+    check_version(kind, value.get("schema"))
     return value
+
+
+def check_version(kind, schema):
+    """`schema` if this client reads that version of `kind`, else WireError."""
+    oldest, newest = READS[kind]
+    if not is_uint(schema) or not oldest <= schema <= newest:
+        raise WireError(
+            f"{kind} of schema version {schema!r}, this client reads {oldest} to {newest}"
+        )
+    return schema
 
 
 def is_uint(x):
@@ -265,7 +275,7 @@ def safe_plan(run_id, joints, label):
         )
         segments.append(round(max(cruise, transitions[i - 1] + transitions[i]), 3))
     return {
-        "schema": SCHEMA_VERSION,
+        "schema": PLAN_VERSION,
         "run_id": run_id,
         "via": via,
         "segment_times": segments,

@@ -4,7 +4,7 @@
 
 use std::time::Instant;
 
-use octotwin_controller::embedded::EmbeddedCell;
+use crate::embedded::EmbeddedCell;
 use octotwin_core::msg::{EmbeddedBench, Plan, RobustBench};
 use octotwin_core::tasks::{self, TaskKind};
 use octotwin_core::{CONTROL_PERIOD, Robot};

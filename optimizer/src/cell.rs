@@ -1,11 +1,11 @@
 //! Where the optimiser's plans run: a distributed cell over Zenoh (the default, and the only
 //! one for a real robot), or cells embedded in this process — the twin's simulation and the
-//! controller called directly ([`octotwin_controller::embedded`]) — on one plant, or on K
+//! controller called directly ([`crate::embedded`]) — on one plant, or on K
 //! perturbed plants for a plan that must hold on a robot that is not exactly the model.
 
 use std::time::Duration;
 
-use octotwin_controller::embedded::EmbeddedCell;
+use crate::embedded::EmbeddedCell;
 use octotwin_core::client::{CellClient, SubmitError, block_on};
 use octotwin_core::msg::{OptimizerStatus, Plan, RunOutcome, RunRecord};
 use octotwin_core::{Component, JOINTS, Robot};

@@ -8,7 +8,8 @@
 //!   black-box baseline;
 //! - [`journal`]: the JSON-lines log that makes `--resume` exact;
 //! - [`node`]: the loop; [`cell`]: where its plans run — a distributed cell over Zenoh, or
-//!   cells embedded in this process, on one plant or on K perturbed plants (robust plans);
+//!   cells embedded in this process ([`embedded`]: the twin's simulation and the controller's
+//!   lifecycle called directly), on one plant or on K perturbed plants (robust plans);
 //! - [`compare`]: every method on every task, one table;
 //! - [`retime`]: the time-optimal (TOPP-RA) timing of a path, run and corrected from the
 //!   measured currents.
@@ -23,6 +24,7 @@
 pub mod bench;
 pub mod cell;
 pub mod compare;
+pub mod embedded;
 pub mod journal;
 pub mod methods;
 pub mod node;

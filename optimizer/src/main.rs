@@ -9,9 +9,12 @@ use octotwin_core::msg::Plan;
 use octotwin_core::session::{ZenohArgs, init_logging};
 use octotwin_core::tasks::{self, TaskKind};
 use octotwin_core::{Component, Robot, tuning};
-use octotwin_optimizer::cell::{Distributed, Embedded, Spread};
+use octotwin_optimizer::cell::{Cell, Distributed, Embedded, Spread};
 use octotwin_optimizer::compare;
-use octotwin_optimizer::node::{LoopOptions, Outcome, optimize, print_table};
+use octotwin_optimizer::node::{
+    LoopOptions, Outcome, bound_text, optimize, print_iterations, print_table,
+};
+use octotwin_optimizer::retime::{RetimeOptions, Retimed, retime};
 use octotwin_optimizer::tuner::{Method, Settings};
 
 /// Run-after-run minimum-time optimiser of the octotwin dual-arm robot.
@@ -115,6 +118,11 @@ struct OptimizeArgs {
     /// Seed of the first robust plant (the others follow).
     #[arg(long, default_value_t = 1, requires = "robust")]
     plant_seed: u64,
+    /// After the search, run the time-optimal (TOPP-RA) timing of the best plan's path,
+    /// corrected from the measured currents (up to --max-runs runs), print it against the
+    /// search and the bound, and write the faster of the two as the best plan.
+    #[arg(long)]
+    then_time_optimal: bool,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -153,17 +161,64 @@ fn main() -> anyhow::Result<()> {
         compare::print(&rows, &robot, margin);
         return Ok(());
     }
-    let outcome = search(&args, &robot)?;
+    let (outcome, retimed) = search(&args, &robot)?;
     print_table(&outcome);
-    if let Some((plan, _)) = &outcome.best {
+    if let Some(retimed) = &retimed {
+        println!("  time-optimal timing of the best path, corrected from measured currents:");
+        print_iterations(&retimed.history);
+        print_summary(&args, &outcome, retimed);
+    }
+    let best = [
+        outcome.best.as_ref(),
+        retimed.as_ref().and_then(|r| r.best.as_ref()),
+    ]
+    .into_iter()
+    .flatten()
+    .min_by(|a, b| a.0.duration().total_cmp(&b.0.duration()));
+    if let Some((plan, _)) = best {
         std::fs::write(&args.out, serde_json::to_vec_pretty(plan)?)?;
-        println!("  best plan written to {}", args.out.display());
+        println!(
+            "  best plan ({:.3} s) written to {}",
+            plan.duration(),
+            args.out.display()
+        );
     }
     Ok(())
 }
 
-/// The optimisation itself: the start plan, the tuner's settings, the cell it runs on.
-fn search(args: &OptimizeArgs, robot: &Robot) -> anyhow::Result<Outcome> {
+/// The search's first and best p_tot against the time-optimal timing of the same path, each
+/// with its gap to the path's bound.
+fn print_summary(args: &OptimizeArgs, outcome: &Outcome, retimed: &Retimed) {
+    println!("  summary");
+    println!("    safe start        {:>7.3} s", outcome.start_p_tot);
+    if let Some((plan, record)) = &outcome.best {
+        println!(
+            "    {:<17} {:>7.3} s in {} runs{}",
+            format!("{} rule", args.method.name()),
+            plan.duration(),
+            outcome.history.len(),
+            bound_text(record)
+        );
+    }
+    match &retimed.best {
+        Some((plan, record)) => println!(
+            "    {:<17} {:>7.3} s in {} runs{}",
+            "time-optimal",
+            plan.duration(),
+            retimed.history.len(),
+            bound_text(record)
+        ),
+        None => println!(
+            "    time-optimal      no run within the limits in {} runs ({})",
+            retimed.history.len(),
+            retimed.reason
+        ),
+    }
+}
+
+/// The optimisation itself: the start plan, the tuner's settings, the cell it runs on; then,
+/// with `--then-time-optimal`, the time-optimal timing of the best path on the same cell.
+fn search(args: &OptimizeArgs, robot: &Robot) -> anyhow::Result<(Outcome, Option<Retimed>)> {
     let step = args.step.unwrap_or(args.method.default_step());
     anyhow::ensure!(step > 0.0 && step <= 1.0, "the step size must be in (0, 1]");
     anyhow::ensure!(
@@ -204,9 +259,29 @@ fn search(args: &OptimizeArgs, robot: &Robot) -> anyhow::Result<Outcome> {
                 Some(k) => Embedded::drawn(robot, args.spread, (k, args.plant_seed), threads)?,
                 None => Embedded::nominal(robot)?,
             };
-            optimize(&mut cell, robot, start, settings, &options)
+            let outcome = optimize(&mut cell, robot, start, settings, &options)?;
+            let retimed = then_time_optimal(args, &mut cell, robot, &outcome)?;
+            Ok((outcome, retimed))
         }
     }
+}
+
+/// The time-optimal timing of the search's best path, when asked for and there is one.
+fn then_time_optimal(
+    args: &OptimizeArgs,
+    cell: &mut dyn Cell,
+    robot: &Robot,
+    outcome: &Outcome,
+) -> anyhow::Result<Option<Retimed>> {
+    let Some((best, _)) = outcome.best.as_ref().filter(|_| args.then_time_optimal) else {
+        return Ok(None);
+    };
+    let options = RetimeOptions {
+        margin: args.margin,
+        max_runs: args.max_runs,
+        tolerance: args.tolerance,
+    };
+    retime(cell, robot, best, &options).map(Some)
 }
 
 /// The search on the cell over Zenoh.
@@ -216,7 +291,7 @@ fn distributed(
     start: Plan,
     settings: Settings,
     options: &LoopOptions,
-) -> anyhow::Result<Outcome> {
+) -> anyhow::Result<(Outcome, Option<Retimed>)> {
     let keys = args.zenoh.keys()?;
     let session = args.zenoh.open(Component::Optimizer)?;
     let _alive = zenoh::Wait::wait(
@@ -233,7 +308,10 @@ fn distributed(
         client: &client,
         wait: Duration::from_secs_f64(args.wait),
     };
-    let outcome = optimize(&mut cell, robot, start, settings, options);
+    let searched = optimize(&mut cell, robot, start, settings, options).and_then(|outcome| {
+        let retimed = then_time_optimal(args, &mut cell, robot, &outcome)?;
+        Ok((outcome, retimed))
+    });
     let _ = zenoh::Wait::wait(session.close());
-    outcome
+    searched
 }

@@ -195,6 +195,7 @@ pub fn model(plan: &Plan, record: &RunRecord, limits: &Limits, step: f64) -> Pla
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
+    use octotwin_core::Message;
     use octotwin_core::msg::{RunOutcome, SegmentStats, TransitionStats};
 
     /// A one-segment plan (P_0 → P_1, joint 0 moves by `travel`) with T_0 = T_1 = `t`.
@@ -202,7 +203,7 @@ pub(crate) mod tests {
         let mut p1 = [0.0; JOINTS];
         p1[0] = travel;
         Plan {
-            schema: octotwin_core::SCHEMA_VERSION,
+            schema: Plan::VERSION,
             run_id: 1,
             via: vec![[0.0; JOINTS], p1],
             segment_times: vec![(2.0 * t).max(travel)],
@@ -228,7 +229,7 @@ pub(crate) mod tests {
     pub(crate) fn record_of(plan: &Plan, stats: Vec<TransitionStats>) -> RunRecord {
         let n = plan.segment_times.len();
         RunRecord {
-            schema: octotwin_core::SCHEMA_VERSION,
+            schema: RunRecord::VERSION,
             run_id: plan.run_id,
             label: String::new(),
             outcome: RunOutcome::Completed,

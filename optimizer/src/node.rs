@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 
 use indicatif::{ProgressBar, ProgressStyle};
 use octotwin_core::msg::{OptimizerStatus, Plan, RunRecord};
-use octotwin_core::{Robot, SCHEMA_VERSION};
+use octotwin_core::{Message, Robot};
 
 use crate::cell::Cell;
 
@@ -220,7 +220,7 @@ fn status(
     converged: bool,
 ) -> OptimizerStatus {
     OptimizerStatus {
-        schema: SCHEMA_VERSION,
+        schema: OptimizerStatus::VERSION,
         iteration: it.run,
         method: settings.method.name().into(),
         run_id: plan.run_id,
@@ -236,14 +236,42 @@ fn status(
     }
 }
 
-/// The per-iteration table.
+/// The per-iteration table: each run's p_tot, limit ratios, error, its path's time-optimal
+/// bound and the gap p_tot / bound − 1.
 pub fn print_table(outcome: &Outcome) {
-    println!("  run   p_tot [s]  current  velocity  max err [rad]  trip  accepted");
-    for it in &outcome.history {
+    print_iterations(&outcome.history);
+    match &outcome.best {
+        Some((plan, record)) => println!(
+            "  best p_tot {:.3} s (from {:.3} s: ×{:.2}){}; stopped: {}",
+            plan.p_tot(),
+            outcome.start_p_tot,
+            outcome.start_p_tot / plan.p_tot(),
+            bound_text(record),
+            outcome.reason
+        ),
+        None => println!("  no run within the limits; stopped: {}", outcome.reason),
+    }
+}
+
+/// The rows of runs, with a header.
+pub fn print_iterations(history: &[Iteration]) {
+    println!(
+        "  run   p_tot [s]  bound [s]    gap  current  velocity  max err [rad]  trip  accepted"
+    );
+    for it in history {
+        let (bound, gap) = match it.bound {
+            Some(b) => (
+                format!("{:.3}", b.seconds),
+                format!("{:.0} %", 100.0 * b.gap),
+            ),
+            None => ("–".into(), "–".into()),
+        };
         println!(
-            "  {:>3}  {:>10.3}  {:>7.3}  {:>8.3}  {:>13.5}  {:>4}  {}",
+            "  {:>3}  {:>10.3}  {:>9}  {:>5}  {:>7.3}  {:>8.3}  {:>13.5}  {:>4}  {}",
             it.run,
             it.p_tot,
+            bound,
+            gap,
             it.current_ratio,
             it.velocity_ratio,
             it.max_error,
@@ -251,14 +279,15 @@ pub fn print_table(outcome: &Outcome) {
             if it.accepted { "yes" } else { "no" }
         );
     }
-    match &outcome.best {
-        Some((plan, _)) => println!(
-            "  best p_tot {:.3} s (from {:.3} s: ×{:.2}); stopped: {}",
-            plan.p_tot(),
-            outcome.start_p_tot,
-            outcome.start_p_tot / plan.p_tot(),
-            outcome.reason
-        ),
-        None => println!("  no run within the limits; stopped: {}", outcome.reason),
-    }
+}
+
+/// ", N % above its bound of B s" when the record carries the bound.
+pub fn bound_text(record: &RunRecord) -> String {
+    record.bound.map_or(String::new(), |b| {
+        format!(
+            ", {:.0} % above its bound of {:.3} s",
+            100.0 * b.gap,
+            b.seconds
+        )
+    })
 }

@@ -11,7 +11,6 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use octotwin_controller::embedded::EmbeddedCell;
 use octotwin_core::client::CellClient;
 use octotwin_core::msg::{Plan, RunRecord};
 use octotwin_core::process::{ChildLog, spawn_local};
@@ -20,6 +19,7 @@ use octotwin_core::tasks::{self, TaskKind};
 use octotwin_core::{Component, Robot};
 use octotwin_optimizer::bench::{best, search};
 use octotwin_optimizer::cell::{Cell, Embedded, Spread, cores};
+use octotwin_optimizer::embedded::EmbeddedCell;
 use octotwin_twin::perturb::Perturbation;
 
 #[path = "../../tests/common/mod.rs"]

@@ -15,7 +15,7 @@ use octotwin_core::process::{
 };
 use octotwin_core::session::ZenohArgs;
 use octotwin_core::tasks::{self, TaskKind};
-use octotwin_core::{Component, JOINTS, Message, Robot, SCHEMA_VERSION};
+use octotwin_core::{Component, JOINTS, Message, Robot};
 use serde_json::Value;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::{Session, Wait};
@@ -162,7 +162,7 @@ fn ping_pong(
         .wait()
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     let payload = JointState {
-        schema: SCHEMA_VERSION,
+        schema: JointState::VERSION,
         step: 123_456,
         sim_time: 123.456,
         q: [0.1; JOINTS],

@@ -6,9 +6,9 @@
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use octotwin_core::Robot;
+use octotwin_core::dynamics::RobotModel;
 use octotwin_core::robot::{JOINTS, JointVec};
 use octotwin_topp::{Limits, Path, parameterize};
-use octotwin_twin::dynamics::RobotModel;
 
 /// Every joint moves along q_j(s) = c_j + A_j·sin(ω_j·s + φ_j), s ∈ [0, 1].
 fn path(points: usize) -> Path {

@@ -1,8 +1,8 @@
 //! The minimum-time bound of an RCCL plan's geometric path.
 
+use octotwin_core::dynamics::RobotModel;
 use octotwin_core::msg::Plan;
 use octotwin_core::{Message, Robot};
-use octotwin_twin::dynamics::RobotModel;
 
 use crate::path::Path;
 use crate::{Limits, Profile, ToppError, executable_timing, parameterize};

@@ -17,9 +17,9 @@
 //! then slowed down uniformly, ṡ → λ·ṡ (s̈ → λ²·s̈), with the largest λ ≤ 1 at which every
 //! limit holds with the margin at every sample.
 
+use octotwin_core::dynamics::RobotModel;
 use octotwin_core::msg::PathTiming;
 use octotwin_core::robot::{JOINTS, JointVec, Robot};
-use octotwin_twin::dynamics::RobotModel;
 
 use crate::path::Path;
 use crate::profile::Profile;

@@ -1,7 +1,7 @@
 //! The reachability passes: controllable sets backwards, the greedy profile forwards.
 
 use octotwin_core::Robot;
-use octotwin_twin::dynamics::RobotModel;
+use octotwin_core::dynamics::RobotModel;
 
 use crate::lp::StageLp;
 use crate::path::Path;

@@ -1,8 +1,8 @@
 //! Per-grid-point dynamics coefficients and the linear constraint rows built from them.
 
 use octotwin_core::Robot;
+use octotwin_core::dynamics::RobotModel;
 use octotwin_core::robot::{ARM_JOINTS, Arm, JOINTS, JointVec};
-use octotwin_twin::dynamics::RobotModel;
 
 use crate::Limits;
 use crate::path::Path;

@@ -2,10 +2,10 @@
 //! limit, degenerate input and the reference tasks' plans.
 
 use octotwin_core::Robot;
+use octotwin_core::dynamics::RobotModel;
 use octotwin_core::robot::{JOINTS, JointVec};
 use octotwin_core::tasks::{self, TaskKind};
 use octotwin_topp::{Limits, Path, Profile, ToppError, parameterize, plan_bound};
-use octotwin_twin::dynamics::RobotModel;
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{Rng, SeedableRng};
 

@@ -4,8 +4,8 @@
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
+use octotwin_core::dynamics::RobotModel;
 use octotwin_core::{JOINTS, Robot};
-use octotwin_twin::dynamics::RobotModel;
 use octotwin_twin::plant::{DriveInput, Plant, PlantConfig, PlantState};
 
 const Q: [f64; JOINTS] = [0.3, -0.5, 0.8, 0.2, -0.4, 0.6, -0.9, -0.3];

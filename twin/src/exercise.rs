@@ -3,14 +3,14 @@
 //! shadow follows the states in process. The shadow's tests and `octotwin-twin bench`
 //! (detection latency, time per period) run on it.
 
-use octotwin_core::SCHEMA_VERSION;
+use octotwin_core::Message;
 use octotwin_core::msg::{JointCommand, JointState, ResetRequest, ShadowAlarm};
 use octotwin_core::robot::{JOINTS, JointVec, Robot};
 
-use crate::dynamics::RobotModel;
 use crate::fault::Fault;
 use crate::shadow::{Shadow, ShadowConfig};
 use crate::sim::{Sim, SimConfig};
+use octotwin_core::dynamics::RobotModel;
 
 /// What the shadow made of an exercise.
 #[derive(Clone, Debug, Default)]
@@ -39,7 +39,7 @@ pub fn exercise(robot: &Robot, faults: &[Fault], noise: Option<u64>, seconds: f6
     };
     let mut sim = sim.with_faults(faults);
     let _ = sim.reset(&ResetRequest {
-        schema: SCHEMA_VERSION,
+        schema: ResetRequest::VERSION,
         q: Some([0.0; JOINTS]),
         payload: Some([0.0; 2]),
     });
@@ -98,7 +98,7 @@ fn computed_torque(robot: &Robot, model: &RobotModel, s: &JointState, t: f64) ->
         (terms.inverse_dynamics[j] + friction + pd) / d.torque_per_amp()
     });
     JointCommand {
-        schema: SCHEMA_VERSION,
+        schema: JointCommand::VERSION,
         step: s.step,
         current,
         enable: true,
@@ -177,7 +177,7 @@ pub fn shadow_step(robot: &Robot, q: JointVec) -> Box<dyn FnMut()> {
         return Box::new(|| {});
     };
     let _ = sim.reset(&ResetRequest {
-        schema: octotwin_core::SCHEMA_VERSION,
+        schema: ResetRequest::VERSION,
         q: Some(q),
         payload: None,
     });
@@ -188,7 +188,7 @@ pub fn shadow_step(robot: &Robot, q: JointVec) -> Box<dyn FnMut()> {
     for _ in 0..1000 {
         let state = sim.state();
         let cmd = JointCommand {
-            schema: octotwin_core::SCHEMA_VERSION,
+            schema: JointCommand::VERSION,
             step: state.step,
             current,
             enable: true,

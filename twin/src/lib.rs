@@ -1,4 +1,5 @@
-//! octotwin plant twin: the dual-arm robot's coupled rigid-body dynamics ([`dynamics`]),
+//! octotwin plant twin: the dual-arm robot's coupled rigid-body dynamics
+//! ([`octotwin_core::dynamics`], shared with the controller, the bound and identification),
 //! DC motors behind current-mode drives with friction and brakes ([`plant`]), sensors and
 //! the safety state machine ([`sim`]), and the Zenoh node that steps it in lockstep or in
 //! real time ([`node`]). [`model`] exposes the dynamics as a JSON-lines filter; [`perturb`] makes the
@@ -8,7 +9,6 @@
 
 #![warn(missing_docs)]
 
-pub mod dynamics;
 pub mod exercise;
 pub mod fault;
 pub mod model;

@@ -4,10 +4,10 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use clap::{Parser, Subcommand};
+use octotwin_core::dynamics::RobotModel;
 use octotwin_core::msg::{Clock, TwinNode};
 use octotwin_core::session::{ZenohArgs, init_logging};
 use octotwin_core::{Component, JOINTS, Robot};
-use octotwin_twin::dynamics::RobotModel;
 use octotwin_twin::node;
 use octotwin_twin::plant::PlantConfig;
 use octotwin_twin::sim::{Sim, SimConfig};

@@ -12,7 +12,7 @@ use octotwin_core::JointVec;
 use octotwin_core::codec::all_finite;
 use serde::{Deserialize, Serialize};
 
-use crate::dynamics::RobotModel;
+use octotwin_core::dynamics::RobotModel;
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -458,7 +458,7 @@ impl Node {
             .unwrap_or_default();
         let result = if bytes.is_empty() {
             Ok(ResetRequest {
-                schema: octotwin_core::SCHEMA_VERSION,
+                schema: ResetRequest::VERSION,
                 ..ResetRequest::default()
             })
         } else {

@@ -22,7 +22,7 @@
 use nalgebra::{Matrix4, Vector4};
 use octotwin_core::robot::{ARM_JOINTS, Arm, JOINTS, JointDrive, JointVec, Robot};
 
-use crate::dynamics::RobotModel;
+use octotwin_core::dynamics::RobotModel;
 
 /// Projected Gauss–Seidel sweeps for the friction problem (4 unknowns per arm).
 const FRICTION_SWEEPS: usize = 12;

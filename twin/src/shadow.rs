@@ -38,15 +38,15 @@
 use std::collections::{HashSet, VecDeque};
 
 use nalgebra::{Matrix4, Vector4};
-use octotwin_core::SCHEMA_VERSION;
+use octotwin_core::Message;
 use octotwin_core::msg::{
     AlarmClass, JointCommand, JointState, ShadowAlarm, ShadowResidual, ShadowStats, StateFlags,
 };
 use octotwin_core::robot::{ARM_JOINTS, Arm, JOINTS, JointVec, Robot};
 use serde::Serialize;
 
-use crate::dynamics::RobotModel;
 use crate::plant::{DriveInput, Plant, PlantConfig, PlantState};
+use octotwin_core::dynamics::RobotModel;
 
 /// Tuning of the shadow twin.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -448,7 +448,7 @@ impl Shadow {
         let mut out = Output::default();
         let predicted = self.predict(&last, command);
         let residual = ShadowResidual {
-            schema: SCHEMA_VERSION,
+            schema: ShadowResidual::VERSION,
             step: state.step,
             sim_time: state.sim_time,
             q: std::array::from_fn(|j| predicted.q[j] - sample.q[j]),
@@ -935,7 +935,7 @@ fn alarm(
     state: &JointState,
 ) -> ShadowAlarm {
     ShadowAlarm {
-        schema: SCHEMA_VERSION,
+        schema: ShadowAlarm::VERSION,
         class,
         joint,
         step: state.step,
@@ -1032,7 +1032,7 @@ mod tests {
         let robot = Robot::reference();
         let mut shadow = Shadow::new(&robot, ShadowConfig::default(), 1e-3).unwrap();
         let state = |step: u64| JointState {
-            schema: SCHEMA_VERSION,
+            schema: JointState::VERSION,
             step,
             sim_time: step as f64 * 1e-3,
             q: [0.0; JOINTS],
@@ -1042,7 +1042,7 @@ mod tests {
             flags: StateFlags::ENABLED,
         };
         let command = JointCommand {
-            schema: SCHEMA_VERSION,
+            schema: JointCommand::VERSION,
             step: 0,
             current: [0.0; JOINTS],
             enable: true,

@@ -4,7 +4,7 @@
 
 use octotwin_core::msg::{JointCommand, JointState, ResetReply, ResetRequest, StateFlags};
 use octotwin_core::robot::{JOINTS, JointVec, Robot};
-use octotwin_core::{SCHEMA_VERSION, codec::all_finite};
+use octotwin_core::{Message, codec::all_finite};
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
@@ -187,7 +187,7 @@ impl Sim {
             reset_step: 0,
         };
         sim.reset(&ResetRequest {
-            schema: SCHEMA_VERSION,
+            schema: ResetRequest::VERSION,
             q: Some(config.initial_q),
             payload: Some(config.payload),
         })
@@ -355,7 +355,7 @@ impl Sim {
         flags.set(StateFlags::VOLTAGE_SATURATED, self.plant.voltage_saturated);
         self.plant.voltage_saturated = false;
         JointState {
-            schema: SCHEMA_VERSION,
+            schema: JointState::VERSION,
             step: self.step,
             sim_time: self.sim_time,
             q,
@@ -393,7 +393,7 @@ impl Sim {
         self.reset_step = self.step;
         self.sim_time = self.step as f64 * self.period;
         Ok(ResetReply {
-            schema: SCHEMA_VERSION,
+            schema: ResetReply::VERSION,
             step: self.step,
             q,
             payload,

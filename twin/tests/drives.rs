@@ -2,15 +2,15 @@
 
 #![allow(clippy::needless_range_loop)] // joint loops index several 8-vectors at once
 
+use octotwin_core::dynamics::RobotModel;
 use octotwin_core::msg::{JointCommand, ResetRequest, StateFlags};
-use octotwin_core::{JOINTS, Robot, SCHEMA_VERSION};
-use octotwin_twin::dynamics::RobotModel;
+use octotwin_core::{JOINTS, Message, Robot};
 use octotwin_twin::plant::{DriveInput, Plant, PlantConfig, PlantState};
 use octotwin_twin::sim::{Sim, SimConfig, StopCause};
 
 fn command(step: u64, current: [f64; JOINTS], enable: bool) -> JointCommand {
     JointCommand {
-        schema: SCHEMA_VERSION,
+        schema: JointCommand::VERSION,
         step,
         current,
         enable,
@@ -184,14 +184,14 @@ fn invalid_reset_changes_nothing() {
     let mut sim = Sim::new(&Robot::reference(), &SimConfig::default()).unwrap();
     let before = sim.state();
     let far = ResetRequest {
-        schema: SCHEMA_VERSION,
+        schema: ResetRequest::VERSION,
         q: Some([0.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
         payload: None,
     };
     assert!(sim.reset(&far).is_err());
     assert_eq!(sim.step(), before.step);
     let ok = ResetRequest {
-        schema: SCHEMA_VERSION,
+        schema: ResetRequest::VERSION,
         q: Some([0.1; JOINTS]),
         payload: Some([1.0, 0.0]),
     };

@@ -7,11 +7,11 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use common::Cell;
+use octotwin_core::dynamics::RobotModel;
 use octotwin_core::msg::{
     ComponentInfo, JointCommand, JointState, ResetReply, ResetRequest, StateFlags, TwinInfo,
 };
-use octotwin_core::{Component, JOINTS, JointVec, Message, Robot, SCHEMA_VERSION};
-use octotwin_twin::dynamics::RobotModel;
+use octotwin_core::{Component, JOINTS, JointVec, Message, Robot};
 use zenoh::Wait;
 
 #[path = "../../tests/common/mod.rs"]
@@ -49,7 +49,7 @@ impl Cell {
 
     fn reset(&self, q: JointVec, payload: [f64; 2]) -> Result<ResetReply, String> {
         let req = ResetRequest {
-            schema: SCHEMA_VERSION,
+            schema: ResetRequest::VERSION,
             q: Some(q),
             payload: Some(payload),
         };
@@ -93,7 +93,7 @@ impl Cell {
                 torque / d.torque_per_amp()
             });
             let cmd = JointCommand {
-                schema: SCHEMA_VERSION,
+                schema: JointCommand::VERSION,
                 step: state.step,
                 current,
                 enable: true,
@@ -174,7 +174,7 @@ fn bad_input_is_counted_and_refused_without_harm() {
         .wait()
         .unwrap();
     let mut nan = JointCommand {
-        schema: SCHEMA_VERSION,
+        schema: JointCommand::VERSION,
         step: 0,
         current: [0.0; JOINTS],
         enable: true,
@@ -295,7 +295,7 @@ fn stale_commands_do_not_hold_off_the_republication() {
         .wait()
         .unwrap();
     let stale = JointCommand {
-        schema: SCHEMA_VERSION,
+        schema: JointCommand::VERSION,
         step: 1_000_000,
         current: [0.0; JOINTS],
         enable: false,

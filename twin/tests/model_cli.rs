@@ -3,8 +3,8 @@
 use std::io::Write;
 use std::process::{Command, Stdio};
 
+use octotwin_core::dynamics::RobotModel;
 use octotwin_core::{JOINTS, Robot};
-use octotwin_twin::dynamics::RobotModel;
 
 #[test]
 fn model_filter_answers_each_line_and_survives_bad_ones() {

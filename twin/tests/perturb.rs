@@ -3,13 +3,13 @@
 //! nominal Kt, and the plant's own parameters are the scaled ones.
 
 use octotwin_core::msg::{JointCommand, ResetRequest};
-use octotwin_core::{JOINTS, Robot, SCHEMA_VERSION};
+use octotwin_core::{JOINTS, Message, Robot};
 use octotwin_twin::perturb::Perturbation;
 use octotwin_twin::sim::{Sim, SimConfig};
 
 fn command(step: u64, current: f64) -> JointCommand {
     JointCommand {
-        schema: SCHEMA_VERSION,
+        schema: JointCommand::VERSION,
         step,
         current: [current; JOINTS],
         enable: true,
@@ -58,7 +58,7 @@ fn unknown_payload_and_parameters_are_the_plants_only() {
     let mut sim = Sim::perturbed(&nominal, &SimConfig::default(), &p).unwrap();
     let reply = sim
         .reset(&ResetRequest {
-            schema: SCHEMA_VERSION,
+            schema: ResetRequest::VERSION,
             q: None,
             payload: Some([0.5, 0.0]),
         })

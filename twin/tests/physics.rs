@@ -3,9 +3,9 @@
 //! arithmetic, payload against the Jacobian, energy against the integrator).
 
 use nalgebra::{SMatrix, Vector3};
+use octotwin_core::dynamics::{GRAVITY, RobotModel};
 use octotwin_core::kinematics::arm_q;
 use octotwin_core::{ARM_JOINTS, Arm, JOINTS, JointVec, Robot};
-use octotwin_twin::dynamics::{GRAVITY, RobotModel};
 use octotwin_twin::plant::{DriveInput, Plant, PlantConfig, PlantState};
 use proptest::prelude::*;
 

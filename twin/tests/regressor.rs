@@ -2,11 +2,11 @@
 //! inverse dynamics: Y(q, q̇, q̈)·θ equals the RNEA torques at random states, for the
 //! reference robot with payloads and for a perturbed one.
 
+use octotwin_core::dynamics::RobotModel;
 use octotwin_core::regressor::{
     ARM_PARAMS, arm_regressor, coulomb_col, standard_parameters, viscous_col,
 };
 use octotwin_core::{ARM_JOINTS, Arm, JOINTS, Robot};
-use octotwin_twin::dynamics::RobotModel;
 use octotwin_twin::perturb::Perturbation;
 
 fn check(robot: &Robot, payload: [f64; 2], seed: u64) -> f64 {

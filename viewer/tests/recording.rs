@@ -164,7 +164,7 @@ fn a_saved_run_reads_back_with_both_arms_and_the_track_records() {
 fn send_progress(session: &zenoh::Session, keys: &octotwin_core::Keys, first_p_tot: f64) {
     for (iteration, run_id, p_tot, converged) in [(1, 7, first_p_tot, false), (2, 8, 1.0, true)] {
         let status = OptimizerStatus {
-            schema: octotwin_core::SCHEMA_VERSION,
+            schema: OptimizerStatus::VERSION,
             iteration,
             method: "paper".into(),
             run_id,

@@ -2,7 +2,7 @@
 
 use super::*;
 use octotwin_core::msg::AlarmClass;
-use octotwin_core::{Robot, SCHEMA_VERSION};
+use octotwin_core::{Message, Robot};
 use serde_json::json;
 
 fn keys(cell: &str) -> Keys {
@@ -32,7 +32,7 @@ fn view(state: &FleetState, cell: &str) -> CellView {
 
 fn status(state: &mut FleetState, cell: &str, run_id: u64, event: ControllerEvent) {
     let s = ControllerStatus {
-        schema: SCHEMA_VERSION,
+        schema: ControllerStatus::VERSION,
         run_id,
         event,
         detail: None,
@@ -44,7 +44,7 @@ fn plan(run_id: u64) -> Plan {
     let mut end = [0.0; 8];
     end[2] = 0.1;
     Plan {
-        schema: SCHEMA_VERSION,
+        schema: Plan::VERSION,
         run_id,
         via: vec![[0.0; 8], end],
         segment_times: vec![1.0],
@@ -63,7 +63,7 @@ fn record(run_id: u64, outcome: &str, planned: f64) -> Vec<u8> {
         serde_json::json!({"time": 0.5, "joint": 2, "kind": "velocity", "value": 1.3, "level": 1.2})
     });
     serde_json::to_vec(&serde_json::json!({
-        "schema": SCHEMA_VERSION, "run_id": run_id, "label": "nudge", "outcome": outcome,
+        "schema": RunRecord::VERSION, "run_id": run_id, "label": "nudge", "outcome": outcome,
         "trip": trip, "planned_p_tot": planned, "achieved_p_tot": planned + 0.05,
         "segment_times": [1.0], "transition_times": [0.3, 0.3], "transitions": [],
         "segments": [], "max_error": zeros, "rms_error": zeros, "final_error": zeros,
@@ -74,7 +74,7 @@ fn record(run_id: u64, outcome: &str, planned: f64) -> Vec<u8> {
 
 fn alarm(refined: bool, value: f64) -> Vec<u8> {
     ShadowAlarm {
-        schema: SCHEMA_VERSION,
+        schema: ShadowAlarm::VERSION,
         class: AlarmClass::PayloadChange,
         joint: 3,
         step: 800,

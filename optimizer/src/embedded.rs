@@ -4,7 +4,7 @@
 //!
 //! The code is the binaries' own: the distributed twin wraps the same `Sim` (reset, command,
 //! advance, state) and the distributed controller the same lifecycle, built from the same
-//! [`NodeConfig`]. Only the transport is gone, so a plan gives the same record as on
+//! [`LifecycleConfig`]. Only the transport is gone, so a plan gives the same record as on
 //! a lockstep cell of `octotwin-twin` and `octotwin-controller` (the optimiser's tests check
 //! it field for field). The order of the calls is the lockstep cell's, so that even a noisy
 //! plant draws its noise in the same sequence: one state when the twin starts, one after each
@@ -21,8 +21,7 @@ use octotwin_core::{Message, Robot};
 use octotwin_twin::perturb::Perturbation;
 use octotwin_twin::sim::{Sim, SimConfig};
 
-use crate::lifecycle::{Lifecycle, Output};
-use crate::node::NodeConfig;
+use octotwin_controller::lifecycle::{Lifecycle, LifecycleConfig, Output};
 
 /// A twin and a controller in this process.
 pub struct EmbeddedCell {
@@ -33,7 +32,7 @@ pub struct EmbeddedCell {
 
 impl EmbeddedCell {
     /// A cell of the simulation `sim` and a controller with `config` that knows `robot`.
-    pub fn new(robot: &Robot, mut sim: Sim, config: NodeConfig) -> EmbeddedCell {
+    pub fn new(robot: &Robot, mut sim: Sim, config: LifecycleConfig) -> EmbeddedCell {
         let mut lifecycle = Lifecycle::new(robot, &config);
         lifecycle.on_state(sim.state(), Instant::now()); // the state a starting twin publishes
         EmbeddedCell { lifecycle, sim }
@@ -43,7 +42,7 @@ impl EmbeddedCell {
     /// their defaults, the plant perturbed by `perturbation`.
     pub fn with_defaults(robot: &Robot, perturbation: &Perturbation) -> anyhow::Result<Self> {
         let sim = Sim::perturbed(robot, &SimConfig::default(), perturbation)?;
-        Ok(EmbeddedCell::new(robot, sim, NodeConfig::default()))
+        Ok(EmbeddedCell::new(robot, sim, LifecycleConfig::default()))
     }
 
     /// How the simulated plant differs from the controller's description.

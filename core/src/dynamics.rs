@@ -10,12 +10,12 @@
 //! the paper's payload term Jᵀ·m·(J·q̈ + J̇·q̇ + g) of (2.6) exactly. The arms share no body,
 //! so the 8×8 mass matrix is block-diagonal.
 
+use crate::kinematics::ArmPose;
+use crate::robot::{ARM_JOINTS, Arm, ArmChain, JOINTS, JointVec, Robot};
+use crate::statics;
 use nalgebra::{Matrix3, Matrix4, SMatrix, Vector3, Vector4};
-use octotwin_core::kinematics::ArmPose;
-use octotwin_core::robot::{ARM_JOINTS, Arm, ArmChain, JOINTS, JointVec, Robot};
-use octotwin_core::statics;
 
-pub use octotwin_core::statics::GRAVITY;
+pub use crate::statics::GRAVITY;
 
 /// Maximum number of bodies on one arm: four links and the payload.
 const BODIES: usize = ARM_JOINTS + 1;
