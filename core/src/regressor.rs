@@ -353,15 +353,25 @@ impl BaseStructure {
         theta
     }
 
+    /// The standard parameters that enter base parameter `i`, as (column, coefficient):
+    /// its own column (coefficient 1) first, then those regrouped into it (a coefficient
+    /// within 10⁻⁹ of zero is the regrouping's rounding, not a term).
+    pub fn terms(&self, i: usize) -> impl Iterator<Item = (usize, f64)> + '_ {
+        let regrouped = self
+            .dependent
+            .iter()
+            .enumerate()
+            .map(move |(j, &c)| (c, self.regroup[(i, j)]))
+            .filter(|(_, k)| k.abs() > 1e-9);
+        std::iter::once((self.independent[i], 1.0)).chain(regrouped)
+    }
+
     /// A readable form of base parameter `i`, e.g. `MX3 + 0.36·M4`.
     pub fn describe(&self, i: usize) -> String {
         let mut s = param_name(self.independent[i]);
-        for (j, &c) in self.dependent.iter().enumerate() {
-            let k = self.regroup[(i, j)];
-            if k.abs() > 1e-9 {
-                let sign = if k < 0.0 { '−' } else { '+' };
-                s.push_str(&format!(" {sign} {:.4}·{}", k.abs(), param_name(c)));
-            }
+        for (c, k) in self.terms(i).skip(1) {
+            let sign = if k < 0.0 { '−' } else { '+' };
+            s.push_str(&format!(" {sign} {:.4}·{}", k.abs(), param_name(c)));
         }
         s
     }

@@ -20,6 +20,8 @@ pub struct Solution {
     pub x: Vec<f64>,
     /// Standard errors of the estimates.
     pub std_err: Vec<f64>,
+    /// Covariance of the estimates, row-major p × p (its diagonal is `std_err`²).
+    pub covariance: Vec<f64>,
     /// Numerical rank of the scaled, weighted matrix.
     pub rank: usize,
     /// Its condition number.
@@ -147,12 +149,15 @@ impl Problem {
             group_rows[self.group[i]] += 1;
         }
         let sigma2 = rss_w / (n - p) as f64;
-        let std_err = (0..p)
-            .map(|c| {
-                let var: f64 = (0..p).map(|k| (v[(c, k)] / s[k]).powi(2)).sum();
-                (sigma2 * var).sqrt() / scale[c]
-            })
-            .collect();
+        // σ²·V·Σ⁻²·Vᵀ in the scaled unknowns, then back to the unscaled ones.
+        let mut covariance = vec![0.0; p * p];
+        for c in 0..p {
+            for d in 0..p {
+                let vsv: f64 = (0..p).map(|k| v[(c, k)] * v[(d, k)] / (s[k] * s[k])).sum();
+                covariance[c * p + d] = sigma2 * vsv / (scale[c] * scale[d]);
+            }
+        }
+        let std_err = (0..p).map(|c| covariance[c * p + c].sqrt()).collect();
         let group_rms = group_ss
             .iter()
             .zip(&group_rows)
@@ -161,6 +166,7 @@ impl Problem {
         Ok(Solution {
             x,
             std_err,
+            covariance,
             rank,
             condition,
             group_rms,
@@ -244,6 +250,32 @@ mod tests {
         );
         assert!((sol.group_rms[1] - 0.1).abs() < 0.02, "{:?}", sol.group_rms);
         assert!(sol.condition.is_finite());
+    }
+
+    #[test]
+    fn covariance_is_the_scaled_inverse_normal_matrix() {
+        // Two correlated columns, one group: the correlation of the estimates is that of
+        // (AᵀA)⁻¹ whatever the noise level, and the diagonal is the squared standard errors.
+        let mut prob = Problem::new(2);
+        let mut ata = nalgebra::Matrix2::zeros();
+        for i in 0..500 {
+            let t = i as f64 * 0.02;
+            let row = [t.sin(), t.sin() + 0.3 * (2.0 * t).cos()];
+            let wobble = 0.01 * (7.3 * t).sin();
+            prob.push(&row, row[0] - 2.0 * row[1] + wobble, 0);
+            let r = nalgebra::Vector2::new(row[0], row[1]);
+            ata += r * r.transpose();
+        }
+        let sol = prob.solve(&names(2)).unwrap();
+        let inv = ata.try_inverse().unwrap();
+        let want = inv[(0, 1)] / (inv[(0, 0)] * inv[(1, 1)]).sqrt();
+        let got = sol.covariance[1] / (sol.std_err[0] * sol.std_err[1]);
+        assert!((got - want).abs() < 1e-9, "correlation {got} vs {want}");
+        assert!(want.abs() > 0.5, "the columns are correlated: {want}");
+        assert_eq!(sol.covariance[1], sol.covariance[2]);
+        for c in 0..2 {
+            assert!((sol.covariance[c * 3] - sol.std_err[c].powi(2)).abs() < 1e-15);
+        }
     }
 
     #[test]
