@@ -25,7 +25,9 @@
 //! inertias not merged into link inertias, viscous and Coulomb friction per joint). The
 //! payload at a TCP is part of link 4 and only separable from it given link 4's own
 //! parameters: the reported payload is the point mass at the TCP that best explains the
-//! change of the base parameters from the description. The torque constant Kt is not
+//! change from the description of the base parameters that only link 4 and the payload
+//! enter (generalised least squares with their covariance), so it assumes link 4 as
+//! described and nothing of links 1–3, the rotors or friction. The torque constant Kt is not
 //! identifiable from currents and motion alone: i = Y·θ/(N·Kt) is unchanged when θ and Kt
 //! scale together, so the description's Kt is kept and the parameters come out in its
 //! units (a known added mass would fix it).
@@ -35,7 +37,7 @@ use std::path::Path;
 use anyhow::{Context, ensure};
 use octotwin_core::kinematics::arm_q;
 use octotwin_core::regressor::{
-    ARM_PARAMS, BaseStructure, arm_regressor, link_parameters, standard_parameters,
+    ARM_PARAMS, BaseStructure, LINK_PARAMS, arm_regressor, link_parameters, standard_parameters,
 };
 use octotwin_core::robot::{ARM_JOINTS, Arm, JOINTS, Robot};
 use octotwin_core::samples::SampleRow;
@@ -131,11 +133,17 @@ pub struct ArmReport {
     pub nominal_band_current_rms: Vec<f64>,
     /// Base parameters.
     pub parameters: Vec<Estimate>,
-    /// Payload at the TCP beyond the known one, assuming link 4 is as described, kg (none
-    /// if the runs do not carry it).
+    /// Payload at the TCP beyond the known one, kg, fitted to
+    /// [`ArmReport::payload_parameters`]: it assumes link 4 as described and leaves links
+    /// 1–3, the rotors and friction free (none if no base parameter carries it).
     pub payload: Option<f64>,
     /// Its standard error, kg.
     pub payload_std_err: Option<f64>,
+    /// The base parameters the payload is fitted to: those that only link 4's inertial
+    /// parameters (and so the payload at the TCP) enter and that the payload changes
+    /// (empty in a report written before it was recorded).
+    #[serde(default)]
+    pub payload_parameters: Vec<String>,
     /// The standard parameters written out: the identified base parameters, the dependent
     /// standard ones kept at their nominal values.
     #[serde(skip)]
@@ -443,8 +451,9 @@ pub fn identify(
             "Kt is not identifiable from currents and motion alone (θ and Kt scale together): \
              the description's Kt is kept."
                 .into(),
-            "The payload is part of link 4's parameters; the reported mass assumes link 4 is \
-             as described."
+            "The payload is part of link 4's parameters: the reported mass is fitted to the base \
+             parameters only link 4 and the payload enter (named per arm), so it assumes link 4 \
+             as described; links 1–3, the rotors and friction are free."
                 .into(),
         ],
     };
@@ -495,11 +504,15 @@ fn identify_arm(
     let mut sol = problem.solve(&names)?;
     let inflation = residual_inflation(&systems, &sol, opts, runs[0].dt);
     sol.std_err.iter_mut().for_each(|e| *e *= inflation);
+    sol.covariance
+        .iter_mut()
+        .for_each(|c| *c *= inflation * inflation);
     let column_rms = problem.column_rms();
     let theta_nom = standard_parameters(nominal, arm, 0.0);
     let beta_nom = base.base_of(&theta_nom);
     let rms = |beta: &[f64], band: bool| current_rms(nominal, arm, &systems, beta, band);
-    let payload = payload_estimate(nominal, arm, &base, &beta_nom, &sol);
+    let carriers = payload_carriers(nominal, arm, &base);
+    let payload = payload_estimate(&carriers, &beta_nom, &sol);
     let parameters = (0..base.rank())
         .map(|i| Estimate {
             name: names[i].clone(),
@@ -522,6 +535,7 @@ fn identify_arm(
         parameters,
         payload: payload.map(|p| p.0),
         payload_std_err: payload.map(|p| p.1),
+        payload_parameters: carriers.iter().map(|c| names[c.0].clone()).collect(),
         standard: base.standard_from_base(&sol.x, &theta_nom),
     })
 }
@@ -605,32 +619,48 @@ fn current_rms(
         .collect()
 }
 
-/// The TCP point mass that best explains β̂ − β_nominal, weighted by the standard errors
-/// (their correlations left out), with its standard error; `None` if no base parameter
-/// carries it.
+/// The base parameters that carry the payload and nothing but link 4: every standard
+/// parameter entering them is one of link 4's ten inertial ones (a point mass at the TCP
+/// is part of link 4), and a payload changes them. Each with its change per kg at the TCP,
+/// ∂β_i/∂m (from the point mass's mass, first moment and inertia about the joint).
+fn payload_carriers(nominal: &Robot, arm: Arm, base: &BaseStructure) -> Vec<(usize, f64)> {
+    let tcp = nominal.arm(arm).tcp.translation;
+    let point = link_parameters(1.0, &tcp, &nalgebra::Matrix3::zeros());
+    let link4 = (ARM_JOINTS - 1) * LINK_PARAMS..ARM_JOINTS * LINK_PARAMS;
+    let mut unit = [0.0; ARM_PARAMS];
+    unit[link4.clone()].copy_from_slice(&point);
+    let per_kg = base.base_of(&unit);
+    (0..base.rank())
+        .filter(|&i| base.terms(i).all(|(c, _)| link4.contains(&c)))
+        .filter(|&i| per_kg[i].abs() > 1e-9)
+        .map(|i| (i, per_kg[i]))
+        .collect()
+}
+
+/// The TCP point mass m that best explains the carriers' change from the description,
+/// β̂ − β_nominal ≈ s·m with s their change per kg ([`payload_carriers`]): generalised
+/// least squares with their covariance C, m = sᵀC⁻¹(β̂ − β_nominal) / sᵀC⁻¹s, standard
+/// error (sᵀC⁻¹s)^(−1/2). `None` without carriers or with a covariance that is not
+/// positive definite.
 fn payload_estimate(
-    nominal: &Robot,
-    arm: Arm,
-    base: &BaseStructure,
+    carriers: &[(usize, f64)],
     beta_nom: &[f64],
     sol: &crate::wls::Solution,
 ) -> Option<(f64, f64)> {
-    let mut unit = [0.0; ARM_PARAMS];
-    let tcp = nominal.arm(arm).tcp.translation;
-    let point = link_parameters(1.0, &tcp, &nalgebra::Matrix3::zeros());
-    let l4 = (ARM_JOINTS - 1) * 10;
-    unit[l4..l4 + 10].copy_from_slice(&point);
-    let s = base.base_of(&unit);
-    let (mut num, mut den) = (0.0, 0.0);
-    for i in 0..s.len() {
-        let var = sol.std_err[i].powi(2);
-        if var.is_finite() && var > 0.0 {
-            num += s[i] * (sol.x[i] - beta_nom[i]) / var;
-            den += s[i] * s[i] / var;
-        }
+    let (n, p) = (carriers.len(), sol.x.len());
+    if n == 0 {
+        return None;
     }
-    let (mass, err) = (num / den, 1.0 / den.sqrt());
-    (den > 0.0 && mass.is_finite() && err.is_finite()).then_some((mass, err))
+    let cov = nalgebra::DMatrix::from_fn(n, n, |a, b| {
+        sol.covariance[carriers[a].0 * p + carriers[b].0]
+    });
+    let s = nalgebra::DVector::from_iterator(n, carriers.iter().map(|c| c.1));
+    let d =
+        nalgebra::DVector::from_iterator(n, carriers.iter().map(|&(i, _)| sol.x[i] - beta_nom[i]));
+    let cs = cov.cholesky()?.solve(&s);
+    let information = s.dot(&cs);
+    let (mass, err) = (d.dot(&cs) / information, information.sqrt().recip());
+    (information > 0.0 && mass.is_finite() && err.is_finite()).then_some((mass, err))
 }
 
 /// The report's file in an identified robot directory.
@@ -667,4 +697,82 @@ pub fn write_dir(
     write(octotwin_core::robot::DRIVES_FILE, &drives)?;
     write(REPORT_FILE, &json)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::wls::Solution;
+
+    /// Base parameters `x` identified exactly, with independent standard errors `sigma`.
+    fn exact(x: Vec<f64>, sigma: Vec<f64>) -> Solution {
+        let p = x.len();
+        let mut covariance = vec![0.0; p * p];
+        (0..p).for_each(|i| covariance[i * p + i] = sigma[i] * sigma[i]);
+        Solution {
+            x,
+            std_err: sigma,
+            covariance,
+            rank: p,
+            condition: 1.0,
+            group_rms: vec![],
+            group_rows: vec![],
+        }
+    }
+
+    #[test]
+    fn payload_from_link_4_alone_whatever_links_1_to_3() {
+        let nominal = Robot::reference();
+        let mut truth = nominal.clone();
+        for chain in truth.arms.iter_mut() {
+            for (k, link) in chain.links.iter_mut().take(3).enumerate() {
+                link.mass *= [1.08, 0.92, 1.06][k];
+                link.com *= [0.95, 1.08, 0.92][k];
+            }
+        }
+        for (arm, m) in [(Arm::Left, 0.6), (Arm::Right, 0.25)] {
+            let base = BaseStructure::of(nominal.arm(arm), 60);
+            let beta_nom = base.base_of(&standard_parameters(&nominal, arm, 0.0));
+            let x = base.base_of(&standard_parameters(&truth, arm, m));
+            let sigma: Vec<f64> = x.iter().map(|b| 0.01 * b.abs().max(1e-3)).collect();
+            let sol = exact(x, sigma.clone());
+            let carriers = payload_carriers(&nominal, arm, &base);
+            let (mass, err) = payload_estimate(&carriers, &beta_nom, &sol).unwrap();
+            assert!((mass - m).abs() < 1e-9, "{mass} kg vs {m}");
+            let information: f64 = carriers.iter().map(|(i, s)| (s / sigma[*i]).powi(2)).sum();
+            assert!((err - information.sqrt().recip()).abs() < 1e-12);
+            // The reference TCP lies on link 4's x axis: its point mass changes MX4 by m·x,
+            // and YY4 and ZZ4 − XX4 by m·x² (the other link-4 terms not at all).
+            let mut own: Vec<String> = carriers
+                .iter()
+                .map(|c| octotwin_core::regressor::param_name(base.independent[c.0]))
+                .collect();
+            own.sort();
+            assert_eq!(own, ["MX4", "YY4", "ZZ4"]);
+            // The payload also changes base parameters that links 2–3 enter
+            // (`MX3 + 0.36·M4`, …); their change is not the payload's alone, which is why
+            // they are left out.
+            let tcp = nominal.arm(arm).tcp.translation;
+            let unit = link_parameters(1.0, &tcp, &nalgebra::Matrix3::zeros());
+            let mut theta = [0.0; ARM_PARAMS];
+            theta[(ARM_JOINTS - 1) * LINK_PARAMS..ARM_JOINTS * LINK_PARAMS].copy_from_slice(&unit);
+            let per_kg = base.base_of(&theta);
+            let misled = (0..base.rank())
+                .filter(|i| per_kg[*i].abs() > 1e-9 && !carriers.iter().any(|c| c.0 == *i))
+                .filter(|&i| (sol.x[i] - beta_nom[i] - per_kg[i] * m).abs() > 3.0 * sigma[i])
+                .count();
+            assert!(misled > 0, "{misled}");
+        }
+    }
+
+    #[test]
+    fn no_carriers_no_payload() {
+        let sol = exact(vec![1.0], vec![0.1]);
+        assert_eq!(payload_estimate(&[], &[1.0], &sol), None);
+        let singular = Solution {
+            covariance: vec![0.0],
+            ..sol
+        };
+        assert_eq!(payload_estimate(&[(0, 1.0)], &[0.0], &singular), None);
+    }
 }

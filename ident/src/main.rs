@@ -106,10 +106,15 @@ fn print_report(report: &Report, elapsed: f64) {
             fmt(&a.current_rms)
         );
         match (a.payload, a.payload_std_err) {
-            (Some(m), Some(e)) => {
-                println!("  payload at the TCP: {m:.4} ± {e:.4} kg (link 4 as described)")
-            }
-            _ => println!("  payload at the TCP: not carried by these runs"),
+            (Some(m), Some(e)) => println!(
+                "  payload at the TCP: {m:.4} ± {e:.4} kg (link 4 as described, links 1–3 \
+                 free: from {})",
+                a.payload_parameters.join(", ")
+            ),
+            _ => println!(
+                "  payload at the TCP: not identified (no base parameter of link 4 alone \
+                 carries it, or their covariance is singular)"
+            ),
         }
         println!(
             "  {:<44} {:>12} {:>12} {:>10} {:>7}",
