@@ -2,14 +2,16 @@
 //! noise runs the excitation task three times; `octotwin-identify` on the three samples
 //! files recovers the true base parameters and predicts the measured current to the noise
 //! level; the controller with the identified description tracks the B-shape on the
-//! perturbed plant several times better than with the nominal one; bad input is refused
-//! and writes nothing.
+//! perturbed plant several times better than with the nominal one; on a plant whose links
+//! 1–3 are off and link 4 is as described, the payload in each hand comes out within
+//! 0.02 kg; bad input is refused and writes nothing.
 
 #[path = "../../tests/common/mod.rs"]
 mod common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
+use std::sync::{Mutex, MutexGuard, PoisonError};
 
 use octotwin_core::msg::{Plan, RunOutcome, RunRecord};
 use octotwin_core::process::sibling_binary;
@@ -23,18 +25,43 @@ use octotwin_twin::perturb::Perturbation;
 /// inertias off, the drive table's sensor noise on), shared with the bench.
 const PLANT: &str = include_str!("../../robot/perturbed/identification.toml");
 
+/// The payload estimate's plant: 0.6 and 0.25 kg unknown in the hands, links 1–3 off by up
+/// to 8 %, link 4 as described.
+const PAYLOAD_PLANT: &str = include_str!("../../robot/perturbed/identification-payload.toml");
+
+/// The payload goal, kg.
+const PAYLOAD_TOLERANCE: f64 = 0.02;
+
 /// The injected current-sensor noise σ (the drive table's), A.
 fn noise() -> f64 {
     Robot::reference().electronics.noise_current
 }
 
-fn write_plant(dir: &Path) -> PathBuf {
+fn write_plant(dir: &Path, text: &str) -> PathBuf {
     let path = dir.join("plant.toml");
-    std::fs::write(&path, PLANT).unwrap();
+    std::fs::write(&path, text).unwrap();
     path
 }
 
-fn cell(name: &str, plant: &Path, robot: Option<&Path>) -> common::Cell {
+/// The cells take turns: three lockstep excitation runs of debug builds at once on two
+/// loaded cores can outlast the client's wait for a record (30 s + 3·p_tot).
+static TURN: Mutex<()> = Mutex::new(());
+
+/// A cell of twin and controller that holds the turn while it lives.
+struct TurnCell {
+    cell: common::Cell,
+    _turn: MutexGuard<'static, ()>,
+}
+
+impl std::ops::Deref for TurnCell {
+    type Target = common::Cell;
+    fn deref(&self) -> &common::Cell {
+        &self.cell
+    }
+}
+
+fn cell(name: &str, plant: &Path, robot: Option<&Path>) -> TurnCell {
+    let turn = TURN.lock().unwrap_or_else(PoisonError::into_inner);
     let mut controller: Vec<String> = Vec::new();
     if let Some(dir) = robot {
         controller.extend(["--robot".to_string(), dir.display().to_string()]);
@@ -53,7 +80,7 @@ fn cell(name: &str, plant: &Path, robot: Option<&Path>) -> common::Cell {
             .wait_for(c, std::time::Duration::from_secs(30))
             .expect("component up");
     }
-    cell
+    TurnCell { cell, _turn: turn }
 }
 
 fn run(cell: &common::Cell, mut plan: Plan, id: u64) -> (RunRecord, PathBuf) {
@@ -133,7 +160,7 @@ fn check_parameters(report: &Report, truth: &Robot, payload: [f64; 2]) -> Vec<St
 #[test]
 fn identification_recovers_the_perturbed_plant() {
     let scratch = common::scratch("ident-plant");
-    let plant = write_plant(&scratch);
+    let plant = write_plant(&scratch, PLANT);
     let robot = Robot::reference();
     let excitation = tasks::build(&robot, TaskKind::Excitation, 1).unwrap().plan;
     let c = cell("ident-runs", &plant, None);
@@ -193,6 +220,74 @@ fn identification_recovers_the_perturbed_plant() {
     Robot::load(&out).unwrap();
 }
 
+/// Whether base parameter `name` (e.g. `ZZ4 − 1.0000·XX4`) is made of link 4's inertial
+/// parameters alone.
+fn of_link_4_alone(name: &str) -> bool {
+    name.split_whitespace()
+        .filter(|t| !matches!(*t, "+" | "−"))
+        .map(|t| t.rsplit('·').next().unwrap_or(t))
+        .all(|p| p.ends_with('4') && !["Ia", "Fv", "Fc"].iter().any(|d| p.starts_with(d)))
+}
+
+#[test]
+fn payload_is_identified_whatever_links_1_to_3() {
+    let scratch = common::scratch("ident-payload");
+    let plant = write_plant(&scratch, PAYLOAD_PLANT);
+    let perturbation = Perturbation::from_toml(PAYLOAD_PLANT).unwrap();
+    // The case at issue: links 1–3 off, link 4 as described, sensor noise on.
+    let link4 = [ARM_JOINTS - 1, 2 * ARM_JOINTS - 1];
+    for scale in [
+        &perturbation.mass_scale,
+        &perturbation.com_scale,
+        &perturbation.inertia_scale,
+    ] {
+        assert!(link4.iter().all(|&j| scale[j] == 1.0), "{scale:?}");
+    }
+    assert!(perturbation.mass_scale.iter().any(|s| *s != 1.0));
+    assert!(perturbation.noise_seed.is_some());
+    let robot = Robot::reference();
+    let excitation = tasks::build(&robot, TaskKind::Excitation, 1).unwrap().plan;
+    let c = cell("ident-payload-runs", &plant, None);
+    let csvs: Vec<PathBuf> = (1..=3)
+        .map(|id| run(&c, excitation.clone(), id).1)
+        .collect();
+    drop(c);
+    let out = scratch.join("identified");
+    let output = identify(&csvs, &out);
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        output.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    println!("{stdout}");
+    let report = read_report(&out).unwrap();
+    for (a, arm) in report.arms.iter().enumerate() {
+        // No payload is declared to the identification: it finds the plan's and the unknown
+        // one together.
+        let truth = excitation.payload[a] + perturbation.payload[a];
+        let m = arm.payload.expect("a payload estimate");
+        let e = arm.payload_std_err.expect("its standard error");
+        println!(
+            "{}: payload {m:.4} ± {e:.4} kg, true {truth} kg, from {:?}",
+            arm.arm.name(),
+            arm.payload_parameters
+        );
+        assert!(e.is_finite() && e > 0.0, "standard error {e}");
+        assert!(
+            (m - truth).abs() <= PAYLOAD_TOLERANCE,
+            "{}: {m} kg vs {truth} kg",
+            arm.arm.name()
+        );
+        assert!(!arm.payload_parameters.is_empty());
+        assert!(
+            arm.payload_parameters.iter().all(|n| of_link_4_alone(n)),
+            "{:?}",
+            arm.payload_parameters
+        );
+    }
+}
+
 /// The B-shape with a timing planned on the description's model at half the limits: the
 /// controller feeds that model's inverse dynamics forward (an RCCL plan gets the per-joint
 /// feed-forward, which leaves the coupled dynamics to the PID whatever the description).
@@ -210,7 +305,7 @@ fn timed_b_shape(robot: &Robot) -> Plan {
 #[test]
 fn identified_description_tracks_the_perturbed_plant_better() {
     let scratch = common::scratch("ident-tracking");
-    let plant = write_plant(&scratch);
+    let plant = write_plant(&scratch, PLANT);
     let robot = Robot::reference();
     let excitation = tasks::build(&robot, TaskKind::Excitation, 1).unwrap().plan;
     let bshape = timed_b_shape(&robot);
