@@ -42,7 +42,7 @@ struct Cli {
     #[arg(long, default_value_os_t = NodeConfig::default().runs_dir)]
     runs_dir: PathBuf,
     /// Stop a run on these shadow-twin alarm classes (comma-separated: collision,
-    /// payload_change, friction_change, encoder_jump, model_lost).
+    /// payload_change, friction_change, encoder_jump, model_lost, drive_fault).
     #[arg(long, value_delimiter = ',', value_name = "CLASSES")]
     stop_on: Vec<octotwin_core::msg::AlarmClass>,
 }

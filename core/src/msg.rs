@@ -1042,16 +1042,20 @@ pub enum AlarmClass {
     EncoderJump,
     /// The model no longer predicts the robot; `value` is the worst position residual, rad.
     ModelLost,
+    /// A joint's drive delivers a torque off its model in proportion to its own current (a
+    /// torque-constant or current-sensor gain change); `value` is the relative gain change.
+    DriveFault,
 }
 
 impl AlarmClass {
     /// Every class.
-    pub const ALL: [AlarmClass; 5] = [
+    pub const ALL: [AlarmClass; 6] = [
         AlarmClass::Collision,
         AlarmClass::PayloadChange,
         AlarmClass::FrictionChange,
         AlarmClass::EncoderJump,
         AlarmClass::ModelLost,
+        AlarmClass::DriveFault,
     ];
 
     /// The snake_case name used on the wire and on command lines.
@@ -1062,6 +1066,7 @@ impl AlarmClass {
             AlarmClass::FrictionChange => "friction_change",
             AlarmClass::EncoderJump => "encoder_jump",
             AlarmClass::ModelLost => "model_lost",
+            AlarmClass::DriveFault => "drive_fault",
         }
     }
 }
