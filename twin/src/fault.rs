@@ -10,6 +10,7 @@
 //! | `payload`  | arm 0 (left), 1 | point mass added at that TCP, kg (negative: dropped) |
 //! | `friction` | joint 0–7      | factor on that joint's Coulomb and viscous friction |
 //! | `encoder`  | joint 0–7      | offset added to that encoder's reading, rad |
+//! | `kt`       | joint 0–7      | factor on that motor's torque constant (0.75: 25 % weaker); the reported torque keeps the nominal one |
 //!
 //! A fault stays until the next reset, which clears it and arms it again for the next run.
 
@@ -31,6 +32,8 @@ pub enum FaultKind {
     Friction,
     /// An encoder offset at a joint.
     Encoder,
+    /// A change of a motor's torque constant (a drive fault).
+    Kt,
 }
 
 /// One injected fault (see the module docs).
@@ -42,7 +45,7 @@ pub struct Fault {
     pub target: usize,
     /// Onset, s after the last reset.
     pub at: f64,
-    /// Size (unit by kind: N·m, kg, factor, rad).
+    /// Size (unit by kind: N·m, kg, factor, rad, factor).
     pub value: f64,
 }
 
@@ -59,7 +62,10 @@ impl FromStr for Fault {
             "payload" => FaultKind::Payload,
             "friction" => FaultKind::Friction,
             "encoder" => FaultKind::Encoder,
-            other => bail!("unknown fault kind `{other}` (torque, payload, friction, encoder)"),
+            "kt" => FaultKind::Kt,
+            other => {
+                bail!("unknown fault kind `{other}` (torque, payload, friction, encoder, kt)")
+            }
         };
         let target: usize = target.parse().context("fault target")?;
         let at: f64 = at.parse().context("fault time")?;
@@ -77,6 +83,9 @@ impl FromStr for Fault {
         ensure!(value.is_finite(), "fault value must be finite");
         if kind == FaultKind::Friction {
             ensure!(value >= 0.0, "a friction factor must be ≥ 0");
+        }
+        if kind == FaultKind::Kt {
+            ensure!(value > 0.0, "a torque-constant factor must be > 0");
         }
         Ok(Fault {
             kind,
@@ -113,10 +122,15 @@ mod tests {
             }
         );
         assert!("payload:1:0.5:-0.5".parse::<Fault>().is_ok());
+        assert_eq!(
+            "kt:1:1.0:0.75".parse::<Fault>().unwrap().kind,
+            FaultKind::Kt
+        );
         for bad in [
             "torque:8:0.1:1",
             "payload:2:0.1:1",
             "friction:0:0.1:-1",
+            "kt:0:0.1:0",
             "encoder:0:-1:0.1",
             "torque:0:0.1",
             "spin:0:0.1:1",

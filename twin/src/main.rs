@@ -55,7 +55,7 @@ struct Cli {
     #[arg(long, default_value_t = 0)]
     drop_seed: u64,
     /// Fault injection (tests of the shadow twin): `KIND:TARGET:AT:VALUE`, striking `AT` s
-    /// into every run (torque, payload, friction, encoder; see the `fault` module docs).
+    /// into every run (torque, payload, friction, encoder, kt; see the `fault` module docs).
     #[arg(long = "fault", value_name = "SPEC")]
     faults: Vec<octotwin_twin::fault::Fault>,
     /// Run as a shadow twin: follow the cell's states and commands, publish residuals and

@@ -125,6 +125,9 @@ pub struct Plant {
     pub external_torque: JointVec,
     /// Factor on each joint's Coulomb and viscous friction; one unless a fault is injected.
     pub friction_scale: JointVec,
+    /// Factor on each joint's torque constant (a weakened motor); one unless a fault is
+    /// injected.
+    pub kt_scale: JointVec,
 }
 
 impl Plant {
@@ -164,6 +167,7 @@ impl Plant {
             voltage_saturated: false,
             external_torque: [0.0; JOINTS],
             friction_scale: [1.0; JOINTS],
+            kt_scale: [1.0; JOINTS],
         }
     }
 
@@ -200,7 +204,8 @@ impl Plant {
         let h = self.config.substep;
         let mut torque = [0.0; JOINTS];
         for (j, t) in torque.iter_mut().enumerate() {
-            *t = self.joints[j].torque_per_amp * self.drive(j, input, h) + self.external_torque[j];
+            let per_amp = self.joints[j].torque_per_amp * self.kt_scale[j];
+            *t = per_amp * self.drive(j, input, h) + self.external_torque[j];
         }
         let brakes = !input.enabled;
         for arm in Arm::BOTH {

@@ -229,6 +229,7 @@ impl Sim {
                     *m = (*m + f.value).max(0.0);
                 }
                 FaultKind::Friction => self.plant.friction_scale[f.target] *= f.value,
+                FaultKind::Kt => self.plant.kt_scale[f.target] *= f.value,
                 FaultKind::Encoder => self.sensors.offset[f.target] += f.value,
             }
         }
@@ -382,6 +383,7 @@ impl Sim {
         self.delayed.clear();
         self.plant.external_torque = [0.0; JOINTS];
         self.plant.friction_scale = [1.0; JOINTS];
+        self.plant.kt_scale = [1.0; JOINTS];
         self.sensors.offset = [0.0; JOINTS];
         for armed in &mut self.faults {
             armed.onset = None;
