@@ -31,6 +31,18 @@
 //!   residual that opposes the motion of one joint while the fast one stays quiet. After a
 //!   restart the observers alarm only once their start-up transient has decayed (30
 //!   periods).
+//! - **Drive faults** ([`drive`]). A drive whose gain is off by δ (Kt, or the current
+//!   sensor's scale) gives τ_ext = δ·τ_m, the joint's own reported torque. A third channel,
+//!   two stages at 20 rad/s (encoder noise, blue, mostly gone), keeps 500 samples per joint
+//!   with the motor torque and the model's friction through the same stages; the joint's
+//!   residual is fitted by least squares with a step (a contact), δ·τ_m and a friction
+//!   factor, each from its best onset. Before a collision or friction change is raised the
+//!   drive is weighed, and a collision is weighed again every 10 periods for as long as its
+//!   onset is in the window: the drive is blamed when its fit explains 90 % of the residual
+//!   and leaves at most half the misfit of the others (and 100 noise variances less). The
+//!   shadow then takes the drive as it is, (1 + δ)·τ_m, so that residual fades. A residual
+//!   present from the first sample followed (no onset seen) may wait up to 200 samples after
+//!   the arming to be told.
 //!
 //! Thresholds follow from the description's noise levels (see [`Thresholds::from_noise`]):
 //! velocity noise enters the residual un-integrated, r ≈ K·M_jj·σ_v.
@@ -48,6 +60,9 @@ use serde::Serialize;
 use crate::dynamics::RobotModel;
 use crate::plant::{DriveInput, Plant, PlantConfig, PlantState};
 
+mod drive;
+use drive::{Evidence, Window};
+
 /// Tuning of the shadow twin.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct ShadowConfig {
@@ -55,6 +70,9 @@ pub struct ShadowConfig {
     pub gain: f64,
     /// Bandwidth of the slow observer that sees friction, rad/s.
     pub slow_gain: f64,
+    /// Bandwidth of the two stages of the drive channel, in which a residual is fitted to
+    /// the joint's motor torque (drive faults), rad/s.
+    pub drive_bandwidth: f64,
     /// Periods a residual must stay over its threshold before an alarm.
     pub confirm: u32,
     /// Thresholds at this many standard deviations of the noise.
@@ -74,6 +92,7 @@ impl Default for ShadowConfig {
         ShadowConfig {
             gain: 200.0,
             slow_gain: 5.0,
+            drive_bandwidth: 20.0,
             confirm: 5,
             sigmas: 6.0,
             lost_periods: 10,
@@ -99,6 +118,10 @@ pub struct Thresholds {
     pub friction_gain: f64,
     /// Slow observer: the part independent of the pose, N·m.
     pub friction_offset: JointVec,
+    /// Drive channel (drive faults, not alarmed on its own): sigmas × its noise gain, 1/s².
+    pub drive_gain: f64,
+    /// Drive channel: the part independent of the pose, N·m.
+    pub drive_offset: JointVec,
     /// One-period position prediction (encoder jump, model lost), rad.
     pub position: JointVec,
 }
@@ -114,12 +137,15 @@ impl Thresholds {
         let zero = [0.0; JOINTS];
         let fast = noise_gains(&[config.gain, config.gain], period);
         let slow = noise_gains(&[config.slow_gain], period);
+        let drive = noise_gains(&[config.drive_bandwidth; 2], period);
         let mut t = Thresholds {
             encoder_sigma: zero,
             torque_gain: config.sigmas * fast.0,
             torque_offset: zero,
             friction_gain: config.sigmas * slow.0,
             friction_offset: zero,
+            drive_gain: config.sigmas * drive.0,
+            drive_offset: zero,
             position: zero,
         };
         for j in 0..JOINTS {
@@ -131,6 +157,7 @@ impl Thresholds {
             t.encoder_sigma[j] = sigma_q;
             t.torque_offset[j] = n * sigma_tau * fast.1 + 0.5 * d.coulomb;
             t.friction_offset[j] = n * sigma_tau * slow.1 + 0.5 * d.coulomb;
+            t.drive_offset[j] = n * sigma_tau * drive.1 + 0.5 * d.coulomb;
             // Prediction: measurement noise plus that of the extrapolated velocity (√5·σ_q
             // over one period; measured 1.4× that on nominal runs), and two counts for the
             // model's own discretisation.
@@ -156,6 +183,11 @@ impl Thresholds {
     /// Slow-observer threshold of joint `j` of `arm` at mass matrix `mass`, N·m.
     pub fn friction(&self, arm: Arm, mass: &Matrix4<f64>, j: usize) -> f64 {
         self.friction_gain * self.momentum_noise(arm, mass, j) + self.friction_offset[j]
+    }
+
+    /// Drive-channel threshold of joint `j` of `arm` at mass matrix `mass`, N·m.
+    pub fn drive(&self, arm: Arm, mass: &Matrix4<f64>, j: usize) -> f64 {
+        self.drive_gain * self.momentum_noise(arm, mass, j) + self.drive_offset[j]
     }
 }
 
@@ -213,14 +245,20 @@ struct Momentum {
     mass: [Matrix4<f64>; 2],
 }
 
-/// Recent residuals of one arm and its payload regressor through the observer's filters.
+/// Recent residuals of one arm, and its payload and drive regressors through the
+/// observer's filters.
 #[derive(Clone, Debug)]
 struct ArmHistory {
     /// Last [`HISTORY`] residuals, oldest first.
     r: VecDeque<Vector4<f64>>,
+    /// Last [`DRIVE_WINDOW`] residuals and motor torques, oldest first.
+    drive: VecDeque<DriveSample>,
     /// Payload regressor after the first and the second stage.
     y_first: Vector4<f64>,
     y: Vector4<f64>,
+    /// Motor torques and model friction through the drive channel's two stages.
+    torque: [Vector4<f64>; 2],
+    friction: [Vector4<f64>; 2],
     /// Whether the arm's residual is below half its threshold on every joint.
     quiet: bool,
 }
@@ -229,11 +267,32 @@ impl Default for ArmHistory {
     fn default() -> Self {
         ArmHistory {
             r: VecDeque::with_capacity(HISTORY),
+            drive: VecDeque::with_capacity(DRIVE_WINDOW),
             y_first: Vector4::zeros(),
             y: Vector4::zeros(),
+            torque: [Vector4::zeros(); 2],
+            friction: [Vector4::zeros(); 2],
             quiet: true,
         }
     }
+}
+
+/// One sample of an arm's drive channel, and through the channel's first and second stage
+/// its motor torques (nominal N·Kt·i, the period means that entered the residual) and the
+/// model's friction torques.
+#[derive(Clone, Copy, Debug)]
+struct DriveSample {
+    r: Vector4<f64>,
+    torque: [Vector4<f64>; 2],
+    friction: [Vector4<f64>; 2],
+}
+
+/// Appends to a window of `len` samples.
+fn push_window<T>(window: &mut VecDeque<T>, sample: T, len: usize) {
+    if window.len() == len {
+        window.pop_front();
+    }
+    window.push_back(sample);
 }
 
 /// A payload change being re-estimated after its alarm.
@@ -257,6 +316,20 @@ const REFINE_UNTIL: usize = 200;
 /// r ≈ K·M·σ_v, that has decayed below 1 % after 30 samples at K·T = 0.2.
 const ARMING: usize = 30;
 
+/// Observer samples after the arming during which a residual there since the observers
+/// started is weighed again before it is called a collision: it struck before the shadow
+/// saw it, so it has no onset to be timed from, and a drive holding a load is told from a
+/// contact only once its torque changes (a 25 % weak shoulder was told 110 samples after
+/// the arming on the B-shape).
+const START_WAIT: usize = 200;
+
+/// Onsets up to this many samples into the observation count as there from the start (the
+/// fitted onset of a residual present from the first sample, with noise).
+const START_ONSET: usize = 5;
+
+/// Periods between two fits of a collision's residual for a drive while its arm is latched.
+const REWEIGH: usize = 10;
+
 /// States this many steps behind the last one are late (reordered); further back, the
 /// robot or twin restarted its count.
 const REORDER_WINDOW: u64 = 64;
@@ -270,6 +343,11 @@ const FRICTION_SPAN: usize = 6;
 /// Residuals kept per arm for the fit of a fault's onset and size.
 const HISTORY: usize = 40;
 
+/// Samples per arm kept for the drive-fault fit: a gain change shows only as the joint's
+/// torque changes, which on the B-shape takes 100–250 ms (the drive channel's own response
+/// takes about 150 ms to settle).
+const DRIVE_WINDOW: usize = 500;
+
 /// The shadow twin (see the module docs).
 #[derive(Clone, Debug)]
 pub struct Shadow {
@@ -280,6 +358,9 @@ pub struct Shadow {
     config: ShadowConfig,
     thresholds: Thresholds,
     payload: [f64; 2],
+    /// Gain change δ of each joint's drive found by a drive-fault alarm, kept across
+    /// restarts (it is the hardware's): the model takes the drive's torque as (1 + δ)·τ_m.
+    gain_change: JointVec,
     coulomb: JointVec,
     viscous: JointVec,
     stick_velocity: JointVec,
@@ -299,6 +380,9 @@ pub struct Shadow {
     /// Its second stage: the published external torque estimate.
     r: JointVec,
     r_slow: JointVec,
+    /// The drive channel's two stages (see [`drive`]).
+    r_drive_first: JointVec,
+    r_drive: JointVec,
     above: [u32; JOINTS],
     above_slow: [u32; JOINTS],
     history: [ArmHistory; 2],
@@ -307,6 +391,9 @@ pub struct Shadow {
     refinements: [Option<Refinement>; 2],
     /// Whether the fast observer alarmed for the arm since it was last quiet.
     arm_alarmed: [bool; 2],
+    /// The arm's last collision still weighed for a drive: the joint weighed and the
+    /// observer sample of the alarm.
+    contact: [Option<(usize, usize)>; 2],
     /// Mass matrices at the last midpoint.
     mass: [Matrix4<f64>; 2],
     lost: u32,
@@ -324,6 +411,7 @@ impl Shadow {
             period > 0.0
                 && config.gain * period <= 1.0
                 && config.slow_gain * period <= 1.0
+                && config.drive_bandwidth * period <= 1.0
                 && config.prediction_substep > 0.0,
             "the shadow needs a positive period with K·T ≤ 1 (K = {} rad/s, T = {period} s)",
             config.gain
@@ -344,6 +432,7 @@ impl Shadow {
             period,
             thresholds,
             payload: [0.0; 2],
+            gain_change: [0.0; JOINTS],
             coulomb: std::array::from_fn(|j| d[j].coulomb),
             viscous: std::array::from_fn(|j| d[j].viscous),
             stick_velocity: std::array::from_fn(|j| {
@@ -361,11 +450,14 @@ impl Shadow {
             r_first: [0.0; JOINTS],
             r: [0.0; JOINTS],
             r_slow: [0.0; JOINTS],
+            r_drive_first: [0.0; JOINTS],
+            r_drive: [0.0; JOINTS],
             above: [0; JOINTS],
             above_slow: [0; JOINTS],
             history: Default::default(),
             step_response: response,
             arm_alarmed: [false; 2],
+            contact: [None; 2],
             refinements: [None, None],
             mass: [Matrix4::zeros(); 2],
             lost: 0,
@@ -502,10 +594,13 @@ impl Shadow {
         self.r_first = [0.0; JOINTS];
         self.r = [0.0; JOINTS];
         self.r_slow = [0.0; JOINTS];
+        self.r_drive_first = [0.0; JOINTS];
+        self.r_drive = [0.0; JOINTS];
         self.above = [0; JOINTS];
         self.above_slow = [0; JOINTS];
         self.history = Default::default();
         self.arm_alarmed = [false; 2];
+        self.contact = [None; 2];
         self.refinements = [None, None];
         self.lost = 0;
         self.observed = 0;
@@ -608,12 +703,15 @@ impl Shadow {
         };
         let a = self.config.gain * t;
         let a_slow = self.config.slow_gain * t;
+        let a_drive = self.config.drive_bandwidth * t;
         let tau = self.external_torque_sample(last, now, &before, &p, &mass);
         self.observed += 1;
         for j in 0..JOINTS {
             self.r_first[j] += a * (tau[j] - self.r_first[j]);
             self.r[j] += a * (self.r_first[j] - self.r[j]);
             self.r_slow[j] += a_slow * (tau[j] - self.r_slow[j]);
+            self.r_drive_first[j] += a_drive * (tau[j] - self.r_drive_first[j]);
+            self.r_drive[j] += a_drive * (self.r_drive_first[j] - self.r_drive[j]);
         }
         self.record_history(last, now);
     }
@@ -639,18 +737,29 @@ impl Shadow {
             let m_dot_qd = (mass[i] - before.mass[i]) * Vector4::from(part(&qd, arm)) / t;
             for k in 0..ARM_JOINTS {
                 let j = o + k;
-                let motor = 0.5 * (last.torque[j] + now.torque[j]);
+                // A drive found off its gain delivers (1 + δ) times what it reports.
+                let motor = (1.0 + self.gain_change[j]) * 0.5 * (last.torque[j] + now.torque[j]);
                 let without_friction = (p[j] - before.p[j]) / t - motor + bias[k] - m_dot_qd[k];
                 let friction = if slip[j].abs() < self.stick_velocity[j] {
                     // Possibly sticking: friction is whatever holds, up to ±F.
                     (-without_friction).clamp(-self.coulomb[j], self.coulomb[j])
                 } else {
-                    self.coulomb[j] * slip[j].signum() + self.viscous[j] * qd[j]
+                    self.model_friction(j, &qd, &slip)
                 };
                 tau[j] = without_friction + friction;
             }
         }
         tau
+    }
+
+    /// The model's friction torque at joint `j` while slipping (none while it may stick:
+    /// then friction is whatever holds), N·m.
+    fn model_friction(&self, j: usize, qd: &JointVec, slip: &JointVec) -> f64 {
+        if slip[j].abs() < self.stick_velocity[j] {
+            0.0
+        } else {
+            self.coulomb[j] * slip[j].signum() + self.viscous[j] * qd[j]
+        }
     }
 
     /// The velocity that decides the Coulomb friction's sign and sticking: the mean over the
@@ -667,22 +776,35 @@ impl Shadow {
         }
     }
 
-    /// Keeps each arm's residuals and filters its payload regressor like the residual.
+    /// Keeps each arm's residuals and filters its payload and drive regressors like the
+    /// residual.
     fn record_history(&mut self, last: &Sample, now: &Sample) {
         let a = self.config.gain * self.period;
+        let a_drive = self.config.drive_bandwidth * self.period;
+        let qd: JointVec = std::array::from_fn(|j| 0.5 * (last.v[j] + now.v[j]));
+        let slip = self.friction_velocity(&qd);
         for arm in Arm::BOTH {
             let o = arm.offset();
             let quiet =
                 (o..o + ARM_JOINTS).all(|j| self.r[j].abs() <= 0.5 * self.torque_threshold(j));
             // Filtered all along: its acceleration term is as noisy as the residual.
             let y = self.payload_regressor(arm, last, now);
+            let torque = Vector4::from_fn(|k, _| 0.5 * (last.torque[o + k] + now.torque[o + k]));
+            let friction = Vector4::from_fn(|k, _| self.model_friction(o + k, &qd, &slip));
             let h = &mut self.history[arm.index()];
             h.y_first += (y - h.y_first) * a;
             h.y += (h.y_first - h.y) * a;
-            if h.r.len() == HISTORY {
-                h.r.pop_front();
+            for (stages, x) in [(&mut h.torque, torque), (&mut h.friction, friction)] {
+                stages[0] += (x - stages[0]) * a_drive;
+                stages[1] += (stages[0] - stages[1]) * a_drive;
             }
-            h.r.push_back(Vector4::from(part(&self.r, arm)));
+            push_window(&mut h.r, Vector4::from(part(&self.r, arm)), HISTORY);
+            let sample = DriveSample {
+                r: Vector4::from(part(&self.r_drive, arm)),
+                torque: h.torque,
+                friction: h.friction,
+            };
+            push_window(&mut h.drive, sample, DRIVE_WINDOW);
             h.quiet = quiet;
             if quiet && std::mem::take(&mut self.arm_alarmed[arm.index()]) {
                 // A quiet arm may alarm again; the slow observer still holds the event the
@@ -739,26 +861,27 @@ impl Shadow {
             self.refine(arm, state, alarms);
             let o = arm.offset();
             let joints = o..o + ARM_JOINTS;
+            if self.observed.is_multiple_of(REWEIGH) {
+                self.reweigh(arm, state, alarms);
+            }
             if joints.clone().any(|j| self.above[j] >= self.config.confirm) {
-                if !self.arm_alarmed[arm.index()] {
+                if !self.arm_alarmed[arm.index()]
+                    && let Some((class, j, value, threshold)) = self.classify(arm)
+                {
                     self.arm_alarmed[arm.index()] = true;
-                    let (class, j, value, threshold) = self.classify(arm);
-                    self.stats.alarms += 1;
-                    let raised = alarm(class, j, value, threshold, state);
-                    if class == AlarmClass::PayloadChange {
-                        self.refinements[arm.index()] = Some(Refinement {
-                            alarm: raised.clone(),
-                            age: 0,
-                            sum_ry: 0.0,
-                            sum_yy: 0.0,
-                        });
-                    }
-                    alarms.push(raised);
+                    self.raise_fast(arm, (class, j, value, threshold), state, alarms);
                 }
             } else if self.history[arm.index()].quiet {
                 for j in joints {
                     if self.above_slow[j] < self.config.confirm {
                         continue;
+                    }
+                    // A drive too little off its gain for the fast channel is no friction
+                    // change; once one is said, it stands.
+                    let said = self.latched.contains(&(AlarmClass::FrictionChange, j));
+                    if !said && let Some((drive, true)) = self.drive_fault(arm, j) {
+                        self.raise_drive_fault(arm, drive, state, alarms);
+                        break;
                     }
                     // The friction torque the model lacks: the residual opposes the motion.
                     let (extra, threshold) = (self.r_slow[j].abs(), self.friction_threshold(j));
@@ -773,6 +896,34 @@ impl Shadow {
                 }
             }
         }
+    }
+
+    /// Raises a classified alarm of the momentum observer.
+    fn raise_fast(
+        &mut self,
+        arm: Arm,
+        (class, j, value, threshold): (AlarmClass, usize, f64, f64),
+        state: &JointState,
+        alarms: &mut Vec<ShadowAlarm>,
+    ) {
+        if class == AlarmClass::DriveFault {
+            self.raise_drive_fault(arm, (class, j, value, threshold), state, alarms);
+            return;
+        }
+        if class == AlarmClass::Collision {
+            self.contact[arm.index()] = Some((self.furthest_over(arm), self.observed));
+        }
+        self.stats.alarms += 1;
+        let raised = alarm(class, j, value, threshold, state);
+        if class == AlarmClass::PayloadChange {
+            self.refinements[arm.index()] = Some(Refinement {
+                alarm: raised.clone(),
+                age: 0,
+                sum_ry: 0.0,
+                sum_yy: 0.0,
+            });
+        }
+        alarms.push(raised);
     }
 
     /// Least squares r ≈ −Δm·ŷ (threshold units) over the settled part of the 200 ms after
@@ -808,8 +959,10 @@ impl Shadow {
         alarms.push(refined);
     }
 
-    /// Payload change or collision, from the arm's recent residuals (see the module docs).
-    fn classify(&self, arm: Arm) -> (AlarmClass, usize, f64, f64) {
+    /// Payload change, drive fault or collision, from the arm's recent residuals (see the
+    /// module docs); none while a residual there since the observers started cannot yet be
+    /// told from a drive's.
+    fn classify(&self, arm: Arm) -> Option<(AlarmClass, usize, f64, f64)> {
         let o = arm.offset();
         let h = &self.history[arm.index()];
         let weight = Vector4::from_fn(|k, _| 1.0 / self.torque_threshold(o + k));
@@ -830,22 +983,119 @@ impl Shadow {
             let mass = -self.fit_step(&along) / u.norm();
             // The smallest mass change whose torque reaches a threshold at this pose.
             let detectable = 1.0 / u.amax().max(1e-12);
-            (
+            return Some((
                 AlarmClass::PayloadChange,
                 o + ARM_JOINTS - 1,
                 mass,
                 detectable,
-            )
-        } else {
-            let k = contact - o;
-            let at_contact: Vec<f64> = h.r.iter().map(|r| r[k]).collect();
-            (
-                AlarmClass::Collision,
-                contact,
-                self.fit_step(&at_contact),
-                1.0 / weight[k],
-            )
+            ));
         }
+        if let Some((drive, is_drive)) = self.drive_fault(arm, self.furthest_over(arm)) {
+            if is_drive {
+                return Some(drive);
+            }
+            if self.observed < ARMING + START_WAIT {
+                return None;
+            }
+        }
+        let k = contact - o;
+        let at_contact: Vec<f64> = h.r.iter().map(|r| r[k]).collect();
+        Some((
+            AlarmClass::Collision,
+            contact,
+            self.fit_step(&at_contact),
+            1.0 / weight[k],
+        ))
+    }
+
+    /// The drive-fault alarm for joint `j` of the arm (the joint, the drive's gain change
+    /// from its description with any found before, and the smallest change a threshold
+    /// sees at the joint's present torque), with true when the joint's own motor torque
+    /// explains its residual (see [`drive`]) and false while that may still be told (the
+    /// residual was there when the observers started, so no onset was seen, and neither
+    /// hypothesis is yet clearly the better); none otherwise.
+    fn drive_fault(&self, arm: Arm, j: usize) -> Option<((AlarmClass, usize, f64, f64), bool)> {
+        let (o, h) = (arm.offset(), &self.history[arm.index()]);
+        let threshold = |k: usize| self.torque_threshold(o + k);
+        let k = j.checked_sub(o).filter(|&k| k < ARM_JOINTS)?;
+        let column = |f: fn(&DriveSample) -> Vector4<f64>| -> Vec<f64> {
+            h.drive.iter().map(|s| f(s)[k]).collect()
+        };
+        let r = column(|s| s.r);
+        let torque = [column(|s| s.torque[0]), column(|s| s.torque[1])];
+        let friction = [column(|s| s.friction[0]), column(|s| s.friction[1])];
+        let window = Window {
+            r: &r,
+            torque: [&torque[0], &torque[1]],
+            friction: [&friction[0], &friction[1]],
+        };
+        let evidence = Evidence::weigh(window, self.config.drive_bandwidth * self.period);
+        let sigma = self.thresholds.drive(arm, &self.mass[arm.index()], o + k) / self.config.sigmas;
+        let is_drive = evidence.is_drive(sigma);
+        // A residual since the observers' first sample: it struck before the shadow saw it.
+        let from_start = h.drive.len() == self.observed
+            && evidence.step_onset.is_none_or(|onset| onset <= START_ONSET);
+        if !is_drive && (evidence.is_contact(sigma) || !from_start) {
+            return None;
+        }
+        let torque = h.drive.back().map_or(0.0, |s| s.torque[1][k].abs());
+        let j = o + k;
+        let drive = (
+            AlarmClass::DriveFault,
+            j,
+            self.gain_change[j] + evidence.gain_change,
+            threshold(k) / torque.max(1e-9),
+        );
+        Some((drive, is_drive))
+    }
+
+    /// The arm's joint furthest over its threshold, in threshold units.
+    fn furthest_over(&self, arm: Arm) -> usize {
+        let over = |j: usize| self.r[j].abs() / self.torque_threshold(j);
+        let joints = arm.offset()..arm.offset() + ARM_JOINTS;
+        joints
+            .max_by(|&a, &b| over(a).total_cmp(&over(b)))
+            .unwrap_or(arm.offset())
+    }
+
+    /// Weighs the arm's last collision again, for as long as its onset is in the drive
+    /// window: a residual that turns out to follow the joint's own torque is the drive's.
+    fn reweigh(&mut self, arm: Arm, state: &JointState, alarms: &mut Vec<ShadowAlarm>) {
+        let Some((j, since)) = self.contact[arm.index()] else {
+            return;
+        };
+        if self.observed.saturating_sub(since) > DRIVE_WINDOW {
+            self.contact[arm.index()] = None;
+        } else if let Some((drive, true)) = self.drive_fault(arm, j) {
+            self.raise_drive_fault(arm, drive, state, alarms);
+        }
+    }
+
+    /// Raises a drive-fault alarm and takes the drive as it is into the model: the
+    /// observers lose the residual it explains (the gain change times the motor torque
+    /// through their stages) and the arm's windows start again, so only a further change
+    /// alarms.
+    fn raise_drive_fault(
+        &mut self,
+        arm: Arm,
+        (class, j, value, threshold): (AlarmClass, usize, f64, f64),
+        state: &JointState,
+        alarms: &mut Vec<ShadowAlarm>,
+    ) {
+        let change = value - self.gain_change[j];
+        let h = &mut self.history[arm.index()];
+        let k = j - arm.offset();
+        // The fast observer's residual fades within its step response while the arm is
+        // latched; the drive channel's, slow, is taken off at once.
+        self.r_drive_first[j] -= change * h.torque[0][k];
+        self.r_drive[j] -= change * h.torque[1][k];
+        h.r.clear();
+        h.drive.clear();
+        self.gain_change[j] = value;
+        self.contact[arm.index()] = None;
+        self.forget_slow(arm);
+        self.stats.alarms += 1;
+        alarms.push(alarm(class, j, value, threshold, state));
     }
 
     /// Size of the step whose filtered response best fits `samples` (oldest first), over
@@ -1023,6 +1273,71 @@ mod tests {
                     (refined.value - fault.value).abs() <= 0.1 * fault.value,
                     "{refined:?}"
                 );
+            }
+        }
+    }
+
+    #[test]
+    fn a_gain_change_is_found_on_its_joint_and_a_contact_there_is_no_drive_fault() {
+        // Kt −40 % on a shoulder 1 s in: the exercise swings it fast enough to tell.
+        for (spec, joint) in [("kt:1:1.0:0.6", 1), ("kt:5:1.0:0.6", 5)] {
+            let fault: Fault = spec.parse().unwrap();
+            let seen = exercise(&Robot::reference(), &[fault], Some(3), 1.6);
+            let onset = seen.onset.expect("the fault struck");
+            println!("{spec}: {:#?}", seen.alarms);
+            assert!(seen.alarms.iter().all(|a| a.joint == joint), "{spec}");
+            let found = seen
+                .alarms
+                .iter()
+                .find(|a| a.class == AlarmClass::DriveFault)
+                .expect("a drive fault");
+            assert!((found.value + 0.4).abs() <= 0.02, "{spec}: {found:?}");
+            assert!(found.sim_time - onset <= 0.5, "{spec}: {found:?}");
+            let contact_after = seen
+                .alarms
+                .iter()
+                .any(|a| a.class == AlarmClass::Collision && a.sim_time > found.sim_time);
+            assert!(!contact_after, "{spec}: {:?}", seen.alarms);
+        }
+        // A contact on the same joints, left on until the end: never a drive fault.
+        for (spec, joint) in [("torque:1:1.0:40", 1), ("torque:5:1.0:40", 5)] {
+            let fault: Fault = spec.parse().unwrap();
+            let seen = exercise(&Robot::reference(), &[fault], Some(3), 1.6);
+            let first = seen.alarms.first().expect("an alarm");
+            assert_eq!((first.class, first.joint), (AlarmClass::Collision, joint));
+            let drive = seen
+                .alarms
+                .iter()
+                .any(|a| a.class == AlarmClass::DriveFault);
+            assert!(!drive, "{spec}: {:?}", seen.alarms);
+        }
+    }
+
+    #[test]
+    fn no_contact_and_no_friction_rise_is_taken_for_a_drive_fault() {
+        // On every joint: a contact of 20 % of its peak torque and a threefold friction
+        // rise, each left on for 1.2 s, with the controller answering them.
+        let robot = Robot::reference();
+        for j in 0..JOINTS {
+            let contact = Fault {
+                kind: FaultKind::Torque,
+                target: j,
+                at: 0.6,
+                value: 0.2 * robot.drives[j].peak_torque(),
+            };
+            let friction = Fault {
+                kind: FaultKind::Friction,
+                target: j,
+                at: 0.6,
+                value: 3.0,
+            };
+            for fault in [contact, friction] {
+                let seen = exercise(&robot, &[fault], Some(j as u64 + 1), 1.8);
+                let drive = seen
+                    .alarms
+                    .iter()
+                    .any(|a| a.class == AlarmClass::DriveFault);
+                assert!(!drive, "{fault:?}: {:?}", seen.alarms);
             }
         }
     }
