@@ -1,6 +1,7 @@
 //! The shadow twin (`octotwin-twin --shadow`) as real processes beside a plant twin and a
 //! controller: the plant develops a fault the shadow does not know (`--fault`), and the
-//! shadow must alarm it within 20 ms of its onset with the right joint and class; over
+//! shadow must alarm it within 20 ms of its onset with the right joint and class; a weak
+//! drive (`--perturb`, `--fault kt:…`) must be told from a contact on the same joint; over
 //! nominal runs with sensor noise it must raise none, in lockstep and in real time.
 
 mod common;
@@ -140,6 +141,80 @@ fn a_friction_rise_is_alarmed_on_its_joint() {
         "friction alarmed {:.3} s after the onset",
         first.sim_time - onset
     );
+}
+
+/// The goal for a drive's estimated gain change: within 0.02 of the true one (8 % of a 25 %
+/// weaker motor).
+const GAIN_CHANGE: f64 = 0.02;
+
+fn drive_faults(alarms: &[ShadowAlarm]) -> Vec<&ShadowAlarm> {
+    alarms
+        .iter()
+        .filter(|a| a.class == AlarmClass::DriveFault)
+        .collect()
+}
+
+#[test]
+fn a_weak_drive_is_alarmed_as_a_drive_fault_on_its_joint_not_as_a_collision() {
+    // The left shoulder's motor (left_2, joint 1) 25 % weaker than its data sheet from the
+    // start, unknown to the controller and the shadow.
+    let perturb = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/robot/perturbed/weak-drive.toml"
+    );
+    let (cell, alarms, _sub) = cell("shadow-weak-drive", &["--perturb", perturb], &[]);
+    let record = cell.client().run(&b_shape(1)).expect("run");
+    std::thread::sleep(Duration::from_millis(300));
+    let alarms: Vec<ShadowAlarm> = alarms.try_iter().collect();
+    println!("{:?}, alarms {alarms:#?}", record.outcome);
+    assert_eq!(record.outcome, RunOutcome::Completed);
+    let drive = drive_faults(&alarms);
+    let first = drive.first().expect("a drive fault");
+    assert_eq!(first.joint, 1, "{alarms:?}");
+    assert!(
+        (first.value + 0.25).abs() <= GAIN_CHANGE,
+        "estimated {:.3}",
+        first.value
+    );
+    // Nothing else: no contact, and once taken into the model the drive alarms no more.
+    assert_eq!(drive.len(), alarms.len(), "{alarms:?}");
+    assert_eq!(drive.len(), 1, "{alarms:?}");
+}
+
+#[test]
+fn a_drive_weakened_during_a_run_is_found_on_its_joint() {
+    // Kt −25 % on the left shoulder 1 s into the run. While its torque holds still the
+    // residual is a step like a contact's: the first alarm may be a collision, which the
+    // shadow then finds to follow the drive's current.
+    let (alarms, onset) = faulty_run("shadow-drive-fault", "kt:1:1.0:0.75");
+    assert!(alarms.iter().all(|a| a.joint == 1), "{alarms:?}");
+    let drive = drive_faults(&alarms);
+    let found = drive.first().expect("a drive fault");
+    assert!(
+        (found.value + 0.25).abs() <= GAIN_CHANGE,
+        "estimated {:.3}",
+        found.value
+    );
+    println!(
+        "drive fault found {:.3} s after the onset",
+        found.sim_time - onset
+    );
+    // Taken into the model: no contact is alarmed after it.
+    assert!(
+        alarms
+            .iter()
+            .all(|a| a.sim_time <= found.sim_time || a.class != AlarmClass::Collision),
+        "{alarms:?}"
+    );
+}
+
+#[test]
+fn a_collision_on_the_shoulder_is_a_collision_not_a_drive_fault() {
+    // 30 N·m on the left shoulder (the joint of the drive-fault tests), 25 % of its peak
+    // torque, from 1 s into the run until its end.
+    let (alarms, onset) = faulty_run("shadow-collision-shoulder", "torque:1:1.0:30");
+    assert_first(&alarms, onset, AlarmClass::Collision, 1);
+    assert!(drive_faults(&alarms).is_empty(), "{alarms:?}");
 }
 
 #[test]
