@@ -252,7 +252,7 @@ fn resets_and_info_read_their_first_wire() {
 fn alarm() -> ShadowAlarm {
     ShadowAlarm {
         schema: ShadowAlarm::VERSION,
-        class: AlarmClass::Collision,
+        class: AlarmClass::DriveFault,
         joint: 6,
         step: 1234,
         sim_time: 1.234,

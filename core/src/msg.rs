@@ -900,7 +900,7 @@ impl RunRecord {
     }
 }
 
-wire_message!(RunRecord, Json, version 3, oldest 1);
+wire_message!(RunRecord, Json, version 4, oldest 1);
 
 /// What the controller is doing (controller → anyone), on `{p}/controller/status`. JSON.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
@@ -1079,7 +1079,7 @@ pub struct ShadowAlarm {
     pub refined: bool,
 }
 
-wire_message!(ShadowAlarm, Json, version 3, oldest 3, check);
+wire_message!(ShadowAlarm, Json, version 4, oldest 3, check);
 
 impl ShadowAlarm {
     /// Content checks beyond the type system.

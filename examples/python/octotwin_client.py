@@ -38,7 +38,7 @@ import time
 READS = {
     "JointState": (1, 3),
     "PlanReply": (1, 3),
-    "RunRecord": (1, 3),
+    "RunRecord": (1, 4),
     "ComponentInfo": (1, 3),
 }
 PLAN_VERSION = 3
