@@ -18,17 +18,20 @@ pub enum Component {
     Launcher,
     /// The shadow twin that follows a live robot (`octotwin-twin --shadow`).
     Shadow,
+    /// The ROS 2 bridge (`octotwin-ros2`): the cell on rmw_zenoh.
+    Ros2,
 }
 
 impl Component {
     /// Every component, in a fixed order (used for default loopback ports).
-    pub const ALL: [Component; 6] = [
+    pub const ALL: [Component; 7] = [
         Component::Twin,
         Component::Controller,
         Component::Optimizer,
         Component::Viewer,
         Component::Launcher,
         Component::Shadow,
+        Component::Ros2,
     ];
 
     /// Lower-case name: `twin`, `controller`, …
@@ -40,6 +43,7 @@ impl Component {
             Component::Viewer => "viewer",
             Component::Launcher => "launcher",
             Component::Shadow => "shadow",
+            Component::Ros2 => "ros2",
         }
     }
 }

@@ -1,0 +1,434 @@
+//! The bridge on Zenoh: one ROS 2 node, as rmw_zenoh declares one, whose publishers carry
+//! the twin's states.
+//!
+//! Zenoh's callbacks only queue what arrives (a twin state, an info query) for the bridge's
+//! own thread, which converts and publishes; if the queue is ever full the message is dropped
+//! and counted. `/robot_description` is transient local: it is put once at start and kept
+//! for late joiners the way a zenoh-ext advanced publisher with a cache keeps it (rmw_zenoh's
+//! publishers are advanced publishers): a queryable and a liveliness token on
+//! `<key>/@adv/pub/<zid>/<eid>/_`, which an advanced subscriber with history queries when it
+//! starts and whenever such a token appears.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender};
+use std::time::Duration;
+
+use anyhow::anyhow;
+use octotwin_core::codec::RejectCounter;
+use octotwin_core::{Component, DecodeError, Keys, Message, Robot, msg};
+use serde::{Deserialize, Serialize};
+use zenoh::liveliness::LivelinessToken;
+use zenoh::pubsub::{Publisher, Subscriber};
+use zenoh::qos::CongestionControl;
+use zenoh::query::{Query, Queryable};
+use zenoh::{Session, Wait};
+
+use crate::bridge::{Converter, Decimator};
+use crate::msgs::{JointState, RosMessage, StringMsg, TfMessage};
+use crate::rmw::{
+    Attachment, DEFAULT_QOS, Durability, EntityKind, NodeId, Qos, Reliability, Token, TopicInfo,
+    now_ns, qualify,
+};
+
+/// Capacity of the queue between Zenoh's callbacks and the bridge's thread.
+const QUEUE: usize = 4096;
+
+/// How the bridge names itself on ROS 2 and what it publishes.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Ros2Config {
+    /// `ROS_DOMAIN_ID`: the first chunk of every key.
+    pub domain: u32,
+    /// The node's namespace; its topics are relative to it.
+    pub namespace: String,
+    /// The node's name.
+    pub node: String,
+    /// Publish at most this many states per second of the twin's time (all without).
+    pub rate_hz: Option<f64>,
+}
+
+/// The bridge's `info`: its configuration and counters. Kept in this crate until the wire
+/// types in `octotwin_core::msg` take it in.
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct Ros2Info {
+    /// The configuration (absent in `Default`).
+    pub config: Option<Ros2Config>,
+    /// Twin states received and decoded.
+    pub states: u64,
+    /// `sensor_msgs/JointState` samples published on `joint_states`.
+    pub joint_states: u64,
+    /// `tf2_msgs/TFMessage` samples published on `tf`.
+    pub tf: u64,
+    /// Late joiners answered with the robot description.
+    pub description_replies: u64,
+    /// Messages and queries dropped because the queue was full.
+    pub dropped: u64,
+    /// Input refused: undecodable twin states, or ones whose time ROS cannot carry.
+    pub rejected: u64,
+}
+
+/// What the bridge's thread gets from the callbacks.
+enum Event {
+    State(Vec<u8>),
+    Info(Query),
+}
+
+/// A ROS 2 publisher: its Zenoh publisher, its liveliness token, its GID and its counter.
+struct RosPublisher {
+    topic: TopicInfo,
+    key: String,
+    publisher: Publisher<'static>,
+    gid: [u8; 16],
+    sequence: i64,
+    _token: LivelinessToken,
+}
+
+impl RosPublisher {
+    /// Declares the publisher of `topic` as entity `eid` of `node`, with its token.
+    fn declare(
+        session: &Session,
+        node: &NodeId,
+        eid: u64,
+        topic: TopicInfo,
+    ) -> anyhow::Result<RosPublisher> {
+        let key = topic.key_expr(node.domain);
+        let token = Token {
+            node: node.clone(),
+            eid,
+            kind: EntityKind::Publisher,
+            topic: Some(topic.clone()),
+        };
+        // rmw_zenoh: RELIABLE → reliable (Zenoh's default; choosing it is an unstable
+        // API), and Drop unless RELIABLE + KEEP_ALL. The bridge's topics are all RELIABLE.
+        debug_assert_eq!(topic.qos.reliability, Reliability::Reliable);
+        let publisher = session
+            .declare_publisher(key.clone())
+            .congestion_control(CongestionControl::Drop)
+            .wait()
+            .map_err(|e| anyhow!("publisher on {key}: {e}"))?;
+        let live = session
+            .liveliness()
+            .declare_token(token.to_string())
+            .wait()
+            .map_err(|e| anyhow!("liveliness token {token}: {e}"))?;
+        Ok(RosPublisher {
+            gid: token.gid(),
+            topic,
+            key,
+            publisher,
+            sequence: 0,
+            _token: live,
+        })
+    }
+
+    /// The attachment of the next sample.
+    fn next_attachment(&mut self) -> Attachment {
+        self.sequence += 1;
+        Attachment {
+            sequence_number: self.sequence,
+            source_timestamp: now_ns(),
+            gid: self.gid,
+        }
+    }
+
+    /// Publishes `msg` with its attachment; returns the attachment, or `None` if the put
+    /// failed (logged).
+    fn put<T: RosMessage>(&mut self, msg: &T) -> Option<Attachment> {
+        let attachment = self.next_attachment();
+        let sent = self
+            .publisher
+            .put(msg.to_cdr())
+            .attachment(attachment.encode().to_vec())
+            .wait();
+        match sent {
+            Ok(()) => Some(attachment),
+            Err(e) => {
+                tracing::warn!("publishing on {}: {e}", self.topic.name);
+                None
+            }
+        }
+    }
+}
+
+/// The transient-local `robot_description`: its publisher and what answers late joiners.
+struct Description {
+    _publisher: RosPublisher,
+    _cache: Queryable<()>,
+    _detection: LivelinessToken,
+}
+
+impl Description {
+    /// Declares the publisher (entity `eid`), puts `urdf` once, and keeps it for late joiners.
+    fn declare(
+        session: &Session,
+        node: &NodeId,
+        eid: u64,
+        urdf: &str,
+        replies: Arc<AtomicU64>,
+    ) -> anyhow::Result<Description> {
+        let qos = Qos {
+            durability: Durability::TransientLocal,
+            depth: 1,
+            ..DEFAULT_QOS
+        };
+        let topic = TopicInfo::of::<StringMsg>(&qualify(&node.namespace, "robot_description"), qos);
+        let mut publisher = RosPublisher::declare(session, node, eid, topic)?;
+        let msg = StringMsg { data: urdf.into() };
+        let attachment = publisher
+            .put(&msg)
+            .ok_or_else(|| anyhow!("the robot description could not be put"))?;
+        // zenoh-ext's advanced publisher: `<key>/@adv/pub/<zid>/<eid>/_` (`_`: no metadata).
+        let cache_key = format!("{}/@adv/pub/{}/{eid}/_", publisher.key, node.zid);
+        let (key, payload) = (publisher.key.clone(), msg.to_cdr());
+        let cache = session
+            .declare_queryable(cache_key.clone())
+            .complete(true)
+            .callback(move |query| {
+                // The cached sample as it was put: on the data key, with its attachment.
+                let sent = query
+                    .reply(key.clone(), payload.clone())
+                    .attachment(attachment.encode().to_vec())
+                    .wait();
+                match sent {
+                    Ok(()) => {
+                        replies.fetch_add(1, Ordering::Relaxed);
+                    }
+                    Err(e) => tracing::warn!("answering a late joiner of {key}: {e}"),
+                }
+            })
+            .wait()
+            .map_err(|e| anyhow!("queryable {cache_key}: {e}"))?;
+        let detection = session
+            .liveliness()
+            .declare_token(cache_key.clone())
+            .wait()
+            .map_err(|e| anyhow!("liveliness token {cache_key}: {e}"))?;
+        Ok(Description {
+            _publisher: publisher,
+            _cache: cache,
+            _detection: detection,
+        })
+    }
+}
+
+/// The bridge's node: its token and its publishers.
+struct Node {
+    _token: LivelinessToken,
+    joint_states: RosPublisher,
+    tf: RosPublisher,
+    _description: Description,
+}
+
+impl Node {
+    /// Declares the node `node` with its publishers (entity ids 1, 2, 3 after the node's 0).
+    fn declare(
+        session: &Session,
+        node: &NodeId,
+        urdf: &str,
+        replies: Arc<AtomicU64>,
+    ) -> anyhow::Result<Node> {
+        let token = Token {
+            node: node.clone(),
+            eid: node.nid,
+            kind: EntityKind::Node,
+            topic: None,
+        };
+        let token = session
+            .liveliness()
+            .declare_token(token.to_string())
+            .wait()
+            .map_err(|e| anyhow!("node token: {e}"))?;
+        let qos = |depth| Qos {
+            depth,
+            ..DEFAULT_QOS
+        };
+        let ns = &node.namespace;
+        let js = TopicInfo::of::<JointState>(&qualify(ns, "joint_states"), qos(10));
+        let tf = TopicInfo::of::<TfMessage>(&qualify(ns, "tf"), qos(100));
+        Ok(Node {
+            _token: token,
+            joint_states: RosPublisher::declare(session, node, 1, js)?,
+            tf: RosPublisher::declare(session, node, 2, tf)?,
+            _description: Description::declare(session, node, 3, urdf, replies)?,
+        })
+    }
+}
+
+/// What [`run`] needs besides the session.
+pub struct Options {
+    /// Names and rate.
+    pub config: Ros2Config,
+    /// The URDF text published on `robot_description` (the one `robot` was read from).
+    pub urdf: String,
+    /// Set (by a signal handler) to stop.
+    pub stop: Arc<AtomicBool>,
+}
+
+/// Runs the bridge until `options.stop` is set; returns its final counters.
+pub fn run(
+    session: &Session,
+    keys: &Keys,
+    robot: &Robot,
+    options: Options,
+) -> anyhow::Result<Ros2Info> {
+    let Options { config, urdf, stop } = options;
+    let converter = Converter::new(robot.clone(), &urdf)?;
+    let node_id = NodeId {
+        domain: config.domain,
+        zid: session.zid().to_string(),
+        nid: 0,
+        enclave: "/".into(),
+        namespace: config.namespace.clone(),
+        name: config.node.clone(),
+    };
+    let replies = Arc::new(AtomicU64::new(0));
+    let mut node = Node::declare(session, &node_id, &urdf, replies.clone())?;
+    let (tx, rx) = mpsc::sync_channel(QUEUE);
+    let dropped = Arc::new(AtomicU64::new(0));
+    let _sub = subscribe_states(session, keys, &tx, &dropped)?;
+    let _info = serve_info(session, keys, &tx, &dropped)?;
+    let _alive = session
+        .liveliness()
+        .declare_token(keys.alive(Component::Ros2))
+        .wait()
+        .map_err(|e| anyhow!("liveliness token: {e}"))?;
+    drop(tx);
+    tracing::info!(
+        cell = keys.prefix(),
+        node = node_id.name,
+        domain = node_id.domain,
+        joint_states = node.joint_states.key,
+        "ROS 2 bridge up"
+    );
+    let mut bridge = Bridge {
+        keys,
+        robot,
+        converter,
+        decimator: Decimator::new(config.rate_hz),
+        rejected: RejectCounter::default(),
+        info: Ros2Info {
+            config: Some(config),
+            ..Ros2Info::default()
+        },
+    };
+    bridge.serve(&rx, &stop, &mut node, &dropped, &replies);
+    Ok(bridge.info_now(&dropped, &replies))
+}
+
+/// Queues every twin state on `tx` (counted in `dropped` if the queue is full).
+fn subscribe_states(
+    session: &Session,
+    keys: &Keys,
+    tx: &SyncSender<Event>,
+    dropped: &Arc<AtomicU64>,
+) -> anyhow::Result<Subscriber<()>> {
+    let (tx, dropped) = (tx.clone(), dropped.clone());
+    session
+        .declare_subscriber(keys.twin_state())
+        .callback(move |s| {
+            let bytes = s.payload().to_bytes().into_owned();
+            if tx.try_send(Event::State(bytes)).is_err() {
+                dropped.fetch_add(1, Ordering::Relaxed);
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow!("subscribing to {}: {e}", keys.twin_state()))
+}
+
+/// Queues the bridge's info queries on `tx`.
+fn serve_info(
+    session: &Session,
+    keys: &Keys,
+    tx: &SyncSender<Event>,
+    dropped: &Arc<AtomicU64>,
+) -> anyhow::Result<Queryable<()>> {
+    let (tx, dropped) = (tx.clone(), dropped.clone());
+    session
+        .declare_queryable(keys.info(Component::Ros2))
+        .callback(move |q| {
+            if tx.try_send(Event::Info(q)).is_err() {
+                dropped.fetch_add(1, Ordering::Relaxed);
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow!("info queryable: {e}"))
+}
+
+/// The bridge's thread: converts and publishes, and keeps the counters.
+struct Bridge<'a> {
+    keys: &'a Keys,
+    robot: &'a Robot,
+    converter: Converter,
+    decimator: Decimator,
+    rejected: RejectCounter,
+    info: Ros2Info,
+}
+
+impl Bridge<'_> {
+    fn serve(
+        &mut self,
+        rx: &Receiver<Event>,
+        stop: &AtomicBool,
+        node: &mut Node,
+        dropped: &AtomicU64,
+        replies: &AtomicU64,
+    ) {
+        while !stop.load(Ordering::Relaxed) {
+            match rx.recv_timeout(Duration::from_millis(100)) {
+                Ok(Event::State(bytes)) => self.state(&bytes, node),
+                Ok(Event::Info(query)) => {
+                    let info = self.info_now(dropped, replies);
+                    octotwin_core::session::reply_info(
+                        &query,
+                        Component::Ros2,
+                        self.keys,
+                        self.robot,
+                        &info,
+                    );
+                }
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => break,
+            }
+        }
+    }
+
+    /// Decodes one twin state and, if the rate lets it through, publishes its joint state
+    /// and its transforms.
+    fn state(&mut self, bytes: &[u8], node: &mut Node) {
+        let key = self.keys.twin_state();
+        let state = match msg::JointState::decode(bytes) {
+            Ok(s) => s,
+            Err(e) => return self.rejected.reject(&key, &e),
+        };
+        self.info.states += 1;
+        if !self.decimator.admit(state.sim_time) {
+            return;
+        }
+        let converted = self
+            .converter
+            .joint_state(&state)
+            .zip(self.converter.tf(&state));
+        let Some((js, tf)) = converted else {
+            let reason = format!("time {} s does not fit ROS's int32 seconds", state.sim_time);
+            let kind = msg::JointState::KIND;
+            return self
+                .rejected
+                .reject(&key, &DecodeError::Invalid { kind, reason });
+        };
+        if node.joint_states.put(&js).is_some() {
+            self.info.joint_states += 1;
+        }
+        if node.tf.put(&tf).is_some() {
+            self.info.tf += 1;
+        }
+    }
+
+    fn info_now(&self, dropped: &AtomicU64, replies: &AtomicU64) -> Ros2Info {
+        Ros2Info {
+            dropped: dropped.load(Ordering::Relaxed),
+            rejected: self.rejected.count(),
+            description_replies: replies.load(Ordering::Relaxed),
+            ..self.info.clone()
+        }
+    }
+}

@@ -1,0 +1,197 @@
+#!/usr/bin/env python3
+"""An independent ROS 2 client on Zenoh (eclipse-zenoh + rosbags, no ROS install), written
+from rmw_zenoh's rules rather than from octotwin-ros2's code: it builds the data keys from
+the type names and rosbags' own RIHS01 hashes, subscribes to /joint_states and /tf, reads
+every sample's attachment, decodes the CDR with rosbags, lists the graph's liveliness tokens
+and parses them, and joins /robot_description late, as an rmw_zenoh transient-local
+subscription does (a zenoh-ext advanced subscriber with history and late-publisher
+detection). Prints one JSON object per line; the Rust test checks them.
+"""
+
+import argparse
+import json
+import sys
+import threading
+import time
+
+import zenoh
+import zenoh.ext
+from rosbags.typesys import Stores, get_typestore
+
+STORE = get_typestore(Stores.ROS2_JAZZY)
+JOINT_STATE = "sensor_msgs/msg/JointState"
+TF = "tf2_msgs/msg/TFMessage"
+STRING = "std_msgs/msg/String"
+OUT_LOCK = threading.Lock()
+
+
+def emit(obj):
+    with OUT_LOCK:
+        print(json.dumps(obj), flush=True)
+
+
+def data_key(domain, topic, typename):
+    """rmw_zenoh: <domain>/<topic without outer '/'>/<pkg>::msg::dds_::<Name>_/<RIHS01 hash>."""
+    pkg, sub, name = typename.split("/")
+    return f"{domain}/{topic.strip('/')}/{pkg}::{sub}::dds_::{name}_/{STORE.hash_rihs01(typename)}"
+
+
+def attachment(sample):
+    """(sequence number, source timestamp ns, gid hex) of an rmw_zenoh attachment, or the
+    reason it is not one."""
+    if sample.attachment is None:
+        return None, "missing"
+    raw = sample.attachment.to_bytes()
+    if len(raw) != 33 or raw[16] != 16:
+        return None, f"{len(raw)} bytes, length byte {raw[16] if len(raw) > 16 else None}"
+    seq = int.from_bytes(raw[0:8], "little", signed=True)
+    stamp = int.from_bytes(raw[8:16], "little", signed=True)
+    return (seq, stamp, raw[17:].hex()), None
+
+
+def plain(msg):
+    if hasattr(msg, "tolist"):
+        return msg.tolist()
+    if isinstance(msg, list):
+        return [plain(m) for m in msg]
+    if hasattr(msg, "__dataclass_fields__"):
+        return {k: plain(getattr(msg, k)) for k in msg.__dataclass_fields__ if k != "__msgtype__"}
+    return msg
+
+
+QOS_DEFAULTS = {"reliability": 1, "durability": 2, "history": 1, "depth": 42}
+
+
+def parse_qos(text):
+    """rmw_zenoh's keyexpr_to_qos: 6 ':' slots; history, deadline, lifespan, liveliness split
+    by ',' into 2, 2, 2, 3 parts; an empty part is the default."""
+    slots = text.split(":")
+    if len(slots) != 6:
+        raise ValueError(f"QoS {text!r}: {len(slots)} slots")
+    sizes = [1, 1, 2, 2, 2, 3]
+    parts = [s.split(",") for s in slots]
+    for p, n in zip(parts, sizes):
+        if len(p) != n:
+            raise ValueError(f"QoS {text!r}: slot {p} needs {n} parts")
+        for v in p:
+            if v and not v.isdigit():
+                raise ValueError(f"QoS {text!r}: {v!r}")
+    num = lambda v, d: int(v) if v else d
+    return {
+        "reliability": num(parts[0][0], 1),
+        "durability": num(parts[1][0], 2),
+        "history": num(parts[2][0], 1),
+        "depth": num(parts[2][1], 42),
+        "deadline": [num(v, 0) for v in parts[3]],
+        "lifespan": [num(v, 0) for v in parts[4]],
+        "liveliness": [num(v, 0) for v in parts[5]],
+    }
+
+
+def parse_token(key):
+    """rmw_zenoh's Entity::make: @ros2_lv, 9 chunks for a node (kind NN), 13 for a topic
+    entity, no empty chunk, '%' demangled to '/'."""
+    parts = key.split("/")
+    if parts[0] != "@ros2_lv" or any(p == "" for p in parts):
+        raise ValueError(f"{key}: not a token")
+    kind = parts[5]
+    want = 9 if kind == "NN" else 13
+    if kind not in ("NN", "MP", "MS", "SS", "SC") or len(parts) != want:
+        raise ValueError(f"{key}: kind {kind} with {len(parts)} chunks")
+    demangle = lambda s: s.replace("%", "/")
+    token = {"key": key, "domain": int(parts[1]), "zid": parts[2], "nid": int(parts[3]),
+             "eid": int(parts[4]), "kind": kind, "enclave": demangle(parts[6]),
+             "namespace": demangle(parts[7]), "node": demangle(parts[8])}
+    if kind != "NN":
+        token.update({"topic": demangle(parts[9]), "type": parts[10], "hash": parts[11],
+                      "qos": parse_qos(parts[12])})
+    return token
+
+
+def collect(session, domain, count, timeout):
+    """Subscribes to /joint_states and /tf until `count` samples of each arrived."""
+    got = {JOINT_STATE: [], TF: []}
+    done = threading.Event()
+
+    def on_sample(typename, label):
+        def callback(sample):
+            att, why = attachment(sample)
+            if att is None:
+                emit({"bad_attachment": label, "why": why})
+                return
+            msg = STORE.deserialize_cdr(sample.payload.to_bytes(), typename)
+            if len(got[typename]) < count:
+                got[typename].append(1)
+                emit({label: plain(msg), "seq": att[0], "stamp_ns": att[1], "gid": att[2],
+                      "key": str(sample.key_expr)})
+            if all(len(v) >= count for v in got.values()):
+                done.set()
+        return callback
+
+    subs = [session.declare_subscriber(data_key(domain, "/joint_states", JOINT_STATE),
+                                       on_sample(JOINT_STATE, "joint_state")),
+            session.declare_subscriber(data_key(domain, "/tf", TF), on_sample(TF, "tf"))]
+    ok = done.wait(timeout)
+    for s in subs:
+        s.undeclare()
+    return ok
+
+
+def tokens(session, domain):
+    for reply in session.liveliness().get(f"@ros2_lv/{domain}/**", timeout=5.0):
+        if reply.ok is not None:
+            key = str(reply.ok.key_expr)
+            try:
+                emit({"token": parse_token(key)})
+            except ValueError as e:
+                emit({"bad_token": key, "why": str(e)})
+
+
+def late_description(session, domain, timeout):
+    """Joins /robot_description as rmw_zenoh's transient-local subscription does."""
+    got = threading.Event()
+
+    def callback(sample):
+        att, why = attachment(sample)
+        if att is None:
+            emit({"bad_attachment": "robot_description", "why": why})
+            return
+        msg = STORE.deserialize_cdr(sample.payload.to_bytes(), STRING)
+        emit({"robot_description": msg.data, "seq": att[0], "gid": att[2]})
+        got.set()
+
+    history = zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1)
+    sub = zenoh.ext.declare_advanced_subscriber(
+        session, data_key(domain, "/robot_description", STRING), callback,
+        history=history, subscriber_detection=True)
+    ok = got.wait(timeout)
+    sub.undeclare()
+    return ok
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("-e", "--connect", action="append", default=[])
+    ap.add_argument("--domain", type=int, default=0)
+    ap.add_argument("--count", type=int, default=20)
+    ap.add_argument("--timeout", type=float, default=60.0)
+    args = ap.parse_args()
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("connect/endpoints", json.dumps(args.connect))
+    conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
+    with zenoh.open(conf) as session:
+        time.sleep(0.5)  # let the routes to the cell settle
+        if not collect(session, args.domain, args.count, args.timeout):
+            emit({"error": "timeout waiting for /joint_states and /tf"})
+            sys.exit(1)
+        tokens(session, args.domain)
+        if not late_description(session, args.domain, args.timeout):
+            emit({"error": "no /robot_description as a late joiner"})
+            sys.exit(1)
+    emit({"ok": True})
+
+
+if __name__ == "__main__":
+    main()

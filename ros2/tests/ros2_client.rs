@@ -1,0 +1,345 @@
+//! A lockstep cell (twin, controller) with `octotwin-ros2`, read by an independent ROS 2
+//! client on Zenoh (`tests/python/ros2_client.py`: eclipse-zenoh and rosbags, written from
+//! rmw_zenoh's rules): what it printed is checked against the states the twin published.
+//! Says SKIPPED when python3 lacks eclipse-zenoh or rosbags.
+
+#[path = "../../tests/common/mod.rs"]
+mod common;
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::io::Read;
+use std::process::{Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use nalgebra::{UnitQuaternion, Vector3};
+use octotwin_core::kinematics::arm_q;
+use octotwin_core::msg::{self, Plan, RunOutcome};
+use octotwin_core::{Arm, Component, JOINTS, Message, Robot, SCHEMA_VERSION};
+use octotwin_ros2::msgs::{JointState, RosMessage, StringMsg, TfMessage, Time};
+use octotwin_ros2::node::Ros2Info;
+use serde_json::Value;
+use zenoh::Wait;
+
+const CLIENT: &str = "tests/python/ros2_client.py";
+
+/// Why python3 cannot run the client here, if it cannot.
+fn python_ready() -> Result<String, String> {
+    let out = Command::new("python3")
+        .args([
+            "-c",
+            "import zenoh, zenoh.ext, rosbags, importlib.metadata as m; \
+             print(m.version('eclipse-zenoh'), m.version('rosbags'))",
+        ])
+        .output()
+        .map_err(|e| format!("python3 does not start ({e})"))?;
+    if out.status.success() {
+        Ok(String::from_utf8_lossy(&out.stdout).trim().to_string())
+    } else {
+        Err(format!(
+            "python3 lacks eclipse-zenoh or rosbags ({}); install them with \
+             `python3 -m pip install eclipse-zenoh==1.10.2 rosbags`",
+            String::from_utf8_lossy(&out.stderr)
+                .lines()
+                .last()
+                .unwrap_or_default()
+        ))
+    }
+}
+
+/// Runs the client against the cell's endpoints, killed after `timeout`: its JSON lines.
+fn run_client(cell: &common::Cell, count: usize, timeout: Duration) -> Vec<Value> {
+    let mut cmd = Command::new("python3");
+    cmd.arg(CLIENT).args(["--count", &count.to_string()]);
+    for e in &cell.local.endpoints {
+        cmd.args(["-e", e]);
+    }
+    let mut child = cmd
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("python3 starts");
+    let mut stdout = child.stdout.take().unwrap();
+    let reader = std::thread::spawn(move || {
+        let mut text = String::new();
+        let _ = stdout.read_to_string(&mut text);
+        text
+    });
+    let deadline = Instant::now() + timeout;
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break Some(status);
+        }
+        if Instant::now() >= deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            break None;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let text = reader.join().unwrap();
+    let mut err = String::new();
+    let _ = child.stderr.take().unwrap().read_to_string(&mut err);
+    assert!(
+        status.is_some_and(|s| s.success()),
+        "the client failed ({status:?})\n{text}\n{err}"
+    );
+    text.lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l}")))
+        .collect()
+}
+
+/// A plan through a pose with a different angle on every joint, back to rest.
+fn moving_plan(run_id: u64) -> Plan {
+    let pose = [0.3, 0.4, -0.5, 0.25, -0.3, -0.4, 0.5, -0.25];
+    Plan {
+        schema: SCHEMA_VERSION,
+        run_id,
+        via: vec![[0.0; JOINTS], pose, [0.0; JOINTS]],
+        segment_times: vec![1.5, 1.5],
+        transition_times: vec![0.3, 0.3, 0.3],
+        payload: [0.0; 2],
+        tcp_path: None,
+        constraints: Vec::new(),
+        timing: None,
+        label: "ros2 bridge test".into(),
+    }
+}
+
+/// Every twin state the test session sees, by its ROS stamp.
+type States = Arc<Mutex<BTreeMap<Time, msg::JointState>>>;
+
+fn record_states(cell: &common::Cell) -> (States, zenoh::pubsub::Subscriber<()>) {
+    let states: States = Arc::default();
+    let seen = states.clone();
+    let sub = cell
+        .session
+        .declare_subscriber(cell.keys.twin_state())
+        .callback(move |s| {
+            if let Ok(state) = msg::JointState::decode(&s.payload().to_bytes()) {
+                let stamp = Time::from_secs(state.sim_time).unwrap();
+                seen.lock().unwrap().insert(stamp, state);
+            }
+        })
+        .wait()
+        .expect("state subscriber");
+    (states, sub)
+}
+
+/// The lines of the client with key `label`.
+fn lines<'a>(out: &'a [Value], label: &str) -> Vec<&'a Value> {
+    out.iter().filter(|l| l.get(label).is_some()).collect()
+}
+
+/// world ← `child`, composed through the message's parent frames.
+fn world_of(tf: &TfMessage, child: &str) -> (Vector3<f64>, UnitQuaternion<f64>) {
+    let (mut t, mut r, mut name) = (
+        Vector3::zeros(),
+        UnitQuaternion::identity(),
+        child.to_string(),
+    );
+    while let Some(ts) = tf.transforms.iter().find(|t| t.child_frame_id == name) {
+        let (v, q) = (&ts.transform.translation, &ts.transform.rotation);
+        let q = UnitQuaternion::new_normalize(nalgebra::Quaternion::new(q.w, q.x, q.y, q.z));
+        t = Vector3::new(v.x, v.y, v.z) + q * t;
+        r = q * r;
+        name = ts.header.frame_id.clone();
+    }
+    assert_eq!(name, "world", "the chain of {child} ends in {name}");
+    (t, r)
+}
+
+/// Checks the gids and sequence numbers of one topic's samples; returns its gid.
+fn one_gid_counting_up(samples: &[&Value], topic: &str) -> String {
+    let gids: BTreeSet<&str> = samples.iter().map(|l| l["gid"].as_str().unwrap()).collect();
+    assert_eq!(gids.len(), 1, "{topic}: one publisher, one GID: {gids:?}");
+    let seq: Vec<i64> = samples.iter().map(|l| l["seq"].as_i64().unwrap()).collect();
+    assert!(seq.windows(2).all(|w| w[1] > w[0]), "{topic}: {seq:?}");
+    assert!(seq[0] >= 1);
+    gids.into_iter().next().unwrap().to_string()
+}
+
+#[test]
+fn a_ros2_client_reads_joint_states_tf_tokens_and_a_late_robot_description() {
+    let versions = match python_ready() {
+        Ok(v) => v,
+        Err(why) => {
+            println!("SKIPPED: {why}");
+            return;
+        }
+    };
+    println!("python3 with eclipse-zenoh, rosbags: {versions}");
+    let cell = common::start(
+        "ros2-client",
+        &[
+            ("octotwin-twin", vec![]),
+            ("octotwin-controller", vec![]),
+            ("octotwin-ros2", vec![]),
+        ],
+    );
+    let client = cell.client();
+    for c in [Component::Twin, Component::Controller, Component::Ros2] {
+        client
+            .wait_for(c, Duration::from_secs(30))
+            .expect("component up");
+    }
+    let (states, _sub) = record_states(&cell);
+    // The robot moves while the client reads, so every sample it decodes is distinct.
+    let count = 40;
+    let out = std::thread::scope(|s| {
+        let run = s.spawn(|| client.run(&moving_plan(71)).expect("the run"));
+        std::thread::sleep(Duration::from_millis(300));
+        let out = run_client(&cell, count, Duration::from_secs(120));
+        let record = run.join().unwrap();
+        assert_eq!(record.outcome, RunOutcome::Completed, "{:?}", record.reason);
+        out
+    });
+    for l in &out {
+        assert!(
+            l.get("bad_attachment").is_none() && l.get("bad_token").is_none(),
+            "{l}"
+        );
+    }
+    let robot = Robot::reference();
+    let states = states.lock().unwrap();
+
+    // /joint_states: each sample is a state the twin published, to the bit.
+    let js = lines(&out, "joint_state");
+    assert_eq!(js.len(), count);
+    let mut moving = 0;
+    for l in &js {
+        let msg: JointState = serde_json::from_value(l["joint_state"].clone()).unwrap();
+        let twin = states
+            .get(&msg.header.stamp)
+            .unwrap_or_else(|| panic!("{l}: no such state"));
+        assert_eq!(
+            msg.name,
+            (0..JOINTS)
+                .map(octotwin_core::robot::joint_name)
+                .collect::<Vec<_>>()
+        );
+        assert_eq!(msg.position, twin.q, "positions at {:?}", msg.header.stamp);
+        assert_eq!(msg.velocity, twin.qd);
+        assert_eq!(msg.effort, twin.torque);
+        moving += usize::from(twin.qd.iter().any(|v| v.abs() > 1e-3));
+        assert!(l["key"].as_str().unwrap().ends_with(JointState::TYPE_HASH));
+    }
+    assert!(moving > 0, "the client read only a resting robot");
+    let js_gid = one_gid_counting_up(&js, "joint_states");
+
+    // /tf: world ← TCP through the published chain is the kinematics of that state's q.
+    let tf = lines(&out, "tf");
+    assert_eq!(tf.len(), count);
+    for l in &tf {
+        let msg: TfMessage = serde_json::from_value(l["tf"].clone()).unwrap();
+        assert_eq!(msg.transforms.len(), 10);
+        let stamp = msg.transforms[0].header.stamp;
+        let twin = states
+            .get(&stamp)
+            .unwrap_or_else(|| panic!("no state at {stamp:?}"));
+        for arm in Arm::BOTH {
+            let pose = robot.arm(arm).pose(&arm_q(&twin.q, arm));
+            let (t, r) = world_of(&msg, &format!("{}_tcp", arm.name()));
+            assert!((t - pose.tcp.translation).norm() < 1e-9, "{arm:?} TCP {t}");
+            let dr = r.to_rotation_matrix().matrix() - pose.tcp.rotation;
+            assert!(dr.abs().max() < 1e-9, "{arm:?} TCP rotation off by {dr}");
+        }
+    }
+    let tf_gid = one_gid_counting_up(&tf, "tf");
+
+    // Tokens: one node and three publishers of it, each parsed by rmw_zenoh's rules, each
+    // publisher's GID the XXH3-128 of its token.
+    let tokens: Vec<&Value> = lines(&out, "token")
+        .into_iter()
+        .map(|l| &l["token"])
+        .collect();
+    let ours: Vec<&Value> = tokens
+        .iter()
+        .copied()
+        .filter(|t| t["node"] == "octotwin_ros2")
+        .collect();
+    let node: Vec<&&Value> = ours.iter().filter(|t| t["kind"] == "NN").collect();
+    assert_eq!(node.len(), 1, "{ours:?}");
+    assert_eq!(
+        (node[0]["namespace"].as_str(), node[0]["enclave"].as_str()),
+        (Some("/"), Some("/"))
+    );
+    let publisher = |topic: &str| -> &Value {
+        let found: Vec<&&Value> = ours
+            .iter()
+            .filter(|t| t["kind"] == "MP" && t["topic"] == topic)
+            .collect();
+        assert_eq!(found.len(), 1, "{topic}: {ours:?}");
+        found[0]
+    };
+    let gid_of = |token: &Value| {
+        let key = token["key"].as_str().unwrap();
+        xxhash_rust::xxh3::xxh3_128(key.as_bytes())
+            .to_le_bytes()
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect::<String>()
+    };
+    let description_gid = {
+        let (js_token, tf_token) = (publisher("/joint_states"), publisher("/tf"));
+        let rd = publisher("/robot_description");
+        assert_eq!(js_token["type"], "sensor_msgs::msg::dds_::JointState_");
+        assert_eq!(js_token["hash"], JointState::TYPE_HASH);
+        assert_eq!(tf_token["type"], "tf2_msgs::msg::dds_::TFMessage_");
+        assert_eq!(rd["type"], "std_msgs::msg::dds_::String_");
+        assert_eq!(rd["hash"], StringMsg::TYPE_HASH);
+        assert_eq!(
+            (
+                rd["qos"]["durability"].as_i64(),
+                rd["qos"]["depth"].as_i64()
+            ),
+            (Some(1), Some(1))
+        );
+        assert_eq!(js_token["qos"]["reliability"], 1);
+        for t in [js_token, tf_token, rd] {
+            assert_eq!(t["zid"], node[0]["zid"]);
+            assert_eq!(t["nid"], node[0]["nid"]);
+        }
+        assert_eq!(js_gid, gid_of(js_token));
+        assert_eq!(tf_gid, gid_of(tf_token));
+        gid_of(rd)
+    };
+    assert_ne!(js_gid, tf_gid);
+
+    // The late joiner got the description as it was put: the URDF, sequence 1, its GID.
+    let rd = lines(&out, "robot_description");
+    assert!(!rd.is_empty(), "no robot description");
+    for l in &rd {
+        assert_eq!(l["robot_description"], Robot::reference_texts().0);
+        assert_eq!(
+            (l["seq"].as_i64(), l["gid"].as_str()),
+            (Some(1), Some(description_gid.as_str()))
+        );
+    }
+    assert!(out.iter().any(|l| l["ok"] == true));
+
+    // The bridge's info: what it published and, after three garbage states, three refusals.
+    for garbage in [&b"\x03"[..], b"", b"not postcard at all"] {
+        cell.session
+            .put(cell.keys.twin_state(), garbage)
+            .wait()
+            .unwrap();
+    }
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let info = loop {
+        let info: Ros2Info = common::info(&cell, Component::Ros2);
+        if info.rejected >= 3 || Instant::now() > deadline {
+            break info;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    println!("bridge info: {info:?}");
+    assert_eq!(info.rejected, 3, "{info:?}");
+    assert!(
+        info.joint_states >= count as u64 && info.tf == info.joint_states,
+        "{info:?}"
+    );
+    assert!(info.description_replies >= 1, "{info:?}");
+    assert_eq!(info.dropped, 0);
+}
