@@ -160,6 +160,40 @@ fn one_gid_counting_up(samples: &[&Value], topic: &str) -> String {
     gids.into_iter().next().unwrap().to_string()
 }
 
+/// Twin, controller and the bridge (with `bridge_args`) of cell `name`, all up.
+fn start_cell(name: &str, bridge_args: &[&str]) -> common::Cell {
+    let bridge = bridge_args.iter().map(|a| a.to_string()).collect();
+    let cell = common::start(
+        name,
+        &[
+            ("octotwin-twin", vec![]),
+            ("octotwin-controller", vec![]),
+            ("octotwin-ros2", bridge),
+        ],
+    );
+    let client = cell.client();
+    for c in [Component::Twin, Component::Controller, Component::Ros2] {
+        client
+            .wait_for(c, Duration::from_secs(30))
+            .expect("component up");
+    }
+    cell
+}
+
+/// Runs the client for `count` samples per topic while a plan moves the robot (so every
+/// sample it decodes is distinct); the run must complete.
+fn read_while_moving(cell: &common::Cell, count: usize) -> Vec<Value> {
+    let client = cell.client();
+    std::thread::scope(|s| {
+        let run = s.spawn(|| client.run(&moving_plan(71)).expect("the run"));
+        std::thread::sleep(Duration::from_millis(300));
+        let out = run_client(cell, count, Duration::from_secs(120));
+        let record = run.join().unwrap();
+        assert_eq!(record.outcome, RunOutcome::Completed, "{:?}", record.reason);
+        out
+    })
+}
+
 #[test]
 fn a_ros2_client_reads_joint_states_tf_tokens_and_a_late_robot_description() {
     let versions = match python_ready() {
@@ -170,31 +204,10 @@ fn a_ros2_client_reads_joint_states_tf_tokens_and_a_late_robot_description() {
         }
     };
     println!("python3 with eclipse-zenoh, rosbags: {versions}");
-    let cell = common::start(
-        "ros2-client",
-        &[
-            ("octotwin-twin", vec![]),
-            ("octotwin-controller", vec![]),
-            ("octotwin-ros2", vec![]),
-        ],
-    );
-    let client = cell.client();
-    for c in [Component::Twin, Component::Controller, Component::Ros2] {
-        client
-            .wait_for(c, Duration::from_secs(30))
-            .expect("component up");
-    }
+    let cell = start_cell("ros2-client", &[]);
     let (states, _sub) = record_states(&cell);
-    // The robot moves while the client reads, so every sample it decodes is distinct.
     let count = 40;
-    let out = std::thread::scope(|s| {
-        let run = s.spawn(|| client.run(&moving_plan(71)).expect("the run"));
-        std::thread::sleep(Duration::from_millis(300));
-        let out = run_client(&cell, count, Duration::from_secs(120));
-        let record = run.join().unwrap();
-        assert_eq!(record.outcome, RunOutcome::Completed, "{:?}", record.reason);
-        out
-    });
+    let out = read_while_moving(&cell, count);
     for l in &out {
         assert!(
             l.get("bad_attachment").is_none() && l.get("bad_token").is_none(),
@@ -226,6 +239,7 @@ fn a_ros2_client_reads_joint_states_tf_tokens_and_a_late_robot_description() {
         assert!(l["key"].as_str().unwrap().ends_with(JointState::TYPE_HASH));
     }
     assert!(moving > 0, "the client read only a resting robot");
+    println!("{count} joint states read, {moving} of a moving robot, each one the twin published");
     let js_gid = one_gid_counting_up(&js, "joint_states");
 
     // /tf: world ← TCP through the published chain is the kinematics of that state's q.
@@ -306,6 +320,11 @@ fn a_ros2_client_reads_joint_states_tf_tokens_and_a_late_robot_description() {
         gid_of(rd)
     };
     assert_ne!(js_gid, tf_gid);
+    println!(
+        "{} tokens of the bridge parsed; GIDs joint_states {js_gid}, tf {tf_gid}, \
+         robot_description {description_gid}",
+        ours.len()
+    );
 
     // The late joiner got the description as it was put: the URDF, sequence 1, its GID.
     let rd = lines(&out, "robot_description");
@@ -342,4 +361,30 @@ fn a_ros2_client_reads_joint_states_tf_tokens_and_a_late_robot_description() {
     );
     assert!(info.description_replies >= 1, "{info:?}");
     assert_eq!(info.dropped, 0);
+}
+
+#[test]
+fn the_rate_option_decimates_in_the_twins_time() {
+    if let Err(why) = python_ready() {
+        println!("SKIPPED: {why}");
+        return;
+    }
+    let cell = start_cell("ros2-rate", &["--rate", "50"]);
+    let out = read_while_moving(&cell, 12);
+    let stamps: Vec<f64> = lines(&out, "joint_state")
+        .iter()
+        .map(|l| {
+            let msg: JointState = serde_json::from_value(l["joint_state"].clone()).unwrap();
+            msg.header.stamp.as_secs()
+        })
+        .collect();
+    let gaps: Vec<f64> = stamps.windows(2).map(|w| w[1] - w[0]).collect();
+    println!("stamp gaps at --rate 50: {gaps:?}");
+    // Never faster than 50 Hz; in lockstep every state reaches the bridge, so each gap is
+    // exactly 20 control periods.
+    for gap in &gaps {
+        assert!((gap - 0.020).abs() < 1e-6, "{gaps:?}");
+    }
+    let info: Ros2Info = common::info(&cell, Component::Ros2);
+    assert!(info.joint_states * 20 <= info.states + 20, "{info:?}");
 }
