@@ -113,6 +113,36 @@ impl CellClient<'_> {
             .declare_subscriber(&key)
             .await
             .map_err(|e| SubmitError::Unavailable(format!("subscribing to {key}: {e}")))?;
+        self.send(plan).await?;
+        let wait = Duration::from_secs_f64(30.0 + 3.0 * plan.duration());
+        let record = async {
+            while let Ok(sample) = records.recv_async().await {
+                match RunRecord::decode(&sample.payload().to_bytes()) {
+                    Ok(record) if record.run_id == plan.run_id && matches_plan(&record, plan) => {
+                        return Some(record);
+                    }
+                    Ok(record) => tracing::warn!(
+                        run = record.run_id,
+                        "ignoring a record that does not fit its plan"
+                    ),
+                    Err(e) => log_bad_record(&e),
+                }
+            }
+            None // the session closed
+        };
+        match tokio::time::timeout(wait, record).await {
+            Ok(Some(record)) => Ok(record),
+            _ => Err(SubmitError::Unavailable(format!(
+                "no record for run {} within {:.0} s",
+                plan.run_id,
+                wait.as_secs_f64()
+            ))),
+        }
+    }
+
+    /// Sends `plan` to the controller and resolves with its answer: `Ok` when it accepted the
+    /// plan (its record follows on the run's record key, see [`Keys::run_record`]).
+    pub async fn send(&self, plan: &Plan) -> Result<(), SubmitError> {
         let replies = self
             .session
             .get(self.keys.plan())
@@ -139,30 +169,7 @@ impl CellClient<'_> {
                 )));
             }
         }
-        let wait = Duration::from_secs_f64(30.0 + 3.0 * plan.duration());
-        let record = async {
-            while let Ok(sample) = records.recv_async().await {
-                match RunRecord::decode(&sample.payload().to_bytes()) {
-                    Ok(record) if record.run_id == plan.run_id && matches_plan(&record, plan) => {
-                        return Some(record);
-                    }
-                    Ok(record) => tracing::warn!(
-                        run = record.run_id,
-                        "ignoring a record that does not fit its plan"
-                    ),
-                    Err(e) => log_bad_record(&e),
-                }
-            }
-            None // the session closed
-        };
-        match tokio::time::timeout(wait, record).await {
-            Ok(Some(record)) => Ok(record),
-            _ => Err(SubmitError::Unavailable(format!(
-                "no record for run {} within {:.0} s",
-                plan.run_id,
-                wait.as_secs_f64()
-            ))),
-        }
+        Ok(())
     }
 }
 

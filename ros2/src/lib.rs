@@ -13,7 +13,9 @@
 //!   33-byte attachment and rmw_zenoh's GID rule (XXH3-128 of the token, by `xxhash-rust`,
 //!   which the workspace already builds for rerun);
 //! - [`bridge`]: twin states → `sensor_msgs/JointState` and `tf2_msgs/TFMessage`;
-//! - [`node`]: the Zenoh node publishing them, and `robot_description` for late joiners.
+//! - [`trajectory`]: `trajectory_msgs/JointTrajectory` → an octotwin plan;
+//! - [`node`]: the Zenoh node publishing them, `robot_description` for late joiners, and the
+//!   trajectory subscription that submits plans to the controller.
 //!
 //! ZettaScale's `hiroz` (a pure-Rust ROS 2 on Zenoh) was not taken: it brings a
 //! multi-threaded tokio runtime, zenoh-ext with zenoh's unstable features (which would change
@@ -26,3 +28,4 @@ pub mod cdr;
 pub mod msgs;
 pub mod node;
 pub mod rmw;
+pub mod trajectory;

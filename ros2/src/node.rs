@@ -8,6 +8,11 @@
 //! publishers are advanced publishers): a queryable and a liveliness token on
 //! `<key>/@adv/pub/<zid>/<eid>/_`, which an advanced subscriber with history queries when it
 //! starts and whenever such a token appears.
+//!
+//! `octotwin/joint_trajectory` takes `trajectory_msgs/JointTrajectory`: each becomes a plan
+//! ([`crate::trajectory`]) sent to the controller from a thread of its own, one run at a time;
+//! what is refused — by the bridge (bad CDR, no attachment, bad content, a run in progress)
+//! or by the controller (with its reason) — is counted in the info, and moves nothing.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -15,8 +20,10 @@ use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender};
 use std::time::Duration;
 
 use anyhow::anyhow;
+use octotwin_core::client::{CellClient, SubmitError, block_on, fresh_run_id};
 use octotwin_core::codec::RejectCounter;
-use octotwin_core::{Component, DecodeError, Keys, Message, Robot, msg};
+use octotwin_core::msg::RunRecord;
+use octotwin_core::{Component, DecodeError, JointVec, Keys, Message, Robot, msg};
 use serde::{Deserialize, Serialize};
 use zenoh::liveliness::LivelinessToken;
 use zenoh::pubsub::{Publisher, Subscriber};
@@ -25,7 +32,7 @@ use zenoh::query::{Query, Queryable};
 use zenoh::{Session, Wait};
 
 use crate::bridge::{Converter, Decimator};
-use crate::msgs::{JointState, RosMessage, StringMsg, TfMessage};
+use crate::msgs::{JointState, JointTrajectory, RosMessage, StringMsg, TfMessage};
 use crate::rmw::{
     Attachment, DEFAULT_QOS, Durability, EntityKind, NodeId, Qos, Reliability, Token, TopicInfo,
     now_ns, qualify,
@@ -63,14 +70,32 @@ pub struct Ros2Info {
     pub description_replies: u64,
     /// Messages and queries dropped because the queue was full.
     pub dropped: u64,
-    /// Input refused: undecodable twin states, or ones whose time ROS cannot carry.
+    /// Input refused by the bridge: undecodable twin states or ones whose time ROS cannot
+    /// carry; trajectories without rmw_zenoh's attachment, of malformed CDR, of bad content,
+    /// or sent while a run is in progress.
     pub rejected: u64,
+    /// Trajectories received on `octotwin/joint_trajectory`.
+    pub trajectories: u64,
+    /// Plans the controller refused (or could not be reached for).
+    pub refused: u64,
+    /// The reason of the last refusal, by the bridge or the controller.
+    pub last_refusal: Option<String>,
+    /// Runs that ended with a record.
+    pub runs: u64,
+    /// The last of them: run id, outcome and its reason.
+    pub last_run: Option<(u64, msg::RunOutcome, Option<String>)>,
 }
 
 /// What the bridge's thread gets from the callbacks.
 enum Event {
     State(Vec<u8>),
     Info(Query),
+    /// A trajectory's payload, or why its sample was refused.
+    Trajectory(Result<Vec<u8>, String>),
+    /// The controller's answer to the plan of run `.0`.
+    PlanAnswer(u64, Result<(), SubmitError>),
+    /// A run record of the cell.
+    Record(Vec<u8>),
 }
 
 /// A ROS 2 publisher: its Zenoh publisher, its liveliness token, its GID and its counter.
@@ -217,15 +242,18 @@ struct Node {
     joint_states: RosPublisher,
     tf: RosPublisher,
     _description: Description,
+    _trajectory: (Subscriber<()>, LivelinessToken),
 }
 
 impl Node {
-    /// Declares the node `node` with its publishers (entity ids 1, 2, 3 after the node's 0).
+    /// Declares the node `node` with its publishers (entity ids 1, 2, 3 after the node's 0)
+    /// and its trajectory subscription (4), which queues on `tx`.
     fn declare(
         session: &Session,
         node: &NodeId,
         urdf: &str,
         replies: Arc<AtomicU64>,
+        tx: &SyncSender<Event>,
     ) -> anyhow::Result<Node> {
         let token = Token {
             node: node.clone(),
@@ -250,6 +278,7 @@ impl Node {
             joint_states: RosPublisher::declare(session, node, 1, js)?,
             tf: RosPublisher::declare(session, node, 2, tf)?,
             _description: Description::declare(session, node, 3, urdf, replies)?,
+            _trajectory: subscribe_trajectories(session, node, 4, tx)?,
         })
     }
 }
@@ -282,17 +311,19 @@ pub fn run(
         name: config.node.clone(),
     };
     let replies = Arc::new(AtomicU64::new(0));
-    let mut node = Node::declare(session, &node_id, &urdf, replies.clone())?;
     let (tx, rx) = mpsc::sync_channel(QUEUE);
+    let mut node = Node::declare(session, &node_id, &urdf, replies.clone(), &tx)?;
     let dropped = Arc::new(AtomicU64::new(0));
-    let _sub = subscribe_states(session, keys, &tx, &dropped)?;
+    let _subs = [
+        subscribe(session, keys.twin_state(), &tx, &dropped, Event::State)?,
+        subscribe(session, keys.run_records(), &tx, &dropped, Event::Record)?,
+    ];
     let _info = serve_info(session, keys, &tx, &dropped)?;
     let _alive = session
         .liveliness()
         .declare_token(keys.alive(Component::Ros2))
         .wait()
         .map_err(|e| anyhow!("liveliness token: {e}"))?;
-    drop(tx);
     tracing::info!(
         cell = keys.prefix(),
         node = node_id.name,
@@ -303,6 +334,10 @@ pub fn run(
     let mut bridge = Bridge {
         keys,
         robot,
+        session: session.clone(),
+        events: tx,
+        q_now: None,
+        running: None,
         converter,
         decimator: Decimator::new(config.rate_hz),
         rejected: RejectCounter::default(),
@@ -315,24 +350,71 @@ pub fn run(
     Ok(bridge.info_now(&dropped, &replies))
 }
 
-/// Queues every twin state on `tx` (counted in `dropped` if the queue is full).
-fn subscribe_states(
+/// The subscription to `octotwin/joint_trajectory` (entity `eid` of `node`) with its token:
+/// payloads with rmw_zenoh's attachment are queued on `tx`, others are queued as refused
+/// (rmw_zenoh itself drops samples without one).
+fn subscribe_trajectories(
     session: &Session,
-    keys: &Keys,
+    node: &NodeId,
+    eid: u64,
+    tx: &SyncSender<Event>,
+) -> anyhow::Result<(Subscriber<()>, LivelinessToken)> {
+    let topic = TopicInfo::of::<JointTrajectory>(
+        &qualify(&node.namespace, "octotwin/joint_trajectory"),
+        Qos {
+            depth: 10,
+            ..DEFAULT_QOS
+        },
+    );
+    let key = topic.key_expr(node.domain);
+    let token = Token {
+        node: node.clone(),
+        eid,
+        kind: EntityKind::Subscription,
+        topic: Some(topic),
+    };
+    let tx = tx.clone();
+    let sub = session
+        .declare_subscriber(key.clone())
+        .callback(move |s| {
+            let attached = match s.attachment() {
+                Some(a) => Attachment::decode(&a.to_bytes()).map_err(|e| e.0),
+                None => Err("no attachment (rmw_zenoh drops such samples)".into()),
+            };
+            let event = attached.map(|_| s.payload().to_bytes().into_owned());
+            // A full queue drops the trajectory: nothing moves, the sender sees no run.
+            let _ = tx.try_send(Event::Trajectory(event));
+        })
+        .wait()
+        .map_err(|e| anyhow!("subscribing to {key}: {e}"))?;
+    let live = session
+        .liveliness()
+        .declare_token(token.to_string())
+        .wait()
+        .map_err(|e| anyhow!("liveliness token {token}: {e}"))?;
+    Ok((sub, live))
+}
+
+/// Queues every payload on `key` on `tx` as `wrap` makes it an event (counted in `dropped`
+/// if the queue is full).
+fn subscribe(
+    session: &Session,
+    key: String,
     tx: &SyncSender<Event>,
     dropped: &Arc<AtomicU64>,
+    wrap: fn(Vec<u8>) -> Event,
 ) -> anyhow::Result<Subscriber<()>> {
     let (tx, dropped) = (tx.clone(), dropped.clone());
     session
-        .declare_subscriber(keys.twin_state())
+        .declare_subscriber(key.clone())
         .callback(move |s| {
             let bytes = s.payload().to_bytes().into_owned();
-            if tx.try_send(Event::State(bytes)).is_err() {
+            if tx.try_send(wrap(bytes)).is_err() {
                 dropped.fetch_add(1, Ordering::Relaxed);
             }
         })
         .wait()
-        .map_err(|e| anyhow!("subscribing to {}: {e}", keys.twin_state()))
+        .map_err(|e| anyhow!("subscribing to {key}: {e}"))
 }
 
 /// Queues the bridge's info queries on `tx`.
@@ -358,6 +440,14 @@ fn serve_info(
 struct Bridge<'a> {
     keys: &'a Keys,
     robot: &'a Robot,
+    /// For the threads that submit plans.
+    session: Session,
+    /// Where those threads report the end of their run.
+    events: SyncSender<Event>,
+    /// The joint angles of the last twin state.
+    q_now: Option<JointVec>,
+    /// The run of a trajectory in progress (from sending its plan to its record).
+    running: Option<u64>,
     converter: Converter,
     decimator: Decimator,
     rejected: RejectCounter,
@@ -386,6 +476,9 @@ impl Bridge<'_> {
                         &info,
                     );
                 }
+                Ok(Event::Trajectory(payload)) => self.trajectory(payload),
+                Ok(Event::PlanAnswer(run_id, answer)) => self.plan_answer(run_id, answer),
+                Ok(Event::Record(bytes)) => self.record(&bytes),
                 Err(RecvTimeoutError::Timeout) => {}
                 Err(RecvTimeoutError::Disconnected) => break,
             }
@@ -401,6 +494,7 @@ impl Bridge<'_> {
             Err(e) => return self.rejected.reject(&key, &e),
         };
         self.info.states += 1;
+        self.q_now = Some(state.q);
         if !self.decimator.admit(state.sim_time) {
             return;
         }
@@ -420,6 +514,78 @@ impl Bridge<'_> {
         }
         if node.tf.put(&tf).is_some() {
             self.info.tf += 1;
+        }
+    }
+
+    /// Turns a trajectory into a plan and submits it from a thread of its own, or refuses it.
+    fn trajectory(&mut self, payload: Result<Vec<u8>, String>) {
+        self.info.trajectories += 1;
+        let plan = payload.and_then(|bytes| {
+            let traj =
+                JointTrajectory::from_cdr(&bytes).map_err(|e| format!("malformed CDR: {e}"))?;
+            if self.running.is_some() {
+                return Err("a run is in progress: send the trajectory when it has ended".into());
+            }
+            let q_now = self
+                .q_now
+                .ok_or("no twin state yet: the start is unknown")?;
+            crate::trajectory::to_plan(&traj, &q_now, fresh_run_id())
+        });
+        let plan = match plan {
+            Ok(plan) => plan,
+            Err(reason) => {
+                let kind = "JointTrajectory";
+                let key = "octotwin/joint_trajectory";
+                self.rejected.reject(
+                    key,
+                    &DecodeError::Invalid {
+                        kind,
+                        reason: reason.clone(),
+                    },
+                );
+                self.info.last_refusal = Some(reason);
+                return;
+            }
+        };
+        self.running = Some(plan.run_id);
+        let (session, keys) = (self.session.clone(), self.keys.clone());
+        let events = self.events.clone();
+        // The answer comes within the client's query timeout; the record, however long the
+        // run takes (a lockstep run on a loaded host has no wall-clock bound), on `Record`.
+        std::thread::spawn(move || {
+            let client = CellClient {
+                session: &session,
+                keys: &keys,
+            };
+            let answer = block_on(client.send(&plan))
+                .unwrap_or_else(|e| Err(SubmitError::Unavailable(e.to_string())));
+            let _ = events.send(Event::PlanAnswer(plan.run_id, answer));
+        });
+    }
+
+    /// Counts the controller's refusal of a trajectory's plan (an acceptance waits for the
+    /// record).
+    fn plan_answer(&mut self, run_id: u64, answer: Result<(), SubmitError>) {
+        if let Err(e) = answer {
+            tracing::warn!(run_id, "trajectory not run: {e}");
+            self.info.refused += 1;
+            self.info.last_refusal = Some(e.to_string());
+            if self.running == Some(run_id) {
+                self.running = None;
+            }
+        }
+    }
+
+    /// The end of the trajectory's run, if this is its record (other runs' records are not
+    /// the bridge's business).
+    fn record(&mut self, bytes: &[u8]) {
+        let Ok(record) = RunRecord::decode(bytes) else {
+            return;
+        };
+        if self.running == Some(record.run_id) {
+            self.running = None;
+            self.info.runs += 1;
+            self.info.last_run = Some((record.run_id, record.outcome, record.reason));
         }
     }
 

@@ -16,8 +16,12 @@ use nalgebra::{UnitQuaternion, Vector3};
 use octotwin_core::kinematics::arm_q;
 use octotwin_core::msg::{self, Plan, RunOutcome};
 use octotwin_core::{Arm, Component, JOINTS, Message, Robot, SCHEMA_VERSION};
-use octotwin_ros2::msgs::{JointState, RosMessage, StringMsg, TfMessage, Time};
+use octotwin_ros2::msgs::{
+    Duration as RosDuration, JointState, JointTrajectory, JointTrajectoryPoint, RosMessage,
+    StringMsg, TfMessage, Time,
+};
 use octotwin_ros2::node::Ros2Info;
+use octotwin_ros2::rmw::{Attachment, DEFAULT_QOS, TopicInfo};
 use serde_json::Value;
 use zenoh::Wait;
 
@@ -47,10 +51,11 @@ fn python_ready() -> Result<String, String> {
     }
 }
 
-/// Runs the client against the cell's endpoints, killed after `timeout`: its JSON lines.
-fn run_client(cell: &common::Cell, count: usize, timeout: Duration) -> Vec<Value> {
+/// Runs the client with `args` against the cell's endpoints, killed after `timeout`: its
+/// JSON lines.
+fn run_client(cell: &common::Cell, args: &[String], timeout: Duration) -> Vec<Value> {
     let mut cmd = Command::new("python3");
-    cmd.arg(CLIENT).args(["--count", &count.to_string()]);
+    cmd.arg(CLIENT).args(args);
     for e in &cell.local.endpoints {
         cmd.args(["-e", e]);
     }
@@ -187,7 +192,11 @@ fn read_while_moving(cell: &common::Cell, count: usize) -> Vec<Value> {
     std::thread::scope(|s| {
         let run = s.spawn(|| client.run(&moving_plan(71)).expect("the run"));
         std::thread::sleep(Duration::from_millis(300));
-        let out = run_client(cell, count, Duration::from_secs(120));
+        let out = run_client(
+            cell,
+            &["--count".into(), count.to_string()],
+            Duration::from_secs(120),
+        );
         let record = run.join().unwrap();
         assert_eq!(record.outcome, RunOutcome::Completed, "{:?}", record.reason);
         out
@@ -387,4 +396,163 @@ fn the_rate_option_decimates_in_the_twins_time() {
     }
     let info: Ros2Info = common::info(&cell, Component::Ros2);
     assert!(info.joint_states * 20 <= info.states + 20, "{info:?}");
+}
+
+/// A left-arm trajectory to `left_1`, `left_2` = `end`, through its half at 2 s, there at 4 s.
+fn left_trajectory(end: [f64; 2]) -> JointTrajectory {
+    let point = |k: f64, sec| JointTrajectoryPoint {
+        positions: vec![k * end[0], k * end[1]],
+        time_from_start: RosDuration { sec, nanosec: 0 },
+        ..JointTrajectoryPoint::default()
+    };
+    JointTrajectory {
+        joint_names: vec!["left_1".into(), "left_2".into()],
+        points: vec![point(0.5, 2), point(1.0, 4)],
+        ..JointTrajectory::default()
+    }
+}
+
+/// The bridge's info once `done` holds of it (or after 30 s, for the caller to assert on).
+fn info_when(cell: &common::Cell, done: impl Fn(&Ros2Info) -> bool) -> Ros2Info {
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        let info: Ros2Info = common::info(cell, Component::Ros2);
+        if done(&info) || Instant::now() > deadline {
+            return info;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+#[test]
+fn a_joint_trajectory_runs_as_a_plan_and_bad_ones_move_nothing() {
+    if let Err(why) = python_ready() {
+        println!("SKIPPED: {why}");
+        return;
+    }
+    let cell = start_cell("ros2-trajectory", &[]);
+    let info = info_when(&cell, |i| i.states > 0);
+    assert!(info.states > 0, "the bridge saw no state");
+    let records: Arc<Mutex<Vec<msg::RunRecord>>> = Arc::default();
+    let seen = records.clone();
+    let _records = cell
+        .session
+        .declare_subscriber(cell.keys.run_records())
+        .callback(move |s| {
+            if let Ok(r) = msg::RunRecord::decode(&s.payload().to_bytes()) {
+                seen.lock().unwrap().push(r);
+            }
+        })
+        .wait()
+        .unwrap();
+    let (last, _sub) = record_states(&cell);
+    let key =
+        TopicInfo::of::<JointTrajectory>("/octotwin/joint_trajectory", DEFAULT_QOS).key_expr(0);
+    let attachment = |seq| {
+        let a = Attachment {
+            sequence_number: seq,
+            source_timestamp: 1,
+            gid: [7; 16],
+        };
+        a.encode().to_vec()
+    };
+    let put = |payload: Vec<u8>, attached: Option<Vec<u8>>| {
+        let mut put = cell.session.put(&key, payload);
+        if let Some(a) = attached {
+            put = put.attachment(a);
+        }
+        put.wait().unwrap();
+    };
+
+    // The good one, from the independent client (rosbags' CDR)…
+    let end = [0.3, -0.4];
+    let json = serde_json::to_string(&left_trajectory(end)).unwrap();
+    let out = run_client(
+        &cell,
+        &["--send-trajectory".into(), json],
+        Duration::from_secs(60),
+    );
+    assert!(out.iter().any(|l| l.get("sent").is_some()), "{out:?}");
+    // …and a second one while it runs: refused.
+    std::thread::sleep(Duration::from_millis(200));
+    put(left_trajectory([0.1, 0.1]).to_cdr(), Some(attachment(1)));
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while records.lock().unwrap().is_empty() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let record = records
+        .lock()
+        .unwrap()
+        .first()
+        .cloned()
+        .expect("a record of the trajectory");
+    assert_eq!(record.outcome, RunOutcome::Completed, "{:?}", record.reason);
+    let info = info_when(&cell, |i| i.runs == 1);
+    assert_eq!(info.rejected, 1, "{info:?}");
+    assert!(
+        info.last_refusal
+            .as_deref()
+            .unwrap_or_default()
+            .contains("in progress"),
+        "{info:?}"
+    );
+    assert_eq!(info.last_run.as_ref().map(|r| r.0), Some(record.run_id));
+    // The robot rests at the trajectory's end; the right arm never moved.
+    std::thread::sleep(Duration::from_millis(300));
+    let rest = last
+        .lock()
+        .unwrap()
+        .last_key_value()
+        .map(|(_, s)| s.q)
+        .unwrap();
+    println!("at rest after the trajectory: {rest:?}");
+    assert!(
+        (rest[0] - end[0]).abs() < 5e-3 && (rest[1] - end[1]).abs() < 5e-3,
+        "{rest:?}"
+    );
+    assert!(rest[4..].iter().all(|q| q.abs() < 5e-3), "{rest:?}");
+
+    // Bad input, each refused by the bridge with its reason.
+    let mut unknown = left_trajectory(end);
+    unknown.joint_names[1] = "left_9".into();
+    let mut nan = left_trajectory(end);
+    nan.points[1].positions[0] = f64::NAN;
+    let bad: [(&str, Vec<u8>, Option<Vec<u8>>); 4] = [
+        ("malformed CDR", vec![0, 1, 0, 0, 9, 9], Some(attachment(2))),
+        ("no attachment", left_trajectory(end).to_cdr(), None),
+        (
+            "unknown joint `left_9`",
+            unknown.to_cdr(),
+            Some(attachment(3)),
+        ),
+        ("non-finite", nan.to_cdr(), Some(attachment(4))),
+    ];
+    for (k, (why, payload, attached)) in bad.into_iter().enumerate() {
+        put(payload, attached);
+        let info = info_when(&cell, |i| i.rejected == 2 + k as u64);
+        assert_eq!(info.rejected, 2 + k as u64, "{why}: {info:?}");
+        let reason = info.last_refusal.unwrap_or_default();
+        assert!(reason.contains(why), "{why}: {reason}");
+    }
+    // Outside the limits: the controller's refusal, with its reason.
+    put(left_trajectory([0.3, 10.0]).to_cdr(), Some(attachment(5)));
+    let info = info_when(&cell, |i| i.refused == 1);
+    println!("bridge info: {info:?}");
+    assert_eq!(info.refused, 1, "{info:?}");
+    let reason = info.last_refusal.clone().unwrap_or_default();
+    assert!(reason.contains("outside"), "{reason}");
+    assert_eq!((info.trajectories, info.runs), (7, 1), "{info:?}");
+    // Nothing else ran.
+    std::thread::sleep(Duration::from_millis(500));
+    assert_eq!(records.lock().unwrap().len(), 1);
+    let moved = last
+        .lock()
+        .unwrap()
+        .last_key_value()
+        .map(|(_, s)| s.q)
+        .unwrap();
+    assert!(
+        moved.iter().zip(rest).all(|(a, b)| (a - b).abs() < 1e-3),
+        "{moved:?}"
+    );
 }

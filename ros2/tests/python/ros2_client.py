@@ -5,11 +5,16 @@ the type names and rosbags' own RIHS01 hashes, subscribes to /joint_states and /
 every sample's attachment, decodes the CDR with rosbags, lists the graph's liveliness tokens
 and parses them, and joins /robot_description late, as an rmw_zenoh transient-local
 subscription does (a zenoh-ext advanced subscriber with history and late-publisher
-detection). Prints one JSON object per line; the Rust test checks them.
+detection). With --send-trajectory it instead publishes one trajectory_msgs/JointTrajectory
+(given as JSON, serialised by rosbags) on /octotwin/joint_trajectory, with an attachment and
+a publisher token of its own, as `ros2 topic pub` would. Prints one JSON object per line;
+the Rust test checks them.
 """
 
 import argparse
 import json
+import os
+import secrets
 import sys
 import threading
 import time
@@ -18,7 +23,11 @@ import zenoh
 import zenoh.ext
 from rosbags.typesys import Stores, get_typestore
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from rosbags_roundtrip import build  # noqa: E402  (the same JSON → rosbags message builder)
+
 STORE = get_typestore(Stores.ROS2_JAZZY)
+TRAJECTORY = "trajectory_msgs/msg/JointTrajectory"
 JOINT_STATE = "sensor_msgs/msg/JointState"
 TF = "tf2_msgs/msg/TFMessage"
 STRING = "std_msgs/msg/String"
@@ -169,12 +178,30 @@ def late_description(session, domain, timeout):
     return ok
 
 
+def send_trajectory(session, domain, value):
+    """Publishes one trajectory as an rmw_zenoh publisher of a node `ros2_client` would."""
+    key = data_key(domain, "/octotwin/joint_trajectory", TRAJECTORY)
+    zid = str(session.zid())
+    token = (f"@ros2_lv/{domain}/{zid}/0/1/MP/%/%/ros2_client/%octotwin%joint_trajectory/"
+             + "/".join(key.split("/")[-2:]) + "/::,10:,:,:,,")
+    live = session.liveliness().declare_token(token)
+    time.sleep(1.0)  # let the bridge's subscription be known before the put
+    payload = bytes(STORE.serialize_cdr(build(TRAJECTORY, value), TRAJECTORY))
+    gid = secrets.token_bytes(16)
+    attachment = (1).to_bytes(8, "little") + time.time_ns().to_bytes(8, "little") + bytes([16]) + gid
+    session.put(key, payload, attachment=attachment)
+    emit({"sent": key, "bytes": len(payload)})
+    time.sleep(0.2)
+    live.undeclare()
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("-e", "--connect", action="append", default=[])
     ap.add_argument("--domain", type=int, default=0)
     ap.add_argument("--count", type=int, default=20)
     ap.add_argument("--timeout", type=float, default=60.0)
+    ap.add_argument("--send-trajectory", metavar="JSON")
     args = ap.parse_args()
     conf = zenoh.Config()
     conf.insert_json5("mode", '"peer"')
@@ -182,6 +209,9 @@ def main():
     conf.insert_json5("connect/endpoints", json.dumps(args.connect))
     conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
     with zenoh.open(conf) as session:
+        if args.send_trajectory:
+            send_trajectory(session, args.domain, json.loads(args.send_trajectory))
+            return
         time.sleep(0.5)  # let the routes to the cell settle
         if not collect(session, args.domain, args.count, args.timeout):
             emit({"error": "timeout waiting for /joint_states and /tf"})
