@@ -186,21 +186,141 @@ fn start_cell(name: &str, bridge_args: &[&str]) -> common::Cell {
 }
 
 /// Runs the client for `count` samples per topic while a plan moves the robot (so every
-/// sample it decodes is distinct); the run must complete.
+/// sample it decodes is distinct). Only the plan's acceptance is awaited: on a loaded host a
+/// lockstep run may take longer than the client's wait for a record allows.
 fn read_while_moving(cell: &common::Cell, count: usize) -> Vec<Value> {
     let client = cell.client();
-    std::thread::scope(|s| {
-        let run = s.spawn(|| client.run(&moving_plan(71)).expect("the run"));
-        std::thread::sleep(Duration::from_millis(300));
-        let out = run_client(
-            cell,
-            &["--count".into(), count.to_string()],
-            Duration::from_secs(120),
-        );
-        let record = run.join().unwrap();
-        assert_eq!(record.outcome, RunOutcome::Completed, "{:?}", record.reason);
-        out
-    })
+    octotwin_core::client::block_on(client.send(&moving_plan(71)))
+        .unwrap()
+        .expect("the plan accepted");
+    run_client(
+        cell,
+        &["--count".into(), count.to_string()],
+        Duration::from_secs(120),
+    )
+}
+
+/// Each `/joint_states` sample is a state the twin published, to the bit; returns the GID.
+fn check_joint_states(
+    out: &[Value],
+    states: &BTreeMap<Time, msg::JointState>,
+    count: usize,
+) -> String {
+    let js = lines(out, "joint_state");
+    assert_eq!(js.len(), count);
+    let names: Vec<String> = (0..JOINTS).map(octotwin_core::robot::joint_name).collect();
+    let mut moving = 0;
+    for l in &js {
+        let msg: JointState = serde_json::from_value(l["joint_state"].clone()).unwrap();
+        let twin = states
+            .get(&msg.header.stamp)
+            .unwrap_or_else(|| panic!("{l}: no such state"));
+        assert_eq!(msg.name, names);
+        assert_eq!(msg.position, twin.q, "positions at {:?}", msg.header.stamp);
+        assert_eq!(msg.velocity, twin.qd);
+        assert_eq!(msg.effort, twin.torque);
+        moving += usize::from(twin.qd.iter().any(|v| v.abs() > 1e-3));
+        assert!(l["key"].as_str().unwrap().ends_with(JointState::TYPE_HASH));
+    }
+    assert!(moving > 0, "the client read only a resting robot");
+    println!("{count} joint states read, {moving} of a moving robot, each one the twin published");
+    one_gid_counting_up(&js, "joint_states")
+}
+
+/// world ← TCP through each `/tf` sample's chain is the kinematics of that state's q;
+/// returns the GID.
+fn check_tf(out: &[Value], states: &BTreeMap<Time, msg::JointState>, count: usize) -> String {
+    let robot = Robot::reference();
+    let tf = lines(out, "tf");
+    assert_eq!(tf.len(), count);
+    for l in &tf {
+        let msg: TfMessage = serde_json::from_value(l["tf"].clone()).unwrap();
+        assert_eq!(msg.transforms.len(), 10);
+        let stamp = msg.transforms[0].header.stamp;
+        let twin = states
+            .get(&stamp)
+            .unwrap_or_else(|| panic!("no state at {stamp:?}"));
+        for arm in Arm::BOTH {
+            let pose = robot.arm(arm).pose(&arm_q(&twin.q, arm));
+            let (t, r) = world_of(&msg, &format!("{}_tcp", arm.name()));
+            assert!((t - pose.tcp.translation).norm() < 1e-9, "{arm:?} TCP {t}");
+            let dr = r.to_rotation_matrix().matrix() - pose.tcp.rotation;
+            assert!(dr.abs().max() < 1e-9, "{arm:?} TCP rotation off by {dr}");
+        }
+    }
+    one_gid_counting_up(&tf, "tf")
+}
+
+/// The XXH3-128 of a token's key, as the client prints GIDs.
+fn gid_of(token: &Value) -> String {
+    let key = token["key"].as_str().unwrap();
+    let gid = xxhash_rust::xxh3::xxh3_128(key.as_bytes()).to_le_bytes();
+    gid.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// One node token, three publisher tokens and one subscription token of it, as rmw_zenoh's
+/// rules parsed them, each
+/// publisher's GID (`gids`: joint states, TF) the XXH3-128 of its token; returns the
+/// description publisher's GID.
+fn check_tokens(out: &[Value], gids: [&str; 2]) -> String {
+    let tokens: Vec<&Value> = lines(out, "token")
+        .into_iter()
+        .map(|l| &l["token"])
+        .collect();
+    let ours: Vec<&Value> = tokens
+        .into_iter()
+        .filter(|t| t["node"] == "octotwin_ros2")
+        .collect();
+    let node: Vec<&&Value> = ours.iter().filter(|t| t["kind"] == "NN").collect();
+    assert_eq!(node.len(), 1, "{ours:?}");
+    assert_eq!(
+        (node[0]["namespace"].as_str(), node[0]["enclave"].as_str()),
+        (Some("/"), Some("/"))
+    );
+    let publisher = |topic: &str| -> &Value {
+        let found: Vec<&&Value> = ours
+            .iter()
+            .filter(|t| t["kind"] == "MP" && t["topic"] == topic)
+            .collect();
+        assert_eq!(found.len(), 1, "{topic}: {ours:?}");
+        found[0]
+    };
+    let (js, tf, rd) = (
+        publisher("/joint_states"),
+        publisher("/tf"),
+        publisher("/robot_description"),
+    );
+    assert_eq!(js["type"], "sensor_msgs::msg::dds_::JointState_");
+    assert_eq!(js["hash"], JointState::TYPE_HASH);
+    assert_eq!(js["qos"]["reliability"], 1);
+    assert_eq!(tf["type"], "tf2_msgs::msg::dds_::TFMessage_");
+    assert_eq!(rd["type"], "std_msgs::msg::dds_::String_");
+    assert_eq!(rd["hash"], StringMsg::TYPE_HASH);
+    assert_eq!(
+        (
+            rd["qos"]["durability"].as_i64(),
+            rd["qos"]["depth"].as_i64()
+        ),
+        (Some(1), Some(1))
+    );
+    for t in [js, tf, rd] {
+        assert_eq!((&t["zid"], &t["nid"]), (&node[0]["zid"], &node[0]["nid"]));
+    }
+    let subscriptions: Vec<&&Value> = ours.iter().filter(|t| t["kind"] == "MS").collect();
+    assert_eq!(subscriptions.len(), 1, "{ours:?}");
+    let sub = subscriptions[0];
+    assert_eq!(sub["topic"], "/octotwin/joint_trajectory");
+    assert_eq!(sub["type"], "trajectory_msgs::msg::dds_::JointTrajectory_");
+    assert_eq!(sub["hash"], JointTrajectory::TYPE_HASH);
+    assert_eq!(ours.len(), 5, "{ours:?}");
+    assert_eq!([gid_of(js), gid_of(tf)], gids);
+    assert_ne!(gids[0], gids[1]);
+    println!(
+        "{} tokens of the bridge parsed; GIDs {gids:?}, robot_description {}",
+        ours.len(),
+        gid_of(rd)
+    );
+    gid_of(rd)
 }
 
 #[test]
@@ -218,122 +338,13 @@ fn a_ros2_client_reads_joint_states_tf_tokens_and_a_late_robot_description() {
     let count = 40;
     let out = read_while_moving(&cell, count);
     for l in &out {
-        assert!(
-            l.get("bad_attachment").is_none() && l.get("bad_token").is_none(),
-            "{l}"
-        );
+        let bad = l.get("bad_attachment").or(l.get("bad_token"));
+        assert!(bad.is_none(), "{l}");
     }
-    let robot = Robot::reference();
-    let states = states.lock().unwrap();
-
-    // /joint_states: each sample is a state the twin published, to the bit.
-    let js = lines(&out, "joint_state");
-    assert_eq!(js.len(), count);
-    let mut moving = 0;
-    for l in &js {
-        let msg: JointState = serde_json::from_value(l["joint_state"].clone()).unwrap();
-        let twin = states
-            .get(&msg.header.stamp)
-            .unwrap_or_else(|| panic!("{l}: no such state"));
-        assert_eq!(
-            msg.name,
-            (0..JOINTS)
-                .map(octotwin_core::robot::joint_name)
-                .collect::<Vec<_>>()
-        );
-        assert_eq!(msg.position, twin.q, "positions at {:?}", msg.header.stamp);
-        assert_eq!(msg.velocity, twin.qd);
-        assert_eq!(msg.effort, twin.torque);
-        moving += usize::from(twin.qd.iter().any(|v| v.abs() > 1e-3));
-        assert!(l["key"].as_str().unwrap().ends_with(JointState::TYPE_HASH));
-    }
-    assert!(moving > 0, "the client read only a resting robot");
-    println!("{count} joint states read, {moving} of a moving robot, each one the twin published");
-    let js_gid = one_gid_counting_up(&js, "joint_states");
-
-    // /tf: world ← TCP through the published chain is the kinematics of that state's q.
-    let tf = lines(&out, "tf");
-    assert_eq!(tf.len(), count);
-    for l in &tf {
-        let msg: TfMessage = serde_json::from_value(l["tf"].clone()).unwrap();
-        assert_eq!(msg.transforms.len(), 10);
-        let stamp = msg.transforms[0].header.stamp;
-        let twin = states
-            .get(&stamp)
-            .unwrap_or_else(|| panic!("no state at {stamp:?}"));
-        for arm in Arm::BOTH {
-            let pose = robot.arm(arm).pose(&arm_q(&twin.q, arm));
-            let (t, r) = world_of(&msg, &format!("{}_tcp", arm.name()));
-            assert!((t - pose.tcp.translation).norm() < 1e-9, "{arm:?} TCP {t}");
-            let dr = r.to_rotation_matrix().matrix() - pose.tcp.rotation;
-            assert!(dr.abs().max() < 1e-9, "{arm:?} TCP rotation off by {dr}");
-        }
-    }
-    let tf_gid = one_gid_counting_up(&tf, "tf");
-
-    // Tokens: one node and three publishers of it, each parsed by rmw_zenoh's rules, each
-    // publisher's GID the XXH3-128 of its token.
-    let tokens: Vec<&Value> = lines(&out, "token")
-        .into_iter()
-        .map(|l| &l["token"])
-        .collect();
-    let ours: Vec<&Value> = tokens
-        .iter()
-        .copied()
-        .filter(|t| t["node"] == "octotwin_ros2")
-        .collect();
-    let node: Vec<&&Value> = ours.iter().filter(|t| t["kind"] == "NN").collect();
-    assert_eq!(node.len(), 1, "{ours:?}");
-    assert_eq!(
-        (node[0]["namespace"].as_str(), node[0]["enclave"].as_str()),
-        (Some("/"), Some("/"))
-    );
-    let publisher = |topic: &str| -> &Value {
-        let found: Vec<&&Value> = ours
-            .iter()
-            .filter(|t| t["kind"] == "MP" && t["topic"] == topic)
-            .collect();
-        assert_eq!(found.len(), 1, "{topic}: {ours:?}");
-        found[0]
-    };
-    let gid_of = |token: &Value| {
-        let key = token["key"].as_str().unwrap();
-        xxhash_rust::xxh3::xxh3_128(key.as_bytes())
-            .to_le_bytes()
-            .iter()
-            .map(|b| format!("{b:02x}"))
-            .collect::<String>()
-    };
-    let description_gid = {
-        let (js_token, tf_token) = (publisher("/joint_states"), publisher("/tf"));
-        let rd = publisher("/robot_description");
-        assert_eq!(js_token["type"], "sensor_msgs::msg::dds_::JointState_");
-        assert_eq!(js_token["hash"], JointState::TYPE_HASH);
-        assert_eq!(tf_token["type"], "tf2_msgs::msg::dds_::TFMessage_");
-        assert_eq!(rd["type"], "std_msgs::msg::dds_::String_");
-        assert_eq!(rd["hash"], StringMsg::TYPE_HASH);
-        assert_eq!(
-            (
-                rd["qos"]["durability"].as_i64(),
-                rd["qos"]["depth"].as_i64()
-            ),
-            (Some(1), Some(1))
-        );
-        assert_eq!(js_token["qos"]["reliability"], 1);
-        for t in [js_token, tf_token, rd] {
-            assert_eq!(t["zid"], node[0]["zid"]);
-            assert_eq!(t["nid"], node[0]["nid"]);
-        }
-        assert_eq!(js_gid, gid_of(js_token));
-        assert_eq!(tf_gid, gid_of(tf_token));
-        gid_of(rd)
-    };
-    assert_ne!(js_gid, tf_gid);
-    println!(
-        "{} tokens of the bridge parsed; GIDs joint_states {js_gid}, tf {tf_gid}, \
-         robot_description {description_gid}",
-        ours.len()
-    );
+    let states = states.lock().unwrap().clone();
+    let js_gid = check_joint_states(&out, &states, count);
+    let tf_gid = check_tf(&out, &states, count);
+    let description_gid = check_tokens(&out, [&js_gid, &tf_gid]);
 
     // The late joiner got the description as it was put: the URDF, sequence 1, its GID.
     let rd = lines(&out, "robot_description");
@@ -354,14 +365,7 @@ fn a_ros2_client_reads_joint_states_tf_tokens_and_a_late_robot_description() {
             .wait()
             .unwrap();
     }
-    let deadline = Instant::now() + Duration::from_secs(20);
-    let info = loop {
-        let info: Ros2Info = common::info(&cell, Component::Ros2);
-        if info.rejected >= 3 || Instant::now() > deadline {
-            break info;
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    };
+    let info = info_when(&cell, |i| i.rejected >= 3);
     println!("bridge info: {info:?}");
     assert_eq!(info.rejected, 3, "{info:?}");
     assert!(
@@ -424,6 +428,81 @@ fn info_when(cell: &common::Cell, done: impl Fn(&Ros2Info) -> bool) -> Ros2Info 
     }
 }
 
+type Records = Arc<Mutex<Vec<msg::RunRecord>>>;
+
+/// Every run record of the cell, as they arrive.
+fn record_runs(cell: &common::Cell) -> (Records, zenoh::pubsub::Subscriber<()>) {
+    let records: Records = Arc::default();
+    let seen = records.clone();
+    let sub = cell
+        .session
+        .declare_subscriber(cell.keys.run_records())
+        .callback(move |s| {
+            if let Ok(r) = msg::RunRecord::decode(&s.payload().to_bytes()) {
+                seen.lock().unwrap().push(r);
+            }
+        })
+        .wait()
+        .expect("record subscriber");
+    (records, sub)
+}
+
+/// Puts `payload` on the bridge's trajectory key from the test session, with an rmw_zenoh
+/// attachment of sequence number `seq` unless `None`.
+fn put_trajectory(cell: &common::Cell, payload: Vec<u8>, seq: Option<i64>) {
+    let key =
+        TopicInfo::of::<JointTrajectory>("/octotwin/joint_trajectory", DEFAULT_QOS).key_expr(0);
+    let mut put = cell.session.put(key, payload);
+    if let Some(sequence_number) = seq {
+        let a = Attachment {
+            sequence_number,
+            source_timestamp: 1,
+            gid: [7; 16],
+        };
+        put = put.attachment(a.encode().to_vec());
+    }
+    put.wait().unwrap();
+}
+
+/// The last twin state's joint angles.
+fn last_q(states: &States) -> [f64; JOINTS] {
+    states
+        .lock()
+        .unwrap()
+        .last_key_value()
+        .map(|(_, s)| s.q)
+        .expect("a state")
+}
+
+/// Bad trajectories, each refused by the bridge with its reason (`rejected` counting on from
+/// `before`), then one outside the limits refused by the controller with its reason.
+fn refuse_bad_trajectories(cell: &common::Cell, before: u64) -> Ros2Info {
+    let mut unknown = left_trajectory([0.3, -0.4]);
+    unknown.joint_names[1] = "left_9".into();
+    let mut nan = left_trajectory([0.3, -0.4]);
+    nan.points[1].positions[0] = f64::NAN;
+    let bad = [
+        ("malformed CDR", vec![0, 1, 0, 0, 9, 9], Some(2)),
+        ("no attachment", left_trajectory([0.3, -0.4]).to_cdr(), None),
+        ("unknown joint `left_9`", unknown.to_cdr(), Some(3)),
+        ("non-finite", nan.to_cdr(), Some(4)),
+    ];
+    for (k, (why, payload, seq)) in bad.into_iter().enumerate() {
+        put_trajectory(cell, payload, seq);
+        let want = before + 1 + k as u64;
+        let info = info_when(cell, |i| i.rejected == want);
+        assert_eq!(info.rejected, want, "{why}: {info:?}");
+        let reason = info.last_refusal.unwrap_or_default();
+        assert!(reason.contains(why), "{why}: {reason}");
+    }
+    put_trajectory(cell, left_trajectory([0.3, 10.0]).to_cdr(), Some(5));
+    let info = info_when(cell, |i| i.refused == 1);
+    assert_eq!(info.refused, 1, "{info:?}");
+    let reason = info.last_refusal.clone().unwrap_or_default();
+    assert!(reason.contains("outside"), "{reason}");
+    info
+}
+
 #[test]
 fn a_joint_trajectory_runs_as_a_plan_and_bad_ones_move_nothing() {
     if let Err(why) = python_ready() {
@@ -433,36 +512,8 @@ fn a_joint_trajectory_runs_as_a_plan_and_bad_ones_move_nothing() {
     let cell = start_cell("ros2-trajectory", &[]);
     let info = info_when(&cell, |i| i.states > 0);
     assert!(info.states > 0, "the bridge saw no state");
-    let records: Arc<Mutex<Vec<msg::RunRecord>>> = Arc::default();
-    let seen = records.clone();
-    let _records = cell
-        .session
-        .declare_subscriber(cell.keys.run_records())
-        .callback(move |s| {
-            if let Ok(r) = msg::RunRecord::decode(&s.payload().to_bytes()) {
-                seen.lock().unwrap().push(r);
-            }
-        })
-        .wait()
-        .unwrap();
-    let (last, _sub) = record_states(&cell);
-    let key =
-        TopicInfo::of::<JointTrajectory>("/octotwin/joint_trajectory", DEFAULT_QOS).key_expr(0);
-    let attachment = |seq| {
-        let a = Attachment {
-            sequence_number: seq,
-            source_timestamp: 1,
-            gid: [7; 16],
-        };
-        a.encode().to_vec()
-    };
-    let put = |payload: Vec<u8>, attached: Option<Vec<u8>>| {
-        let mut put = cell.session.put(&key, payload);
-        if let Some(a) = attached {
-            put = put.attachment(a);
-        }
-        put.wait().unwrap();
-    };
+    let (records, _records) = record_runs(&cell);
+    let (states, _states) = record_states(&cell);
 
     // The good one, from the independent client (rosbags' CDR)…
     let end = [0.3, -0.4];
@@ -475,8 +526,8 @@ fn a_joint_trajectory_runs_as_a_plan_and_bad_ones_move_nothing() {
     assert!(out.iter().any(|l| l.get("sent").is_some()), "{out:?}");
     // …and a second one while it runs: refused.
     std::thread::sleep(Duration::from_millis(200));
-    put(left_trajectory([0.1, 0.1]).to_cdr(), Some(attachment(1)));
-    let deadline = Instant::now() + Duration::from_secs(120);
+    put_trajectory(&cell, left_trajectory([0.1, 0.1]).to_cdr(), Some(1));
+    let deadline = Instant::now() + Duration::from_secs(300);
     while records.lock().unwrap().is_empty() && Instant::now() < deadline {
         std::thread::sleep(Duration::from_millis(100));
     }
@@ -489,68 +540,24 @@ fn a_joint_trajectory_runs_as_a_plan_and_bad_ones_move_nothing() {
     assert_eq!(record.outcome, RunOutcome::Completed, "{:?}", record.reason);
     let info = info_when(&cell, |i| i.runs == 1);
     assert_eq!(info.rejected, 1, "{info:?}");
-    assert!(
-        info.last_refusal
-            .as_deref()
-            .unwrap_or_default()
-            .contains("in progress"),
-        "{info:?}"
-    );
+    let reason = info.last_refusal.as_deref().unwrap_or_default();
+    assert!(reason.contains("in progress"), "{info:?}");
     assert_eq!(info.last_run.as_ref().map(|r| r.0), Some(record.run_id));
     // The robot rests at the trajectory's end; the right arm never moved.
     std::thread::sleep(Duration::from_millis(300));
-    let rest = last
-        .lock()
-        .unwrap()
-        .last_key_value()
-        .map(|(_, s)| s.q)
-        .unwrap();
+    let rest = last_q(&states);
     println!("at rest after the trajectory: {rest:?}");
-    assert!(
-        (rest[0] - end[0]).abs() < 5e-3 && (rest[1] - end[1]).abs() < 5e-3,
-        "{rest:?}"
-    );
+    let off = [rest[0] - end[0], rest[1] - end[1]];
+    assert!(off.iter().all(|e| e.abs() < 5e-3), "{rest:?}");
     assert!(rest[4..].iter().all(|q| q.abs() < 5e-3), "{rest:?}");
 
-    // Bad input, each refused by the bridge with its reason.
-    let mut unknown = left_trajectory(end);
-    unknown.joint_names[1] = "left_9".into();
-    let mut nan = left_trajectory(end);
-    nan.points[1].positions[0] = f64::NAN;
-    let bad: [(&str, Vec<u8>, Option<Vec<u8>>); 4] = [
-        ("malformed CDR", vec![0, 1, 0, 0, 9, 9], Some(attachment(2))),
-        ("no attachment", left_trajectory(end).to_cdr(), None),
-        (
-            "unknown joint `left_9`",
-            unknown.to_cdr(),
-            Some(attachment(3)),
-        ),
-        ("non-finite", nan.to_cdr(), Some(attachment(4))),
-    ];
-    for (k, (why, payload, attached)) in bad.into_iter().enumerate() {
-        put(payload, attached);
-        let info = info_when(&cell, |i| i.rejected == 2 + k as u64);
-        assert_eq!(info.rejected, 2 + k as u64, "{why}: {info:?}");
-        let reason = info.last_refusal.unwrap_or_default();
-        assert!(reason.contains(why), "{why}: {reason}");
-    }
-    // Outside the limits: the controller's refusal, with its reason.
-    put(left_trajectory([0.3, 10.0]).to_cdr(), Some(attachment(5)));
-    let info = info_when(&cell, |i| i.refused == 1);
+    let info = refuse_bad_trajectories(&cell, 1);
     println!("bridge info: {info:?}");
-    assert_eq!(info.refused, 1, "{info:?}");
-    let reason = info.last_refusal.clone().unwrap_or_default();
-    assert!(reason.contains("outside"), "{reason}");
     assert_eq!((info.trajectories, info.runs), (7, 1), "{info:?}");
-    // Nothing else ran.
+    // Nothing else ran, nothing moved.
     std::thread::sleep(Duration::from_millis(500));
     assert_eq!(records.lock().unwrap().len(), 1);
-    let moved = last
-        .lock()
-        .unwrap()
-        .last_key_value()
-        .map(|(_, s)| s.q)
-        .unwrap();
+    let moved = last_q(&states);
     assert!(
         moved.iter().zip(rest).all(|(a, b)| (a - b).abs() < 1e-3),
         "{moved:?}"

@@ -70,16 +70,9 @@ fn twin_state() -> msg::JointState {
     }
 }
 
-#[test]
-fn rosbags_writes_and_reads_the_same_cdr() {
-    let version = match python_with_rosbags() {
-        Ok(v) => v,
-        Err(why) => {
-            println!("SKIPPED: {why}");
-            return;
-        }
-    };
-    println!("python3 with rosbags {version}");
+/// The messages compared: what the bridge publishes for a twin state, edge cases, and a
+/// trajectory as a ROS host would send one.
+fn cases() -> Vec<Value> {
     let (urdf, _) = Robot::reference_texts();
     let converter = Converter::new(Robot::reference(), urdf).unwrap();
     let state = twin_state();
@@ -112,7 +105,7 @@ fn rosbags_writes_and_reads_the_same_cdr() {
         },
         ..JointState::default()
     };
-    let cases = vec![
+    vec![
         case("joint_states", &converter.joint_state(&state).unwrap()),
         case("empty_joint_state", &empty),
         case("tf", &converter.tf(&state).unwrap()),
@@ -126,7 +119,20 @@ fn rosbags_writes_and_reads_the_same_cdr() {
             },
         ),
         case("empty_tf", &TfMessage::default()),
-    ];
+    ]
+}
+
+#[test]
+fn rosbags_writes_and_reads_the_same_cdr() {
+    let version = match python_with_rosbags() {
+        Ok(v) => v,
+        Err(why) => {
+            println!("SKIPPED: {why}");
+            return;
+        }
+    };
+    println!("python3 with rosbags {version}");
+    let cases = cases();
     let mut child = Command::new("python3")
         .arg(SCRIPT)
         .stdin(Stdio::piped())
