@@ -377,13 +377,62 @@ fn a_ros2_client_reads_joint_states_tf_tokens_and_a_late_robot_description() {
 }
 
 #[test]
-fn the_rate_option_decimates_in_the_twins_time() {
+fn the_rate_namespace_and_domain_options() {
     if let Err(why) = python_ready() {
         println!("SKIPPED: {why}");
         return;
     }
-    let cell = start_cell("ros2-rate", &["--rate", "50"]);
-    let out = read_while_moving(&cell, 12);
+    let args = [
+        "--rate",
+        "50",
+        "--namespace",
+        "/cellA/twin",
+        "--domain",
+        "3",
+    ];
+    let cell = start_cell("ros2-rate", &args);
+    let client = cell.client();
+    octotwin_core::client::block_on(client.send(&moving_plan(72)))
+        .unwrap()
+        .expect("the plan accepted");
+    let client_args = [
+        "--count",
+        "12",
+        "--namespace",
+        "/cellA/twin",
+        "--domain",
+        "3",
+    ];
+    let client_args: Vec<String> = client_args.iter().map(|a| a.to_string()).collect();
+    let out = run_client(&cell, &client_args, Duration::from_secs(120));
+    // Keys under domain 3 and the namespace (the client subscribed there and got samples);
+    // tokens with the namespace mangled and the topics in it.
+    let tokens: Vec<&Value> = lines(&out, "token")
+        .into_iter()
+        .map(|l| &l["token"])
+        .collect();
+    assert_eq!(tokens.len(), 5, "{tokens:?}");
+    for t in &tokens {
+        assert_eq!(
+            (t["domain"].as_i64(), t["namespace"].as_str()),
+            (Some(3), Some("/cellA/twin"))
+        );
+        assert!(
+            t["key"]
+                .as_str()
+                .unwrap()
+                .contains("/%cellA%twin/octotwin_ros2"),
+            "{t}"
+        );
+        if t["kind"] != "NN" {
+            assert!(
+                t["topic"].as_str().unwrap().starts_with("/cellA/twin/"),
+                "{t}"
+            );
+        }
+    }
+    let rd = lines(&out, "robot_description");
+    assert!(!rd.is_empty(), "no robot description in the namespace");
     let stamps: Vec<f64> = lines(&out, "joint_state")
         .iter()
         .map(|l| {
@@ -395,6 +444,7 @@ fn the_rate_option_decimates_in_the_twins_time() {
     println!("stamp gaps at --rate 50: {gaps:?}");
     // Never faster than 50 Hz; in lockstep every state reaches the bridge, so each gap is
     // exactly 20 control periods.
+    assert_eq!(gaps.len(), 11);
     for gap in &gaps {
         assert!((gap - 0.020).abs() < 1e-6, "{gaps:?}");
     }

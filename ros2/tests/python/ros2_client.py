@@ -39,9 +39,18 @@ def emit(obj):
         print(json.dumps(obj), flush=True)
 
 
+NAMESPACE = "/"
+
+
+def qualified(topic):
+    """A root topic name moved into the namespace of the bridge (--namespace)."""
+    return topic if NAMESPACE == "/" else NAMESPACE + topic
+
+
 def data_key(domain, topic, typename):
     """rmw_zenoh: <domain>/<topic without outer '/'>/<pkg>::msg::dds_::<Name>_/<RIHS01 hash>."""
     pkg, sub, name = typename.split("/")
+    topic = qualified(topic)
     return f"{domain}/{topic.strip('/')}/{pkg}::{sub}::dds_::{name}_/{STORE.hash_rihs01(typename)}"
 
 
@@ -199,10 +208,13 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("-e", "--connect", action="append", default=[])
     ap.add_argument("--domain", type=int, default=0)
+    ap.add_argument("--namespace", default="/", help="the bridge's ROS namespace")
     ap.add_argument("--count", type=int, default=20)
     ap.add_argument("--timeout", type=float, default=60.0)
     ap.add_argument("--send-trajectory", metavar="JSON")
     args = ap.parse_args()
+    global NAMESPACE
+    NAMESPACE = args.namespace
     conf = zenoh.Config()
     conf.insert_json5("mode", '"peer"')
     conf.insert_json5("scouting/multicast/enabled", "false")
