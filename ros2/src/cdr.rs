@@ -36,6 +36,9 @@ pub enum CdrError {
         /// The most elements the rest of the payload could hold.
         room: usize,
     },
+    /// The payload holds something this implementation does not carry.
+    #[error("{0} is not supported")]
+    Unsupported(&'static str),
     /// Bytes are left after the message (beyond the padding to four bytes).
     #[error("{0} bytes left over after the message")]
     Trailing(usize),
@@ -66,6 +69,11 @@ impl Writer {
         while !(self.buf.len() - ENCAPSULATION_LE.len()).is_multiple_of(n) {
             self.buf.push(0);
         }
+    }
+
+    /// Bytes without alignment or count (`uint8`, `int8`, `bool`, `uint8[N]`).
+    pub fn bytes(&mut self, b: &[u8]) {
+        self.buf.extend(b);
     }
 
     /// A `uint16`.
@@ -173,6 +181,12 @@ impl<'a> Reader<'a> {
         self.align(N, field)?;
         let bytes = self.take(N, field)?;
         // `take` returned exactly N bytes.
+        Ok(bytes.try_into().unwrap_or([0; N]))
+    }
+
+    /// `N` bytes without alignment or count (`uint8`, `int8`, `bool`, `uint8[N]`).
+    pub fn fixed<const N: usize>(&mut self, field: &'static str) -> Result<[u8; N], CdrError> {
+        let bytes = self.take(N, field)?;
         Ok(bytes.try_into().unwrap_or([0; N]))
     }
 

@@ -14,6 +14,8 @@
 //!   which the workspace already builds for rerun);
 //! - [`bridge`]: twin states → `sensor_msgs/JointState` and `tf2_msgs/TFMessage`;
 //! - [`trajectory`]: `trajectory_msgs/JointTrajectory` → an octotwin plan;
+//! - [`action`], [`action_server`]: `control_msgs/action/FollowJointTrajectory` — its
+//!   services' and topics' types, and the server on Zenoh;
 //! - [`node`]: the Zenoh node publishing them, `robot_description` for late joiners, and the
 //!   trajectory subscription that submits plans to the controller.
 //!
@@ -23,6 +25,8 @@
 //! build time, and it has no `control_msgs` (FollowJointTrajectory) anyway; what the bridge
 //! needs of it is the few hundred lines here.
 
+pub mod action;
+pub mod action_server;
 pub mod bridge;
 pub mod cdr;
 pub mod msgs;

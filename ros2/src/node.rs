@@ -31,8 +31,11 @@ use zenoh::qos::CongestionControl;
 use zenoh::query::{Query, Queryable};
 use zenoh::{Session, Wait};
 
+use crate::action::{GoalIdRequest, GoalInfo, SendGoalRequest, error_code};
+use crate::action_server;
+use crate::action_server::{ActionServer, Service};
 use crate::bridge::{Converter, Decimator};
-use crate::msgs::{JointState, JointTrajectory, RosMessage, StringMsg, TfMessage};
+use crate::msgs::{JointState, JointTrajectory, RosMessage, StringMsg, TfMessage, Time};
 use crate::rmw::{
     Attachment, DEFAULT_QOS, Durability, EntityKind, NodeId, Qos, Reliability, Token, TopicInfo,
     now_ns, qualify,
@@ -84,6 +87,10 @@ pub struct Ros2Info {
     pub runs: u64,
     /// The last of them: run id, outcome and its reason.
     pub last_run: Option<(u64, msg::RunOutcome, Option<String>)>,
+    /// FollowJointTrajectory goals received.
+    pub goals: u64,
+    /// Cancel requests (refused: see the action server's docs).
+    pub cancels_refused: u64,
 }
 
 /// What the bridge's thread gets from the callbacks.
@@ -96,10 +103,12 @@ enum Event {
     PlanAnswer(u64, Result<(), SubmitError>),
     /// A run record of the cell.
     Record(Vec<u8>),
+    /// A query to one of the action's services.
+    Action(Service, Query),
 }
 
 /// A ROS 2 publisher: its Zenoh publisher, its liveliness token, its GID and its counter.
-struct RosPublisher {
+pub(crate) struct RosPublisher {
     topic: TopicInfo,
     key: String,
     publisher: Publisher<'static>,
@@ -110,7 +119,7 @@ struct RosPublisher {
 
 impl RosPublisher {
     /// Declares the publisher of `topic` as entity `eid` of `node`, with its token.
-    fn declare(
+    pub(crate) fn declare(
         session: &Session,
         node: &NodeId,
         eid: u64,
@@ -158,7 +167,7 @@ impl RosPublisher {
 
     /// Publishes `msg` with its attachment; returns the attachment, or `None` if the put
     /// failed (logged).
-    fn put<T: RosMessage>(&mut self, msg: &T) -> Option<Attachment> {
+    pub(crate) fn put<T: RosMessage>(&mut self, msg: &T) -> Option<Attachment> {
         let attachment = self.next_attachment();
         let sent = self
             .publisher
@@ -243,11 +252,12 @@ struct Node {
     tf: RosPublisher,
     _description: Description,
     _trajectory: (Subscriber<()>, LivelinessToken),
+    action: ActionServer,
 }
 
 impl Node {
-    /// Declares the node `node` with its publishers (entity ids 1, 2, 3 after the node's 0)
-    /// and its trajectory subscription (4), which queues on `tx`.
+    /// Declares the node `node` with its publishers (entity ids 1, 2, 3 after the node's 0),
+    /// its trajectory subscription (4) and the action (5–9), which queue on `tx`.
     fn declare(
         session: &Session,
         node: &NodeId,
@@ -279,6 +289,11 @@ impl Node {
             tf: RosPublisher::declare(session, node, 2, tf)?,
             _description: Description::declare(session, node, 3, urdf, replies)?,
             _trajectory: subscribe_trajectories(session, node, 4, tx)?,
+            action: ActionServer::declare(session, node, 5, {
+                let tx = tx.clone();
+                // A full queue drops the query: the client's call times out.
+                move |service, query| drop(tx.try_send(Event::Action(service, query)))
+            })?,
         })
     }
 }
@@ -477,8 +492,9 @@ impl Bridge<'_> {
                     );
                 }
                 Ok(Event::Trajectory(payload)) => self.trajectory(payload),
-                Ok(Event::PlanAnswer(run_id, answer)) => self.plan_answer(run_id, answer),
-                Ok(Event::Record(bytes)) => self.record(&bytes),
+                Ok(Event::PlanAnswer(run_id, answer)) => self.plan_answer(run_id, answer, node),
+                Ok(Event::Record(bytes)) => self.record(&bytes, node),
+                Ok(Event::Action(service, query)) => self.action(service, query, node),
                 Err(RecvTimeoutError::Timeout) => {}
                 Err(RecvTimeoutError::Disconnected) => break,
             }
@@ -495,6 +511,9 @@ impl Bridge<'_> {
         };
         self.info.states += 1;
         self.q_now = Some(state.q);
+        if let Some(stamp) = Time::from_secs(state.sim_time) {
+            node.action.state(self.running, stamp, &state.q, &state.qd);
+        }
         if !self.decimator.admit(state.sim_time) {
             return;
         }
@@ -531,22 +550,25 @@ impl Bridge<'_> {
                 .ok_or("no twin state yet: the start is unknown")?;
             crate::trajectory::to_plan(&traj, &q_now, fresh_run_id())
         });
-        let plan = match plan {
-            Ok(plan) => plan,
-            Err(reason) => {
-                let kind = "JointTrajectory";
-                let key = "octotwin/joint_trajectory";
-                self.rejected.reject(
-                    key,
-                    &DecodeError::Invalid {
-                        kind,
-                        reason: reason.clone(),
-                    },
-                );
-                self.info.last_refusal = Some(reason);
-                return;
-            }
+        match plan {
+            Ok(plan) => self.submit(plan),
+            Err(reason) => self.refuse("JointTrajectory", "octotwin/joint_trajectory", reason),
+        }
+    }
+
+    /// Counts and logs input the bridge refuses, keeping the reason for the info.
+    fn refuse(&mut self, kind: &'static str, key: &str, reason: String) {
+        let err = DecodeError::Invalid {
+            kind,
+            reason: reason.clone(),
         };
+        self.rejected.reject(key, &err);
+        self.info.last_refusal = Some(reason);
+    }
+
+    /// Sends `plan` to the controller from a thread of its own; the run is in progress from
+    /// now until its record (or the controller's refusal).
+    fn submit(&mut self, plan: msg::Plan) {
         self.running = Some(plan.run_id);
         let (session, keys) = (self.session.clone(), self.keys.clone());
         let events = self.events.clone();
@@ -565,7 +587,7 @@ impl Bridge<'_> {
 
     /// Counts the controller's refusal of a trajectory's plan (an acceptance waits for the
     /// record).
-    fn plan_answer(&mut self, run_id: u64, answer: Result<(), SubmitError>) {
+    fn plan_answer(&mut self, run_id: u64, answer: Result<(), SubmitError>, node: &mut Node) {
         if let Err(e) = answer {
             tracing::warn!(run_id, "trajectory not run: {e}");
             self.info.refused += 1;
@@ -573,20 +595,86 @@ impl Bridge<'_> {
             if self.running == Some(run_id) {
                 self.running = None;
             }
+            let code = error_code::INVALID_GOAL;
+            node.action.run_ended(run_id, false, code, e.to_string());
         }
     }
 
     /// The end of the trajectory's run, if this is its record (other runs' records are not
     /// the bridge's business).
-    fn record(&mut self, bytes: &[u8]) {
+    fn record(&mut self, bytes: &[u8], node: &mut Node) {
         let Ok(record) = RunRecord::decode(bytes) else {
             return;
         };
         if self.running == Some(record.run_id) {
             self.running = None;
             self.info.runs += 1;
+            let completed = record.outcome == msg::RunOutcome::Completed;
+            let reason = record
+                .reason
+                .clone()
+                .unwrap_or_else(|| format!("{:?}", record.outcome));
+            let code = error_code::PATH_TOLERANCE_VIOLATED;
+            node.action
+                .run_ended(record.run_id, completed, code, reason);
             self.info.last_run = Some((record.run_id, record.outcome, record.reason));
         }
+    }
+
+    /// A query to the action: a goal, a result request or a cancel request.
+    fn action(&mut self, service: Service, query: Query, node: &mut Node) {
+        let key = query.key_expr().to_string();
+        let refused = |bridge: &mut Self, query: &Query, reason: String| {
+            if let Err(e) = query.reply_err(reason.clone().into_bytes()).wait() {
+                tracing::warn!("replying on {}: {e}", query.key_expr());
+            }
+            bridge.refuse("FollowJointTrajectory", &key, reason);
+        };
+        match service {
+            Service::SendGoal => match action_server::request::<SendGoalRequest>(&query) {
+                Ok((attachment, request)) => {
+                    self.info.goals += 1;
+                    let plan = self.goal_plan(&request);
+                    let joints = joints_of(&request.goal.trajectory.joint_names);
+                    let run = plan.as_ref().map(|p| p.run_id).map_err(Clone::clone);
+                    node.action
+                        .accept(&query, &attachment, request.goal_id, joints, run);
+                    match plan {
+                        Ok(plan) => self.submit(plan),
+                        Err((_, reason)) => self.refuse("FollowJointTrajectory", &key, reason),
+                    }
+                }
+                Err(reason) => refused(self, &query, reason),
+            },
+            Service::GetResult => match action_server::request::<GoalIdRequest>(&query) {
+                Ok((attachment, r)) => node.action.get_result(query, attachment, r.goal_id),
+                Err(reason) => refused(self, &query, reason),
+            },
+            Service::CancelGoal => match action_server::request::<GoalInfo>(&query) {
+                Ok((attachment, _)) => {
+                    self.info.cancels_refused += 1;
+                    node.action.cancel(&query, &attachment);
+                }
+                Err(reason) => refused(self, &query, reason),
+            },
+        }
+    }
+
+    /// The plan of a goal, or its error code and reason.
+    fn goal_plan(&self, request: &SendGoalRequest) -> Result<msg::Plan, (i32, String)> {
+        let trajectory = &request.goal.trajectory;
+        crate::trajectory::joint_indices(&trajectory.joint_names)
+            .map_err(|r| (error_code::INVALID_JOINTS, r))?;
+        let invalid = |r| (error_code::INVALID_GOAL, r);
+        if self.running.is_some() {
+            return Err(invalid(
+                "a run is in progress: send the goal when it has ended".into(),
+            ));
+        }
+        let q_now = self
+            .q_now
+            .ok_or_else(|| invalid("no twin state yet".into()))?;
+        crate::trajectory::to_plan(trajectory, &q_now, fresh_run_id()).map_err(invalid)
     }
 
     fn info_now(&self, dropped: &AtomicU64, replies: &AtomicU64) -> Ros2Info {
@@ -597,4 +685,16 @@ impl Bridge<'_> {
             ..self.info.clone()
         }
     }
+}
+
+/// The goal's joints by index and name (the known ones; unknown names end the goal first).
+fn joints_of(names: &[String]) -> Vec<(usize, String)> {
+    names
+        .iter()
+        .filter_map(|n| {
+            let j =
+                (0..octotwin_core::JOINTS).find(|j| octotwin_core::robot::joint_name(*j) == *n)?;
+            Some((j, n.clone()))
+        })
+        .collect()
 }

@@ -81,7 +81,7 @@ pub fn to_plan(traj: &JointTrajectory, q_now: &JointVec, run_id: u64) -> Result<
 }
 
 /// The joint index of each name, refusing unknown and repeated names.
-fn joint_indices(names: &[String]) -> Result<Vec<usize>, String> {
+pub fn joint_indices(names: &[String]) -> Result<Vec<usize>, String> {
     let mut indices = Vec::with_capacity(names.len());
     for name in names {
         let j = (0..JOINTS)

@@ -16,6 +16,7 @@ use nalgebra::{UnitQuaternion, Vector3};
 use octotwin_core::kinematics::arm_q;
 use octotwin_core::msg::{self, Plan, RunOutcome};
 use octotwin_core::{Arm, Component, JOINTS, Message, Robot, SCHEMA_VERSION};
+use octotwin_ros2::action::FjtGoal;
 use octotwin_ros2::msgs::{
     Duration as RosDuration, JointState, JointTrajectory, JointTrajectoryPoint, RosMessage,
     StringMsg, TfMessage, Time,
@@ -258,8 +259,9 @@ fn gid_of(token: &Value) -> String {
     gid.iter().map(|b| format!("{b:02x}")).collect()
 }
 
-/// One node token, three publisher tokens and one subscription token of it, as rmw_zenoh's
-/// rules parsed them, each
+/// One node token and the tokens of its entities (three publishers, the trajectory
+/// subscription, the action's three services and two publishers), as rmw_zenoh's rules
+/// parsed them, each
 /// publisher's GID (`gids`: joint states, TF) the XXH3-128 of its token; returns the
 /// description publisher's GID.
 fn check_tokens(out: &[Value], gids: [&str; 2]) -> String {
@@ -312,7 +314,20 @@ fn check_tokens(out: &[Value], gids: [&str; 2]) -> String {
     assert_eq!(sub["topic"], "/octotwin/joint_trajectory");
     assert_eq!(sub["type"], "trajectory_msgs::msg::dds_::JointTrajectory_");
     assert_eq!(sub["hash"], JointTrajectory::TYPE_HASH);
-    assert_eq!(ours.len(), 5, "{ours:?}");
+    // The action: three service servers and its feedback and status publishers.
+    let services: BTreeSet<&str> = ours
+        .iter()
+        .filter(|t| t["kind"] == "SS")
+        .map(|t| t["topic"].as_str().unwrap())
+        .collect();
+    let action = "/octotwin/follow_joint_trajectory/_action";
+    let want: BTreeSet<String> = ["cancel_goal", "get_result", "send_goal"]
+        .map(|s| format!("{action}/{s}"))
+        .into();
+    assert_eq!(services, want.iter().map(String::as_str).collect());
+    publisher(&format!("{action}/feedback"));
+    publisher(&format!("{action}/status"));
+    assert_eq!(ours.len(), 10, "{ours:?}");
     assert_eq!([gid_of(js), gid_of(tf)], gids);
     assert_ne!(gids[0], gids[1]);
     println!(
@@ -411,7 +426,7 @@ fn the_rate_namespace_and_domain_options() {
         .into_iter()
         .map(|l| &l["token"])
         .collect();
-    assert_eq!(tokens.len(), 5, "{tokens:?}");
+    assert_eq!(tokens.len(), 10, "{tokens:?}");
     for t in &tokens {
         assert_eq!(
             (t["domain"].as_i64(), t["namespace"].as_str()),
@@ -611,5 +626,128 @@ fn a_joint_trajectory_runs_as_a_plan_and_bad_ones_move_nothing() {
     assert!(
         moved.iter().zip(rest).all(|(a, b)| (a - b).abs() < 1e-3),
         "{moved:?}"
+    );
+}
+
+/// A FollowJointTrajectory goal of `trajectory` as the client's JSON (the Rust types leave
+/// out the empty multi-DOF points).
+fn goal_json(trajectory: JointTrajectory) -> String {
+    let mut goal = serde_json::to_value(FjtGoal {
+        trajectory,
+        ..FjtGoal::default()
+    })
+    .unwrap();
+    goal["multi_dof_trajectory"]["points"] = serde_json::json!([]);
+    goal.to_string()
+}
+
+/// The client's result line of goal `i`.
+fn result_of(out: &[Value], i: usize) -> &Value {
+    lines(out, "result")
+        .into_iter()
+        .find(|l| l["goal"] == i)
+        .unwrap_or_else(|| panic!("no result of goal {i}: {out:?}"))
+}
+
+#[test]
+fn follow_joint_trajectory_goals_end_with_their_ros_error_codes() {
+    if let Err(why) = python_ready() {
+        println!("SKIPPED: {why}");
+        return;
+    }
+    let cell = start_cell("ros2-action", &[]);
+    let info = info_when(&cell, |i| i.states > 0);
+    assert!(info.states > 0, "the bridge saw no state");
+    let (records, _records) = record_runs(&cell);
+    let (states, _states) = record_states(&cell);
+    let end = [-0.3, 0.35];
+    let mut unknown = left_trajectory(end);
+    unknown.joint_names[0] = "left_9".into();
+    let mut args = Vec::new();
+    for goal in [left_trajectory(end), unknown, left_trajectory([0.3, 10.0])] {
+        args.extend(["--goal".to_string(), goal_json(goal)]);
+    }
+    args.push("--cancel".into());
+    let out = run_client(&cell, &args, Duration::from_secs(600));
+    for l in &out {
+        println!("{l}");
+    }
+    for i in 0..3 {
+        let accepted = lines(&out, "accepted").into_iter().find(|l| l["goal"] == i);
+        assert_eq!(
+            accepted.map(|l| &l["accepted"]),
+            Some(&Value::Bool(true)),
+            "{out:?}"
+        );
+    }
+    // Cancelling is refused (ERROR_REJECTED); the goal runs on.
+    assert_eq!(lines(&out, "cancel")[0]["cancel"], 1, "{out:?}");
+    // The good goal: executing, then succeeded, with feedback of its two joints.
+    let good = result_of(&out, 0);
+    assert_eq!(
+        (
+            good["status"].as_i64(),
+            good["result"]["error_code"].as_i64()
+        ),
+        (Some(4), Some(0)),
+        "{good}"
+    );
+    assert_eq!(good["statuses"], serde_json::json!([2, 4]), "{good}");
+    assert!(good["feedback"].as_u64().unwrap() > 0, "{good}");
+    assert_eq!(
+        good["last_feedback"]["joint_names"],
+        serde_json::json!(["left_1", "left_2"])
+    );
+    let rest = last_q(&states);
+    println!("at rest after the goal: {rest:?}");
+    assert!(
+        (rest[0] - end[0]).abs() < 5e-3 && (rest[1] - end[1]).abs() < 5e-3,
+        "{rest:?}"
+    );
+    // An unknown joint: INVALID_JOINTS; outside the limits: INVALID_GOAL with the
+    // controller's reason. Both aborted, neither ran.
+    let joints = result_of(&out, 1);
+    assert_eq!(
+        (
+            joints["status"].as_i64(),
+            joints["result"]["error_code"].as_i64()
+        ),
+        (Some(6), Some(-2))
+    );
+    assert!(
+        joints["result"]["error_string"]
+            .as_str()
+            .unwrap()
+            .contains("left_9"),
+        "{joints}"
+    );
+    let limits = result_of(&out, 2);
+    assert_eq!(
+        (
+            limits["status"].as_i64(),
+            limits["result"]["error_code"].as_i64()
+        ),
+        (Some(6), Some(-1))
+    );
+    assert!(
+        limits["result"]["error_string"]
+            .as_str()
+            .unwrap()
+            .contains("outside"),
+        "{limits}"
+    );
+    assert_eq!(records.lock().unwrap().len(), 1, "one run only");
+    let info: Ros2Info = common::info(&cell, Component::Ros2);
+    println!("bridge info: {info:?}");
+    assert_eq!(
+        (
+            info.goals,
+            info.cancels_refused,
+            info.rejected,
+            info.refused,
+            info.runs
+        ),
+        (3, 1, 1, 1, 1),
+        "{info:?}"
     );
 }

@@ -7,7 +7,10 @@ and parses them, and joins /robot_description late, as an rmw_zenoh transient-lo
 subscription does (a zenoh-ext advanced subscriber with history and late-publisher
 detection). With --send-trajectory it instead publishes one trajectory_msgs/JointTrajectory
 (given as JSON, serialised by rosbags) on /octotwin/joint_trajectory, with an attachment and
-a publisher token of its own, as `ros2 topic pub` would. Prints one JSON object per line;
+a publisher token of its own, as `ros2 topic pub` would. With --goal it is a
+FollowJointTrajectory action client: it sends each goal, asks for its result (held by the
+server until the run ends), counts the feedback and prints the results; --cancel asks to
+cancel the first goal. Prints one JSON object per line;
 the Rust test checks them.
 """
 
@@ -19,14 +22,13 @@ import sys
 import threading
 import time
 
+import numpy as np
 import zenoh
 import zenoh.ext
-from rosbags.typesys import Stores, get_typestore
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from rosbags_roundtrip import build  # noqa: E402  (the same JSON → rosbags message builder)
-
-STORE = get_typestore(Stores.ROS2_JAZZY)
+# The same JSON → rosbags message builder, on the same type store.
+from rosbags_roundtrip import STORE, build  # noqa: E402
 TRAJECTORY = "trajectory_msgs/msg/JointTrajectory"
 JOINT_STATE = "sensor_msgs/msg/JointState"
 TF = "tf2_msgs/msg/TFMessage"
@@ -204,6 +206,148 @@ def send_trajectory(session, domain, value):
     live.undeclare()
 
 
+ACTION = "control_msgs/action/FollowJointTrajectory"
+ACTION_DEFS = {
+    "control_msgs/msg/JointTolerance":
+        "string name\nfloat64 position\nfloat64 velocity\nfloat64 acceleration",
+    "control_msgs/msg/JointComponentTolerance":
+        "uint16 X_AXIS=1\nuint16 Y_AXIS=2\nuint16 Z_AXIS=3\nuint16 TRANSLATION=4\n"
+        "uint16 ROTATION=5\nstring joint_name\nuint16 component\nfloat64 position\n"
+        "float64 velocity\nfloat64 acceleration",
+    ACTION + "_Goal":
+        "trajectory_msgs/JointTrajectory trajectory\n"
+        "trajectory_msgs/MultiDOFJointTrajectory multi_dof_trajectory\n"
+        "control_msgs/JointTolerance[] path_tolerance\n"
+        "control_msgs/JointComponentTolerance[] component_path_tolerance\n"
+        "control_msgs/JointTolerance[] goal_tolerance\n"
+        "control_msgs/JointComponentTolerance[] component_goal_tolerance\n"
+        "builtin_interfaces/Duration goal_time_tolerance",
+    ACTION + "_Result":
+        "int32 SUCCESSFUL=0\nint32 INVALID_GOAL=-1\nint32 INVALID_JOINTS=-2\n"
+        "int32 OLD_HEADER_TIMESTAMP=-3\nint32 PATH_TOLERANCE_VIOLATED=-4\n"
+        "int32 GOAL_TOLERANCE_VIOLATED=-5\nint32 error_code\nstring error_string",
+    ACTION + "_Feedback":
+        "std_msgs/Header header\nstring[] joint_names\n"
+        "trajectory_msgs/JointTrajectoryPoint desired\ntrajectory_msgs/JointTrajectoryPoint actual\n"
+        "trajectory_msgs/JointTrajectoryPoint error\nstring[] multi_dof_joint_names\n"
+        "trajectory_msgs/MultiDOFJointTrajectoryPoint multi_dof_desired\n"
+        "trajectory_msgs/MultiDOFJointTrajectoryPoint multi_dof_actual\n"
+        "trajectory_msgs/MultiDOFJointTrajectoryPoint multi_dof_error",
+    ACTION + "_SendGoal_Request":
+        "unique_identifier_msgs/UUID goal_id\ncontrol_msgs/action/FollowJointTrajectory_Goal goal",
+    ACTION + "_SendGoal_Response": "bool accepted\nbuiltin_interfaces/Time stamp",
+    ACTION + "_GetResult_Request": "unique_identifier_msgs/UUID goal_id",
+    ACTION + "_GetResult_Response":
+        "int8 status\ncontrol_msgs/action/FollowJointTrajectory_Result result",
+    ACTION + "_FeedbackMessage":
+        "unique_identifier_msgs/UUID goal_id\ncontrol_msgs/action/FollowJointTrajectory_Feedback feedback",
+    # rosbags keeps a service's halves as messages (it would spell srv/ ones srv/msg/).
+    "action_msgs/msg/CancelGoal_Request": "action_msgs/GoalInfo goal_info",
+    "action_msgs/msg/CancelGoal_Response":
+        "int8 ERROR_NONE=0\nint8 ERROR_REJECTED=1\nint8 ERROR_UNKNOWN_GOAL_ID=2\n"
+        "int8 ERROR_GOAL_TERMINATED=3\nint8 return_code\naction_msgs/GoalInfo[] goals_canceling",
+}
+# Service type hashes (the service, not its request): computed from the Jazzy definitions
+# by REP 2016 (rosbags computes message hashes only); the status hash comes from rosbags.
+SERVICE_HASHES = {
+    "send_goal": "RIHS01_b13789dddc325a7a962825c45e28c77d37237ec129dd0c34dc5994562938c57f",
+    "get_result": "RIHS01_e3ceb38e3e1867c8dc0f46014df26e90eb93422f27e9e97f936e07f94be4bc8b",
+    "cancel_goal": "RIHS01_573d8b0a534451d7bc2ac8c5ffde8ac14b8593b7001175d0cd6516dcbeb8689a",
+}
+FEEDBACK_HASH = "RIHS01_80398fcb9674a79081a9906e2ccf0c804dd7cb15e22e362e606ee87186beab71"
+
+
+def register_action_types():
+    from rosbags.typesys import get_types_from_msg
+    types = {}
+    for name, text in ACTION_DEFS.items():
+        types.update(get_types_from_msg(text, name))
+    STORE.register(types)
+
+
+def action_key(domain, leaf, dds_type, hash_):
+    return f"{domain}/" + qualified("/octotwin/follow_joint_trajectory").strip("/") + \
+        f"/_action/{leaf}/{dds_type}/{hash_}"
+
+
+class ServiceClient:
+    """Calls services as an rmw_zenoh client does: a get with the request's CDR and an
+    attachment (sequence number, time, the client's GID); checks the reply's attachment."""
+
+    def __init__(self, session):
+        self.session, self.seq, self.gid = session, 0, secrets.token_bytes(16)
+
+    def call(self, key, typename, request, timeout):
+        self.seq += 1
+        attachment = (self.seq.to_bytes(8, "little") + time.time_ns().to_bytes(8, "little")
+                      + bytes([16]) + self.gid)
+        payload = bytes(STORE.serialize_cdr(request, typename + "_Request"))
+        for reply in self.session.get(key, payload=payload, attachment=attachment, timeout=timeout):
+            if reply.ok is None:
+                return None, f"error reply: {reply.err.payload.to_bytes()!r}"
+            att, why = attachment_of(reply.ok)
+            if att is None or att[0] != self.seq or att[2] != self.gid.hex():
+                return None, f"reply attachment {att} {why}: not the request's seq and GID"
+            return STORE.deserialize_cdr(reply.ok.payload.to_bytes(), typename + "_Response"), None
+        return None, "no reply"
+
+
+def attachment_of(sample):
+    return attachment(sample)
+
+
+def run_goals(session, domain, goals, cancel):
+    register_action_types()
+    T = STORE.types
+    feedback, statuses = {}, []
+
+    def on_feedback(sample):
+        msg = STORE.deserialize_cdr(sample.payload.to_bytes(), ACTION + "_FeedbackMessage")
+        feedback.setdefault(bytes(msg.goal_id.uuid).hex(), []).append(plain(msg.feedback))
+
+    def on_status(sample):
+        msg = STORE.deserialize_cdr(sample.payload.to_bytes(), "action_msgs/msg/GoalStatusArray")
+        statuses.append([(bytes(s.goal_info.goal_id.uuid).hex(), int(s.status))
+                         for s in msg.status_list])
+
+    subs = [session.declare_subscriber(action_key(domain, "feedback",
+            "control_msgs::action::dds_::FollowJointTrajectory_FeedbackMessage_", FEEDBACK_HASH),
+            on_feedback),
+            session.declare_subscriber(action_key(domain, "status",
+            "action_msgs::msg::dds_::GoalStatusArray_",
+            STORE.hash_rihs01("action_msgs/msg/GoalStatusArray")), on_status)]
+    client = ServiceClient(session)
+    time.sleep(1.0)  # let the routes settle
+    dds = "control_msgs::action::dds_::FollowJointTrajectory_"
+    for i, goal in enumerate(goals):
+        uuid = T["unique_identifier_msgs/msg/UUID"](uuid=np.frombuffer(secrets.token_bytes(16), dtype=np.uint8))
+        request = T[ACTION + "_SendGoal_Request"](goal_id=uuid, goal=build(ACTION + "_Goal", goal))
+        key = action_key(domain, "send_goal", dds + "SendGoal_", SERVICE_HASHES["send_goal"])
+        response, why = client.call(key, ACTION + "_SendGoal", request, 30.0)
+        emit({"goal": i, "accepted": None if response is None else bool(response.accepted),
+              "why": why})
+        if response is None:
+            continue
+        if cancel and i == 0:
+            info = T["action_msgs/msg/GoalInfo"](goal_id=uuid, stamp=response.stamp)
+            key = action_key(domain, "cancel_goal", "action_msgs::srv::dds_::CancelGoal_",
+                             SERVICE_HASHES["cancel_goal"])
+            got, why = client.call(key, "action_msgs/msg/CancelGoal",
+                                   T["action_msgs/msg/CancelGoal_Request"](goal_info=info), 30.0)
+            emit({"cancel": None if got is None else int(got.return_code), "why": why})
+        key = action_key(domain, "get_result", dds + "GetResult_", SERVICE_HASHES["get_result"])
+        request = T[ACTION + "_GetResult_Request"](goal_id=uuid)
+        got, why = client.call(key, ACTION + "_GetResult", request, 600.0)
+        gid = bytes(uuid.uuid).hex()
+        fb = feedback.get(gid, [])
+        emit({"result": None if got is None else plain(got.result), "goal": i, "why": why,
+              "status": None if got is None else int(got.status), "feedback": len(fb),
+              "last_feedback": fb[-1] if fb else None,
+              "statuses": sorted({st for array in statuses for (g, st) in array if g == gid})})
+    for s in subs:
+        s.undeclare()
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("-e", "--connect", action="append", default=[])
@@ -212,6 +356,9 @@ def main():
     ap.add_argument("--count", type=int, default=20)
     ap.add_argument("--timeout", type=float, default=60.0)
     ap.add_argument("--send-trajectory", metavar="JSON")
+    ap.add_argument("--goal", metavar="JSON", action="append", default=[],
+                    help="a FollowJointTrajectory goal (repeatable)")
+    ap.add_argument("--cancel", action="store_true", help="ask to cancel the first goal")
     args = ap.parse_args()
     global NAMESPACE
     NAMESPACE = args.namespace
@@ -221,6 +368,9 @@ def main():
     conf.insert_json5("connect/endpoints", json.dumps(args.connect))
     conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
     with zenoh.open(conf) as session:
+        if args.goal:
+            run_goals(session, args.domain, [json.loads(g) for g in args.goal], args.cancel)
+            return
         if args.send_trajectory:
             send_trajectory(session, args.domain, json.loads(args.send_trajectory))
             return

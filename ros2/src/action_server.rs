@@ -1,0 +1,328 @@
+//! The `FollowJointTrajectory` action server on Zenoh: its three service queryables, its
+//! feedback and status publishers with their tokens, and the goals it knows.
+//!
+//! Every goal that decodes is accepted and then ends with a result carrying a ROS error
+//! code: INVALID_JOINTS for names the robot does not have, INVALID_GOAL with the reason for
+//! any other goal the bridge or the controller refuses (a run in progress among them),
+//! PATH_TOLERANCE_VIOLATED with the record's reason for a run that tripped or stopped,
+//! SUCCESSFUL for a completed run. `get_result` is answered when the result is known (the
+//! query is held until then). Cancelling is refused: the controller has no way yet to stop a
+//! run on request.
+
+use anyhow::anyhow;
+use zenoh::liveliness::LivelinessToken;
+use zenoh::query::{Query, Queryable};
+use zenoh::{Session, Wait};
+
+use crate::action::{
+    self, CANCEL_GOAL, CancelGoalResponse, FeedbackMessage, FjtResult, GET_RESULT,
+    GetResultResponse, GoalId, GoalInfo, GoalStatus, GoalStatusArray, SEND_GOAL, SendGoalResponse,
+    ServiceType, error_code, status,
+};
+use crate::msgs::{Cdr, Header, JointTrajectoryPoint, Time};
+use crate::node::RosPublisher;
+use crate::rmw::{
+    Attachment, DEFAULT_QOS, EntityKind, NodeId, Qos, Token, TopicInfo, now_ns, qualify,
+};
+
+/// Goals kept for `get_result` after they ended.
+const KEPT_GOALS: usize = 32;
+
+/// Feedback is published with every this many twin states of a running goal.
+pub const FEEDBACK_EVERY: u64 = 10;
+
+/// Which service a query came to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Service {
+    /// `send_goal`.
+    SendGoal,
+    /// `get_result`.
+    GetResult,
+    /// `cancel_goal`.
+    CancelGoal,
+}
+
+/// A goal the server knows.
+struct Goal {
+    info: GoalInfo,
+    status: i8,
+    /// The run of its plan, once sent.
+    run_id: Option<u64>,
+    /// Its joints, by index and name (for feedback).
+    joints: Vec<(usize, String)>,
+    result: Option<FjtResult>,
+    /// `get_result` queries waiting for the result, with their attachments.
+    waiting: Vec<(Query, Attachment)>,
+}
+
+/// The declared entities of the action and the goals.
+pub struct ActionServer {
+    _services: Vec<(Queryable<()>, LivelinessToken)>,
+    feedback: RosPublisher,
+    status: RosPublisher,
+    goals: Vec<Goal>,
+    states_seen: u64,
+}
+
+/// Replies to a service request with `payload`, echoing the request's sequence number and
+/// client GID as rmw_zenoh's services do.
+pub fn reply(query: &Query, request: &Attachment, payload: Vec<u8>) {
+    let attachment = Attachment {
+        source_timestamp: now_ns(),
+        ..*request
+    };
+    let sent = query
+        .reply(query.key_expr().clone(), payload)
+        .attachment(attachment.encode().to_vec())
+        .wait();
+    if let Err(e) = sent {
+        tracing::warn!("replying on {}: {e}", query.key_expr());
+    }
+}
+
+/// The wall-clock time as a ROS stamp (zero if the clock is unusable).
+fn wall_stamp() -> Time {
+    Time::from_secs(now_ns() as f64 * 1e-9).unwrap_or_default()
+}
+
+impl ActionServer {
+    /// Declares the action `octotwin/follow_joint_trajectory` of `node` (entity ids from
+    /// `first_eid`); queries are handed to `queue` with the service they came to.
+    pub fn declare(
+        session: &Session,
+        node: &NodeId,
+        first_eid: u64,
+        queue: impl Fn(Service, Query) + Clone + Send + Sync + 'static,
+    ) -> anyhow::Result<ActionServer> {
+        let base = qualify(&node.namespace, "octotwin/follow_joint_trajectory/_action");
+        let services = [
+            (Service::SendGoal, "send_goal", SEND_GOAL),
+            (Service::GetResult, "get_result", GET_RESULT),
+            (Service::CancelGoal, "cancel_goal", CANCEL_GOAL),
+        ];
+        let mut declared = Vec::new();
+        for (k, (which, name, ty)) in services.into_iter().enumerate() {
+            let queue = queue.clone();
+            let topic = service_topic(&format!("{base}/{name}"), &ty);
+            let eid = first_eid + k as u64;
+            declared.push(declare_service(session, node, eid, topic, move |q| {
+                queue(which, q)
+            })?);
+        }
+        let qos = |depth| Qos {
+            depth,
+            ..DEFAULT_QOS
+        };
+        let feedback = TopicInfo::of::<FeedbackMessage>(&format!("{base}/feedback"), qos(10));
+        let status = TopicInfo::of::<GoalStatusArray>(&format!("{base}/status"), qos(1));
+        Ok(ActionServer {
+            _services: declared,
+            feedback: RosPublisher::declare(session, node, first_eid + 3, feedback)?,
+            status: RosPublisher::declare(session, node, first_eid + 4, status)?,
+            goals: Vec::new(),
+            states_seen: 0,
+        })
+    }
+
+    /// Accepts a goal (its plan is sent by the caller if `run_id` is given); a goal that
+    /// cannot run is given its result at once: `refusal` = (code, reason).
+    pub fn accept(
+        &mut self,
+        query: &Query,
+        request: &Attachment,
+        goal_id: GoalId,
+        joints: Vec<(usize, String)>,
+        plan: Result<u64, (i32, String)>,
+    ) {
+        let info = GoalInfo {
+            goal_id,
+            stamp: wall_stamp(),
+        };
+        let response = SendGoalResponse {
+            accepted: true,
+            stamp: info.stamp,
+        };
+        reply(query, request, action::to_cdr(&response));
+        if self.goals.len() >= KEPT_GOALS {
+            self.goals.remove(0);
+        }
+        self.goals.push(Goal {
+            info,
+            status: status::EXECUTING,
+            run_id: plan.as_ref().ok().copied(),
+            joints,
+            result: None,
+            waiting: Vec::new(),
+        });
+        match plan {
+            Ok(_) => self.publish_status(),
+            Err((code, reason)) => self.finish_last(status::ABORTED, code, reason),
+        }
+    }
+
+    /// Ends the goal of run `run_id`, if there is one: `completed` gives SUCCESSFUL, else
+    /// `code` with `reason`.
+    pub fn run_ended(&mut self, run_id: u64, completed: bool, code: i32, reason: String) {
+        let Some(i) = self.goals.iter().position(|g| g.run_id == Some(run_id)) else {
+            return;
+        };
+        let (state, code, reason) = if completed {
+            (status::SUCCEEDED, error_code::SUCCESSFUL, String::new())
+        } else {
+            (status::ABORTED, code, reason)
+        };
+        self.finish(i, state, code, reason);
+    }
+
+    fn finish_last(&mut self, state: i8, code: i32, reason: String) {
+        let i = self.goals.len() - 1;
+        self.finish(i, state, code, reason);
+    }
+
+    fn finish(&mut self, i: usize, state: i8, code: i32, reason: String) {
+        let goal = &mut self.goals[i];
+        goal.status = state;
+        let result = FjtResult {
+            error_code: code,
+            error_string: reason,
+        };
+        for (query, attachment) in goal.waiting.drain(..) {
+            let response = GetResultResponse {
+                status: state,
+                result: result.clone(),
+            };
+            reply(&query, &attachment, action::to_cdr(&response));
+        }
+        goal.result = Some(result);
+        self.publish_status();
+    }
+
+    /// Answers `get_result` now if the goal's result is known (or the goal is not), else
+    /// holds the query until it is.
+    pub fn get_result(&mut self, query: Query, request: Attachment, goal_id: GoalId) {
+        let Some(goal) = self.goals.iter_mut().find(|g| g.info.goal_id == goal_id) else {
+            let unknown = GetResultResponse {
+                status: status::UNKNOWN,
+                result: FjtResult::default(),
+            };
+            return reply(&query, &request, action::to_cdr(&unknown));
+        };
+        match &goal.result {
+            Some(result) => {
+                let response = GetResultResponse {
+                    status: goal.status,
+                    result: result.clone(),
+                };
+                reply(&query, &request, action::to_cdr(&response));
+            }
+            None => goal.waiting.push((query, request)),
+        }
+    }
+
+    /// Refuses a cancel request (see the module docs).
+    pub fn cancel(&self, query: &Query, request: &Attachment) {
+        let response = CancelGoalResponse {
+            return_code: action::CANCEL_REJECTED,
+            goals_canceling: Vec::new(),
+        };
+        reply(query, request, action::to_cdr(&response));
+    }
+
+    /// Publishes feedback for the running goal of run `run_id` every [`FEEDBACK_EVERY`]
+    /// states: the actual angles and velocities of its joints.
+    pub fn state(&mut self, run_id: Option<u64>, stamp: Time, q: &[f64], qd: &[f64]) {
+        let Some(goal) = self
+            .goals
+            .iter()
+            .find(|g| g.run_id.is_some() && g.run_id == run_id)
+        else {
+            return;
+        };
+        self.states_seen += 1;
+        if !(self.states_seen - 1).is_multiple_of(FEEDBACK_EVERY) {
+            return;
+        }
+        let message = FeedbackMessage {
+            goal_id: goal.info.goal_id,
+            header: Header {
+                stamp,
+                frame_id: String::new(),
+            },
+            joint_names: goal.joints.iter().map(|(_, n)| n.clone()).collect(),
+            actual: JointTrajectoryPoint {
+                positions: goal.joints.iter().map(|(j, _)| q[*j]).collect(),
+                velocities: goal.joints.iter().map(|(j, _)| qd[*j]).collect(),
+                ..JointTrajectoryPoint::default()
+            },
+        };
+        self.feedback.put(&message);
+    }
+
+    fn publish_status(&mut self) {
+        let status_list = self
+            .goals
+            .iter()
+            .map(|g| GoalStatus {
+                goal_info: g.info,
+                status: g.status,
+            })
+            .collect();
+        self.status.put(&GoalStatusArray { status_list });
+    }
+}
+
+/// The key and token data of a service: its request/response type stands for it.
+fn service_topic(name: &str, ty: &ServiceType) -> TopicInfo {
+    TopicInfo {
+        name: name.into(),
+        type_name: ty.name.into(),
+        type_hash: ty.hash.into(),
+        // rmw's services default: reliable, volatile, depth 10.
+        qos: Qos {
+            depth: 10,
+            ..DEFAULT_QOS
+        },
+    }
+}
+
+/// A service server: a complete queryable on the service's key and its `SS` token.
+fn declare_service(
+    session: &Session,
+    node: &NodeId,
+    eid: u64,
+    topic: TopicInfo,
+    callback: impl Fn(Query) + Send + Sync + 'static,
+) -> anyhow::Result<(Queryable<()>, LivelinessToken)> {
+    let key = topic.key_expr(node.domain);
+    let token = Token {
+        node: node.clone(),
+        eid,
+        kind: EntityKind::Service,
+        topic: Some(topic),
+    };
+    let queryable = session
+        .declare_queryable(key.clone())
+        .complete(true)
+        .callback(callback)
+        .wait()
+        .map_err(|e| anyhow!("queryable {key}: {e}"))?;
+    let live = session
+        .liveliness()
+        .declare_token(token.to_string())
+        .wait()
+        .map_err(|e| anyhow!("liveliness token {token}: {e}"))?;
+    Ok((queryable, live))
+}
+
+/// The attachment and request of a service query, or why it is refused.
+pub fn request<T: Cdr>(query: &Query) -> Result<(Attachment, T), String> {
+    let attachment = query
+        .attachment()
+        .ok_or("no attachment (rmw_zenoh drops such requests)")
+        .map_err(String::from)
+        .and_then(|a| Attachment::decode(&a.to_bytes()).map_err(|e| e.0))?;
+    let payload = query.payload().ok_or("no request payload")?;
+    let request =
+        action::from_cdr(&payload.to_bytes()).map_err(|e| format!("malformed CDR: {e}"))?;
+    Ok((attachment, request))
+}
