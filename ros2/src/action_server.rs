@@ -179,9 +179,12 @@ impl ActionServer {
         self.finish(i, state, code, reason);
     }
 
+    /// Ends goal `i`: its status first (as rcl_action publishes it), then its result to
+    /// every waiting `get_result`.
     fn finish(&mut self, i: usize, state: i8, code: i32, reason: String) {
+        self.goals[i].status = state;
+        self.publish_status();
         let goal = &mut self.goals[i];
-        goal.status = state;
         let result = FjtResult {
             error_code: code,
             error_string: reason,
@@ -194,7 +197,6 @@ impl ActionServer {
             reply(&query, &attachment, action::to_cdr(&response));
         }
         goal.result = Some(result);
-        self.publish_status();
     }
 
     /// Answers `get_result` now if the goal's result is known (or the goal is not), else

@@ -610,10 +610,7 @@ impl Bridge<'_> {
             self.running = None;
             self.info.runs += 1;
             let completed = record.outcome == msg::RunOutcome::Completed;
-            let reason = record
-                .reason
-                .clone()
-                .unwrap_or_else(|| format!("{:?}", record.outcome));
+            let reason = run_failure(&record);
             let code = error_code::PATH_TOLERANCE_VIOLATED;
             node.action
                 .run_ended(record.run_id, completed, code, reason);
@@ -697,4 +694,21 @@ fn joints_of(names: &[String]) -> Vec<(usize, String)> {
             Some((j, n.clone()))
         })
         .collect()
+}
+
+/// Why a run did not complete, in words: the trip (joint, limit, value, level, time) or the
+/// record's reason.
+fn run_failure(record: &RunRecord) -> String {
+    match (&record.trip, &record.reason) {
+        (Some(t), _) => format!(
+            "tripped at {:.3} s: joint {} {:?} {:.4} beyond its trip level {:.4}",
+            t.time,
+            octotwin_core::robot::joint_name(t.joint),
+            t.kind,
+            t.value,
+            t.level
+        ),
+        (None, Some(reason)) => reason.clone(),
+        (None, None) => format!("{:?}", record.outcome),
+    }
 }

@@ -663,8 +663,27 @@ fn follow_joint_trajectory_goals_end_with_their_ros_error_codes() {
     let end = [-0.3, 0.35];
     let mut unknown = left_trajectory(end);
     unknown.joint_names[0] = "left_9".into();
+    // Within the joint's range but far too fast: the limit monitor trips the run.
+    let too_fast = JointTrajectory {
+        joint_names: vec!["left_1".into()],
+        points: vec![JointTrajectoryPoint {
+            positions: vec![1.2],
+            time_from_start: RosDuration {
+                sec: 0,
+                nanosec: 200_000_000,
+            },
+            ..JointTrajectoryPoint::default()
+        }],
+        ..JointTrajectory::default()
+    };
+    let goals = [
+        left_trajectory(end),
+        unknown,
+        left_trajectory([0.3, 10.0]),
+        too_fast,
+    ];
     let mut args = Vec::new();
-    for goal in [left_trajectory(end), unknown, left_trajectory([0.3, 10.0])] {
+    for goal in goals {
         args.extend(["--goal".to_string(), goal_json(goal)]);
     }
     args.push("--cancel".into());
@@ -736,18 +755,39 @@ fn follow_joint_trajectory_goals_end_with_their_ros_error_codes() {
             .contains("outside"),
         "{limits}"
     );
-    assert_eq!(records.lock().unwrap().len(), 1, "one run only");
+    // The too fast one ran and tripped: PATH_TOLERANCE_VIOLATED with the record's reason.
+    let tripped = result_of(&out, 3);
+    let record = records
+        .lock()
+        .unwrap()
+        .last()
+        .cloned()
+        .expect("the tripped run's record");
+    println!("tripped run: {:?} {:?}", record.outcome, record.reason);
+    assert_eq!(record.outcome, RunOutcome::Tripped);
+    let code = (
+        tripped["status"].as_i64(),
+        tripped["result"]["error_code"].as_i64(),
+    );
+    assert_eq!(code, (Some(6), Some(-4)), "{tripped}");
+    let why = tripped["result"]["error_string"].as_str().unwrap();
+    assert!(
+        why.starts_with("tripped at") && why.contains("left_1"),
+        "{why}"
+    );
+    assert_eq!(
+        records.lock().unwrap().len(),
+        2,
+        "the good run and the tripped one only"
+    );
     let info: Ros2Info = common::info(&cell, Component::Ros2);
     println!("bridge info: {info:?}");
-    assert_eq!(
-        (
-            info.goals,
-            info.cancels_refused,
-            info.rejected,
-            info.refused,
-            info.runs
-        ),
-        (3, 1, 1, 1, 1),
-        "{info:?}"
+    let counts = (
+        info.goals,
+        info.cancels_refused,
+        info.rejected,
+        info.refused,
+        info.runs,
     );
+    assert_eq!(counts, (4, 1, 1, 1, 2), "{info:?}");
 }

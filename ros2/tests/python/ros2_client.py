@@ -338,6 +338,7 @@ def run_goals(session, domain, goals, cancel):
         key = action_key(domain, "get_result", dds + "GetResult_", SERVICE_HASHES["get_result"])
         request = T[ACTION + "_GetResult_Request"](goal_id=uuid)
         got, why = client.call(key, ACTION + "_GetResult", request, 600.0)
+        time.sleep(0.3)  # the status update published just before the result
         gid = bytes(uuid.uuid).hex()
         fb = feedback.get(gid, [])
         emit({"result": None if got is None else plain(got.result), "goal": i, "why": why,
