@@ -9,6 +9,9 @@
 //! `<key>/@adv/pub/<zid>/<eid>/_`, which an advanced subscriber with history queries when it
 //! starts and whenever such a token appears.
 //!
+//! The shadow twin's alarms go out on `octotwin/alarms` as their octotwin JSON in a
+//! `std_msgs/String`.
+//!
 //! `octotwin/joint_trajectory` takes `trajectory_msgs/JointTrajectory`: each becomes a plan
 //! ([`crate::trajectory`]) sent to the controller from a thread of its own, one run at a time;
 //! what is refused — by the bridge (bad CDR, no attachment, bad content, a run in progress)
@@ -91,6 +94,8 @@ pub struct Ros2Info {
     pub goals: u64,
     /// Cancel requests (refused: see the action server's docs).
     pub cancels_refused: u64,
+    /// Shadow-twin alarms republished on `octotwin/alarms`.
+    pub alarms: u64,
 }
 
 /// What the bridge's thread gets from the callbacks.
@@ -103,6 +108,8 @@ enum Event {
     PlanAnswer(u64, Result<(), SubmitError>),
     /// A run record of the cell.
     Record(Vec<u8>),
+    /// A shadow-twin alarm.
+    Alarm(Vec<u8>),
     /// A query to one of the action's services.
     Action(Service, Query),
 }
@@ -253,11 +260,13 @@ struct Node {
     _description: Description,
     _trajectory: (Subscriber<()>, LivelinessToken),
     action: ActionServer,
+    alarms: RosPublisher,
 }
 
 impl Node {
     /// Declares the node `node` with its publishers (entity ids 1, 2, 3 after the node's 0),
-    /// its trajectory subscription (4) and the action (5–9), which queue on `tx`.
+    /// its trajectory subscription (4), the action (5–9), which queue on `tx`, and the
+    /// alarms' publisher (10).
     fn declare(
         session: &Session,
         node: &NodeId,
@@ -283,6 +292,7 @@ impl Node {
         let ns = &node.namespace;
         let js = TopicInfo::of::<JointState>(&qualify(ns, "joint_states"), qos(10));
         let tf = TopicInfo::of::<TfMessage>(&qualify(ns, "tf"), qos(100));
+        let alarms = TopicInfo::of::<StringMsg>(&qualify(ns, "octotwin/alarms"), qos(10));
         Ok(Node {
             _token: token,
             joint_states: RosPublisher::declare(session, node, 1, js)?,
@@ -294,6 +304,7 @@ impl Node {
                 // A full queue drops the query: the client's call times out.
                 move |service, query| drop(tx.try_send(Event::Action(service, query)))
             })?,
+            alarms: RosPublisher::declare(session, node, 10, alarms)?,
         })
     }
 }
@@ -332,6 +343,7 @@ pub fn run(
     let _subs = [
         subscribe(session, keys.twin_state(), &tx, &dropped, Event::State)?,
         subscribe(session, keys.run_records(), &tx, &dropped, Event::Record)?,
+        subscribe(session, keys.shadow_alarm(), &tx, &dropped, Event::Alarm)?,
     ];
     let _info = serve_info(session, keys, &tx, &dropped)?;
     let _alive = session
@@ -494,6 +506,7 @@ impl Bridge<'_> {
                 Ok(Event::Trajectory(payload)) => self.trajectory(payload),
                 Ok(Event::PlanAnswer(run_id, answer)) => self.plan_answer(run_id, answer, node),
                 Ok(Event::Record(bytes)) => self.record(&bytes, node),
+                Ok(Event::Alarm(bytes)) => self.alarm(&bytes, node),
                 Ok(Event::Action(service, query)) => self.action(service, query, node),
                 Err(RecvTimeoutError::Timeout) => {}
                 Err(RecvTimeoutError::Disconnected) => break,
@@ -615,6 +628,23 @@ impl Bridge<'_> {
             node.action
                 .run_ended(record.run_id, completed, code, reason);
             self.info.last_run = Some((record.run_id, record.outcome, record.reason));
+        }
+    }
+
+    /// Republishes a shadow-twin alarm as its JSON (octotwin's wire format of `ShadowAlarm`)
+    /// in a `std_msgs/String`.
+    fn alarm(&mut self, bytes: &[u8], node: &mut Node) {
+        match msg::ShadowAlarm::decode(bytes) {
+            Ok(alarm) => {
+                let text = String::from_utf8_lossy(&alarm.encode()).into_owned();
+                if node.alarms.put(&StringMsg { data: text }).is_some() {
+                    self.info.alarms += 1;
+                }
+            }
+            Err(e) => {
+                self.rejected.reject(&self.keys.shadow_alarm(), &e);
+                self.info.last_refusal = Some(e.to_string());
+            }
         }
     }
 

@@ -186,19 +186,52 @@ fn start_cell(name: &str, bridge_args: &[&str]) -> common::Cell {
     cell
 }
 
+/// A shadow twin's alarm, as a stand-in shadow puts it.
+fn stand_in_alarm() -> msg::ShadowAlarm {
+    msg::ShadowAlarm {
+        schema: SCHEMA_VERSION,
+        class: msg::AlarmClass::Collision,
+        joint: 6,
+        step: 812,
+        sim_time: 0.812,
+        value: 31.5,
+        threshold: 12.0,
+        refined: false,
+    }
+}
+
 /// Runs the client for `count` samples per topic while a plan moves the robot (so every
-/// sample it decodes is distinct). Only the plan's acceptance is awaited: on a loaded host a
-/// lockstep run may take longer than the client's wait for a record allows.
-fn read_while_moving(cell: &common::Cell, count: usize) -> Vec<Value> {
+/// sample it decodes is distinct); with `alarms`, a stand-in shadow puts an alarm every
+/// 200 ms meanwhile and the client waits for one on `/octotwin/alarms`. Only the plan's
+/// acceptance is awaited: on a loaded host a lockstep run may take longer than the client's
+/// wait for a record allows.
+fn read_while_moving(cell: &common::Cell, count: usize, alarms: bool) -> Vec<Value> {
     let client = cell.client();
     octotwin_core::client::block_on(client.send(&moving_plan(71)))
         .unwrap()
         .expect("the plan accepted");
-    run_client(
-        cell,
-        &["--count".into(), count.to_string()],
-        Duration::from_secs(120),
-    )
+    let mut args = vec!["--count".to_string(), count.to_string()];
+    if alarms {
+        args.push("--alarm".into());
+    }
+    let done = std::sync::atomic::AtomicBool::new(false);
+    std::thread::scope(|s| {
+        if alarms {
+            s.spawn(|| {
+                while !done.load(std::sync::atomic::Ordering::Relaxed) {
+                    let alarm = stand_in_alarm().encode();
+                    cell.session
+                        .put(cell.keys.shadow_alarm(), alarm)
+                        .wait()
+                        .unwrap();
+                    std::thread::sleep(Duration::from_millis(200));
+                }
+            });
+        }
+        let out = run_client(cell, &args, Duration::from_secs(120));
+        done.store(true, std::sync::atomic::Ordering::Relaxed);
+        out
+    })
 }
 
 /// Each `/joint_states` sample is a state the twin published, to the bit; returns the GID.
@@ -259,7 +292,7 @@ fn gid_of(token: &Value) -> String {
     gid.iter().map(|b| format!("{b:02x}")).collect()
 }
 
-/// One node token and the tokens of its entities (three publishers, the trajectory
+/// One node token and the tokens of its entities (four publishers, the trajectory
 /// subscription, the action's three services and two publishers), as rmw_zenoh's rules
 /// parsed them, each
 /// publisher's GID (`gids`: joint states, TF) the XXH3-128 of its token; returns the
@@ -327,7 +360,11 @@ fn check_tokens(out: &[Value], gids: [&str; 2]) -> String {
     assert_eq!(services, want.iter().map(String::as_str).collect());
     publisher(&format!("{action}/feedback"));
     publisher(&format!("{action}/status"));
-    assert_eq!(ours.len(), 10, "{ours:?}");
+    assert_eq!(
+        publisher("/octotwin/alarms")["type"],
+        "std_msgs::msg::dds_::String_"
+    );
+    assert_eq!(ours.len(), 11, "{ours:?}");
     assert_eq!([gid_of(js), gid_of(tf)], gids);
     assert_ne!(gids[0], gids[1]);
     println!(
@@ -351,7 +388,7 @@ fn a_ros2_client_reads_joint_states_tf_tokens_and_a_late_robot_description() {
     let cell = start_cell("ros2-client", &[]);
     let (states, _sub) = record_states(&cell);
     let count = 40;
-    let out = read_while_moving(&cell, count);
+    let out = read_while_moving(&cell, count, true);
     for l in &out {
         let bad = l.get("bad_attachment").or(l.get("bad_token"));
         assert!(bad.is_none(), "{l}");
@@ -371,6 +408,11 @@ fn a_ros2_client_reads_joint_states_tf_tokens_and_a_late_robot_description() {
             (Some(1), Some(description_gid.as_str()))
         );
     }
+    // The stand-in shadow's alarm, as its octotwin JSON in a std_msgs/String.
+    let alarm = lines(&out, "alarm");
+    assert_eq!(alarm.len(), 1, "{out:?}");
+    let got: msg::ShadowAlarm = serde_json::from_value(alarm[0]["alarm"].clone()).unwrap();
+    assert_eq!(got, stand_in_alarm());
     assert!(out.iter().any(|l| l["ok"] == true));
 
     // The bridge's info: what it published and, after three garbage states, three refusals.
@@ -388,6 +430,7 @@ fn a_ros2_client_reads_joint_states_tf_tokens_and_a_late_robot_description() {
         "{info:?}"
     );
     assert!(info.description_replies >= 1, "{info:?}");
+    assert!(info.alarms >= 1, "{info:?}");
     assert_eq!(info.dropped, 0);
 }
 
@@ -426,7 +469,7 @@ fn the_rate_namespace_and_domain_options() {
         .into_iter()
         .map(|l| &l["token"])
         .collect();
-    assert_eq!(tokens.len(), 10, "{tokens:?}");
+    assert_eq!(tokens.len(), 11, "{tokens:?}");
     for t in &tokens {
         assert_eq!(
             (t["domain"].as_i64(), t["namespace"].as_str()),

@@ -349,6 +349,26 @@ def run_goals(session, domain, goals, cancel):
         s.undeclare()
 
 
+def alarm(session, domain, timeout):
+    """Waits for one /octotwin/alarms sample: the alarm's JSON in a std_msgs/String."""
+    got = threading.Event()
+
+    def callback(sample):
+        att, why = attachment(sample)
+        if att is None:
+            emit({"bad_attachment": "alarms", "why": why})
+            return
+        msg = STORE.deserialize_cdr(sample.payload.to_bytes(), STRING)
+        if not got.is_set():
+            emit({"alarm": json.loads(msg.data), "seq": att[0], "gid": att[2]})
+        got.set()
+
+    sub = session.declare_subscriber(data_key(domain, "/octotwin/alarms", STRING), callback)
+    ok = got.wait(timeout)
+    sub.undeclare()
+    return ok
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("-e", "--connect", action="append", default=[])
@@ -360,6 +380,7 @@ def main():
     ap.add_argument("--goal", metavar="JSON", action="append", default=[],
                     help="a FollowJointTrajectory goal (repeatable)")
     ap.add_argument("--cancel", action="store_true", help="ask to cancel the first goal")
+    ap.add_argument("--alarm", action="store_true", help="also wait for one /octotwin/alarms")
     args = ap.parse_args()
     global NAMESPACE
     NAMESPACE = args.namespace
@@ -382,6 +403,9 @@ def main():
         tokens(session, args.domain)
         if not late_description(session, args.domain, args.timeout):
             emit({"error": "no /robot_description as a late joiner"})
+            sys.exit(1)
+        if args.alarm and not alarm(session, args.domain, args.timeout):
+            emit({"error": "no /octotwin/alarms sample"})
             sys.exit(1)
     emit({"ok": True})
 
