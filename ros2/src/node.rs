@@ -15,7 +15,8 @@
 //! `octotwin/joint_trajectory` takes `trajectory_msgs/JointTrajectory`: each becomes a plan
 //! ([`crate::trajectory`]) sent to the controller from a thread of its own, one run at a time;
 //! what is refused — by the bridge (bad CDR, no attachment, bad content, a run in progress)
-//! or by the controller (with its reason) — is counted in the info, and moves nothing.
+//! or by the controller (with its reason) — is counted in the info, and moves nothing. The
+//! `FollowJointTrajectory` action ([`crate::action_server`]) runs its goals the same way.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
