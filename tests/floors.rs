@@ -25,6 +25,8 @@ const FLOORS: &[(&str, &[&str])] = &[
         ],
     ),
     ("octotwin-viewer", &["octotwin-core"]),
+    // The ROS 2 bridge: the cell's messages on rmw_zenoh.
+    ("octotwin-ros2", &["octotwin-core"]),
     // Floor 4: the launcher, which starts every component.
     (
         "octotwin",
@@ -32,6 +34,7 @@ const FLOORS: &[(&str, &[&str])] = &[
             "octotwin-core",
             "octotwin-ident",
             "octotwin-optimizer",
+            "octotwin-ros2",
             "octotwin-viewer",
         ],
     ),

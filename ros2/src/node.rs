@@ -1,0 +1,745 @@
+//! The bridge on Zenoh: one ROS 2 node, as rmw_zenoh declares one, whose publishers carry
+//! the twin's states.
+//!
+//! Zenoh's callbacks only queue what arrives (a twin state, an info query) for the bridge's
+//! own thread, which converts and publishes; if the queue is ever full the message is dropped
+//! and counted. `/robot_description` is transient local: it is put once at start and kept
+//! for late joiners the way a zenoh-ext advanced publisher with a cache keeps it (rmw_zenoh's
+//! publishers are advanced publishers): a queryable and a liveliness token on
+//! `<key>/@adv/pub/<zid>/<eid>/_`, which an advanced subscriber with history queries when it
+//! starts and whenever such a token appears.
+//!
+//! The shadow twin's alarms go out on `octotwin/alarms` as their octotwin JSON in a
+//! `std_msgs/String`.
+//!
+//! `octotwin/joint_trajectory` takes `trajectory_msgs/JointTrajectory`: each becomes a plan
+//! ([`crate::trajectory`]) sent to the controller from a thread of its own, one run at a time;
+//! what is refused — by the bridge (bad CDR, no attachment, bad content, a run in progress)
+//! or by the controller (with its reason) — is counted in the info, and moves nothing. The
+//! `FollowJointTrajectory` action ([`crate::action_server`]) runs its goals the same way.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender};
+use std::time::Duration;
+
+use anyhow::anyhow;
+use octotwin_core::client::{CellClient, SubmitError, block_on, fresh_run_id};
+use octotwin_core::codec::RejectCounter;
+use octotwin_core::msg::RunRecord;
+use octotwin_core::{Component, DecodeError, JointVec, Keys, Message, Robot, msg};
+use serde::{Deserialize, Serialize};
+use zenoh::liveliness::LivelinessToken;
+use zenoh::pubsub::{Publisher, Subscriber};
+use zenoh::qos::CongestionControl;
+use zenoh::query::{Query, Queryable};
+use zenoh::{Session, Wait};
+
+use crate::action::{GoalIdRequest, GoalInfo, SendGoalRequest, error_code};
+use crate::action_server;
+use crate::action_server::{ActionServer, Service};
+use crate::bridge::{Converter, Decimator};
+use crate::msgs::{JointState, JointTrajectory, RosMessage, StringMsg, TfMessage, Time};
+use crate::rmw::{
+    Attachment, DEFAULT_QOS, Durability, EntityKind, NodeId, Qos, Reliability, Token, TopicInfo,
+    now_ns, qualify,
+};
+
+/// Capacity of the queue between Zenoh's callbacks and the bridge's thread.
+const QUEUE: usize = 4096;
+
+/// How the bridge names itself on ROS 2 and what it publishes.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Ros2Config {
+    /// `ROS_DOMAIN_ID`: the first chunk of every key.
+    pub domain: u32,
+    /// The node's namespace; its topics are relative to it.
+    pub namespace: String,
+    /// The node's name.
+    pub node: String,
+    /// Publish at most this many states per second of the twin's time (all without).
+    pub rate_hz: Option<f64>,
+}
+
+/// The bridge's `info`: its configuration and counters. Kept in this crate until the wire
+/// types in `octotwin_core::msg` take it in.
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct Ros2Info {
+    /// The configuration (absent in `Default`).
+    pub config: Option<Ros2Config>,
+    /// Twin states received and decoded.
+    pub states: u64,
+    /// `sensor_msgs/JointState` samples published on `joint_states`.
+    pub joint_states: u64,
+    /// `tf2_msgs/TFMessage` samples published on `tf`.
+    pub tf: u64,
+    /// Late joiners answered with the robot description.
+    pub description_replies: u64,
+    /// Messages and queries dropped because the queue was full.
+    pub dropped: u64,
+    /// Input refused by the bridge: undecodable twin states or ones whose time ROS cannot
+    /// carry; trajectories without rmw_zenoh's attachment, of malformed CDR, of bad content,
+    /// or sent while a run is in progress.
+    pub rejected: u64,
+    /// Trajectories received on `octotwin/joint_trajectory`.
+    pub trajectories: u64,
+    /// Plans the controller refused (or could not be reached for).
+    pub refused: u64,
+    /// The reason of the last refusal, by the bridge or the controller.
+    pub last_refusal: Option<String>,
+    /// Runs that ended with a record.
+    pub runs: u64,
+    /// The last of them: run id, outcome and its reason.
+    pub last_run: Option<(u64, msg::RunOutcome, Option<String>)>,
+    /// FollowJointTrajectory goals received.
+    pub goals: u64,
+    /// Cancel requests (refused: see the action server's docs).
+    pub cancels_refused: u64,
+    /// Shadow-twin alarms republished on `octotwin/alarms`.
+    pub alarms: u64,
+}
+
+/// What the bridge's thread gets from the callbacks.
+enum Event {
+    State(Vec<u8>),
+    Info(Query),
+    /// A trajectory's payload, or why its sample was refused.
+    Trajectory(Result<Vec<u8>, String>),
+    /// The controller's answer to the plan of run `.0`.
+    PlanAnswer(u64, Result<(), SubmitError>),
+    /// A run record of the cell.
+    Record(Vec<u8>),
+    /// A shadow-twin alarm.
+    Alarm(Vec<u8>),
+    /// A query to one of the action's services.
+    Action(Service, Query),
+}
+
+/// A ROS 2 publisher: its Zenoh publisher, its liveliness token, its GID and its counter.
+pub(crate) struct RosPublisher {
+    topic: TopicInfo,
+    key: String,
+    publisher: Publisher<'static>,
+    gid: [u8; 16],
+    sequence: i64,
+    _token: LivelinessToken,
+}
+
+impl RosPublisher {
+    /// Declares the publisher of `topic` as entity `eid` of `node`, with its token.
+    pub(crate) fn declare(
+        session: &Session,
+        node: &NodeId,
+        eid: u64,
+        topic: TopicInfo,
+    ) -> anyhow::Result<RosPublisher> {
+        let key = topic.key_expr(node.domain);
+        let token = Token {
+            node: node.clone(),
+            eid,
+            kind: EntityKind::Publisher,
+            topic: Some(topic.clone()),
+        };
+        // rmw_zenoh: RELIABLE → reliable (Zenoh's default; choosing it is an unstable
+        // API), and Drop unless RELIABLE + KEEP_ALL. The bridge's topics are all RELIABLE.
+        debug_assert_eq!(topic.qos.reliability, Reliability::Reliable);
+        let publisher = session
+            .declare_publisher(key.clone())
+            .congestion_control(CongestionControl::Drop)
+            .wait()
+            .map_err(|e| anyhow!("publisher on {key}: {e}"))?;
+        let live = session
+            .liveliness()
+            .declare_token(token.to_string())
+            .wait()
+            .map_err(|e| anyhow!("liveliness token {token}: {e}"))?;
+        Ok(RosPublisher {
+            gid: token.gid(),
+            topic,
+            key,
+            publisher,
+            sequence: 0,
+            _token: live,
+        })
+    }
+
+    /// The attachment of the next sample.
+    fn next_attachment(&mut self) -> Attachment {
+        self.sequence += 1;
+        Attachment {
+            sequence_number: self.sequence,
+            source_timestamp: now_ns(),
+            gid: self.gid,
+        }
+    }
+
+    /// Publishes `msg` with its attachment; returns the attachment, or `None` if the put
+    /// failed (logged).
+    pub(crate) fn put<T: RosMessage>(&mut self, msg: &T) -> Option<Attachment> {
+        let attachment = self.next_attachment();
+        let sent = self
+            .publisher
+            .put(msg.to_cdr())
+            .attachment(attachment.encode().to_vec())
+            .wait();
+        match sent {
+            Ok(()) => Some(attachment),
+            Err(e) => {
+                tracing::warn!("publishing on {}: {e}", self.topic.name);
+                None
+            }
+        }
+    }
+}
+
+/// The transient-local `robot_description`: its publisher and what answers late joiners.
+struct Description {
+    _publisher: RosPublisher,
+    _cache: Queryable<()>,
+    _detection: LivelinessToken,
+}
+
+impl Description {
+    /// Declares the publisher (entity `eid`), puts `urdf` once, and keeps it for late joiners.
+    fn declare(
+        session: &Session,
+        node: &NodeId,
+        eid: u64,
+        urdf: &str,
+        replies: Arc<AtomicU64>,
+    ) -> anyhow::Result<Description> {
+        let qos = Qos {
+            durability: Durability::TransientLocal,
+            depth: 1,
+            ..DEFAULT_QOS
+        };
+        let topic = TopicInfo::of::<StringMsg>(&qualify(&node.namespace, "robot_description"), qos);
+        let mut publisher = RosPublisher::declare(session, node, eid, topic)?;
+        let msg = StringMsg { data: urdf.into() };
+        let attachment = publisher
+            .put(&msg)
+            .ok_or_else(|| anyhow!("the robot description could not be put"))?;
+        // zenoh-ext's advanced publisher: `<key>/@adv/pub/<zid>/<eid>/_` (`_`: no metadata).
+        let cache_key = format!("{}/@adv/pub/{}/{eid}/_", publisher.key, node.zid);
+        let (key, payload) = (publisher.key.clone(), msg.to_cdr());
+        let cache = session
+            .declare_queryable(cache_key.clone())
+            .complete(true)
+            .callback(move |query| {
+                // The cached sample as it was put: on the data key, with its attachment.
+                let sent = query
+                    .reply(key.clone(), payload.clone())
+                    .attachment(attachment.encode().to_vec())
+                    .wait();
+                match sent {
+                    Ok(()) => {
+                        replies.fetch_add(1, Ordering::Relaxed);
+                    }
+                    Err(e) => tracing::warn!("answering a late joiner of {key}: {e}"),
+                }
+            })
+            .wait()
+            .map_err(|e| anyhow!("queryable {cache_key}: {e}"))?;
+        let detection = session
+            .liveliness()
+            .declare_token(cache_key.clone())
+            .wait()
+            .map_err(|e| anyhow!("liveliness token {cache_key}: {e}"))?;
+        Ok(Description {
+            _publisher: publisher,
+            _cache: cache,
+            _detection: detection,
+        })
+    }
+}
+
+/// The bridge's node: its token and its publishers.
+struct Node {
+    _token: LivelinessToken,
+    joint_states: RosPublisher,
+    tf: RosPublisher,
+    _description: Description,
+    _trajectory: (Subscriber<()>, LivelinessToken),
+    action: ActionServer,
+    alarms: RosPublisher,
+}
+
+impl Node {
+    /// Declares the node `node` with its publishers (entity ids 1, 2, 3 after the node's 0),
+    /// its trajectory subscription (4), the action (5–9), which queue on `tx`, and the
+    /// alarms' publisher (10).
+    fn declare(
+        session: &Session,
+        node: &NodeId,
+        urdf: &str,
+        replies: Arc<AtomicU64>,
+        tx: &SyncSender<Event>,
+    ) -> anyhow::Result<Node> {
+        let token = Token {
+            node: node.clone(),
+            eid: node.nid,
+            kind: EntityKind::Node,
+            topic: None,
+        };
+        let token = session
+            .liveliness()
+            .declare_token(token.to_string())
+            .wait()
+            .map_err(|e| anyhow!("node token: {e}"))?;
+        let qos = |depth| Qos {
+            depth,
+            ..DEFAULT_QOS
+        };
+        let ns = &node.namespace;
+        let js = TopicInfo::of::<JointState>(&qualify(ns, "joint_states"), qos(10));
+        let tf = TopicInfo::of::<TfMessage>(&qualify(ns, "tf"), qos(100));
+        let alarms = TopicInfo::of::<StringMsg>(&qualify(ns, "octotwin/alarms"), qos(10));
+        Ok(Node {
+            _token: token,
+            joint_states: RosPublisher::declare(session, node, 1, js)?,
+            tf: RosPublisher::declare(session, node, 2, tf)?,
+            _description: Description::declare(session, node, 3, urdf, replies)?,
+            _trajectory: subscribe_trajectories(session, node, 4, tx)?,
+            action: ActionServer::declare(session, node, 5, {
+                let tx = tx.clone();
+                // A full queue drops the query: the client's call times out.
+                move |service, query| drop(tx.try_send(Event::Action(service, query)))
+            })?,
+            alarms: RosPublisher::declare(session, node, 10, alarms)?,
+        })
+    }
+}
+
+/// What [`run`] needs besides the session.
+pub struct Options {
+    /// Names and rate.
+    pub config: Ros2Config,
+    /// The URDF text published on `robot_description` (the one `robot` was read from).
+    pub urdf: String,
+    /// Set (by a signal handler) to stop.
+    pub stop: Arc<AtomicBool>,
+}
+
+/// Runs the bridge until `options.stop` is set; returns its final counters.
+pub fn run(
+    session: &Session,
+    keys: &Keys,
+    robot: &Robot,
+    options: Options,
+) -> anyhow::Result<Ros2Info> {
+    let Options { config, urdf, stop } = options;
+    let converter = Converter::new(robot.clone(), &urdf)?;
+    let node_id = NodeId {
+        domain: config.domain,
+        zid: session.zid().to_string(),
+        nid: 0,
+        enclave: "/".into(),
+        namespace: config.namespace.clone(),
+        name: config.node.clone(),
+    };
+    let replies = Arc::new(AtomicU64::new(0));
+    let (tx, rx) = mpsc::sync_channel(QUEUE);
+    let mut node = Node::declare(session, &node_id, &urdf, replies.clone(), &tx)?;
+    let dropped = Arc::new(AtomicU64::new(0));
+    let _subs = [
+        subscribe(session, keys.twin_state(), &tx, &dropped, Event::State)?,
+        subscribe(session, keys.run_records(), &tx, &dropped, Event::Record)?,
+        subscribe(session, keys.shadow_alarm(), &tx, &dropped, Event::Alarm)?,
+    ];
+    let _info = serve_info(session, keys, &tx, &dropped)?;
+    let _alive = session
+        .liveliness()
+        .declare_token(keys.alive(Component::Ros2))
+        .wait()
+        .map_err(|e| anyhow!("liveliness token: {e}"))?;
+    tracing::info!(
+        cell = keys.prefix(),
+        node = node_id.name,
+        domain = node_id.domain,
+        joint_states = node.joint_states.key,
+        "ROS 2 bridge up"
+    );
+    let mut bridge = Bridge {
+        keys,
+        robot,
+        session: session.clone(),
+        events: tx,
+        q_now: None,
+        running: None,
+        converter,
+        decimator: Decimator::new(config.rate_hz),
+        rejected: RejectCounter::default(),
+        info: Ros2Info {
+            config: Some(config),
+            ..Ros2Info::default()
+        },
+    };
+    bridge.serve(&rx, &stop, &mut node, &dropped, &replies);
+    Ok(bridge.info_now(&dropped, &replies))
+}
+
+/// The subscription to `octotwin/joint_trajectory` (entity `eid` of `node`) with its token:
+/// payloads with rmw_zenoh's attachment are queued on `tx`, others are queued as refused
+/// (rmw_zenoh itself drops samples without one).
+fn subscribe_trajectories(
+    session: &Session,
+    node: &NodeId,
+    eid: u64,
+    tx: &SyncSender<Event>,
+) -> anyhow::Result<(Subscriber<()>, LivelinessToken)> {
+    let topic = TopicInfo::of::<JointTrajectory>(
+        &qualify(&node.namespace, "octotwin/joint_trajectory"),
+        Qos {
+            depth: 10,
+            ..DEFAULT_QOS
+        },
+    );
+    let key = topic.key_expr(node.domain);
+    let token = Token {
+        node: node.clone(),
+        eid,
+        kind: EntityKind::Subscription,
+        topic: Some(topic),
+    };
+    let tx = tx.clone();
+    let sub = session
+        .declare_subscriber(key.clone())
+        .callback(move |s| {
+            let attached = match s.attachment() {
+                Some(a) => Attachment::decode(&a.to_bytes()).map_err(|e| e.0),
+                None => Err("no attachment (rmw_zenoh drops such samples)".into()),
+            };
+            let event = attached.map(|_| s.payload().to_bytes().into_owned());
+            // A full queue drops the trajectory: nothing moves, the sender sees no run.
+            let _ = tx.try_send(Event::Trajectory(event));
+        })
+        .wait()
+        .map_err(|e| anyhow!("subscribing to {key}: {e}"))?;
+    let live = session
+        .liveliness()
+        .declare_token(token.to_string())
+        .wait()
+        .map_err(|e| anyhow!("liveliness token {token}: {e}"))?;
+    Ok((sub, live))
+}
+
+/// Queues every payload on `key` on `tx` as `wrap` makes it an event (counted in `dropped`
+/// if the queue is full).
+fn subscribe(
+    session: &Session,
+    key: String,
+    tx: &SyncSender<Event>,
+    dropped: &Arc<AtomicU64>,
+    wrap: fn(Vec<u8>) -> Event,
+) -> anyhow::Result<Subscriber<()>> {
+    let (tx, dropped) = (tx.clone(), dropped.clone());
+    session
+        .declare_subscriber(key.clone())
+        .callback(move |s| {
+            let bytes = s.payload().to_bytes().into_owned();
+            if tx.try_send(wrap(bytes)).is_err() {
+                dropped.fetch_add(1, Ordering::Relaxed);
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow!("subscribing to {key}: {e}"))
+}
+
+/// Queues the bridge's info queries on `tx`.
+fn serve_info(
+    session: &Session,
+    keys: &Keys,
+    tx: &SyncSender<Event>,
+    dropped: &Arc<AtomicU64>,
+) -> anyhow::Result<Queryable<()>> {
+    let (tx, dropped) = (tx.clone(), dropped.clone());
+    session
+        .declare_queryable(keys.info(Component::Ros2))
+        .callback(move |q| {
+            if tx.try_send(Event::Info(q)).is_err() {
+                dropped.fetch_add(1, Ordering::Relaxed);
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow!("info queryable: {e}"))
+}
+
+/// The bridge's thread: converts and publishes, and keeps the counters.
+struct Bridge<'a> {
+    keys: &'a Keys,
+    robot: &'a Robot,
+    /// For the threads that submit plans.
+    session: Session,
+    /// Where those threads report the end of their run.
+    events: SyncSender<Event>,
+    /// The joint angles of the last twin state.
+    q_now: Option<JointVec>,
+    /// The run of a trajectory in progress (from sending its plan to its record).
+    running: Option<u64>,
+    converter: Converter,
+    decimator: Decimator,
+    rejected: RejectCounter,
+    info: Ros2Info,
+}
+
+impl Bridge<'_> {
+    fn serve(
+        &mut self,
+        rx: &Receiver<Event>,
+        stop: &AtomicBool,
+        node: &mut Node,
+        dropped: &AtomicU64,
+        replies: &AtomicU64,
+    ) {
+        while !stop.load(Ordering::Relaxed) {
+            match rx.recv_timeout(Duration::from_millis(100)) {
+                Ok(Event::State(bytes)) => self.state(&bytes, node),
+                Ok(Event::Info(query)) => {
+                    let info = self.info_now(dropped, replies);
+                    octotwin_core::session::reply_info(
+                        &query,
+                        Component::Ros2,
+                        self.keys,
+                        self.robot,
+                        &info,
+                    );
+                }
+                Ok(Event::Trajectory(payload)) => self.trajectory(payload),
+                Ok(Event::PlanAnswer(run_id, answer)) => self.plan_answer(run_id, answer, node),
+                Ok(Event::Record(bytes)) => self.record(&bytes, node),
+                Ok(Event::Alarm(bytes)) => self.alarm(&bytes, node),
+                Ok(Event::Action(service, query)) => self.action(service, query, node),
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => break,
+            }
+        }
+    }
+
+    /// Decodes one twin state and, if the rate lets it through, publishes its joint state
+    /// and its transforms.
+    fn state(&mut self, bytes: &[u8], node: &mut Node) {
+        let key = self.keys.twin_state();
+        let state = match msg::JointState::decode(bytes) {
+            Ok(s) => s,
+            Err(e) => return self.rejected.reject(&key, &e),
+        };
+        self.info.states += 1;
+        self.q_now = Some(state.q);
+        if let Some(stamp) = Time::from_secs(state.sim_time) {
+            node.action.state(self.running, stamp, &state.q, &state.qd);
+        }
+        if !self.decimator.admit(state.sim_time) {
+            return;
+        }
+        let converted = self
+            .converter
+            .joint_state(&state)
+            .zip(self.converter.tf(&state));
+        let Some((js, tf)) = converted else {
+            let reason = format!("time {} s does not fit ROS's int32 seconds", state.sim_time);
+            let kind = msg::JointState::KIND;
+            return self
+                .rejected
+                .reject(&key, &DecodeError::Invalid { kind, reason });
+        };
+        if node.joint_states.put(&js).is_some() {
+            self.info.joint_states += 1;
+        }
+        if node.tf.put(&tf).is_some() {
+            self.info.tf += 1;
+        }
+    }
+
+    /// Turns a trajectory into a plan and submits it from a thread of its own, or refuses it.
+    fn trajectory(&mut self, payload: Result<Vec<u8>, String>) {
+        self.info.trajectories += 1;
+        let plan = payload.and_then(|bytes| {
+            let traj =
+                JointTrajectory::from_cdr(&bytes).map_err(|e| format!("malformed CDR: {e}"))?;
+            if self.running.is_some() {
+                return Err("a run is in progress: send the trajectory when it has ended".into());
+            }
+            let q_now = self
+                .q_now
+                .ok_or("no twin state yet: the start is unknown")?;
+            crate::trajectory::to_plan(&traj, &q_now, fresh_run_id())
+        });
+        match plan {
+            Ok(plan) => self.submit(plan),
+            Err(reason) => self.refuse("JointTrajectory", "octotwin/joint_trajectory", reason),
+        }
+    }
+
+    /// Counts and logs input the bridge refuses, keeping the reason for the info.
+    fn refuse(&mut self, kind: &'static str, key: &str, reason: String) {
+        let err = DecodeError::Invalid {
+            kind,
+            reason: reason.clone(),
+        };
+        self.rejected.reject(key, &err);
+        self.info.last_refusal = Some(reason);
+    }
+
+    /// Sends `plan` to the controller from a thread of its own; the run is in progress from
+    /// now until its record (or the controller's refusal).
+    fn submit(&mut self, plan: msg::Plan) {
+        self.running = Some(plan.run_id);
+        let (session, keys) = (self.session.clone(), self.keys.clone());
+        let events = self.events.clone();
+        // The answer comes within the client's query timeout; the record, however long the
+        // run takes (a lockstep run on a loaded host has no wall-clock bound), on `Record`.
+        std::thread::spawn(move || {
+            let client = CellClient {
+                session: &session,
+                keys: &keys,
+            };
+            let answer = block_on(client.send(&plan))
+                .unwrap_or_else(|e| Err(SubmitError::Unavailable(e.to_string())));
+            let _ = events.send(Event::PlanAnswer(plan.run_id, answer));
+        });
+    }
+
+    /// Counts the controller's refusal of a trajectory's plan (an acceptance waits for the
+    /// record).
+    fn plan_answer(&mut self, run_id: u64, answer: Result<(), SubmitError>, node: &mut Node) {
+        if let Err(e) = answer {
+            tracing::warn!(run_id, "trajectory not run: {e}");
+            self.info.refused += 1;
+            self.info.last_refusal = Some(e.to_string());
+            if self.running == Some(run_id) {
+                self.running = None;
+            }
+            let code = error_code::INVALID_GOAL;
+            node.action.run_ended(run_id, false, code, e.to_string());
+        }
+    }
+
+    /// The end of the trajectory's run, if this is its record (other runs' records are not
+    /// the bridge's business).
+    fn record(&mut self, bytes: &[u8], node: &mut Node) {
+        let Ok(record) = RunRecord::decode(bytes) else {
+            return;
+        };
+        if self.running == Some(record.run_id) {
+            self.running = None;
+            self.info.runs += 1;
+            let completed = record.outcome == msg::RunOutcome::Completed;
+            let reason = run_failure(&record);
+            let code = error_code::PATH_TOLERANCE_VIOLATED;
+            node.action
+                .run_ended(record.run_id, completed, code, reason);
+            self.info.last_run = Some((record.run_id, record.outcome, record.reason));
+        }
+    }
+
+    /// Republishes a shadow-twin alarm as its JSON (octotwin's wire format of `ShadowAlarm`)
+    /// in a `std_msgs/String`.
+    fn alarm(&mut self, bytes: &[u8], node: &mut Node) {
+        match msg::ShadowAlarm::decode(bytes) {
+            Ok(alarm) => {
+                let text = String::from_utf8_lossy(&alarm.encode()).into_owned();
+                if node.alarms.put(&StringMsg { data: text }).is_some() {
+                    self.info.alarms += 1;
+                }
+            }
+            Err(e) => {
+                self.rejected.reject(&self.keys.shadow_alarm(), &e);
+                self.info.last_refusal = Some(e.to_string());
+            }
+        }
+    }
+
+    /// A query to the action: a goal, a result request or a cancel request.
+    fn action(&mut self, service: Service, query: Query, node: &mut Node) {
+        let key = query.key_expr().to_string();
+        let refused = |bridge: &mut Self, query: &Query, reason: String| {
+            if let Err(e) = query.reply_err(reason.clone().into_bytes()).wait() {
+                tracing::warn!("replying on {}: {e}", query.key_expr());
+            }
+            bridge.refuse("FollowJointTrajectory", &key, reason);
+        };
+        match service {
+            Service::SendGoal => match action_server::request::<SendGoalRequest>(&query) {
+                Ok((attachment, request)) => {
+                    self.info.goals += 1;
+                    let plan = self.goal_plan(&request);
+                    let joints = joints_of(&request.goal.trajectory.joint_names);
+                    let run = plan.as_ref().map(|p| p.run_id).map_err(Clone::clone);
+                    node.action
+                        .accept(&query, &attachment, request.goal_id, joints, run);
+                    match plan {
+                        Ok(plan) => self.submit(plan),
+                        Err((_, reason)) => self.refuse("FollowJointTrajectory", &key, reason),
+                    }
+                }
+                Err(reason) => refused(self, &query, reason),
+            },
+            Service::GetResult => match action_server::request::<GoalIdRequest>(&query) {
+                Ok((attachment, r)) => node.action.get_result(query, attachment, r.goal_id),
+                Err(reason) => refused(self, &query, reason),
+            },
+            Service::CancelGoal => match action_server::request::<GoalInfo>(&query) {
+                Ok((attachment, _)) => {
+                    self.info.cancels_refused += 1;
+                    node.action.cancel(&query, &attachment);
+                }
+                Err(reason) => refused(self, &query, reason),
+            },
+        }
+    }
+
+    /// The plan of a goal, or its error code and reason.
+    fn goal_plan(&self, request: &SendGoalRequest) -> Result<msg::Plan, (i32, String)> {
+        let trajectory = &request.goal.trajectory;
+        crate::trajectory::joint_indices(&trajectory.joint_names)
+            .map_err(|r| (error_code::INVALID_JOINTS, r))?;
+        let invalid = |r| (error_code::INVALID_GOAL, r);
+        if self.running.is_some() {
+            return Err(invalid(
+                "a run is in progress: send the goal when it has ended".into(),
+            ));
+        }
+        let q_now = self
+            .q_now
+            .ok_or_else(|| invalid("no twin state yet".into()))?;
+        crate::trajectory::to_plan(trajectory, &q_now, fresh_run_id()).map_err(invalid)
+    }
+
+    fn info_now(&self, dropped: &AtomicU64, replies: &AtomicU64) -> Ros2Info {
+        Ros2Info {
+            dropped: dropped.load(Ordering::Relaxed),
+            rejected: self.rejected.count(),
+            description_replies: replies.load(Ordering::Relaxed),
+            ..self.info.clone()
+        }
+    }
+}
+
+/// The goal's joints by index and name (the known ones; unknown names end the goal first).
+fn joints_of(names: &[String]) -> Vec<(usize, String)> {
+    names
+        .iter()
+        .filter_map(|n| {
+            let j =
+                (0..octotwin_core::JOINTS).find(|j| octotwin_core::robot::joint_name(*j) == *n)?;
+            Some((j, n.clone()))
+        })
+        .collect()
+}
+
+/// Why a run did not complete, in words: the trip (joint, limit, value, level, time) or the
+/// record's reason.
+fn run_failure(record: &RunRecord) -> String {
+    match (&record.trip, &record.reason) {
+        (Some(t), _) => format!(
+            "tripped at {:.3} s: joint {} {:?} {:.4} beyond its trip level {:.4}",
+            t.time,
+            octotwin_core::robot::joint_name(t.joint),
+            t.kind,
+            t.value,
+            t.level
+        ),
+        (None, Some(reason)) => reason.clone(),
+        (None, None) => format!("{:?}", record.outcome),
+    }
+}
