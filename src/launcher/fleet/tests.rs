@@ -209,7 +209,8 @@ fn bad_payloads_and_keys_are_counted_and_change_nothing() {
     let garbage: Vec<(Feed, String, Vec<u8>)> = vec![
         (Feed::Status, k.controller_status(), b"\xff\x00garbage".to_vec()),
         (Feed::Status, k.controller_status(), br#"{"schema":3,"run_id":1,"event":"exploded","detail":null}"#.to_vec()),
-        (Feed::Status, k.controller_status(), br#"{"schema":2,"run_id":1,"event":"started","detail":null}"#.to_vec()),
+        // A status of a version newer than this build's (an older one is read).
+        (Feed::Status, k.controller_status(), br#"{"schema":4,"run_id":1,"event":"started","detail":null}"#.to_vec()),
         (Feed::Plan, k.active_plan(), br#"{"schema":3,"run_id":1,"via":[],"segment_times":[],"transition_times":[]}"#.to_vec()),
         // A record on another run's key, a record with a truncated body.
         (Feed::Record, k.run_record(8), record(7, "completed", 1.6)),
