@@ -73,6 +73,8 @@ pub struct Bridge {
     runs: RunSeries,
     /// First and best run of the optimisation seen, for the comparison layout.
     optimisation: Optimisation,
+    /// The optional panels the live tab shows (their components have sent data).
+    panels: Panels,
     /// Records and states logged.
     pub logged_states: u64,
 }
@@ -107,6 +109,33 @@ struct Optimisation {
     shown: Option<(u64, u64)>,
 }
 
+/// The live tab's panels of components that need not run (an optimiser, a shadow twin): each
+/// joins the layout with its component's first data, so that until then the 3D view and the
+/// track record have the room.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+struct Panels {
+    optimiser: bool,
+    shadow: bool,
+}
+
+impl Panels {
+    const OPTIMISER: Panels = Panels {
+        optimiser: true,
+        shadow: false,
+    };
+    const SHADOW: Panels = Panels {
+        optimiser: false,
+        shadow: true,
+    };
+
+    fn and(self, other: Panels) -> Panels {
+        Panels {
+            optimiser: self.optimiser || other.optimiser,
+            shadow: self.shadow || other.shadow,
+        }
+    }
+}
+
 /// Plot colour (RGBA) of each joint: left arm cool hues, right arm warm ones.
 const JOINT_COLOURS: [u32; JOINTS] = [
     0x1F77B4FF, 0x2CA02CFF, 0x9467BDFF, 0x17BECFFF, 0xFF7F0EFF, 0x8C564BFF, 0xE377C2FF, 0xBCBD22FF,
@@ -125,6 +154,8 @@ fn err(e: impl std::fmt::Display) -> anyhow::Error {
 pub const LEFT_ARM_COLOR: u32 = 0x4C9BE8FF;
 /// The right arm's links in 3D (RGBA).
 pub const RIGHT_ARM_COLOR: u32 = 0xE8804CFF;
+/// The marker on an alarmed link in 3D (RGBA).
+pub const ALARM_COLOR: u32 = 0xD64545FF;
 
 impl Bridge {
     /// A bridge logging into `rec`; logs the static geometry, limits' styles and blueprint.
@@ -134,7 +165,7 @@ impl Bridge {
         log_link_capsules(&rec, robot)?;
         log_track_styles(&rec)?;
         log_shadow_styles(&rec)?;
-        blueprint(&rec)?;
+        blueprint(&rec, Panels::default())?;
         Ok(Bridge {
             rec,
             robot: robot.clone(),
@@ -152,6 +183,7 @@ impl Bridge {
                 ..Default::default()
             },
             optimisation: Optimisation::default(),
+            panels: Panels::default(),
             logged_states: 0,
         })
     }
@@ -352,6 +384,7 @@ impl Bridge {
 
     /// One residual of the shadow twin, queued like the track record.
     pub fn residual(&mut self, r: &ShadowResidual) -> anyhow::Result<()> {
+        self.show(Panels::SHADOW)?;
         for j in 0..JOINTS {
             let s = &mut self.shadow[j];
             s[0].push(r.sim_time, r.external_torque[j]);
@@ -362,6 +395,7 @@ impl Bridge {
 
     /// A shadow alarm: a text-log entry and a marker on the alarmed link.
     pub fn alarm(&mut self, a: &ShadowAlarm) -> anyhow::Result<()> {
+        self.show(Panels::SHADOW)?;
         self.rec.reset_time();
         self.rec.set_duration_secs("sim_time", a.sim_time);
         let text = format!(
@@ -386,7 +420,7 @@ impl Bridge {
                 format!("world/{}/link{link}/alarm", arm.name()),
                 &rerun::Points3D::new([[0.0f32; 3]])
                     .with_radii([0.05])
-                    .with_colors([0xD64545FF]),
+                    .with_colors([ALARM_COLOR]),
             )
             .map_err(err)
     }
@@ -541,6 +575,7 @@ impl Bridge {
     /// An optimiser status on the `run` timeline (sequence = iteration). When the optimiser
     /// stops, the layout switches to its first and best run side by side.
     pub fn optimizer(&mut self, s: &OptimizerStatus) -> anyhow::Result<()> {
+        self.show(Panels::OPTIMISER)?;
         let o = &mut self.optimisation;
         if s.iteration == 1 || o.first.is_none() {
             o.first = Some((s.run_id, s.p_tot));
@@ -591,7 +626,24 @@ impl Bridge {
             return Ok(());
         }
         o.shown = Some((first.0, best.0));
-        comparison_blueprint(&self.rec, first, best)
+        comparison_blueprint(&self.rec, first, best, self.panels)
+    }
+
+    /// Adds `panels` to the live tab and sends the layout again, unless it shows them
+    /// already (rerun replaces the layout: at most once per optional component).
+    fn show(&mut self, panels: Panels) -> anyhow::Result<()> {
+        let wanted = self.panels.and(panels);
+        if wanted == self.panels {
+            return Ok(());
+        }
+        self.panels = wanted;
+        let o = &self.optimisation;
+        match (o.shown, o.first, o.best) {
+            (Some(_), Some(first), Some(best)) => {
+                comparison_blueprint(&self.rec, first, best, self.panels)
+            }
+            _ => blueprint(&self.rec, self.panels),
+        }
     }
 
     /// Sends what is pending and flushes the sinks.
@@ -721,44 +773,73 @@ fn run_column(title: String, run: &str) -> rerun::blueprint::ContainerLike {
     Vertical::new(plots).with_name(title).into()
 }
 
-/// The live layout: the arms in 3D on the left, the track records of position, velocity,
-/// torque and current on the right, the optimiser below (on `sim_time`).
-fn live_layout() -> rerun::blueprint::ContainerLike {
-    use rerun::blueprint::{Horizontal, Spatial3DView, TextLogView, TimeSeriesView, Vertical};
+/// The live tab: the arms in 3D, the largest panel, beside the track records of position,
+/// velocity, torque and current; below the 3D view, once their components have sent data, the
+/// optimiser's progress and the shadow twin's residuals and alarms (all on `sim_time`).
+fn live_layout(panels: Panels) -> rerun::blueprint::ContainerLike {
+    use rerun::blueprint::{ContainerLike, Horizontal, Spatial3DView, TimeSeriesView, Vertical};
     let plots = QUANTITIES.map(|q| {
         TimeSeriesView::new(q)
             .with_origin("track")
             .with_contents(plot_contents(q))
             .into()
     });
-    let shadow = SHADOW_RESIDUALS.map(|r| {
-        TimeSeriesView::new(format!("shadow {r}"))
-            .with_origin("shadow")
-            .with_contents(
-                (0..JOINTS)
-                    .map(|j| format!("+ shadow/{}/{r}", joint_name(j)))
-                    .collect::<Vec<_>>(),
-            )
+    let arms: ContainerLike = Spatial3DView::new("dual arm").with_origin("world").into();
+    let optional = optional_panels(panels);
+    let left = if optional.is_empty() {
+        arms
+    } else {
+        Vertical::new([arms, Horizontal::new(optional).into()])
+            .with_row_shares([3.0, 1.0])
             .into()
-    });
-    let [torque, position] = shadow;
-    let left = Vertical::new([
-        Spatial3DView::new("dual arm").with_origin("world").into(),
-        TimeSeriesView::new("optimiser")
-            .with_origin("optimizer")
-            .into(),
-        torque,
-        position,
-        TextLogView::new("shadow alarms")
-            .with_origin("shadow/alarms")
-            .into(),
-    ]);
-    Horizontal::new([left.into(), Vertical::new(plots).into()])
+    };
+    Horizontal::new([left, Vertical::new(plots).into()])
+        .with_column_shares([3.0, 2.0])
         .with_name("live")
         .into()
 }
 
+/// The panels of the optional components in `panels`: the optimiser's p_tot and ratios, the
+/// shadow's external torque and position residuals and its alarm log.
+fn optional_panels(panels: Panels) -> Vec<rerun::blueprint::ContainerLike> {
+    use rerun::blueprint::{TextLogView, TimeSeriesView};
+    let mut views = Vec::new();
+    if panels.optimiser {
+        views.push(
+            TimeSeriesView::new("optimiser")
+                .with_origin("optimizer")
+                .into(),
+        );
+    }
+    if panels.shadow {
+        for r in SHADOW_RESIDUALS {
+            let contents: Vec<String> = (0..JOINTS)
+                .map(|j| format!("+ shadow/{}/{r}", joint_name(j)))
+                .collect();
+            views.push(
+                TimeSeriesView::new(format!("shadow {r}"))
+                    .with_origin("shadow")
+                    .with_contents(contents)
+                    .into(),
+            );
+        }
+        views.push(
+            TextLogView::new("shadow alarms")
+                .with_origin("shadow/alarms")
+                .into(),
+        );
+    }
+    views
+}
+
+/// Sends `blueprint` as the recording's layout, the blueprint and selection panels and the
+/// time panel collapsed (an operator watches the cell; the panels open from the top bar).
 fn send(rec: &RecordingStream, blueprint: rerun::blueprint::Blueprint) -> anyhow::Result<()> {
+    use rerun::blueprint::components::PanelState;
+    use rerun::blueprint::{BlueprintPanel, SelectionPanel};
+    let blueprint = blueprint
+        .with_blueprint_panel(BlueprintPanel::from_state(PanelState::Collapsed))
+        .with_selection_panel(SelectionPanel::from_state(PanelState::Collapsed));
     let activation = rerun::blueprint::BlueprintActivation {
         make_active: true,
         make_default: true,
@@ -766,12 +847,17 @@ fn send(rec: &RecordingStream, blueprint: rerun::blueprint::Blueprint) -> anyhow
     blueprint.send(rec, activation).map_err(err)
 }
 
-/// The layout the recording opens with: the live view, and a tab with every run overlaid
-/// on `run_time`.
-fn blueprint(rec: &RecordingStream) -> anyhow::Result<()> {
-    use rerun::blueprint::{Blueprint, Tabs};
+/// The layout the recording opens with: the live tab with `panels`, and a tab with every
+/// run overlaid on `run_time`.
+fn blueprint(rec: &RecordingStream, panels: Panels) -> anyhow::Result<()> {
+    use rerun::blueprint::components::PanelState;
+    use rerun::blueprint::{Blueprint, Tabs, TimePanel};
     let runs = run_column("every run".into(), "**");
-    send(rec, Blueprint::new(Tabs::new([live_layout(), runs])))
+    let time = TimePanel::new().with_state(PanelState::Collapsed);
+    send(
+        rec,
+        Blueprint::new(Tabs::new([live_layout(panels), runs])).with_time_panel(time),
+    )
 }
 
 /// The layout after an optimisation: its first and best run side by side on `run_time`
@@ -780,7 +866,9 @@ fn comparison_blueprint(
     rec: &RecordingStream,
     (first, first_p): (u64, f64),
     (best, best_p): (u64, f64),
+    panels: Panels,
 ) -> anyhow::Result<()> {
+    use rerun::blueprint::components::PanelState;
     use rerun::blueprint::{Blueprint, Horizontal, Tabs, TimePanel};
     let side_by_side = Horizontal::new([
         run_column(
@@ -795,19 +883,208 @@ fn comparison_blueprint(
     .with_name("first vs best");
     let tabs = Tabs::new([
         side_by_side.into(),
-        live_layout(),
+        live_layout(panels),
         run_column("every run".into(), "**"),
     ]);
-    send(
-        rec,
-        Blueprint::new(tabs).with_time_panel(TimePanel::new().with_timeline("run_time")),
-    )
+    let time = TimePanel::new()
+        .with_timeline("run_time")
+        .with_state(PanelState::Collapsed);
+    send(rec, Blueprint::new(tabs).with_time_panel(time))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use re_log_types::{EntityPath, EntityPathFilter, EntityPathSubs};
+    use rerun::ComponentIdentifier;
+    use rerun::blueprint::components::{ColumnShare, ContainerKind, IncludedContent, RowShare};
+    use rerun::log::LogMsg;
+
+    /// A container or view of a blueprint, as rerun received it.
+    #[derive(Default)]
+    struct Node {
+        name: Option<String>,
+        kind: Option<ContainerKind>,
+        contents: Vec<String>,
+        shares: Vec<f32>,
+    }
+
+    /// The containers and views (by blueprint path) of the blueprint last activated in `msgs`.
+    fn last_blueprint(msgs: &[LogMsg]) -> std::collections::HashMap<String, Node> {
+        let active = msgs
+            .iter()
+            .rev()
+            .find_map(|m| match m {
+                LogMsg::BlueprintActivationCommand(c) if c.make_active => Some(&c.blueprint_id),
+                _ => None,
+            })
+            .expect("an activated blueprint");
+        msgs.iter()
+            .filter_map(|msg| match msg {
+                LogMsg::ArrowMsg(store, arrow) if store == active => {
+                    let chunk = re_chunk::Chunk::from_arrow_msg(arrow).unwrap();
+                    let path = chunk.entity_path().to_string();
+                    let path = path.trim_start_matches('/').to_string();
+                    node(&chunk, &path).map(|n| (path, n))
+                }
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// The container or view a blueprint's chunk at `path` logs (its last row), if any.
+    fn node(chunk: &re_chunk::Chunk, path: &str) -> Option<Node> {
+        let field = ComponentIdentifier::from_static_str;
+        let row = chunk.num_rows().checked_sub(1)?;
+        let container = path.starts_with("container/");
+        let name = if container {
+            "ContainerBlueprint:display_name"
+        } else if path.starts_with("view/") && path.matches('/').count() == 1 {
+            "ViewBlueprint:display_name"
+        } else {
+            return None;
+        };
+        let mut node = Node {
+            name: chunk
+                .component_mono::<rerun::components::Name>(field(name), row)
+                .and_then(Result::ok)
+                .map(|n| n.as_str().to_string()),
+            ..Node::default()
+        };
+        if !container {
+            return Some(node);
+        }
+        let kind = field("ContainerBlueprint:container_kind");
+        node.kind = chunk.component_mono::<ContainerKind>(kind, row)?.ok();
+        let contents = field("ContainerBlueprint:contents");
+        if let Some(Ok(c)) = chunk.component_batch::<IncludedContent>(contents, row) {
+            node.contents = c
+                .iter()
+                .map(|c| c.0.as_str().trim_start_matches('/').to_string())
+                .collect();
+        }
+        let shares = if node.kind == Some(ContainerKind::Horizontal) {
+            let col = field("ContainerBlueprint:col_shares");
+            chunk
+                .component_batch::<ColumnShare>(col, row)
+                .and_then(Result::ok)
+                .map(|s| s.iter().map(|s| s.0.0).collect())
+        } else {
+            let row_shares = field("ContainerBlueprint:row_shares");
+            chunk
+                .component_batch::<RowShare>(row_shares, row)
+                .and_then(Result::ok)
+                .map(|s| s.iter().map(|s| s.0.0).collect())
+        };
+        node.shares = shares.unwrap_or_default();
+        Some(node)
+    }
+
+    /// The views of the tab `tab` of the last activated blueprint, with the share of the
+    /// tab's area each takes (by the containers' shares; equal shares where none are given).
+    fn tab_views(msgs: &[LogMsg], tab: &str) -> Vec<(String, f64)> {
+        let nodes = last_blueprint(msgs);
+        let (path, _) = nodes
+            .iter()
+            .find(|(_, n)| n.kind.is_some() && n.name.as_deref() == Some(tab))
+            .unwrap_or_else(|| panic!("no tab {tab:?}"));
+        let mut views = Vec::new();
+        let mut stack = vec![(path.clone(), 1.0)];
+        while let Some((path, area)) = stack.pop() {
+            let node = &nodes[&path];
+            if node.kind.is_none() {
+                views.push((node.name.clone().unwrap_or_default(), area));
+                continue;
+            }
+            let n = node.contents.len();
+            let shares: Vec<f64> = if node.shares.len() == n {
+                node.shares.iter().map(|&s| f64::from(s)).collect()
+            } else {
+                vec![1.0; n]
+            };
+            let total: f64 = shares.iter().sum();
+            for (child, share) in node.contents.iter().zip(shares) {
+                stack.push((child.clone(), area * share / total));
+            }
+        }
+        views
+    }
+
+    /// The live tab shows the 3D view of both arms as its largest panel, and the shadow's and
+    /// the optimiser's panels only from their first data on, the layout sent once for each.
+    #[test]
+    fn the_live_tab_gives_the_arms_the_most_room_and_adds_panels_with_their_data() {
+        let (rec, storage) = rerun::RecordingStreamBuilder::new("octotwin")
+            .memory()
+            .unwrap();
+        let mut bridge = Bridge::new(rec, &Robot::reference(), 1e-3).unwrap();
+        let live = |bridge: &Bridge| {
+            bridge.rec.flush_blocking().unwrap();
+            tab_views(&storage.take(), "live")
+        };
+        let residual = ShadowResidual {
+            schema: octotwin_core::SCHEMA_VERSION,
+            step: 1,
+            sim_time: 1e-3,
+            q: [0.0; JOINTS],
+            qd: [0.0; JOINTS],
+            current: [0.0; JOINTS],
+            external_torque: [0.0; JOINTS],
+        };
+        let status = OptimizerStatus {
+            schema: octotwin_core::SCHEMA_VERSION,
+            iteration: 1,
+            method: "paper".into(),
+            run_id: 3,
+            p_tot: 13.8,
+            best_p_tot: None,
+            step: 0.5,
+            current_ratio: 0.5,
+            velocity_ratio: 0.5,
+            max_error: 1e-3,
+            bound: None,
+            accepted: true,
+            converged: false,
+        };
+        let tracks = ["position", "velocity", "torque", "current"];
+        let shadow = ["shadow external_torque", "shadow position", "shadow alarms"];
+        let mut expected: Vec<&str> = [&["dual arm"][..], &tracks].concat();
+        let mut layouts = vec![(live(&bridge), expected.clone())];
+        bridge.residual(&residual).unwrap();
+        expected.extend(shadow);
+        layouts.push((live(&bridge), expected.clone()));
+        bridge.optimizer(&status).unwrap();
+        expected.push("optimiser");
+        layouts.push((live(&bridge), expected.clone()));
+        // Further data changes nothing: no blueprint is sent again.
+        bridge.residual(&residual).unwrap();
+        bridge.optimizer(&status).unwrap();
+        bridge.rec.flush_blocking().unwrap();
+        assert!(
+            !storage
+                .take()
+                .iter()
+                .any(|m| matches!(m, LogMsg::BlueprintActivationCommand(_)))
+        );
+        for (views, expected) in layouts {
+            let mut names: Vec<&str> = views.iter().map(|(n, _)| n.as_str()).collect();
+            names.sort_unstable();
+            let mut want = expected.clone();
+            want.sort_unstable();
+            assert_eq!(names, want);
+            let arms = views.iter().find(|(n, _)| n == "dual arm").unwrap().1;
+            println!(
+                "live tab of {} views: the arms take {arms:.2} of it",
+                views.len()
+            );
+            for (name, area) in &views {
+                assert!(
+                    name == "dual arm" || *area < arms,
+                    "{name} takes {area:.2}, the arms {arms:.2}"
+                );
+            }
+        }
+    }
 
     /// A run's plot shows that run's series of its quantity for every joint and the limits,
     /// not another run's; the overlay shows every run.
