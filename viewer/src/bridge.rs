@@ -73,8 +73,8 @@ pub struct Bridge {
     runs: RunSeries,
     /// First and best run of the optimisation seen, for the comparison layout.
     optimisation: Optimisation,
-    /// The optional panels the live tab shows (their components have sent data).
-    panels: Panels,
+    /// The live tab's optional panels (their components have sent data) and 3D eye.
+    layout: Layout,
     /// Records and states logged.
     pub logged_states: u64,
 }
@@ -136,6 +136,46 @@ impl Panels {
     }
 }
 
+/// Where the 3D view looks from and at, in the world frame (m).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Eye {
+    position: [f32; 3],
+    look_target: [f32; 3],
+}
+
+impl Eye {
+    /// Behind the arms and above their shoulders (the robot's x forward, z up), looking at
+    /// the middle of their forward reach at shoulder height from 1.8 times that reach: both arms
+    /// and the work in front of them in rerun's 55° field of view, left arm on the left. A
+    /// fixed eye: rerun's default one follows the scene's bounds as the arms move.
+    fn over_the_shoulders(robot: &Robot) -> Eye {
+        let (mut shoulders, mut reach) = (nalgebra::Vector3::zeros(), 0.0f64);
+        for arm in Arm::BOTH {
+            let chain = robot.arm(arm);
+            shoulders += chain.links[0].origin.translation + chain.links[1].origin.translation;
+            let beyond: f64 = chain.links[2..]
+                .iter()
+                .map(|l| l.origin.translation.norm())
+                .sum();
+            reach = reach.max(beyond + chain.tcp.translation.norm());
+        }
+        let target = shoulders / 2.0 + nalgebra::Vector3::new(reach / 2.0, 0.0, 0.0);
+        let from = nalgebra::Vector3::new(-0.9, -0.45, 0.8).normalize() * 1.8 * reach;
+        let f32s = |v: nalgebra::Vector3<f64>| [v.x as f32, v.y as f32, v.z as f32];
+        Eye {
+            position: f32s(target + from),
+            look_target: f32s(target),
+        }
+    }
+}
+
+/// What the layout's live tab shows besides its fixed panels.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Layout {
+    panels: Panels,
+    eye: Eye,
+}
+
 /// Plot colour (RGBA) of each joint: left arm cool hues, right arm warm ones.
 const JOINT_COLOURS: [u32; JOINTS] = [
     0x1F77B4FF, 0x2CA02CFF, 0x9467BDFF, 0x17BECFFF, 0xFF7F0EFF, 0x8C564BFF, 0xE377C2FF, 0xBCBD22FF,
@@ -165,7 +205,11 @@ impl Bridge {
         log_link_capsules(&rec, robot)?;
         log_track_styles(&rec)?;
         log_shadow_styles(&rec)?;
-        blueprint(&rec, Panels::default())?;
+        let layout = Layout {
+            panels: Panels::default(),
+            eye: Eye::over_the_shoulders(robot),
+        };
+        blueprint(&rec, layout)?;
         Ok(Bridge {
             rec,
             robot: robot.clone(),
@@ -183,7 +227,7 @@ impl Bridge {
                 ..Default::default()
             },
             optimisation: Optimisation::default(),
-            panels: Panels::default(),
+            layout,
             logged_states: 0,
         })
     }
@@ -626,23 +670,23 @@ impl Bridge {
             return Ok(());
         }
         o.shown = Some((first.0, best.0));
-        comparison_blueprint(&self.rec, first, best, self.panels)
+        comparison_blueprint(&self.rec, first, best, self.layout)
     }
 
     /// Adds `panels` to the live tab and sends the layout again, unless it shows them
     /// already (rerun replaces the layout: at most once per optional component).
     fn show(&mut self, panels: Panels) -> anyhow::Result<()> {
-        let wanted = self.panels.and(panels);
-        if wanted == self.panels {
+        let wanted = self.layout.panels.and(panels);
+        if wanted == self.layout.panels {
             return Ok(());
         }
-        self.panels = wanted;
+        self.layout.panels = wanted;
         let o = &self.optimisation;
         match (o.shown, o.first, o.best) {
             (Some(_), Some(first), Some(best)) => {
-                comparison_blueprint(&self.rec, first, best, self.panels)
+                comparison_blueprint(&self.rec, first, best, self.layout)
             }
-            _ => blueprint(&self.rec, self.panels),
+            _ => blueprint(&self.rec, self.layout),
         }
     }
 
@@ -776,7 +820,8 @@ fn run_column(title: String, run: &str) -> rerun::blueprint::ContainerLike {
 /// The live tab: the arms in 3D, the largest panel, beside the track records of position,
 /// velocity, torque and current; below the 3D view, once their components have sent data, the
 /// optimiser's progress and the shadow twin's residuals and alarms (all on `sim_time`).
-fn live_layout(panels: Panels) -> rerun::blueprint::ContainerLike {
+/// Also returns the 3D view's blueprint path, for its eye.
+fn live_layout(panels: Panels) -> (rerun::blueprint::ContainerLike, String) {
     use rerun::blueprint::{ContainerLike, Horizontal, Spatial3DView, TimeSeriesView, Vertical};
     let plots = QUANTITIES.map(|q| {
         TimeSeriesView::new(q)
@@ -785,6 +830,10 @@ fn live_layout(panels: Panels) -> rerun::blueprint::ContainerLike {
             .into()
     });
     let arms: ContainerLike = Spatial3DView::new("dual arm").with_origin("world").into();
+    let arms_path = match &arms {
+        ContainerLike::View(view) => view.blueprint_path().to_string(),
+        _ => String::new(),
+    };
     let optional = optional_panels(panels);
     let left = if optional.is_empty() {
         arms
@@ -793,10 +842,11 @@ fn live_layout(panels: Panels) -> rerun::blueprint::ContainerLike {
             .with_row_shares([3.0, 1.0])
             .into()
     };
-    Horizontal::new([left, Vertical::new(plots).into()])
+    let live = Horizontal::new([left, Vertical::new(plots).into()])
         .with_column_shares([3.0, 2.0])
         .with_name("live")
-        .into()
+        .into();
+    (live, arms_path)
 }
 
 /// The panels of the optional components in `panels`: the optimiser's p_tot and ratios, the
@@ -833,30 +883,79 @@ fn optional_panels(panels: Panels) -> Vec<rerun::blueprint::ContainerLike> {
 }
 
 /// Sends `blueprint` as the recording's layout, the blueprint and selection panels and the
-/// time panel collapsed (an operator watches the cell; the panels open from the top bar).
-fn send(rec: &RecordingStream, blueprint: rerun::blueprint::Blueprint) -> anyhow::Result<()> {
+/// time panel collapsed (an operator watches the cell; the panels open from the top bar), and
+/// the 3D view at `arms` looking with `eye`. Rerun's Rust blueprint API (0.36) sets no view's
+/// eye, so the blueprint is made in memory first and the eye is logged into its store where
+/// the viewer reads a view's properties (`{view}/EyeControls3D`).
+fn send(
+    rec: &RecordingStream,
+    blueprint: rerun::blueprint::Blueprint,
+    (arms, eye): (String, Eye),
+) -> anyhow::Result<()> {
     use rerun::blueprint::components::PanelState;
-    use rerun::blueprint::{BlueprintPanel, SelectionPanel};
+    use rerun::blueprint::{BlueprintActivation, BlueprintPanel, SelectionPanel};
+    use rerun::external::re_sdk_types::blueprint::archetypes::EyeControls3D;
+    use rerun::log::LogMsg;
     let blueprint = blueprint
         .with_blueprint_panel(BlueprintPanel::from_state(PanelState::Collapsed))
         .with_selection_panel(SelectionPanel::from_state(PanelState::Collapsed));
-    let activation = rerun::blueprint::BlueprintActivation {
+    let app = rec.store_info().map(|i| i.application_id().clone());
+    let app = app.ok_or_else(|| anyhow::anyhow!("rerun: the recording has no store info"))?;
+    let (made, msgs) = rerun::RecordingStreamBuilder::new(app.clone())
+        .memory()
+        .map_err(err)?;
+    let activation = BlueprintActivation {
         make_active: true,
         make_default: true,
     };
-    blueprint.send(rec, activation).map_err(err)
+    blueprint.send(&made, activation).map_err(err)?;
+    let msgs = msgs.take();
+    let Some(cmd) = msgs.iter().find_map(|m| match m {
+        LogMsg::BlueprintActivationCommand(c) => Some(c.clone()),
+        _ => None,
+    }) else {
+        anyhow::bail!("rerun: the blueprint was not made");
+    };
+    let (eye_rec, eye_msgs) = rerun::RecordingStreamBuilder::new(app)
+        .recording_id(cmd.blueprint_id.recording_id().clone())
+        .blueprint()
+        .memory()
+        .map_err(err)?;
+    eye_rec.set_time_sequence("blueprint", 0);
+    let controls = EyeControls3D::new()
+        .with_position(eye.position)
+        .with_look_target(eye.look_target);
+    eye_rec
+        .log(format!("{arms}/EyeControls3D"), &controls)
+        .map_err(err)?;
+    let store = cmd.blueprint_id.clone();
+    let parts = msgs
+        .into_iter()
+        .filter(|m| m.store_id() == &store && !matches!(m, LogMsg::BlueprintActivationCommand(_)))
+        .chain(
+            eye_msgs
+                .take()
+                .into_iter()
+                .filter(|m| matches!(m, LogMsg::ArrowMsg(..))),
+        )
+        .collect();
+    rec.send_blueprint(parts, cmd);
+    Ok(())
 }
 
 /// The layout the recording opens with: the live tab with `panels`, and a tab with every
 /// run overlaid on `run_time`.
-fn blueprint(rec: &RecordingStream, panels: Panels) -> anyhow::Result<()> {
+fn blueprint(rec: &RecordingStream, layout: Layout) -> anyhow::Result<()> {
     use rerun::blueprint::components::PanelState;
     use rerun::blueprint::{Blueprint, Tabs, TimePanel};
     let runs = run_column("every run".into(), "**");
     let time = TimePanel::new().with_state(PanelState::Collapsed);
+    let (live, arms) = live_layout(layout.panels);
+    let tabs = Tabs::new([live, runs]);
     send(
         rec,
-        Blueprint::new(Tabs::new([live_layout(panels), runs])).with_time_panel(time),
+        Blueprint::new(tabs).with_time_panel(time),
+        (arms, layout.eye),
     )
 }
 
@@ -866,7 +965,7 @@ fn comparison_blueprint(
     rec: &RecordingStream,
     (first, first_p): (u64, f64),
     (best, best_p): (u64, f64),
-    panels: Panels,
+    layout: Layout,
 ) -> anyhow::Result<()> {
     use rerun::blueprint::components::PanelState;
     use rerun::blueprint::{Blueprint, Horizontal, Tabs, TimePanel};
@@ -881,15 +980,20 @@ fn comparison_blueprint(
         ),
     ])
     .with_name("first vs best");
+    let (live, arms) = live_layout(layout.panels);
     let tabs = Tabs::new([
         side_by_side.into(),
-        live_layout(panels),
+        live,
         run_column("every run".into(), "**"),
     ]);
     let time = TimePanel::new()
         .with_timeline("run_time")
         .with_state(PanelState::Collapsed);
-    send(rec, Blueprint::new(tabs).with_time_panel(time))
+    send(
+        rec,
+        Blueprint::new(tabs).with_time_panel(time),
+        (arms, layout.eye),
+    )
 }
 
 #[cfg(test)]
@@ -980,6 +1084,35 @@ mod tests {
         Some(node)
     }
 
+    /// The eye (position, look target) the last activated blueprint gives the 3D view.
+    fn arms_eye(msgs: &[LogMsg]) -> Option<([f32; 3], [f32; 3])> {
+        let nodes = last_blueprint(msgs);
+        let (view, _) = nodes
+            .iter()
+            .find(|(_, n)| n.kind.is_none() && n.name.as_deref() == Some("dual arm"))?;
+        let path = format!("{view}/EyeControls3D");
+        let field = ComponentIdentifier::from_static_str;
+        msgs.iter().rev().find_map(|m| {
+            let LogMsg::ArrowMsg(_, arrow) = m else {
+                return None;
+            };
+            let chunk = re_chunk::Chunk::from_arrow_msg(arrow).ok()?;
+            if chunk.entity_path().to_string().trim_start_matches('/') != path {
+                return None;
+            }
+            let at = |f| {
+                chunk
+                    .component_mono::<rerun::components::Position3D>(field(f), 0)?
+                    .ok()
+                    .map(|p| [p.x(), p.y(), p.z()])
+            };
+            Some((
+                at("EyeControls3D:position")?,
+                at("EyeControls3D:look_target")?,
+            ))
+        })
+    }
+
     /// The views of the tab `tab` of the last activated blueprint, with the share of the
     /// tab's area each takes (by the containers' shares; equal shares where none are given).
     fn tab_views(msgs: &[LogMsg], tab: &str) -> Vec<(String, f64)> {
@@ -1018,9 +1151,14 @@ mod tests {
             .memory()
             .unwrap();
         let mut bridge = Bridge::new(rec, &Robot::reference(), 1e-3).unwrap();
+        let eye = Eye::over_the_shoulders(&Robot::reference());
         let live = |bridge: &Bridge| {
             bridge.rec.flush_blocking().unwrap();
-            tab_views(&storage.take(), "live")
+            let msgs = storage.take();
+            // Every layout keeps the 3D view's fixed eye.
+            let sent = arms_eye(&msgs).expect("the 3D view's eye");
+            assert_eq!(sent, (eye.position, eye.look_target));
+            tab_views(&msgs, "live")
         };
         let residual = ShadowResidual {
             schema: octotwin_core::SCHEMA_VERSION,
