@@ -437,6 +437,7 @@ fn the_fleet_lists_three_cells_and_shows_a_killed_twin_down_within_2_s() {
         let png = dir.join("fleet.png");
         b.screenshot(&png);
         eprintln!("fleet: screenshot of the page in {}", png.display());
+        common::bless_picture(&png, "fleet.png");
     }
 }
 

@@ -309,6 +309,7 @@ fn headless_chromium_renders_the_report_without_console_errors() {
     // The first (blue) and best (orange) run are drawn in the visible part.
     assert!(near([0x1f, 0x77, 0xb4]) > 500, "first run not drawn");
     assert!(near([0xff, 0x7f, 0x0e]) > 500, "best run not drawn");
+    common::bless_picture(&png, "report.png");
 }
 
 #[test]

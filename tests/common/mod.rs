@@ -132,3 +132,29 @@ pub fn chromium() -> Result<&'static str, String> {
     }
     Err(why.join("; "))
 }
+
+/// Whether the tests rewrite what they check the docs against (`OCTOTWIN_BLESS=1`, as for the
+/// JSON schemas of `tests/wire.rs`).
+pub fn blessing() -> bool {
+    std::env::var_os("OCTOTWIN_BLESS").is_some_and(|v| v == "1")
+}
+
+/// A picture a test made in its scratch directory, copied to `docs/{name}` of this repository
+/// when blessing, so that the docs show what the code now shows; without `OCTOTWIN_BLESS=1`
+/// nothing is written outside the scratch directory. The repository is the nearest directory
+/// above the crate's (the root's or a member's) that holds `Cargo.lock`.
+pub fn bless_picture(made: &std::path::Path, name: &str) {
+    if !blessing() {
+        return;
+    }
+    let manifest = std::env::var_os("CARGO_MANIFEST_DIR")
+        .map_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")), PathBuf::from);
+    let root = manifest
+        .ancestors()
+        .find(|d| d.join("Cargo.lock").is_file())
+        .expect("the repository holds Cargo.lock");
+    let to = root.join("docs").join(name);
+    std::fs::copy(made, &to)
+        .unwrap_or_else(|e| panic!("{} -> {}: {e}", made.display(), to.display()));
+    eprintln!("blessed: {} from {}", to.display(), made.display());
+}

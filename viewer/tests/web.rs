@@ -1,6 +1,8 @@
 //! The served web viewer (`--serve-web`) of a real cell: the page is served and reported, a
-//! stream client that joins 10 s into a run still receives the run from its first state, and
-//! headless Chromium renders the arms (its screenshot differs from an empty viewer's).
+//! stream client that joins 10 s into a run still receives the run from its first state,
+//! headless Chromium renders the arms (its screenshot differs from an empty viewer's), and a
+//! collision the shadow twin caught is shown on the arm. With `OCTOTWIN_BLESS=1` the
+//! screenshots become the docs' `web-viewer.png` and `shadow.png`.
 
 use std::io::{Read, Write};
 use std::net::TcpStream;
@@ -9,16 +11,17 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use octotwin_core::client::CellClient;
-use octotwin_core::msg::{Plan, RunOutcome};
+use octotwin_core::msg::{AlarmClass, Plan, RunOutcome, ShadowAlarm};
 use octotwin_core::process::{ChildLog, LocalCell, free_loopback_port, spawn_local};
 use octotwin_core::session::ZenohArgs;
 use octotwin_core::tasks::{self, TaskKind};
-use octotwin_core::{Component, Robot};
-use octotwin_viewer::bridge::{LEFT_ARM_COLOR, RIGHT_ARM_COLOR};
+use octotwin_core::{Component, Message, Robot};
+use octotwin_viewer::bridge::{ALARM_COLOR, LEFT_ARM_COLOR, RIGHT_ARM_COLOR};
+use zenoh::Wait;
 
 #[path = "../../tests/common/mod.rs"]
 mod common;
-use common::scratch;
+use common::{bless_picture, scratch};
 
 /// The served viewer's ports.
 struct Ports {
@@ -26,8 +29,22 @@ struct Ports {
     grpc: u16,
 }
 
-/// A twin (with `twin_args`), a controller and a served viewer.
-fn start(name: &str, dir: &Path, ports: &Ports, twin_args: &[&str]) -> LocalCell {
+/// A twin (with `twin_args`), a controller (real-time when the twin is), a shadow twin if
+/// `shadow`, and a served viewer.
+fn start(name: &str, dir: &Path, ports: &Ports, twin_args: &[&str], shadow: bool) -> LocalCell {
+    let strings = |args: &[&str]| args.iter().map(|a| a.to_string()).collect::<Vec<_>>();
+    let realtime: Vec<&str> = twin_args
+        .iter()
+        .copied()
+        .filter(|a| *a == "--realtime")
+        .collect();
+    let mut processes = vec![
+        ("octotwin-twin", strings(twin_args)),
+        ("octotwin-controller", strings(&realtime)),
+    ];
+    if shadow {
+        processes.push(("octotwin-twin", strings(&["--shadow"])));
+    }
     let viewer = [
         "--serve-web".to_string(),
         format!("127.0.0.1:{}", ports.web),
@@ -36,23 +53,8 @@ fn start(name: &str, dir: &Path, ports: &Ports, twin_args: &[&str]) -> LocalCell
         "--memory-limit".into(),
         "256MB".into(),
     ];
-    spawn_local(
-        name,
-        &[
-            (
-                "octotwin-twin",
-                twin_args.iter().map(|a| a.to_string()).collect(),
-            ),
-            (
-                "octotwin-controller",
-                twin_args.iter().take(1).map(|a| a.to_string()).collect(),
-            ),
-            ("octotwin-viewer", viewer.to_vec()),
-        ],
-        dir,
-        ChildLog::Inherit,
-    )
-    .unwrap()
+    processes.push(("octotwin-viewer", viewer.to_vec()));
+    spawn_local(name, &processes, dir, ChildLog::Inherit).unwrap()
 }
 
 /// An HTTP/1.0 GET on loopback: (status line, body).
@@ -98,14 +100,15 @@ struct Served {
 }
 
 impl Served {
-    /// `twin_args` starting with `--realtime` make the controller real-time too.
-    fn start(name: &str, twin_args: &[&str]) -> Served {
+    /// `--realtime` in `twin_args` makes the controller real-time too; `shadow` adds a
+    /// shadow twin.
+    fn start(name: &str, twin_args: &[&str], shadow: bool) -> Served {
         let dir = scratch(name);
         let ports = Ports {
             web: free_loopback_port().unwrap(),
             grpc: free_loopback_port().unwrap(),
         };
-        let local = start(name, &dir, &ports, twin_args);
+        let local = start(name, &dir, &ports, twin_args, shadow);
         let args = ZenohArgs::endpoints(name, &[], &local.endpoints);
         let session = args.open(Component::Launcher).unwrap();
         let keys = args.keys().unwrap();
@@ -116,7 +119,11 @@ impl Served {
             ports,
             dir,
         };
-        for c in [Component::Twin, Component::Controller, Component::Viewer] {
+        let shadow = shadow.then_some(Component::Shadow);
+        for c in [Component::Twin, Component::Controller, Component::Viewer]
+            .into_iter()
+            .chain(shadow)
+        {
             served
                 .client()
                 .wait_for(c, Duration::from_secs(30))
@@ -138,7 +145,11 @@ fn a_stream_client_that_joins_10_s_into_a_run_receives_it_from_its_first_state()
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     // A real-time twin, so that the run lasts its planned 14 s; its watchdog widened for the
     // debug build on a loaded host (as in tests/faults.rs).
-    let cell = Served::start("viewer-web-late", &["--realtime", "--watchdog", "200"]);
+    let cell = Served::start(
+        "viewer-web-late",
+        &["--realtime", "--watchdog", "200"],
+        false,
+    );
     let (ports, client) = (&cell.ports, cell.client());
     let url = viewer_info(&cell)
         .web_viewer_url
@@ -213,7 +224,7 @@ fn stream_client(grpc_port: u16) -> (tokio::runtime::Runtime, re_log_channel::Lo
 #[test]
 fn headless_chromium_shows_both_arms_in_the_served_viewer() {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let cell = Served::start("viewer-web-browser", &[]);
+    let cell = Served::start("viewer-web-browser", &[], false);
     let mut plan = tasks::build(&Robot::reference(), TaskKind::PegInHole, 2)
         .unwrap()
         .plan;
@@ -222,11 +233,85 @@ fn headless_chromium_shows_both_arms_in_the_served_viewer() {
     assert_eq!(record.outcome, RunOutcome::Completed, "{record:?}");
     let url = viewer_info(&cell).web_viewer_url.unwrap();
     browser_renders_the_arms(&cell.dir, &url, cell.ports.web);
+    bless_picture(&cell.dir.join("served.png"), "web-viewer.png");
     // A browser that reads slowly costs the stream data, never the viewer's own queue.
     let info = viewer_info(&cell);
     println!("viewer after the browser: {info:?}");
     assert_eq!(info.stats.dropped, 0, "{info:?}");
     drop(cell.local);
+}
+
+#[test]
+fn headless_chromium_shows_a_collision_the_shadow_caught_on_the_arm() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    // 30 N·m on the left elbow (joint 2) from 0.3 s into the run, unknown to the controller
+    // and the shadow (tests/shadow.rs checks the detection): early, because a software-
+    // rendered browser replays the run slowly and the picture must reach the alarm.
+    let twin = ["--noise-seed", "1", "--fault", "torque:2:0.3:30"];
+    let cell = Served::start("viewer-web-shadow", &twin, true);
+    let (tx, alarms) = std::sync::mpsc::channel();
+    let _sub = cell
+        .session
+        .declare_subscriber(cell.keys.shadow_alarm())
+        .callback(move |s| {
+            if let Ok(a) = ShadowAlarm::decode(&s.payload().to_bytes()) {
+                let _ = tx.send(a);
+            }
+        })
+        .wait()
+        .unwrap();
+    let record = cell.client().run(&elbow_nudge(9)).unwrap();
+    let alarm = alarms
+        .recv_timeout(Duration::from_secs(10))
+        .expect("the shadow's alarm");
+    println!("run {:?}, first alarm {alarm:?}", record.outcome);
+    assert_eq!((alarm.class, alarm.joint), (AlarmClass::Collision, 2));
+    let url = viewer_info(&cell).web_viewer_url.unwrap();
+    let mut browser = match Browser::launch(&cell.dir.join("profile")) {
+        Ok(b) => b,
+        Err(why) => {
+            eprintln!("SKIPPED (browser part): chromium cannot start ({why})");
+            return;
+        }
+    };
+    browser.open(&format!("{url}&renderer=webgl"));
+    let drawn =
+        |s: &Shot, _| s.arms.0 > ARM_PIXELS && s.arms.1 > ARM_PIXELS && s.marker > MARKER_PIXELS;
+    let shot = browser.settled(Duration::from_secs(120), drawn);
+    let png = cell.dir.join("shadow.png");
+    std::fs::write(&png, &shot.png).unwrap();
+    let ((left, right), marker) = (shot.arms, shot.marker);
+    println!("arm pixels {left} left, {right} right; alarm marker {marker}");
+    assert!(
+        left > ARM_PIXELS && right > ARM_PIXELS && marker > MARKER_PIXELS,
+        "arm pixels {left} left, {right} right; alarm marker {marker}"
+    );
+    bless_picture(&png, "shadow.png");
+    let info = viewer_info(&cell);
+    assert_eq!(info.stats.dropped, 0, "{info:?}");
+}
+
+/// A short plan: from the B-shape's start pose, the left elbow 0.1 rad out and back
+/// (p_tot 1.8 s).
+fn elbow_nudge(run_id: u64) -> Plan {
+    let start = tasks::build(&Robot::reference(), TaskKind::BShape, 2)
+        .unwrap()
+        .plan;
+    let rest = start.via[0];
+    let mut out = rest;
+    out[2] += 0.1;
+    Plan {
+        run_id,
+        via: vec![rest, out, rest],
+        segment_times: vec![0.7, 0.7],
+        transition_times: vec![0.2, 0.3, 0.2],
+        payload: [0.0; 2],
+        tcp_path: None,
+        constraints: Vec::new(),
+        timing: None,
+        label: "elbow nudge".into(),
+        ..start
+    }
 }
 
 /// The viewer's info's `config`.
@@ -294,11 +379,11 @@ fn browser_renders_the_arms(dir: &Path, url: &str, web_port: u16) {
             return;
         }
     };
-    // The 42 MB Wasm loads and compiles, the stream replays: poll until the arms are drawn.
+    // The 42 MB Wasm loads and compiles, the stream replays: poll until the arms are drawn
+    // and the replay is over (they stand still).
     browser.open(&format!("{url}&renderer=webgl"));
-    // At 1400×900 the 3D view is about 450×90 pixels; an arm covers 500–1400 of them.
     let drawn = |s: &Shot, _| s.arms.0 > ARM_PIXELS && s.arms.1 > ARM_PIXELS;
-    let connected = browser.wait_for(Duration::from_secs(120), drawn);
+    let connected = browser.settled(Duration::from_secs(120), drawn);
     std::fs::write(dir.join("served.png"), &connected.png).unwrap();
     browser.open(&format!("http://127.0.0.1:{web_port}/?renderer=webgl"));
     // Rerun's welcome page, once shown for 10 s.
@@ -314,13 +399,20 @@ fn browser_renders_the_arms(dir: &Path, url: &str, web_port: u16) {
     );
 }
 
+/// Longest wait for a replay to end once the page shows what a test waits for (a software-
+/// rendered browser on a busy host replays a run slower than it ran).
+const SETTLE: Duration = Duration::from_secs(60);
+
 /// Pixels of an arm's colour that show it drawn.
 const ARM_PIXELS: usize = 300;
+/// Pixels of the alarm's red in the 3D view that show the alarm marker drawn.
+const MARKER_PIXELS: usize = 100;
 
-/// A screenshot and its arm pixels.
+/// A screenshot, its arm pixels and its alarm marker's.
 struct Shot {
     png: Vec<u8>,
     arms: (usize, usize),
+    marker: usize,
 }
 
 /// Headless Chromium driven over the DevTools protocol on a pipe (`--remote-debugging-pipe`:
@@ -346,7 +438,7 @@ impl Browser {
         let mut cmd = Command::new("timeout");
         cmd.process_group(0);
         cmd.args([
-            "300",
+            "420",
             "chromium",
             "--headless",
             "--no-sandbox",
@@ -444,8 +536,15 @@ impl Browser {
         let png = base64::engine::general_purpose::STANDARD
             .decode(shot["data"].as_str().unwrap_or_default())
             .unwrap();
-        let arms = arm_pixels(&png);
-        Shot { png, arms }
+        let px = rgb(&png);
+        let arms = (
+            shades(&px, LEFT_ARM_COLOR, 1.0),
+            shades(&px, RIGHT_ARM_COLOR, 1.0),
+        );
+        // The live tab's left three fifths: the 3D view (the plots right of it draw their
+        // limits in the same red).
+        let marker = shades(&px, ALARM_COLOR, 0.55);
+        Shot { png, arms, marker }
     }
 
     /// Screenshots every 2 s until `done(shot, how long the page has been light)` or
@@ -469,6 +568,24 @@ impl Browser {
     }
 }
 
+impl Browser {
+    /// [`Browser::wait_for`] `done`, then screenshots every 3 s until one equals the one
+    /// before (the replay is over, the page stands still), for at most [`SETTLE`]: the last.
+    fn settled(&mut self, timeout: Duration, done: impl Fn(&Shot, Duration) -> bool) -> Shot {
+        let mut shot = self.wait_for(timeout, done);
+        let deadline = Instant::now() + SETTLE;
+        while Instant::now() < deadline {
+            std::thread::sleep(Duration::from_secs(3));
+            let next = self.screenshot();
+            if next.png == shot.png {
+                return next;
+            }
+            shot = next;
+        }
+        shot
+    }
+}
+
 impl Drop for Browser {
     fn drop(&mut self) {
         if let Ok(pid) = i32::try_from(self.child.id()) {
@@ -480,22 +597,23 @@ impl Drop for Browser {
     }
 }
 
-/// RGB pixels of a PNG.
-fn rgb(png: &[u8]) -> Vec<[u8; 3]> {
+/// Width and RGB pixels of a PNG.
+fn rgb(png: &[u8]) -> (usize, Vec<[u8; 3]>) {
     let decoder = png::Decoder::new(std::io::Cursor::new(png));
     let mut reader = decoder.read_info().unwrap();
     let mut pixels = vec![0; reader.output_buffer_size().unwrap()];
     let info = reader.next_frame(&mut pixels).unwrap();
     let channels = info.color_type.samples();
-    pixels[..info.buffer_size()]
+    let px = pixels[..info.buffer_size()]
         .chunks(channels)
         .map(|p| [p[0], p[1], p[2]])
-        .collect()
+        .collect();
+    (info.width as usize, px)
 }
 
 /// Mean brightness (0–255).
 fn brightness(png: &[u8]) -> f64 {
-    let px = rgb(png);
+    let (_, px) = rgb(png);
     let sum: f64 = px
         .iter()
         .map(|p| p.iter().map(|&c| f64::from(c)).sum::<f64>() / 3.0)
@@ -503,28 +621,19 @@ fn brightness(png: &[u8]) -> f64 {
     sum / px.len().max(1) as f64
 }
 
-/// Pixels of the left arm's blue and the right arm's orange (any shade) in a PNG.
-fn arm_pixels(png: &[u8]) -> (usize, usize) {
-    let shade_of = |p: &[u8; 3], c: [u8; 3]| {
+/// Pixels of `colour` (RGBA, any shade) in the left `left` of the width of `(width, px)`.
+fn shades(&(width, ref px): &(usize, Vec<[u8; 3]>), colour: u32, left: f64) -> usize {
+    let [r, g, b, _] = colour.to_be_bytes();
+    let c = [r, g, b].map(f64::from);
+    let kc: f64 = c.iter().sum();
+    let shade_of = |p: &[u8; 3]| {
         // The same colour under the 3D view's lighting: scaled by 0.4–1.2.
-        let k: f64 = p.iter().map(|&v| f64::from(v)).sum();
-        let kc: f64 = c.iter().map(|&v| f64::from(v)).sum();
-        let s = k / kc;
-        (0.4..1.2).contains(&s)
-            && (0..3).all(|i| (f64::from(p[i]) - s * f64::from(c[i])).abs() < 18.0)
+        let s = p.iter().map(|&v| f64::from(v)).sum::<f64>() / kc;
+        (0.4..1.2).contains(&s) && (0..3).all(|i| (f64::from(p[i]) - s * c[i]).abs() < 18.0)
     };
-    let px = rgb(png);
-    let rgb_of = |c: u32| {
-        let [r, g, b, _] = c.to_be_bytes();
-        [r, g, b]
-    };
-    let left = px
-        .iter()
-        .filter(|p| shade_of(p, rgb_of(LEFT_ARM_COLOR)))
-        .count();
-    let right = px
-        .iter()
-        .filter(|p| shade_of(p, rgb_of(RIGHT_ARM_COLOR)))
-        .count();
-    (left, right)
+    let x_max = (left * width as f64) as usize;
+    px.iter()
+        .enumerate()
+        .filter(|(i, p)| i % width.max(1) < x_max && shade_of(p))
+        .count()
 }
