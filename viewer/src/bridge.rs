@@ -18,6 +18,11 @@
 //!   (momentum-observer torque, N·m; predicted − measured position, rad), in columns like
 //!   the track record; `shadow/alarms` its alarms as text-log entries, and
 //!   `world/{arm}/link{k}/alarm` a red marker at the joint of the alarmed link.
+//!
+//! The layout (a rerun blueprint): the live tab gives the 3D view of both arms three fifths
+//! of its width, from a fixed eye behind and above the shoulders, beside the four track
+//! plots; the optimiser's and the shadow's panels join it, under the 3D view, with their
+//! component's first data, so that a cell without them shows no empty panels.
 
 use std::collections::VecDeque;
 
