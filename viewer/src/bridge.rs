@@ -18,6 +18,11 @@
 //!   (momentum-observer torque, N·m; predicted − measured position, rad), in columns like
 //!   the track record; `shadow/alarms` its alarms as text-log entries, and
 //!   `world/{arm}/link{k}/alarm` a red marker at the joint of the alarmed link.
+//!
+//! The layout (a rerun blueprint): the live tab gives the 3D view of both arms three fifths
+//! of its width, from a fixed eye behind and above the shoulders, beside the four track
+//! plots; the optimiser's and the shadow's panels join it, under the 3D view, with their
+//! component's first data, so that a cell without them shows no empty panels.
 
 use std::collections::VecDeque;
 
@@ -73,6 +78,8 @@ pub struct Bridge {
     runs: RunSeries,
     /// First and best run of the optimisation seen, for the comparison layout.
     optimisation: Optimisation,
+    /// The live tab's optional panels (their components have sent data) and 3D eye.
+    layout: Layout,
     /// Records and states logged.
     pub logged_states: u64,
 }
@@ -107,6 +114,73 @@ struct Optimisation {
     shown: Option<(u64, u64)>,
 }
 
+/// The live tab's panels of components that need not run (an optimiser, a shadow twin): each
+/// joins the layout with its component's first data, so that until then the 3D view and the
+/// track record have the room.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+struct Panels {
+    optimiser: bool,
+    shadow: bool,
+}
+
+impl Panels {
+    const OPTIMISER: Panels = Panels {
+        optimiser: true,
+        shadow: false,
+    };
+    const SHADOW: Panels = Panels {
+        optimiser: false,
+        shadow: true,
+    };
+
+    fn and(self, other: Panels) -> Panels {
+        Panels {
+            optimiser: self.optimiser || other.optimiser,
+            shadow: self.shadow || other.shadow,
+        }
+    }
+}
+
+/// Where the 3D view looks from and at, in the world frame (m).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Eye {
+    position: [f32; 3],
+    look_target: [f32; 3],
+}
+
+impl Eye {
+    /// Behind the arms and above their shoulders (the robot's x forward, z up), looking at
+    /// the middle of their forward reach at shoulder height from 1.8 times that reach: both arms
+    /// and the work in front of them in rerun's 55° field of view, left arm on the left. A
+    /// fixed eye: rerun's default one follows the scene's bounds as the arms move.
+    fn over_the_shoulders(robot: &Robot) -> Eye {
+        let (mut shoulders, mut reach) = (nalgebra::Vector3::zeros(), 0.0f64);
+        for arm in Arm::BOTH {
+            let chain = robot.arm(arm);
+            shoulders += chain.links[0].origin.translation + chain.links[1].origin.translation;
+            let beyond: f64 = chain.links[2..]
+                .iter()
+                .map(|l| l.origin.translation.norm())
+                .sum();
+            reach = reach.max(beyond + chain.tcp.translation.norm());
+        }
+        let target = shoulders / 2.0 + nalgebra::Vector3::new(reach / 2.0, 0.0, 0.0);
+        let from = nalgebra::Vector3::new(-0.9, -0.45, 0.8).normalize() * 1.8 * reach;
+        let f32s = |v: nalgebra::Vector3<f64>| [v.x as f32, v.y as f32, v.z as f32];
+        Eye {
+            position: f32s(target + from),
+            look_target: f32s(target),
+        }
+    }
+}
+
+/// What the layout's live tab shows besides its fixed panels.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Layout {
+    panels: Panels,
+    eye: Eye,
+}
+
 /// Plot colour (RGBA) of each joint: left arm cool hues, right arm warm ones.
 const JOINT_COLOURS: [u32; JOINTS] = [
     0x1F77B4FF, 0x2CA02CFF, 0x9467BDFF, 0x17BECFFF, 0xFF7F0EFF, 0x8C564BFF, 0xE377C2FF, 0xBCBD22FF,
@@ -125,6 +199,8 @@ fn err(e: impl std::fmt::Display) -> anyhow::Error {
 pub const LEFT_ARM_COLOR: u32 = 0x4C9BE8FF;
 /// The right arm's links in 3D (RGBA).
 pub const RIGHT_ARM_COLOR: u32 = 0xE8804CFF;
+/// The marker on an alarmed link in 3D (RGBA).
+pub const ALARM_COLOR: u32 = 0xD64545FF;
 
 impl Bridge {
     /// A bridge logging into `rec`; logs the static geometry, limits' styles and blueprint.
@@ -134,7 +210,11 @@ impl Bridge {
         log_link_capsules(&rec, robot)?;
         log_track_styles(&rec)?;
         log_shadow_styles(&rec)?;
-        blueprint(&rec)?;
+        let layout = Layout {
+            panels: Panels::default(),
+            eye: Eye::over_the_shoulders(robot),
+        };
+        blueprint(&rec, layout)?;
         Ok(Bridge {
             rec,
             robot: robot.clone(),
@@ -152,6 +232,7 @@ impl Bridge {
                 ..Default::default()
             },
             optimisation: Optimisation::default(),
+            layout,
             logged_states: 0,
         })
     }
@@ -352,6 +433,7 @@ impl Bridge {
 
     /// One residual of the shadow twin, queued like the track record.
     pub fn residual(&mut self, r: &ShadowResidual) -> anyhow::Result<()> {
+        self.show(Panels::SHADOW)?;
         for j in 0..JOINTS {
             let s = &mut self.shadow[j];
             s[0].push(r.sim_time, r.external_torque[j]);
@@ -362,6 +444,7 @@ impl Bridge {
 
     /// A shadow alarm: a text-log entry and a marker on the alarmed link.
     pub fn alarm(&mut self, a: &ShadowAlarm) -> anyhow::Result<()> {
+        self.show(Panels::SHADOW)?;
         self.rec.reset_time();
         self.rec.set_duration_secs("sim_time", a.sim_time);
         let text = format!(
@@ -386,7 +469,7 @@ impl Bridge {
                 format!("world/{}/link{link}/alarm", arm.name()),
                 &rerun::Points3D::new([[0.0f32; 3]])
                     .with_radii([0.05])
-                    .with_colors([0xD64545FF]),
+                    .with_colors([ALARM_COLOR]),
             )
             .map_err(err)
     }
@@ -541,6 +624,7 @@ impl Bridge {
     /// An optimiser status on the `run` timeline (sequence = iteration). When the optimiser
     /// stops, the layout switches to its first and best run side by side.
     pub fn optimizer(&mut self, s: &OptimizerStatus) -> anyhow::Result<()> {
+        self.show(Panels::OPTIMISER)?;
         let o = &mut self.optimisation;
         if s.iteration == 1 || o.first.is_none() {
             o.first = Some((s.run_id, s.p_tot));
@@ -591,7 +675,24 @@ impl Bridge {
             return Ok(());
         }
         o.shown = Some((first.0, best.0));
-        comparison_blueprint(&self.rec, first, best)
+        comparison_blueprint(&self.rec, first, best, self.layout)
+    }
+
+    /// Adds `panels` to the live tab and sends the layout again, unless it shows them
+    /// already (rerun replaces the layout: at most once per optional component).
+    fn show(&mut self, panels: Panels) -> anyhow::Result<()> {
+        let wanted = self.layout.panels.and(panels);
+        if wanted == self.layout.panels {
+            return Ok(());
+        }
+        self.layout.panels = wanted;
+        let o = &self.optimisation;
+        match (o.shown, o.first, o.best) {
+            (Some(_), Some(first), Some(best)) => {
+                comparison_blueprint(&self.rec, first, best, self.layout)
+            }
+            _ => blueprint(&self.rec, self.layout),
+        }
     }
 
     /// Sends what is pending and flushes the sinks.
@@ -721,57 +822,146 @@ fn run_column(title: String, run: &str) -> rerun::blueprint::ContainerLike {
     Vertical::new(plots).with_name(title).into()
 }
 
-/// The live layout: the arms in 3D on the left, the track records of position, velocity,
-/// torque and current on the right, the optimiser below (on `sim_time`).
-fn live_layout() -> rerun::blueprint::ContainerLike {
-    use rerun::blueprint::{Horizontal, Spatial3DView, TextLogView, TimeSeriesView, Vertical};
+/// The live tab: the arms in 3D, the largest panel, beside the track records of position,
+/// velocity, torque and current; below the 3D view, once their components have sent data, the
+/// optimiser's progress and the shadow twin's residuals and alarms (all on `sim_time`).
+/// Also returns the 3D view's blueprint path, for its eye.
+fn live_layout(panels: Panels) -> (rerun::blueprint::ContainerLike, String) {
+    use rerun::blueprint::{ContainerLike, Horizontal, Spatial3DView, TimeSeriesView, Vertical};
     let plots = QUANTITIES.map(|q| {
         TimeSeriesView::new(q)
             .with_origin("track")
             .with_contents(plot_contents(q))
             .into()
     });
-    let shadow = SHADOW_RESIDUALS.map(|r| {
-        TimeSeriesView::new(format!("shadow {r}"))
-            .with_origin("shadow")
-            .with_contents(
-                (0..JOINTS)
-                    .map(|j| format!("+ shadow/{}/{r}", joint_name(j)))
-                    .collect::<Vec<_>>(),
-            )
+    let arms: ContainerLike = Spatial3DView::new("dual arm").with_origin("world").into();
+    let arms_path = match &arms {
+        ContainerLike::View(view) => view.blueprint_path().to_string(),
+        _ => String::new(),
+    };
+    let optional = optional_panels(panels);
+    let left = if optional.is_empty() {
+        arms
+    } else {
+        Vertical::new([arms, Horizontal::new(optional).into()])
+            .with_row_shares([3.0, 1.0])
             .into()
-    });
-    let [torque, position] = shadow;
-    let left = Vertical::new([
-        Spatial3DView::new("dual arm").with_origin("world").into(),
-        TimeSeriesView::new("optimiser")
-            .with_origin("optimizer")
-            .into(),
-        torque,
-        position,
-        TextLogView::new("shadow alarms")
-            .with_origin("shadow/alarms")
-            .into(),
-    ]);
-    Horizontal::new([left.into(), Vertical::new(plots).into()])
+    };
+    let live = Horizontal::new([left, Vertical::new(plots).into()])
+        .with_column_shares([3.0, 2.0])
         .with_name("live")
-        .into()
+        .into();
+    (live, arms_path)
 }
 
-fn send(rec: &RecordingStream, blueprint: rerun::blueprint::Blueprint) -> anyhow::Result<()> {
-    let activation = rerun::blueprint::BlueprintActivation {
+/// The panels of the optional components in `panels`: the optimiser's p_tot and ratios, the
+/// shadow's external torque and position residuals and its alarm log.
+fn optional_panels(panels: Panels) -> Vec<rerun::blueprint::ContainerLike> {
+    use rerun::blueprint::{TextLogView, TimeSeriesView};
+    let mut views = Vec::new();
+    if panels.optimiser {
+        views.push(
+            TimeSeriesView::new("optimiser")
+                .with_origin("optimizer")
+                .into(),
+        );
+    }
+    if panels.shadow {
+        for r in SHADOW_RESIDUALS {
+            let contents: Vec<String> = (0..JOINTS)
+                .map(|j| format!("+ shadow/{}/{r}", joint_name(j)))
+                .collect();
+            views.push(
+                TimeSeriesView::new(format!("shadow {r}"))
+                    .with_origin("shadow")
+                    .with_contents(contents)
+                    .into(),
+            );
+        }
+        views.push(
+            TextLogView::new("shadow alarms")
+                .with_origin("shadow/alarms")
+                .into(),
+        );
+    }
+    views
+}
+
+/// Sends `blueprint` as the recording's layout, the blueprint and selection panels and the
+/// time panel collapsed (an operator watches the cell; the panels open from the top bar), and
+/// the 3D view at `arms` looking with `eye`. Rerun's Rust blueprint API (0.36) sets no view's
+/// eye, so the blueprint is made in memory first and the eye is logged into its store where
+/// the viewer reads a view's properties (`{view}/EyeControls3D`).
+fn send(
+    rec: &RecordingStream,
+    blueprint: rerun::blueprint::Blueprint,
+    (arms, eye): (String, Eye),
+) -> anyhow::Result<()> {
+    use rerun::blueprint::components::PanelState;
+    use rerun::blueprint::{BlueprintActivation, BlueprintPanel, SelectionPanel};
+    use rerun::external::re_sdk_types::blueprint::archetypes::EyeControls3D;
+    use rerun::log::LogMsg;
+    let blueprint = blueprint
+        .with_blueprint_panel(BlueprintPanel::from_state(PanelState::Collapsed))
+        .with_selection_panel(SelectionPanel::from_state(PanelState::Collapsed));
+    let app = rec.store_info().map(|i| i.application_id().clone());
+    let app = app.ok_or_else(|| anyhow::anyhow!("rerun: the recording has no store info"))?;
+    let (made, msgs) = rerun::RecordingStreamBuilder::new(app.clone())
+        .memory()
+        .map_err(err)?;
+    let activation = BlueprintActivation {
         make_active: true,
         make_default: true,
     };
-    blueprint.send(rec, activation).map_err(err)
+    blueprint.send(&made, activation).map_err(err)?;
+    let msgs = msgs.take();
+    let Some(cmd) = msgs.iter().find_map(|m| match m {
+        LogMsg::BlueprintActivationCommand(c) => Some(c.clone()),
+        _ => None,
+    }) else {
+        anyhow::bail!("rerun: the blueprint was not made");
+    };
+    let (eye_rec, eye_msgs) = rerun::RecordingStreamBuilder::new(app)
+        .recording_id(cmd.blueprint_id.recording_id().clone())
+        .blueprint()
+        .memory()
+        .map_err(err)?;
+    eye_rec.set_time_sequence("blueprint", 0);
+    let controls = EyeControls3D::new()
+        .with_position(eye.position)
+        .with_look_target(eye.look_target);
+    eye_rec
+        .log(format!("{arms}/EyeControls3D"), &controls)
+        .map_err(err)?;
+    let store = cmd.blueprint_id.clone();
+    let parts = msgs
+        .into_iter()
+        .filter(|m| m.store_id() == &store && !matches!(m, LogMsg::BlueprintActivationCommand(_)))
+        .chain(
+            eye_msgs
+                .take()
+                .into_iter()
+                .filter(|m| matches!(m, LogMsg::ArrowMsg(..))),
+        )
+        .collect();
+    rec.send_blueprint(parts, cmd);
+    Ok(())
 }
 
-/// The layout the recording opens with: the live view, and a tab with every run overlaid
-/// on `run_time`.
-fn blueprint(rec: &RecordingStream) -> anyhow::Result<()> {
-    use rerun::blueprint::{Blueprint, Tabs};
+/// The layout the recording opens with: the live tab with `panels`, and a tab with every
+/// run overlaid on `run_time`.
+fn blueprint(rec: &RecordingStream, layout: Layout) -> anyhow::Result<()> {
+    use rerun::blueprint::components::PanelState;
+    use rerun::blueprint::{Blueprint, Tabs, TimePanel};
     let runs = run_column("every run".into(), "**");
-    send(rec, Blueprint::new(Tabs::new([live_layout(), runs])))
+    let time = TimePanel::new().with_state(PanelState::Collapsed);
+    let (live, arms) = live_layout(layout.panels);
+    let tabs = Tabs::new([live, runs]);
+    send(
+        rec,
+        Blueprint::new(tabs).with_time_panel(time),
+        (arms, layout.eye),
+    )
 }
 
 /// The layout after an optimisation: its first and best run side by side on `run_time`
@@ -780,7 +970,9 @@ fn comparison_blueprint(
     rec: &RecordingStream,
     (first, first_p): (u64, f64),
     (best, best_p): (u64, f64),
+    layout: Layout,
 ) -> anyhow::Result<()> {
+    use rerun::blueprint::components::PanelState;
     use rerun::blueprint::{Blueprint, Horizontal, Tabs, TimePanel};
     let side_by_side = Horizontal::new([
         run_column(
@@ -793,21 +985,250 @@ fn comparison_blueprint(
         ),
     ])
     .with_name("first vs best");
+    let (live, arms) = live_layout(layout.panels);
     let tabs = Tabs::new([
         side_by_side.into(),
-        live_layout(),
+        live,
         run_column("every run".into(), "**"),
     ]);
+    let time = TimePanel::new()
+        .with_timeline("run_time")
+        .with_state(PanelState::Collapsed);
     send(
         rec,
-        Blueprint::new(tabs).with_time_panel(TimePanel::new().with_timeline("run_time")),
+        Blueprint::new(tabs).with_time_panel(time),
+        (arms, layout.eye),
     )
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use octotwin_core::Message;
     use re_log_types::{EntityPath, EntityPathFilter, EntityPathSubs};
+    use rerun::ComponentIdentifier;
+    use rerun::blueprint::components::{ColumnShare, ContainerKind, IncludedContent, RowShare};
+    use rerun::log::LogMsg;
+
+    /// A container or view of a blueprint, as rerun received it.
+    #[derive(Default)]
+    struct Node {
+        name: Option<String>,
+        kind: Option<ContainerKind>,
+        contents: Vec<String>,
+        shares: Vec<f32>,
+    }
+
+    /// The containers and views (by blueprint path) of the blueprint last activated in `msgs`.
+    fn last_blueprint(msgs: &[LogMsg]) -> std::collections::HashMap<String, Node> {
+        let active = msgs
+            .iter()
+            .rev()
+            .find_map(|m| match m {
+                LogMsg::BlueprintActivationCommand(c) if c.make_active => Some(&c.blueprint_id),
+                _ => None,
+            })
+            .expect("an activated blueprint");
+        msgs.iter()
+            .filter_map(|msg| match msg {
+                LogMsg::ArrowMsg(store, arrow) if store == active => {
+                    let chunk = re_chunk::Chunk::from_arrow_msg(arrow).unwrap();
+                    let path = chunk.entity_path().to_string();
+                    let path = path.trim_start_matches('/').to_string();
+                    node(&chunk, &path).map(|n| (path, n))
+                }
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// The container or view a blueprint's chunk at `path` logs (its last row), if any.
+    fn node(chunk: &re_chunk::Chunk, path: &str) -> Option<Node> {
+        let field = ComponentIdentifier::from_static_str;
+        let row = chunk.num_rows().checked_sub(1)?;
+        let container = path.starts_with("container/");
+        let name = if container {
+            "ContainerBlueprint:display_name"
+        } else if path.starts_with("view/") && path.matches('/').count() == 1 {
+            "ViewBlueprint:display_name"
+        } else {
+            return None;
+        };
+        let mut node = Node {
+            name: chunk
+                .component_mono::<rerun::components::Name>(field(name), row)
+                .and_then(Result::ok)
+                .map(|n| n.as_str().to_string()),
+            ..Node::default()
+        };
+        if !container {
+            return Some(node);
+        }
+        let kind = field("ContainerBlueprint:container_kind");
+        node.kind = chunk.component_mono::<ContainerKind>(kind, row)?.ok();
+        let contents = field("ContainerBlueprint:contents");
+        if let Some(Ok(c)) = chunk.component_batch::<IncludedContent>(contents, row) {
+            node.contents = c
+                .iter()
+                .map(|c| c.0.as_str().trim_start_matches('/').to_string())
+                .collect();
+        }
+        let shares = if node.kind == Some(ContainerKind::Horizontal) {
+            let col = field("ContainerBlueprint:col_shares");
+            chunk
+                .component_batch::<ColumnShare>(col, row)
+                .and_then(Result::ok)
+                .map(|s| s.iter().map(|s| s.0.0).collect())
+        } else {
+            let row_shares = field("ContainerBlueprint:row_shares");
+            chunk
+                .component_batch::<RowShare>(row_shares, row)
+                .and_then(Result::ok)
+                .map(|s| s.iter().map(|s| s.0.0).collect())
+        };
+        node.shares = shares.unwrap_or_default();
+        Some(node)
+    }
+
+    /// The eye (position, look target) the last activated blueprint gives the 3D view.
+    fn arms_eye(msgs: &[LogMsg]) -> Option<([f32; 3], [f32; 3])> {
+        let nodes = last_blueprint(msgs);
+        let (view, _) = nodes
+            .iter()
+            .find(|(_, n)| n.kind.is_none() && n.name.as_deref() == Some("dual arm"))?;
+        let path = format!("{view}/EyeControls3D");
+        let field = ComponentIdentifier::from_static_str;
+        msgs.iter().rev().find_map(|m| {
+            let LogMsg::ArrowMsg(_, arrow) = m else {
+                return None;
+            };
+            let chunk = re_chunk::Chunk::from_arrow_msg(arrow).ok()?;
+            if chunk.entity_path().to_string().trim_start_matches('/') != path {
+                return None;
+            }
+            let at = |f| {
+                chunk
+                    .component_mono::<rerun::components::Position3D>(field(f), 0)?
+                    .ok()
+                    .map(|p| [p.x(), p.y(), p.z()])
+            };
+            Some((
+                at("EyeControls3D:position")?,
+                at("EyeControls3D:look_target")?,
+            ))
+        })
+    }
+
+    /// The views of the tab `tab` of the last activated blueprint, with the share of the
+    /// tab's area each takes (by the containers' shares; equal shares where none are given).
+    fn tab_views(msgs: &[LogMsg], tab: &str) -> Vec<(String, f64)> {
+        let nodes = last_blueprint(msgs);
+        let (path, _) = nodes
+            .iter()
+            .find(|(_, n)| n.kind.is_some() && n.name.as_deref() == Some(tab))
+            .unwrap_or_else(|| panic!("no tab {tab:?}"));
+        let mut views = Vec::new();
+        let mut stack = vec![(path.clone(), 1.0)];
+        while let Some((path, area)) = stack.pop() {
+            let node = &nodes[&path];
+            if node.kind.is_none() {
+                views.push((node.name.clone().unwrap_or_default(), area));
+                continue;
+            }
+            let n = node.contents.len();
+            let shares: Vec<f64> = if node.shares.len() == n {
+                node.shares.iter().map(|&s| f64::from(s)).collect()
+            } else {
+                vec![1.0; n]
+            };
+            let total: f64 = shares.iter().sum();
+            for (child, share) in node.contents.iter().zip(shares) {
+                stack.push((child.clone(), area * share / total));
+            }
+        }
+        views
+    }
+
+    /// The live tab shows the 3D view of both arms as its largest panel, and the shadow's and
+    /// the optimiser's panels only from their first data on, the layout sent once for each.
+    #[test]
+    fn the_live_tab_gives_the_arms_the_most_room_and_adds_panels_with_their_data() {
+        let (rec, storage) = rerun::RecordingStreamBuilder::new("octotwin")
+            .memory()
+            .unwrap();
+        let mut bridge = Bridge::new(rec, &Robot::reference(), 1e-3).unwrap();
+        let eye = Eye::over_the_shoulders(&Robot::reference());
+        let live = |bridge: &Bridge| {
+            bridge.rec.flush_blocking().unwrap();
+            let msgs = storage.take();
+            // Every layout keeps the 3D view's fixed eye.
+            let sent = arms_eye(&msgs).expect("the 3D view's eye");
+            assert_eq!(sent, (eye.position, eye.look_target));
+            tab_views(&msgs, "live")
+        };
+        let residual = ShadowResidual {
+            schema: ShadowResidual::VERSION,
+            step: 1,
+            sim_time: 1e-3,
+            q: [0.0; JOINTS],
+            qd: [0.0; JOINTS],
+            current: [0.0; JOINTS],
+            external_torque: [0.0; JOINTS],
+        };
+        let status = OptimizerStatus {
+            schema: OptimizerStatus::VERSION,
+            iteration: 1,
+            method: "paper".into(),
+            run_id: 3,
+            p_tot: 13.8,
+            best_p_tot: None,
+            step: 0.5,
+            current_ratio: 0.5,
+            velocity_ratio: 0.5,
+            max_error: 1e-3,
+            bound: None,
+            accepted: true,
+            converged: false,
+        };
+        let tracks = ["position", "velocity", "torque", "current"];
+        let shadow = ["shadow external_torque", "shadow position", "shadow alarms"];
+        let mut expected: Vec<&str> = [&["dual arm"][..], &tracks].concat();
+        let mut layouts = vec![(live(&bridge), expected.clone())];
+        bridge.residual(&residual).unwrap();
+        expected.extend(shadow);
+        layouts.push((live(&bridge), expected.clone()));
+        bridge.optimizer(&status).unwrap();
+        expected.push("optimiser");
+        layouts.push((live(&bridge), expected.clone()));
+        // Further data changes nothing: no blueprint is sent again.
+        bridge.residual(&residual).unwrap();
+        bridge.optimizer(&status).unwrap();
+        bridge.rec.flush_blocking().unwrap();
+        assert!(
+            !storage
+                .take()
+                .iter()
+                .any(|m| matches!(m, LogMsg::BlueprintActivationCommand(_)))
+        );
+        for (views, expected) in layouts {
+            let mut names: Vec<&str> = views.iter().map(|(n, _)| n.as_str()).collect();
+            names.sort_unstable();
+            let mut want = expected.clone();
+            want.sort_unstable();
+            assert_eq!(names, want);
+            let arms = views.iter().find(|(n, _)| n == "dual arm").unwrap().1;
+            println!(
+                "live tab of {} views: the arms take {arms:.2} of it",
+                views.len()
+            );
+            for (name, area) in &views {
+                assert!(
+                    name == "dual arm" || *area < arms,
+                    "{name} takes {area:.2}, the arms {arms:.2}"
+                );
+            }
+        }
+    }
 
     /// A run's plot shows that run's series of its quantity for every joint and the limits,
     /// not another run's; the overlay shows every run.
