@@ -3,7 +3,7 @@
 //! then runs a plan as if nothing had happened. (The decoders themselves are fuzzed in
 //! `decoders.rs`.)
 
-mod common;
+use octotwin_testkit as common;
 
 use std::time::{Duration, Instant};
 
@@ -74,7 +74,7 @@ fn garbage(n: usize) -> Vec<Vec<u8>> {
     fixed
 }
 
-fn rejected(cell: &common::Cell, component: Component) -> u64 {
+fn rejected(cell: &common::TestCell, component: Component) -> u64 {
     match component {
         Component::Twin => common::info::<TwinInfo>(cell, component).stats.rejected,
         Component::Controller => common::info::<ControllerInfo>(cell, component).rejected,

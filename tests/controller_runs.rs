@@ -2,7 +2,7 @@
 //! their samples, bad plans are refused with the robot kept still, too-fast plans trip the
 //! limit monitor, and lockstep runs repeat exactly.
 
-mod common;
+use octotwin_testkit as common;
 
 use std::process::Command;
 

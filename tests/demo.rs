@@ -2,7 +2,7 @@
 //! tells its story and nothing else (no log lines), runs the time-optimal timing of the best
 //! path after the paper's rule, and writes its recording, its report and the faster plan.
 
-mod common;
+use octotwin_testkit as common;
 
 use std::process::Command;
 
@@ -49,7 +49,27 @@ fn the_demo_converges_and_writes_a_recording() {
         .lines()
         .find(|l| l.trim_start().starts_with("time-optimal ") && l.contains(" s in "))
         .unwrap_or_else(|| panic!("no time-optimal line in the summary: {stdout}"));
-    assert!(time_optimal.contains("above its bound"), "{time_optimal}");
+    // The goal: the time-optimal timing of the best path within 3 % of its record's bound.
+    let gap: f64 = time_optimal
+        .split(", ")
+        .nth(1)
+        .and_then(|t| t.split(" % above its bound").next())
+        .and_then(|g| g.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no gap in {time_optimal}"));
+    assert!(gap <= 3.0, "{time_optimal}");
+    // Every accepted run of the table, the paper rule's and the timing's, within the limits:
+    // its current and velocity ratios at most 1.
+    let accepted: Vec<Vec<&str>> = stdout
+        .lines()
+        .map(|l| l.split_whitespace().collect::<Vec<_>>())
+        .filter(|f| f.len() >= 9 && f[0].parse::<u32>().is_ok() && f.last() == Some(&"yes"))
+        .collect();
+    assert!(accepted.len() >= 2, "{stdout}");
+    for f in &accepted {
+        // run, p_tot, bound, gap and "%", current, velocity, …
+        let ratio = |k: usize| f[k].parse::<f64>().unwrap_or(f64::INFINITY);
+        assert!(ratio(5) <= 1.0 && ratio(6) <= 1.0, "{f:?}");
+    }
     let best =
         Plan::decode(&std::fs::read(dir.join("octotwin-demo-best-plan.json")).unwrap()).unwrap();
     let start = tasks::build(&octotwin_core::Robot::reference(), TaskKind::BShape, 2)

@@ -1,7 +1,7 @@
 //! Faults with real processes: a controller killed during a real-time run, a twin killed
 //! during a run, and a lossy link in lockstep.
 
-mod common;
+use octotwin_testkit as common;
 
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
@@ -12,40 +12,14 @@ use octotwin_core::tasks::{self, TaskKind};
 use octotwin_core::{JOINTS, Robot};
 use zenoh::Wait;
 
-/// The real-time tests of this file take turns: two real-time twins and controllers at
-/// 1 kHz at once overload the 2-core machine they were written on.
-static REALTIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-fn realtime_turn() -> std::sync::MutexGuard<'static, ()> {
-    REALTIME
-        .lock()
-        .unwrap_or_else(|poisoned| poisoned.into_inner())
-}
-
 fn plan(kind: TaskKind, run_id: u64) -> octotwin_core::msg::Plan {
     let mut plan = tasks::build(&Robot::reference(), kind, 3).unwrap().plan;
     plan.run_id = run_id;
     plan
 }
 
-/// A run that holds the peg-in-hole task's second pose for `seconds`: no motion, so a slow
-/// debug-build controller skipping states cannot trip the limit monitor before the fault
-/// under test.
-fn hold(run_id: u64, seconds: f64) -> octotwin_core::msg::Plan {
-    let pose = plan(TaskKind::PegInHole, run_id).via[1];
-    octotwin_core::msg::Plan {
-        via: vec![pose, pose],
-        segment_times: vec![seconds],
-        transition_times: vec![0.2, 0.2],
-        tcp_path: None,
-        constraints: Vec::new(),
-        timing: None,
-        ..plan(TaskKind::PegInHole, run_id)
-    }
-}
-
 /// A real-time twin (with `twin_args`) and a controller, up and answering.
-fn realtime_cell(name: &str, twin_args: &[&str]) -> common::Cell {
+fn realtime_cell(name: &str, twin_args: &[&str]) -> common::TestCell {
     let twin = ["--realtime"]
         .iter()
         .chain(twin_args)
@@ -68,34 +42,9 @@ fn realtime_cell(name: &str, twin_args: &[&str]) -> common::Cell {
     cell
 }
 
-/// Sends `plan` and checks that the controller accepted it, without waiting for its record.
-fn submit(cell: &common::Cell, plan: &octotwin_core::msg::Plan) {
-    let replies = cell
-        .session
-        .get(cell.keys.plan())
-        .payload(plan.encode())
-        .wait()
-        .unwrap();
-    assert!(replies.recv().unwrap().result().is_ok(), "plan refused");
-}
-
-/// The twin's states as this test's session receives them.
-fn states(cell: &common::Cell) -> (mpsc::Receiver<JointState>, zenoh::pubsub::Subscriber<()>) {
-    let (tx, rx) = mpsc::channel();
-    let sub = cell
-        .session
-        .declare_subscriber(cell.keys.twin_state())
-        .callback(move |s| {
-            let _ = tx.send(JointState::decode(&s.payload().to_bytes()).unwrap());
-        })
-        .wait()
-        .unwrap();
-    (rx, sub)
-}
-
 #[test]
 fn a_killed_controller_makes_the_realtime_twin_stop_and_hold() {
-    let _turn = realtime_turn();
+    let _turn = common::realtime_turn();
     // The tests run debug builds, in parallel, on a 2-core machine, where the controller's
     // loop stalls now and then for tens of periods; the test therefore runs the twin with a
     // watchdog of WATCHDOG periods (what the default of 5 does in release: docs/benchmarks.md).
@@ -104,7 +53,7 @@ fn a_killed_controller_makes_the_realtime_twin_stop_and_hold() {
         "fault-controller-killed",
         &["--watchdog", &WATCHDOG.to_string()],
     );
-    let (states, _s) = states(&cell);
+    let (states, _s) = common::state_stream(&cell);
     let (commands_tx, commands) = mpsc::channel();
     let _c = cell
         .session
@@ -115,24 +64,9 @@ fn a_killed_controller_makes_the_realtime_twin_stop_and_hold() {
         .wait()
         .unwrap();
     // Start a run of 10 s, without waiting for its record: the controller dies in the middle.
-    let hold = hold(1, 10.0);
-    submit(&cell, &hold);
+    common::submit(&cell, &common::hold_plan(1, 10.0));
     // Wait for the run to enable the drives, let it go on for a while, then kill.
-    let enabled = Instant::now() + Duration::from_secs(10);
-    loop {
-        let s = states
-            .recv_timeout(Duration::from_secs(2))
-            .expect("state stream");
-        assert!(
-            !s.flags.contains(StateFlags::PROTECTIVE_STOP),
-            "stopped before the fault: {:?}",
-            s.flags
-        );
-        if s.flags.contains(StateFlags::ENABLED) {
-            break;
-        }
-        assert!(Instant::now() < enabled, "the run never enabled the drives");
-    }
+    common::await_enabled(&states);
     std::thread::sleep(Duration::from_millis(500));
     assert!(cell.local.stop("octotwin-controller")); // SIGKILL
     let killed = Instant::now();
@@ -211,7 +145,7 @@ fn a_killed_twin_aborts_the_run_with_a_record() {
         })
         .wait()
         .unwrap();
-    submit(&cell, &plan);
+    common::submit(&cell, &plan);
     std::thread::sleep(Duration::from_secs(1));
     assert!(cell.local.stop("octotwin-twin")); // SIGKILL
     let killed = Instant::now();
@@ -274,7 +208,7 @@ fn lockstep_completes_over_a_lossy_link_with_the_same_record() {
 
 #[test]
 fn after_a_watchdog_stop_only_an_explicit_re_enable_restarts_the_drives() {
-    let _turn = realtime_turn();
+    let _turn = common::realtime_turn();
     // A real-time twin and a stand-in for a restarted controller (this test's session).
     let cell = common::start(
         "fault-re-enable",
@@ -283,7 +217,7 @@ fn after_a_watchdog_stop_only_an_explicit_re_enable_restarts_the_drives() {
             vec!["--realtime".into(), "--watchdog".into(), "20".into()],
         )],
     );
-    let (states, _s) = states(&cell);
+    let (states, _s) = common::state_stream(&cell);
     let publisher = cell
         .session
         .declare_publisher(cell.keys.command())
@@ -336,7 +270,7 @@ fn after_a_watchdog_stop_only_an_explicit_re_enable_restarts_the_drives() {
 
 #[test]
 fn realtime_over_a_lossy_link_counts_the_misses_and_stays_safe() {
-    let _turn = realtime_turn();
+    let _turn = common::realtime_turn();
     // 20 % of the commands are lost on the way to a real-time twin: it holds the previous
     // command for those periods, counts them, and the run completes within the limits,
     // without a stop. The watchdog is widened for the debug build (see the killed-controller
@@ -353,9 +287,9 @@ fn realtime_over_a_lossy_link_counts_the_misses_and_stays_safe() {
         ],
     );
     let client = cell.client();
-    let (states, _s) = states(&cell);
+    let (states, _s) = common::state_stream(&cell);
     // Holding a pose against gravity: the held commands are what a lost one leaves in place.
-    let record = client.run(&hold(9, 4.0)).unwrap();
+    let record = client.run(&common::hold_plan(9, 4.0)).unwrap();
     assert_eq!(record.outcome, RunOutcome::Completed, "{record:?}");
     assert!(record.trip.is_none());
     assert!(

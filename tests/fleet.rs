@@ -4,7 +4,7 @@
 //! chromium cannot start), a killed twin shown down within 2 s; and a mutual-TLS cell
 //! watched with the viewer's certificate and configuration.
 
-mod common;
+use octotwin_testkit as common;
 
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpStream};
@@ -291,8 +291,8 @@ fn assert_page_shows(dom: &str, expected: &[(&str, [&str; 5])]) {
 
 /// Three cells of twin + controller, stand-ins for the third's viewer and shadow, and a fleet
 /// connected to all of them (with its scratch directory).
-fn three_cells_and_a_fleet(names: [&str; 3]) -> (Vec<common::Cell>, StandIns, Fleet, PathBuf) {
-    let cells: Vec<common::Cell> = names.map(common::twin_and_controller).into();
+fn three_cells_and_a_fleet(names: [&str; 3]) -> (Vec<common::TestCell>, StandIns, Fleet, PathBuf) {
+    let cells: Vec<common::TestCell> = names.map(common::twin_and_controller).into();
     let extras = stand_ins(names[2]);
     let dir = common::scratch("fleet");
     // Nobody connects to the fleet: any port (a free one picked now could be taken by the
@@ -358,7 +358,7 @@ fn assert_alarm_and_rejection(http: SocketAddr, extras: &StandIns, name: &str) {
 }
 
 /// A short run in `c`: the fleet shows its record's p_tot and outcome, then the cell idle.
-fn assert_run_shown(http: SocketAddr, c: &common::Cell) {
+fn assert_run_shown(http: SocketAddr, c: &common::TestCell) {
     let record = c.client().run(&nudge(41)).expect("the nudge runs");
     assert!((record.planned_p_tot - 1.6).abs() < 1e-12);
     let done = |f: &Value| cell(f, &c.name)["last_run"]["run_id"] == 41;
@@ -398,7 +398,7 @@ fn assert_page(browser: &Browser, names: [&str; 3]) {
 
 /// Kills `c`'s twin and returns how long until `/fleet.json` showed it down (at most
 /// [`SHOWN_DOWN_WITHIN`]), and the table then.
-fn kill_twin(http: SocketAddr, c: &mut common::Cell) -> (Duration, Value) {
+fn kill_twin(http: SocketAddr, c: &mut common::TestCell) -> (Duration, Value) {
     assert!(c.local.stop("octotwin-twin"));
     let killed = Instant::now();
     let down = wait_for(http, SHOWN_DOWN_WITHIN, |f| {
@@ -441,15 +441,6 @@ fn the_fleet_lists_three_cells_and_shows_a_killed_twin_down_within_2_s() {
     }
 }
 
-/// Copies the files of `from` into `to`.
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for entry in std::fs::read_dir(from).unwrap() {
-        let entry = entry.unwrap();
-        std::fs::copy(entry.path(), to.join(entry.file_name())).unwrap();
-    }
-}
-
 /// Certificates of the TLS deployment's roles under `dir/pki`, each role's copied to
 /// `dir/ROLE/certs` (its working directory).
 fn tls_certificates(dir: &Path, deploy: &Path) {
@@ -467,7 +458,7 @@ fn tls_certificates(dir: &Path, deploy: &Path) {
         .expect("deploy/tls/make-certs.sh runs (needs openssl)");
     assert!(status.success(), "make-certs.sh failed");
     for role in roles.map(|r| r.split('=').next().unwrap_or(r)) {
-        copy_dir(&dir.join("pki").join(role), &dir.join(role).join("certs"));
+        common::copy_dir(&dir.join("pki").join(role), &dir.join(role).join("certs"));
     }
 }
 

@@ -8,12 +8,17 @@ use std::collections::{BTreeMap, BTreeSet};
 const FLOORS: &[(&str, &[&str])] = &[
     // Floor 0: messages, robot description, kinematics, dynamics, trajectories, the client.
     ("octotwin-core", &[]),
-    // Floor 1: the plant simulator, the time-optimal bound, identification.
-    ("octotwin-twin", &["octotwin-core"]),
+    // Floor 1: the time-optimal bound; ROS 2 messages, their CDR and MCAP files of them.
     ("octotwin-topp", &["octotwin-core"]),
-    ("octotwin-ident", &["octotwin-core"]),
-    // Floor 2: the controller (plans, the bound in every record); never the plant.
+    ("octotwin-rosmsg", &["octotwin-core"]),
+    // Test support, a dev-dependency only (no crate may depend on it for its build).
+    ("octotwin-testkit", &["octotwin-core"]),
+    // Floor 2: the controller (plans, the bound in every record); never the plant. The
+    // plant simulator (with the shadow's replay of MCAP bags) and identification (from run
+    // files or MCAP bags).
     ("octotwin-controller", &["octotwin-core", "octotwin-topp"]),
+    ("octotwin-twin", &["octotwin-core", "octotwin-rosmsg"]),
+    ("octotwin-ident", &["octotwin-core", "octotwin-rosmsg"]),
     // Floor 3: the optimiser (embedded cells run the plant and the controller), the viewer.
     (
         "octotwin-optimizer",
@@ -24,9 +29,9 @@ const FLOORS: &[(&str, &[&str])] = &[
             "octotwin-twin",
         ],
     ),
-    ("octotwin-viewer", &["octotwin-core"]),
+    ("octotwin-viewer", &["octotwin-core", "octotwin-rosmsg"]),
     // The ROS 2 bridge: the cell's messages on rmw_zenoh.
-    ("octotwin-ros2", &["octotwin-core"]),
+    ("octotwin-ros2", &["octotwin-core", "octotwin-rosmsg"]),
     // Floor 4: the launcher, which starts every component.
     (
         "octotwin",

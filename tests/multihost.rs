@@ -2,7 +2,7 @@
 //! network namespaces joined by a bridge and runs the optimiser across them. Where the
 //! machine cannot make namespaces (not root, no iproute2), the test says so and skips.
 
-mod common;
+use octotwin_testkit as common;
 
 use std::process::Command;
 

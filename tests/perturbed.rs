@@ -2,7 +2,7 @@
 //! twin says how it is perturbed, carries a payload nobody told the controller about, and the
 //! same plan then draws measurably more current than on the nominal plant.
 
-mod common;
+use octotwin_testkit as common;
 
 use octotwin_core::msg::{Plan, RunOutcome, RunRecord, TwinInfo};
 use octotwin_core::tasks::{self, TaskKind};

@@ -3,7 +3,7 @@
 //! each of those is checked against what the Rust side decoded or wrote. Its offline decoder
 //! refuses the payloads the Rust decoder refuses.
 
-mod common;
+use octotwin_testkit as common;
 
 use std::io::Read;
 use std::process::{Command, Stdio};
@@ -18,25 +18,11 @@ const CLIENT: &str = "examples/python/octotwin_client.py";
 
 /// Why `python3` with `import zenoh` is not usable here, if it is not.
 fn python_with_zenoh() -> Result<String, String> {
-    let out = Command::new("python3")
-        .args([
-            "-c",
-            "import zenoh, importlib.metadata as m; print(m.version('eclipse-zenoh'))",
-        ])
-        .output()
-        .map_err(|e| format!("python3 does not start ({e})"))?;
-    if out.status.success() {
-        Ok(String::from_utf8_lossy(&out.stdout).trim().to_string())
-    } else {
-        Err(format!(
-            "`import zenoh` fails in python3 ({}); install it with \
-             `python3 -m pip install eclipse-zenoh==1.10.2`",
-            String::from_utf8_lossy(&out.stderr)
-                .lines()
-                .last()
-                .unwrap_or_default()
-        ))
-    }
+    common::python_with(
+        &["zenoh"],
+        &["eclipse-zenoh"],
+        "python3 -m pip install eclipse-zenoh==1.10.2",
+    )
 }
 
 /// Runs the client with `args`, killed after `timeout`: (success, stdout, stderr).

@@ -6,7 +6,7 @@
 //! counters account for every period. No wall-clock figure is asserted (the figures are the
 //! bench's: `octotwin bench --soak 60 --load 2`).
 
-mod common;
+use octotwin_testkit as common;
 
 use std::sync::mpsc;
 use std::time::Duration;

@@ -2,7 +2,7 @@
 //! every track plot with the points of the runs it names, the journal's numbers in the table,
 //! rendered by headless Chromium, and bad input reported, never a crash.
 
-mod common;
+use octotwin_testkit as common;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

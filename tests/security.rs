@@ -6,7 +6,7 @@
 //! commands, states and records pass where they should. Under TLS the optimiser also ignores
 //! a record forged by the viewer.
 
-mod common;
+use octotwin_testkit as common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -83,7 +83,7 @@ impl Deployment {
                 );
                 make(&dir.join("rogue-pki"), &["controller"]);
                 for role in ["twin", "controller"] {
-                    copy_dir(&dir.join("pki").join(role), &dir.join(role).join("certs"));
+                    common::copy_dir(&dir.join("pki").join(role), &dir.join(role).join("certs"));
                 }
                 "tls"
             }
@@ -177,14 +177,6 @@ impl Deployment {
             )
             .unwrap();
         zenoh::open(config).wait().unwrap()
-    }
-}
-
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for entry in std::fs::read_dir(from).unwrap() {
-        let entry = entry.unwrap();
-        std::fs::copy(entry.path(), to.join(entry.file_name())).unwrap();
     }
 }
 

@@ -4,7 +4,7 @@
 //! drive (`--perturb`, `--fault kt:…`) must be told from a contact on the same joint; over
 //! nominal runs with sensor noise it must raise none, in lockstep and in real time.
 
-mod common;
+use octotwin_testkit as common;
 
 use std::sync::mpsc;
 use std::time::Duration;
@@ -39,7 +39,7 @@ fn cell(
     twin_args: &[&str],
     controller_args: &[&str],
 ) -> (
-    common::Cell,
+    common::TestCell,
     mpsc::Receiver<ShadowAlarm>,
     zenoh::pubsub::Subscriber<()>,
 ) {
@@ -268,4 +268,78 @@ fn twenty_nominal_realtime_runs_with_noise_raise_no_alarm() {
     println!("real time: {completed}/20 completed, shadow {stats:?}");
     assert!(alarms.is_empty(), "{alarms:#?}");
     assert!(stats.followed > 20 * 1000, "{stats:?}");
+}
+
+/// A collision recorded by the viewer (`--save-mcap`) and the bag replayed into a fresh
+/// shadow twin (`octotwin-twin --shadow --replay`): the replay raises the live shadow's
+/// first alarm, same class, joint and step.
+#[test]
+fn a_recorded_collision_replayed_raises_the_live_alarm_at_the_same_step() {
+    let mut cell = common::start(
+        "shadow-replay",
+        &[
+            (
+                "octotwin-twin",
+                ["--noise-seed", "1", "--fault", "torque:2:1.0:30"]
+                    .map(String::from)
+                    .to_vec(),
+            ),
+            ("octotwin-controller", vec![]),
+            ("octotwin-twin", vec!["--shadow".into()]),
+            (
+                "octotwin-viewer",
+                vec!["--save-mcap".into(), "collision.mcap".into()],
+            ),
+        ],
+    );
+    let client = cell.client();
+    for c in [
+        Component::Twin,
+        Component::Controller,
+        Component::Shadow,
+        Component::Viewer,
+    ] {
+        client.wait_for(c, Duration::from_secs(30)).unwrap();
+    }
+    let (tx, rx) = mpsc::channel();
+    let _sub = cell
+        .session
+        .declare_subscriber(cell.keys.shadow_alarm())
+        .callback(move |s| {
+            if let Ok(a) = ShadowAlarm::decode(&s.payload().to_bytes()) {
+                let _ = tx.send(a);
+            }
+        })
+        .wait()
+        .unwrap();
+    cell.client().run(&b_shape(1)).expect("run");
+    std::thread::sleep(Duration::from_millis(300));
+    // Answered after what the viewer queued before: the run is recorded.
+    let _: octotwin_core::msg::ViewerInfo = info(&cell, Component::Viewer);
+    let viewer = cell.local.child("octotwin-viewer").unwrap();
+    let stopped = std::process::Command::new("kill")
+        .args(["-TERM", &viewer.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(stopped.success() && viewer.wait().unwrap().success());
+    let live: Vec<ShadowAlarm> = rx.try_iter().collect();
+
+    let bag = cell.dir.join("collision.mcap");
+    let twin = octotwin_core::process::sibling_binary("octotwin-twin").unwrap();
+    let started = std::time::Instant::now();
+    let stdout = common::stdout_of_success(
+        std::process::Command::new(twin)
+            .args(["--shadow", "--replay"])
+            .arg(&bag),
+    );
+    println!("replayed in {:.2} s", started.elapsed().as_secs_f64());
+    let replayed: Vec<ShadowAlarm> = stdout
+        .lines()
+        .map(|l| ShadowAlarm::decode(l.as_bytes()).unwrap())
+        .collect();
+    let key = |a: &ShadowAlarm| (a.class, a.joint, a.step);
+    println!("live {live:#?}\nreplayed {replayed:#?}");
+    let first = live.first().expect("the live shadow alarmed");
+    assert_eq!((first.class, first.joint), (AlarmClass::Collision, 2));
+    assert_eq!(replayed.first().map(key), Some(key(first)));
 }

@@ -3,20 +3,21 @@
 //! limits, dwells and exact stops, carry their bound in the record, and a path whose
 //! current-only timing saturates the drives' bus runs unsaturated with the voltage-aware one.
 
-mod common;
+use octotwin_testkit as common;
 
 use std::sync::mpsc;
 
 use octotwin_core::msg::{JointState, Plan, RunOutcome, RunRecord, StateFlags};
 use octotwin_core::tasks::{self, TaskKind};
 use octotwin_core::{Message, Robot};
+use octotwin_optimizer::retime::first_run_limits;
 use octotwin_topp::{Limits, timed_plan};
 use zenoh::Wait;
 
 /// Grid of the timings sent in these tests (the optimiser's).
 const GRID: usize = 1000;
 
-fn run(cell: &common::Cell, plan: &Plan) -> RunRecord {
+fn run(cell: &common::TestCell, plan: &Plan) -> RunRecord {
     let record = cell.client().run(plan).expect("run");
     assert_eq!(
         record.outcome,
@@ -35,7 +36,9 @@ fn time_optimal_timings_run_within_the_limits_and_keep_the_tasks() {
     for (kind, id) in [(TaskKind::BShape, 1), (TaskKind::PegInHole, 2)] {
         let mut safe = tasks::build(&robot, kind, 2).unwrap().plan;
         safe.run_id = id;
-        let (plan, lambda) = timed_plan(&robot, &safe, &Limits::default(), GRID).unwrap();
+        // Planned as the optimiser plans a first run: for what the controller adds.
+        let limits = first_run_limits(&robot, octotwin_core::tuning::MARGIN);
+        let (plan, lambda) = timed_plan(&robot, &safe, &limits, GRID).unwrap();
         println!("{kind:?}: smoothing slowed the time-optimal profile by λ = {lambda:.4}");
         let record = run(&cell, &plan);
         println!(
@@ -56,7 +59,8 @@ fn time_optimal_timings_run_within_the_limits_and_keep_the_tasks() {
         assert!(record.within_limits(), "{kind:?}: {record:?}");
         assert!(record.worst_current_ratio <= 1.0 && record.worst_velocity_ratio <= 1.0);
         // The record's bound is that of this path: the executed timing can only be slower,
-        // by what the smoothing costs (measured 4.3 % and 5.5 %; the docs say "within 10 %").
+        // by what the smoothing and the first run's allowances cost (measured 1.6 % and
+        // 2.2 %; the docs say "within 10 %").
         let bound = record.bound.expect("bound in the record");
         assert!((0.0..=0.1).contains(&bound.gap), "{bound:?}");
         let accuracy = record.tcp_accuracy.as_ref().expect("Cartesian task");
@@ -144,12 +148,13 @@ fn a_voltage_aware_timing_runs_where_the_current_only_one_saturates_the_bus() {
     out[2] += 1.5;
     let text = serde_json::json!({ "via": [home, out] }).to_string();
     let safe = tasks::from_json(&robot, &text).unwrap().plan;
+    let aware = first_run_limits(&robot, octotwin_core::tuning::MARGIN);
     let current_only = Limits {
         voltage: false,
-        ..Limits::default()
+        ..aware
     };
     let mut saturated = Vec::new();
-    for (id, limits) in [(11, current_only), (12, Limits::default())] {
+    for (id, limits) in [(11, current_only), (12, aware)] {
         let (mut plan, _) = timed_plan(&robot, &safe, &limits, GRID).unwrap();
         plan.run_id = id;
         while states.try_recv().is_ok() {}

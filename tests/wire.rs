@@ -3,9 +3,11 @@
 //! little-endian f64, fixed arrays) and compared with the Rust decoder. The JSON Schemas
 //! committed in `docs/schemas` are those generated from the Rust types.
 
-mod common;
+use octotwin_testkit as common;
 
-use octotwin_core::msg::{JointCommand, JointState, Setpoint, ShadowResidual, StateFlags};
+use octotwin_core::msg::{
+    JointCommand, JointState, Setpoint, ShadowResidual, StateFlags, StreamSetpoint,
+};
 use octotwin_core::{JOINTS, Message};
 
 /// A reader of the documented primitives.
@@ -147,6 +149,25 @@ fn a_command_a_setpoint_and_a_residual_have_the_documented_layout() {
     };
     assert!(b.0.is_empty());
     assert_eq!(decoded, residual);
+
+    let streamed = StreamSetpoint {
+        schema: StreamSetpoint::VERSION,
+        run_id: 300,
+        seq: 12,
+        q: vector(1.0),
+        end: true,
+    };
+    let wire = streamed.encode();
+    let mut b = Bytes(&wire);
+    let decoded = StreamSetpoint {
+        schema: b.varint() as u16,
+        run_id: b.varint(),
+        seq: b.varint(),
+        q: b.joints(),
+        end: b.bool(),
+    };
+    assert!(b.0.is_empty());
+    assert_eq!(decoded, streamed);
 }
 
 /// `docs/schemas/{kind}.json` holds the schema generated from each JSON message type and
@@ -188,7 +209,7 @@ fn the_committed_json_schemas_are_those_of_the_rust_types() {
     }
     assert!(
         stale.is_empty(),
-        "these JSON Schemas differ from the types in core/src/msg.rs: {stale:?}; regenerate them \
+        "these JSON Schemas differ from the types in core/src/msg/: {stale:?}; regenerate them \
          by running this test with OCTOTWIN_BLESS=1 \
          (`OCTOTWIN_BLESS=1 cargo test --workspace --test wire`) and commit docs/schemas"
     );

@@ -15,9 +15,10 @@ use std::path::PathBuf;
 
 use octotwin_core::codec::Format;
 use octotwin_core::msg::{
-    AlarmClass, ComponentInfo, Constraint, ControllerStatus, JointCommand, JointState,
-    OptimizerStatus, PathTiming, Plan, PlanReply, ResetReply, ResetRequest, RunRecord, Setpoint,
-    ShadowAlarm, ShadowResidual, StateFlags, TimeBound,
+    AlarmClass, ComponentInfo, Constraint, ControllerStatus, EvalReply, EvalRequest, JointCommand,
+    JointState, OptimizerStatus, PathTiming, Plan, PlanReply, ResetReply, ResetRequest, RunRecord,
+    Setpoint, ShadowAlarm, ShadowResidual, StateFlags, StopReply, StopRequest, StreamSetpoint,
+    TimeBound,
 };
 use octotwin_core::{DecodeError, JOINTS, Message};
 
@@ -124,7 +125,7 @@ fn check<T: Message + PartialEq + Debug>(today: T) {
         T::decode(bytes).unwrap(),
         today,
         "{kind}: today's fixture is not today's value: a change of the type needs a new \
-         version of {kind} (bump it in core/src/msg.rs, then bless the new fixture)"
+         version of {kind} (bump it in its `wire_message!` line in core/src/msg/, then bless the new fixture)"
     );
     let same = match T::FORMAT {
         Format::Postcard => today.encode() == *bytes,
@@ -249,6 +250,24 @@ fn resets_and_info_read_their_first_wire() {
     check(info);
 }
 
+#[test]
+fn evaluations_read_their_first_wire() {
+    let plan: Plan = first();
+    let record: RunRecord = first();
+    check(EvalRequest {
+        schema: EvalRequest::VERSION,
+        job: 3,
+        plan,
+        plant: serde_json::json!({"payload": [0.125, 0.0], "kt_scale": vector(2.0)}),
+    });
+    check(EvalReply {
+        schema: EvalReply::VERSION,
+        job: 3,
+        record: Some(record),
+        refused: None,
+    });
+}
+
 fn alarm() -> ShadowAlarm {
     ShadowAlarm {
         schema: ShadowAlarm::VERSION,
@@ -260,4 +279,26 @@ fn alarm() -> ShadowAlarm {
         threshold: 12.0,
         refined: false,
     }
+}
+
+#[test]
+fn stops_and_streamed_setpoints_read_their_first_wire() {
+    check(StopRequest {
+        schema: StopRequest::VERSION,
+        run_id: Some(7),
+        by: "a ROS 2 FollowJointTrajectory cancel".into(),
+    });
+    check(StopReply {
+        schema: StopReply::VERSION,
+        run_id: 7,
+        stopped: true,
+        reason: None,
+    });
+    check(StreamSetpoint {
+        schema: StreamSetpoint::VERSION,
+        run_id: 300,
+        seq: 12,
+        q: vector(1.0),
+        end: false,
+    });
 }

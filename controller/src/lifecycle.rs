@@ -2,7 +2,8 @@
 //!
 //! Inputs are a plan's bytes ([`Lifecycle::admit`]), the twin's answer to the reset a plan
 //! asks for ([`Lifecycle::reset_answer`]), states ([`Lifecycle::on_state`]), the twin's
-//! liveliness ([`Lifecycle::twin_gone`]), shadow alarms ([`Lifecycle::on_alarm`]) and the
+//! liveliness ([`Lifecycle::twin_gone`]), shadow alarms ([`Lifecycle::on_alarm`]), stop
+//! requests ([`Lifecycle::stop_run`]), streamed setpoints ([`Lifecycle::on_stream`]) and the
 //! time ([`Lifecycle::tick`]); outputs — commands, setpoints, status events, the plan about to
 //! run and finished runs — queue until [`Lifecycle::outputs`] takes them. The distributed
 //! node wires it to Zenoh and the file system; the embedded cell to the twin's simulation in
@@ -19,7 +20,13 @@
 //! | resetting | no reset, no state | idle | the aborted record |
 //! | approach | the slow move completes | execute | the holding command, `Started` |
 //! | approach, execute | a state | unchanged | command and setpoint (or the last command again for a repeated state) |
-//! | approach, execute | the run ends, trips, is stopped or aborted | disabling | drives off, the record |
+//! | approach, execute, stream | the run ends, trips, is stopped or aborted | disabling | drives off, the record |
+//! | resetting, approach, execute, stream | a stop request | disabling | drives off, the record (aborted, `cancelled by …`) |
+//! | idle, disabling | the first setpoint of a new stream, a state known | stream | `Accepted`, `Started`, the active plan |
+//! | stream | a setpoint | stream | (the new target) |
+//! | stream | a state | stream | command and setpoint toward the target |
+//! | stream | a setpoint with `end` | disabling | drives off, the record (completed) |
+//! | stream | no setpoint for the stream timeout | disabling | drives off, the record (aborted) |
 //! | disabling | a state with the drives on | disabling | drives off again |
 //! | disabling | a state with the drives off | idle | — |
 
@@ -29,19 +36,25 @@ use octotwin_core::cartesian::Floors;
 use octotwin_core::codec::DecodeError;
 use octotwin_core::msg::{
     AlarmClass, ControllerEvent, ControllerStatus, JointCommand, JointState, Plan, PlanReply,
-    ResetReply, ResetRequest, RunOutcome, RunRecord, Setpoint, ShadowAlarm, StateFlags,
+    ResetReply, ResetRequest, RunOutcome, RunRecord, Setpoint, ShadowAlarm, StateFlags, StopReply,
+    StopRequest, StreamSetpoint,
 };
 use octotwin_core::tasks::safe_timing;
 use octotwin_core::{JOINTS, JointVec, Message, Robot};
 
 use crate::joint::JointControllers;
 use crate::run::{Run, RunConfig, Step};
+use crate::stream::{Servo, StreamConfig, check_positions};
 
 /// Why a run ends when the twin reports a protective stop during it.
 pub const PROTECTIVE_STOP_REASON: &str = "the twin made a protective stop";
 
 /// Why a run ends when no new state step arrives in time.
 pub const TIMEOUT_REASON: &str = "no new state from the twin within the timeout";
+
+/// Why a streaming run ends when its setpoints stop ([`StreamConfig::timeout`]).
+pub const STREAM_STOPPED_REASON: &str =
+    "protective stop: no streamed setpoint within the stream timeout";
 
 /// What the lifecycle asks its wiring to do, in order.
 // The setpoint is carried inline: outputs live in one reused vector, drained every period, so
@@ -73,6 +86,8 @@ pub enum Stage {
     Approach,
     /// Executing the plan.
     Execute,
+    /// Servoing to streamed setpoints.
+    Stream,
 }
 
 /// The verdict on a plan.
@@ -109,11 +124,14 @@ impl Finished {
     }
 }
 
-enum Phase {
+// The run is boxed: the phase moves in and out of the lifecycle every period, and a run
+// (its plan, motion and robot description) is kilobytes.
+enum StageData {
     Idle { disabling: bool },
     Resetting(Box<Plan>),
-    Approach(Run, Box<Plan>),
-    Execute(Run),
+    Approach(Box<Run>, Box<Plan>),
+    Execute(Box<Run>),
+    Stream(Box<Run>, Box<Servo>),
 }
 
 /// The run lifecycle of one controller (see the [module documentation](self)).
@@ -122,8 +140,11 @@ pub struct Lifecycle {
     run_config: RunConfig,
     stop_on: Vec<AlarmClass>,
     timeout: Duration,
+    stream: StreamConfig,
+    /// The last streaming run: its setpoints are refused once it has ended.
+    last_stream: Option<u64>,
     controllers: JointControllers,
-    phase: Phase,
+    phase: StageData,
     last_state: Option<JointState>,
     /// The last command sent, sent again if the twin repeats its state.
     last_command: Option<JointCommand>,
@@ -156,6 +177,8 @@ pub struct LifecycleConfig {
     pub twin_timeout: f64,
     /// Shadow-twin alarm classes that stop a run (protective stop: drives off, brakes on).
     pub stop_on: Vec<AlarmClass>,
+    /// Streaming runs.
+    pub stream: StreamConfig,
 }
 
 impl Default for LifecycleConfig {
@@ -166,6 +189,7 @@ impl Default for LifecycleConfig {
             run: RunConfig::default(),
             twin_timeout: 2.0,
             stop_on: Vec::new(),
+            stream: StreamConfig::default(),
         }
     }
 }
@@ -185,8 +209,10 @@ impl Lifecycle {
             run_config: config.run.clone(),
             stop_on: config.stop_on.clone(),
             timeout: Duration::from_secs_f64(config.twin_timeout),
+            stream: config.stream.clone(),
+            last_stream: None,
             controllers: config.controllers(robot),
-            phase: Phase::Idle { disabling: false },
+            phase: StageData::Idle { disabling: false },
             last_state: None,
             last_command: None,
             last_progress: Instant::now(),
@@ -198,25 +224,26 @@ impl Lifecycle {
     /// Where the lifecycle is.
     pub fn stage(&self) -> Stage {
         match self.phase {
-            Phase::Idle { disabling: false } => Stage::Idle,
-            Phase::Idle { disabling: true } => Stage::Disabling,
-            Phase::Resetting(_) => Stage::Resetting,
-            Phase::Approach(..) => Stage::Approach,
-            Phase::Execute(_) => Stage::Execute,
+            StageData::Idle { disabling: false } => Stage::Idle,
+            StageData::Idle { disabling: true } => Stage::Disabling,
+            StageData::Resetting(_) => Stage::Resetting,
+            StageData::Approach(..) => Stage::Approach,
+            StageData::Execute(_) => Stage::Execute,
+            StageData::Stream(..) => Stage::Stream,
         }
     }
 
     /// Whether a plan is accepted and not yet finished.
     pub fn busy(&self) -> bool {
-        matches!(
-            self.phase,
-            Phase::Resetting(_) | Phase::Approach(..) | Phase::Execute(_)
-        )
+        !matches!(self.phase, StageData::Idle { .. })
     }
 
     /// Whether a run (the approach or the plan itself) is being driven by states.
     pub fn in_run(&self) -> bool {
-        matches!(self.phase, Phase::Approach(..) | Phase::Execute(_))
+        matches!(
+            self.phase,
+            StageData::Approach(..) | StageData::Execute(_) | StageData::Stream(..)
+        )
     }
 
     /// Whether any state has arrived.
@@ -234,12 +261,18 @@ impl Lifecycle {
         &self.controllers
     }
 
-    /// When the run in progress is aborted unless a new state step arrives first.
+    /// When the run in progress is aborted unless a new state step (or for a streaming run,
+    /// a new setpoint) arrives first.
     pub fn deadline(&self) -> Option<Instant> {
         // No deadline for a timeout too long for the clock (never: it is the node's option).
-        self.in_run()
+        let progress = self
+            .in_run()
             .then(|| self.last_progress.checked_add(self.timeout))
-            .flatten()
+            .flatten();
+        match &self.phase {
+            StageData::Stream(_, servo) => progress.into_iter().chain(servo.deadline()).min(),
+            _ => progress,
+        }
     }
 
     /// The outputs queued since they were last taken, oldest first.
@@ -303,7 +336,7 @@ impl Lifecycle {
         self.last_command = None;
         self.runs += 1;
         let reset = reset_request(&plan);
-        self.phase = Phase::Resetting(Box::new(plan));
+        self.phase = StageData::Resetting(Box::new(plan));
         reset
     }
 
@@ -312,8 +345,8 @@ impl Lifecycle {
     /// plan's start. Returns whether a state was acted on and the run goes on (ignored when
     /// no reset is awaited).
     pub fn reset_answer(&mut self, reset: Result<ResetReply, String>, now: Instant) -> bool {
-        let plan = match std::mem::replace(&mut self.phase, Phase::Idle { disabling: false }) {
-            Phase::Resetting(plan) => plan,
+        let plan = match std::mem::replace(&mut self.phase, StageData::Idle { disabling: false }) {
+            StageData::Resetting(plan) => plan,
             other => {
                 self.phase = other;
                 return false;
@@ -325,7 +358,7 @@ impl Lifecycle {
                 tracing::info!(run = plan.run_id, step = reply.step, label = %plan.label, "run started after reset");
                 self.status(plan.run_id, ControllerEvent::Started, None);
                 let run = Run::new(*plan, &self.robot, self.run_config.clone(), reply.step);
-                self.phase = Phase::Execute(run);
+                self.phase = StageData::Execute(Box::new(run));
                 match self.last_state.clone().filter(|s| s.step == reply.step) {
                     Some(state) => self.drive(&state, true, now),
                     None => false,
@@ -346,9 +379,9 @@ impl Lifecycle {
             .last_state
             .as_ref()
             .is_none_or(|s| s.step != state.step);
-        if let Phase::Idle { disabling: true } = self.phase {
+        if let StageData::Idle { disabling: true } = self.phase {
             let enabled = state.flags.contains(StateFlags::ENABLED);
-            self.phase = Phase::Idle { disabling: enabled };
+            self.phase = StageData::Idle { disabling: enabled };
             if enabled {
                 self.send(state.step, [0.0; JOINTS], false);
             }
@@ -365,6 +398,12 @@ impl Lifecycle {
     /// The time is `now`: a run that has seen no new state step for the timeout is aborted
     /// (silence, or the twin repeating a state whose command it keeps refusing).
     pub fn tick(&mut self, now: Instant) {
+        if let StageData::Stream(_, servo) = &self.phase
+            && servo.deadline().is_some_and(|due| now >= due)
+        {
+            tracing::warn!(run = servo.run_id, "the setpoint stream stopped");
+            return self.abort_run(STREAM_STOPPED_REASON);
+        }
         if self.deadline().is_some_and(|due| now >= due) {
             self.abort_run(TIMEOUT_REASON);
         }
@@ -375,7 +414,9 @@ impl Lifecycle {
     /// that names the alarm. Any other alarm changes nothing.
     pub fn on_alarm(&mut self, alarm: ShadowAlarm) {
         let started = match &self.phase {
-            Phase::Execute(run) | Phase::Approach(run, _) => run.start_step,
+            StageData::Execute(run) | StageData::Approach(run, _) | StageData::Stream(run, _) => {
+                run.start_step
+            }
             _ => return,
         };
         if alarm.refined || !self.stop_on.contains(&alarm.class) || alarm.step < started {
@@ -391,9 +432,9 @@ impl Lifecycle {
             alarm.sim_time
         );
         let run = match self.stop() {
-            Phase::Execute(run) => run,
+            StageData::Execute(run) | StageData::Stream(run, _) => run,
             // Stopped before it started: the record is the plan's, with no samples.
-            Phase::Approach(_, plan) => self.unstarted(*plan),
+            StageData::Approach(_, plan) => self.unstarted(*plan),
             _ => return,
         };
         self.finish(run, RunOutcome::Aborted, Some(reason), Some(alarm));
@@ -407,20 +448,21 @@ impl Lifecycle {
         if new_step {
             self.last_progress = now;
         }
-        let phase = std::mem::replace(&mut self.phase, Phase::Idle { disabling: false });
+        let phase = std::mem::replace(&mut self.phase, StageData::Idle { disabling: false });
         self.phase = self.advance(phase, state);
         self.in_run()
     }
 
     /// One state during a run.
-    fn advance(&mut self, phase: Phase, state: &JointState) -> Phase {
-        let (run, next) = match phase {
-            Phase::Approach(run, plan) => (run, Some(plan)),
-            Phase::Execute(run) => (run, None),
-            other => return other,
+    fn advance(&mut self, phase: StageData, state: &JointState) -> StageData {
+        let start = match &phase {
+            StageData::Approach(run, _) | StageData::Execute(run) | StageData::Stream(run, _) => {
+                run.start_step
+            }
+            _ => return phase,
         };
-        if state.step < run.start_step {
-            return in_phase(run, next); // from before the reset
+        if state.step < start {
+            return phase; // from before the reset
         }
         if let Some(cmd) = self
             .last_command
@@ -430,17 +472,188 @@ impl Lifecycle {
         {
             // The twin repeated a state: our command was lost. Send it again.
             self.outputs.push(Output::Command(cmd));
-            return in_phase(run, next);
+            return phase;
         }
-        if state.flags.contains(StateFlags::PROTECTIVE_STOP) && state.step > run.start_step {
-            self.phase = in_phase(run, next);
+        if state.flags.contains(StateFlags::PROTECTIVE_STOP) && state.step > start {
+            self.phase = phase;
             return self.abort(PROTECTIVE_STOP_REASON);
         }
-        self.step(run, next, state)
+        match phase {
+            StageData::Approach(run, plan) => self.step(run, Some(plan), state),
+            StageData::Execute(run) => self.step(run, None, state),
+            StageData::Stream(run, servo) => self.stream_step(run, servo, state),
+            other => other,
+        }
+    }
+
+    /// A streaming run's step for a new state: toward the newest target, or its end.
+    fn stream_step(
+        &mut self,
+        mut run: Box<Run>,
+        mut servo: Box<Servo>,
+        state: &JointState,
+    ) -> StageData {
+        let t = run.time_of(state);
+        if t >= self.stream.max_seconds {
+            self.send(state.step, [0.0; JOINTS], false);
+            let reason = format!("streaming runs last at most {} s", self.stream.max_seconds);
+            self.finish(run, RunOutcome::Completed, Some(reason), None);
+            return StageData::Idle { disabling: true };
+        }
+        // The record's final error is measured against the newest target.
+        run.plan.via[1] = *servo.target();
+        let desired = servo.next(self.run_config.period);
+        match run.step_toward(state, &mut self.controllers, desired) {
+            Step::Command(out, desired) => {
+                self.send(state.step, out.current, true);
+                self.outputs.push(Output::Setpoint(Setpoint {
+                    schema: Setpoint::VERSION,
+                    step: state.step,
+                    run_id: servo.run_id,
+                    time: t,
+                    segment: 0,
+                    q: desired.q,
+                    qd: desired.qd,
+                    qdd: desired.qdd,
+                    current: out.current,
+                }));
+                StageData::Stream(run, servo)
+            }
+            Step::Done(outcome) => {
+                self.send(state.step, [0.0; JOINTS], false);
+                self.finish(run, outcome, None, None);
+                StageData::Idle { disabling: true }
+            }
+        }
+    }
+
+    /// A stop request: the run in progress (of `request.run_id`, if given) ends as an
+    /// aborted run does, drives off, its record's reason `cancelled by {by}`; a plan still
+    /// waiting for its reset is recorded the same way, with no samples. Refused (changing
+    /// nothing) when no run is in progress or another run is.
+    pub fn stop_run(&mut self, request: &StopRequest) -> StopReply {
+        let active = match &self.phase {
+            StageData::Resetting(plan) | StageData::Approach(_, plan) => Some(plan.run_id),
+            StageData::Execute(run) | StageData::Stream(run, _) => Some(run.plan.run_id),
+            StageData::Idle { .. } => None,
+        };
+        let refusal = match (active, request.run_id) {
+            (None, _) => Some("no run in progress".to_string()),
+            (Some(a), Some(r)) if a != r => {
+                Some(format!("run {r} is not in progress (run {a} is)"))
+            }
+            _ => None,
+        };
+        let run_id = active.unwrap_or(0);
+        let reply = |stopped, reason| StopReply {
+            schema: StopReply::VERSION,
+            run_id,
+            stopped,
+            reason,
+        };
+        if let Some(why) = refusal {
+            return reply(false, Some(why));
+        }
+        let reason = format!("cancelled by {}", request.by);
+        tracing::info!(run_id, "{reason}");
+        match std::mem::replace(&mut self.phase, StageData::Idle { disabling: true }) {
+            StageData::Resetting(plan) => {
+                // Answered later, the reset is then ignored: no run waits for it.
+                let unstarted = self.unstarted(*plan);
+                self.finish(unstarted, RunOutcome::Aborted, Some(reason), None);
+            }
+            running => {
+                self.phase = running;
+                self.phase = self.abort(&reason);
+            }
+        }
+        reply(true, None)
+    }
+
+    /// A streamed setpoint: the target of the streaming run it belongs to, or with the
+    /// controller idle and a state known, the start of a new streaming run from where the
+    /// robot is (acknowledging a protective stop, as a new plan does). Refused with the
+    /// reason, changing nothing, when its positions are outside the joints' ranges, its step
+    /// too long ([`Servo::update`]), another run is in progress, or its run has ended.
+    pub fn on_stream(&mut self, sp: &StreamSetpoint, now: Instant) -> Result<(), String> {
+        check_positions(&sp.q, &self.robot.limits)?;
+        if let StageData::Stream(_, servo) = &mut self.phase
+            && servo.run_id == sp.run_id
+        {
+            servo.update(sp, now)?;
+            if sp.end {
+                self.end_stream();
+            }
+            return Ok(());
+        }
+        if self.busy() {
+            return Err(format!(
+                "busy with another run; streamed run {} refused",
+                sp.run_id
+            ));
+        }
+        if self.last_stream == Some(sp.run_id) {
+            return Err(format!(
+                "streaming run {} has ended: start a new one",
+                sp.run_id
+            ));
+        }
+        let state = self
+            .last_state
+            .clone()
+            .ok_or("no robot state yet: the start is unknown")?;
+        if sp.end {
+            return Err("the first setpoint of a stream cannot end it".into());
+        }
+        let mut servo = Box::new(Servo::new(
+            &self.robot,
+            &self.stream,
+            sp.run_id,
+            state.q,
+            now,
+        ));
+        servo.update(sp, now)?;
+        self.start_stream(servo, &state, now);
+        Ok(())
+    }
+
+    /// Starts a streaming run from `state` toward the servo's target.
+    fn start_stream(&mut self, servo: Box<Servo>, state: &JointState, now: Instant) {
+        let plan = stream_plan(servo.run_id, &state.q);
+        tracing::info!(run = plan.run_id, "streaming run started");
+        self.status(plan.run_id, ControllerEvent::Accepted, None);
+        self.outputs
+            .push(Output::ActivePlan(Box::new(plan.clone())));
+        self.status(plan.run_id, ControllerEvent::Started, None);
+        self.controllers.reset();
+        self.last_command = None;
+        self.runs += 1;
+        self.last_stream = Some(servo.run_id);
+        self.last_progress = now;
+        let mut start = state.step;
+        if state.flags.contains(StateFlags::PROTECTIVE_STOP) {
+            // A new stream is the operator's explicit re-enable: acknowledge the stop.
+            self.send(state.step, [0.0; JOINTS], false);
+            start += 1;
+        }
+        let run = Run::new(plan, &self.robot, self.run_config.clone(), start);
+        self.phase = StageData::Stream(Box::new(run), servo);
+    }
+
+    /// Ends the streaming run on its explicit last setpoint: drives off, completed.
+    fn end_stream(&mut self) {
+        if let StageData::Stream(run, _) = self.stop() {
+            self.finish(run, RunOutcome::Completed, None, None);
+        }
     }
 
     /// The run's step for a new state: its command and setpoint, or its end.
-    fn step(&mut self, mut run: Run, next: Option<Box<Plan>>, state: &JointState) -> Phase {
+    fn step(
+        &mut self,
+        mut run: Box<Run>,
+        next: Option<Box<Plan>>,
+        state: &JointState,
+    ) -> StageData {
         match run.step(state, &mut self.controllers) {
             Step::Command(out, desired) => {
                 self.send(state.step, out.current, true);
@@ -464,31 +677,32 @@ impl Lifecycle {
                     self.send(state.step, hold_current(&run), true);
                     self.status(plan.run_id, ControllerEvent::Started, None);
                     let start = state.step.saturating_add(1);
-                    Phase::Execute(Run::new(*plan, &self.robot, self.run_config.clone(), start))
+                    let run = Run::new(*plan, &self.robot, self.run_config.clone(), start);
+                    StageData::Execute(Box::new(run))
                 }
                 Some(plan) => {
                     self.send(state.step, [0.0; JOINTS], false);
                     let unstarted = self.unstarted(*plan);
                     let reason = "the slow move to P_0 tripped a limit".to_string();
                     self.finish(unstarted, RunOutcome::Aborted, Some(reason), None);
-                    Phase::Idle { disabling: true }
+                    StageData::Idle { disabling: true }
                 }
                 None => {
                     self.send(state.step, [0.0; JOINTS], false);
                     self.finish(run, outcome, None, None);
-                    Phase::Idle { disabling: true }
+                    StageData::Idle { disabling: true }
                 }
             },
         }
     }
 
     /// Without a twin reset: the slow safe move from the last state to P_0 of `plan`.
-    fn approach(&mut self, plan: Plan, why: &str) -> Phase {
+    fn approach(&mut self, plan: Plan, why: &str) -> StageData {
         let Some(state) = self.last_state.clone() else {
             let reason = format!("no twin reset ({why}) and no robot state yet");
             let unstarted = self.unstarted(plan);
             self.finish(unstarted, RunOutcome::Aborted, Some(reason), None);
-            return Phase::Idle { disabling: false };
+            return StageData::Idle { disabling: false };
         };
         tracing::info!(
             run = plan.run_id,
@@ -502,7 +716,7 @@ impl Lifecycle {
         }
         let approach = approach_plan(&self.robot, &state.q, &plan);
         let run = Run::new(approach, &self.robot, self.run_config.clone(), start);
-        Phase::Approach(run, Box::new(plan))
+        StageData::Approach(Box::new(run), Box::new(plan))
     }
 
     /// Aborts the run, if any, for `reason`.
@@ -513,38 +727,38 @@ impl Lifecycle {
     }
 
     /// Stops the run in progress: drives off; the phase it was in.
-    fn stop(&mut self) -> Phase {
+    fn stop(&mut self) -> StageData {
         if let Some(step) = self.last_state.as_ref().map(|s| s.step) {
             self.send(step, [0.0; JOINTS], false);
         }
-        std::mem::replace(&mut self.phase, Phase::Idle { disabling: true })
+        std::mem::replace(&mut self.phase, StageData::Idle { disabling: true })
     }
 
     /// Stops the run in progress and records it as aborted for `reason`.
-    fn abort(&mut self, reason: &str) -> Phase {
+    fn abort(&mut self, reason: &str) -> StageData {
         let run = match self.stop() {
-            Phase::Execute(run) => run,
-            Phase::Approach(_, plan) => self.unstarted(*plan),
-            _ => return Phase::Idle { disabling: true },
+            StageData::Execute(run) | StageData::Stream(run, _) => run,
+            StageData::Approach(_, plan) => self.unstarted(*plan),
+            _ => return StageData::Idle { disabling: true },
         };
         self.finish(run, RunOutcome::Aborted, Some(reason.into()), None);
-        Phase::Idle { disabling: true }
+        StageData::Idle { disabling: true }
     }
 
     /// The run of a plan that never started (its record has no samples).
-    fn unstarted(&self, plan: Plan) -> Run {
-        Run::new(plan, &self.robot, self.run_config.clone(), 0)
+    fn unstarted(&self, plan: Plan) -> Box<Run> {
+        Box::new(Run::new(plan, &self.robot, self.run_config.clone(), 0))
     }
 
     fn finish(
         &mut self,
-        run: Run,
+        run: Box<Run>,
         outcome: RunOutcome,
         reason: Option<String>,
         alarm: Option<ShadowAlarm>,
     ) {
         self.outputs.push(Output::Finished(Box::new(Finished {
-            run,
+            run: *run,
             outcome,
             reason,
             alarm,
@@ -573,10 +787,10 @@ impl Lifecycle {
 }
 
 /// The run in the phase it belongs to: the approach to `next`, or the plan itself.
-fn in_phase(run: Run, next: Option<Box<Plan>>) -> Phase {
+fn in_phase(run: Box<Run>, next: Option<Box<Plan>>) -> StageData {
     match next {
-        Some(plan) => Phase::Approach(run, plan),
-        None => Phase::Execute(run),
+        Some(plan) => StageData::Approach(run, plan),
+        None => StageData::Execute(run),
     }
 }
 
@@ -603,6 +817,23 @@ fn approach_plan(robot: &Robot, from: &JointVec, plan: &Plan) -> Plan {
         constraints: Vec::new(),
         timing: None,
         label: format!("approach for run {}", plan.run_id),
+    }
+}
+
+/// The plan a streaming run is recorded under: at rest at `q`, where the stream started
+/// (its motion, one nominal second of rest, is not followed: the streamed targets are).
+fn stream_plan(run_id: u64, q: &JointVec) -> Plan {
+    Plan {
+        schema: Plan::VERSION,
+        run_id,
+        via: vec![*q, *q],
+        segment_times: vec![1.0],
+        transition_times: vec![0.25, 0.25],
+        payload: [0.0; 2],
+        tcp_path: None,
+        constraints: Vec::new(),
+        timing: None,
+        label: format!("streamed setpoints, run {run_id}"),
     }
 }
 
@@ -1132,5 +1363,226 @@ mod tests {
             Some("the slow move to P_0 tripped a limit")
         );
         assert_eq!(l.stage(), Stage::Disabling);
+    }
+
+    fn stop_request(run_id: Option<u64>) -> StopRequest {
+        StopRequest {
+            schema: StopRequest::VERSION,
+            run_id,
+            by: "a test".into(),
+        }
+    }
+
+    #[test]
+    fn a_stop_request_aborts_the_run_with_drives_off_and_its_reason() {
+        let mut l = executing(Instant::now());
+        let reply = l.stop_run(&stop_request(Some(7)));
+        assert!(reply.stopped && reply.reason.is_none(), "{reply:?}");
+        assert_eq!(reply.run_id, 7);
+        let outputs = taken(&mut l);
+        assert_eq!(commands(&outputs), [drives_off(RESET_STEP)]);
+        let (record, rows) = &records(&outputs)[0];
+        assert_eq!(
+            (record.outcome, record.run_id, *rows),
+            (RunOutcome::Aborted, 7, 1)
+        );
+        assert_eq!(record.reason.as_deref(), Some("cancelled by a test"));
+        assert_eq!((l.stage(), l.busy()), (Stage::Disabling, false));
+        // Then as any aborted run: drives off until the twin reports them off.
+        assert!(!l.on_state(at_rest(RESET_STEP + 1, [0.0; JOINTS]), Instant::now()));
+        assert_eq!(commands(&taken(&mut l)), [drives_off(RESET_STEP + 1)]);
+    }
+
+    #[test]
+    fn a_stop_request_without_a_run_or_for_another_run_changes_nothing() {
+        let mut idle = lifecycle();
+        let reply = idle.stop_run(&stop_request(None));
+        assert!(!reply.stopped && reply.run_id == 0, "{reply:?}");
+        assert_eq!(reply.reason.as_deref(), Some("no run in progress"));
+        assert!(taken(&mut idle).is_empty());
+        let mut l = executing(Instant::now());
+        let reply = l.stop_run(&stop_request(Some(8)));
+        assert!(!reply.stopped && reply.run_id == 7, "{reply:?}");
+        assert!(
+            reply
+                .reason
+                .unwrap_or_default()
+                .contains("run 8 is not in progress")
+        );
+        assert!(taken(&mut l).is_empty());
+        assert_eq!(l.stage(), Stage::Execute);
+    }
+
+    #[test]
+    fn a_stop_request_before_the_reset_answer_records_the_plan_unstarted() {
+        let mut l = lifecycle();
+        l.admit(&plan().encode());
+        taken(&mut l);
+        assert!(l.stop_run(&stop_request(None)).stopped);
+        let outputs = taken(&mut l);
+        let (record, rows) = &records(&outputs)[0];
+        assert_eq!((record.outcome, *rows), (RunOutcome::Aborted, 0));
+        assert_eq!(record.reason.as_deref(), Some("cancelled by a test"));
+        // The reset's answer, when it comes, starts nothing.
+        assert!(!l.reset_answer(reset_reply(RESET_STEP), Instant::now()));
+        assert!(taken(&mut l).is_empty());
+        assert!(!l.busy());
+    }
+
+    fn streamed(run_id: u64, seq: u64, q: JointVec, end: bool) -> StreamSetpoint {
+        StreamSetpoint {
+            schema: StreamSetpoint::VERSION,
+            run_id,
+            seq,
+            q,
+            end,
+        }
+    }
+
+    /// A lifecycle streaming run 30 from rest at zero (state step 5) toward `target`.
+    fn streaming(target: JointVec, now: Instant) -> Lifecycle {
+        let mut l = lifecycle();
+        l.on_state(at_rest(5, [0.0; JOINTS]), now);
+        l.on_stream(&streamed(30, 1, target, false), now).unwrap();
+        l
+    }
+
+    #[test]
+    fn the_first_setpoint_starts_a_streaming_run_that_servoes_to_the_target() {
+        let t0 = Instant::now();
+        let mut target = [0.0; JOINTS];
+        target[1] = 0.1;
+        let mut l = streaming(target, t0);
+        let outputs = taken(&mut l);
+        assert_eq!(
+            events(&outputs),
+            [ControllerEvent::Accepted, ControllerEvent::Started]
+        );
+        assert!(matches!(&outputs[1], Output::ActivePlan(p) if p.run_id == 30));
+        assert_eq!((l.stage(), l.runs()), (Stage::Stream, 1));
+        let timeout = Duration::from_secs_f64(StreamConfig::default().timeout);
+        assert_eq!(l.deadline(), Some(t0 + timeout));
+        // Each state (the robot where the last setpoint wanted it): an enabled command and a
+        // setpoint that moves toward the target only.
+        let (mut last, mut at, mut at_qd) = (0.0, [0.0; JOINTS], [0.0; JOINTS]);
+        for step in 5..105 {
+            let state = JointState {
+                qd: at_qd,
+                ..at_rest(step, at)
+            };
+            assert!(l.on_state(state, t0), "step {step}");
+            let outputs = taken(&mut l);
+            assert!(commands(&outputs)[0].enable);
+            let Some(Output::Setpoint(sp)) = outputs.get(1) else {
+                panic!("a setpoint");
+            };
+            assert_eq!(sp.run_id, 30);
+            assert!(sp.q[1] > last && sp.q[1] <= 0.1, "{:?}", sp.q);
+            assert!(sp.q.iter().enumerate().all(|(j, q)| j == 1 || *q == 0.0));
+            (last, at, at_qd) = (sp.q[1], sp.q, sp.qd);
+        }
+        // A newer setpoint moves the watchdog.
+        let later = t0 + Duration::from_millis(50);
+        l.on_stream(&streamed(30, 2, target, false), later).unwrap();
+        assert_eq!(l.deadline(), Some(later + timeout));
+    }
+
+    #[test]
+    fn a_stream_that_stops_ends_in_a_protective_stop_at_its_timeout() {
+        let t0 = Instant::now();
+        let mut l = streaming([0.0; JOINTS], t0);
+        l.on_state(at_rest(6, [0.0; JOINTS]), t0);
+        taken(&mut l);
+        let due = t0 + Duration::from_secs_f64(StreamConfig::default().timeout);
+        l.tick(due - Duration::from_millis(1));
+        assert!(taken(&mut l).is_empty());
+        l.tick(due);
+        let outputs = taken(&mut l);
+        assert_eq!(commands(&outputs), [drives_off(6)]);
+        let (record, rows) = &records(&outputs)[0];
+        assert_eq!(
+            (record.outcome, record.run_id, *rows),
+            (RunOutcome::Aborted, 30, 1)
+        );
+        assert_eq!(record.reason.as_deref(), Some(STREAM_STOPPED_REASON));
+        assert_eq!(l.stage(), Stage::Disabling);
+        // Its late setpoints start nothing.
+        let late = l.on_stream(&streamed(30, 2, [0.0; JOINTS], false), due);
+        assert!(late.unwrap_err().contains("has ended"));
+        assert!(taken(&mut l).is_empty());
+    }
+
+    #[test]
+    fn a_setpoint_with_end_completes_the_streaming_run_with_drives_off() {
+        let t0 = Instant::now();
+        let mut l = streaming([0.0; JOINTS], t0);
+        l.on_state(at_rest(6, [0.0; JOINTS]), t0);
+        taken(&mut l);
+        l.on_stream(&streamed(30, 2, [0.0; JOINTS], true), t0)
+            .unwrap();
+        let outputs = taken(&mut l);
+        assert_eq!(commands(&outputs), [drives_off(6)]);
+        let (record, _) = &records(&outputs)[0];
+        assert_eq!(
+            (record.outcome, record.reason.as_ref()),
+            (RunOutcome::Completed, None)
+        );
+        assert_eq!(l.stage(), Stage::Disabling);
+    }
+
+    #[test]
+    fn bad_or_untimely_setpoints_are_refused_and_move_nothing() {
+        let now = Instant::now();
+        let robot = Robot::reference();
+        // No state yet: the start is unknown.
+        let mut l = lifecycle();
+        let why = l.on_stream(&streamed(30, 1, [0.0; JOINTS], false), now);
+        assert!(why.unwrap_err().contains("no robot state"));
+        assert_eq!((l.stage(), l.runs()), (Stage::Idle, 0));
+        // Outside a joint's range, or a step too long, refused during a stream.
+        let mut l = streaming([0.0; JOINTS], now);
+        taken(&mut l);
+        let mut outside = [0.0; JOINTS];
+        outside[6] = robot.limits[6].lower - 0.01;
+        let why = l
+            .on_stream(&streamed(30, 2, outside, false), now)
+            .unwrap_err();
+        assert!(
+            why.contains("joint right_3") && why.contains("outside"),
+            "{why}"
+        );
+        let mut far = [0.0; JOINTS];
+        far[0] = 0.9 * robot.limits[0].upper;
+        let why = l.on_stream(&streamed(30, 3, far, false), now).unwrap_err();
+        assert!(why.contains("steps"), "{why}");
+        assert!(taken(&mut l).is_empty());
+        assert!(l.on_state(at_rest(6, [0.0; JOINTS]), now));
+        let outputs = taken(&mut l);
+        let Some(Output::Setpoint(sp)) = outputs.get(1) else {
+            panic!("a setpoint");
+        };
+        assert_eq!(sp.q, [0.0; JOINTS], "the target did not move");
+        // A stream while a plan runs.
+        let mut l = executing(now);
+        let why = l
+            .on_stream(&streamed(31, 1, [0.0; JOINTS], false), now)
+            .unwrap_err();
+        assert!(why.contains("busy"), "{why}");
+        assert!(taken(&mut l).is_empty());
+        assert_eq!(l.stage(), Stage::Execute);
+    }
+
+    #[test]
+    fn a_stop_request_ends_a_streaming_run_too() {
+        let mut l = streaming([0.0; JOINTS], Instant::now());
+        taken(&mut l);
+        let reply = l.stop_run(&stop_request(Some(30)));
+        assert!(reply.stopped);
+        let outputs = taken(&mut l);
+        assert_eq!(commands(&outputs), [drives_off(5)]);
+        assert_eq!(
+            records(&outputs)[0].0.reason.as_deref(),
+            Some("cancelled by a test")
+        );
     }
 }

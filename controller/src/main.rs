@@ -6,6 +6,7 @@ use clap::Parser;
 use octotwin_controller::lifecycle::LifecycleConfig;
 use octotwin_controller::node::{self, NodeConfig};
 use octotwin_controller::run::RunConfig;
+use octotwin_controller::stream::StreamConfig;
 use octotwin_core::session::{ZenohArgs, init_logging};
 use octotwin_core::{Component, Robot};
 
@@ -46,6 +47,10 @@ struct Cli {
     /// payload_change, friction_change, encoder_jump, model_lost, drive_fault).
     #[arg(long, value_delimiter = ',', value_name = "CLASSES")]
     stop_on: Vec<octotwin_core::msg::AlarmClass>,
+    /// A streaming run is aborted (drives off, brakes on) when no setpoint comes for this
+    /// long, s.
+    #[arg(long, default_value_t = StreamConfig::default().timeout)]
+    stream_timeout: f64,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -56,6 +61,10 @@ fn main() -> anyhow::Result<()> {
         "bandwidth and period must be positive"
     );
     anyhow::ensure!(cli.trip_factor >= 1.0, "the trip factor must be ≥ 1");
+    anyhow::ensure!(
+        cli.stream_timeout > 0.0 && cli.stream_timeout.is_finite(),
+        "the stream timeout must be positive"
+    );
     let robot = Robot::load_or_reference(cli.robot.as_deref())?;
     let keys = cli.zenoh.keys()?;
     let realtime = cli.realtime_args.apply(cli.realtime)?;
@@ -70,6 +79,10 @@ fn main() -> anyhow::Result<()> {
                 ..RunConfig::default()
             },
             stop_on: cli.stop_on,
+            stream: StreamConfig {
+                timeout: cli.stream_timeout,
+                ..StreamConfig::default()
+            },
             ..LifecycleConfig::default()
         },
         runs_dir: cli.runs_dir,

@@ -2,7 +2,8 @@
 //! robot to rest at P_0 (the twin's `reset`, or a slow safe move where there is none), runs
 //! the plan against the state stream, and writes then publishes the run record. What to do
 //! with each input is the [`Lifecycle`]'s; this module only wires it to Zenoh (decoding,
-//! publishing, the reset query) and to the file system (the recorder thread).
+//! publishing, the reset query) and hands finished runs to the recorder thread
+//! ([`crate::recorder`]).
 //!
 //! All inputs are decoded in Zenoh's callbacks. A lockstep state (one without the
 //! `REALTIME` flag) is acted on in the state callback itself: the control step and the
@@ -18,7 +19,7 @@
 //! would run at Zenoh's priority (the loop thread's only applies to real-time states).
 
 use std::collections::VecDeque;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
@@ -26,8 +27,8 @@ use std::time::{Duration, Instant};
 use octotwin_core::codec::RejectCounter;
 use octotwin_core::histogram::{LatencyHistogram, micros};
 use octotwin_core::msg::{
-    ControllerEvent, ControllerStatus, JointCommand, JointState, ResetReply, ResetRequest,
-    RunOutcome, RunRecord, Setpoint, ShadowAlarm, StateFlags,
+    JointCommand, JointState, ResetReply, ResetRequest, Setpoint, ShadowAlarm, StateFlags,
+    StopRequest, StreamSetpoint,
 };
 use octotwin_core::{Component, Keys, Message, Robot};
 use serde::Serialize;
@@ -38,6 +39,7 @@ use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
 use crate::lifecycle::{Admission, Finished, Lifecycle, LifecycleConfig, Output};
+use crate::recorder::RecordWriter;
 
 /// Options of the controller node: the lifecycle's, and where its records go.
 #[derive(Clone, Debug, Serialize)]
@@ -69,6 +71,8 @@ enum Event {
     Info(Query),
     TwinGone,
     Alarm(ShadowAlarm),
+    Stop(Query),
+    Stream(StreamSetpoint),
 }
 
 /// Why a reset query failed.
@@ -105,6 +109,7 @@ pub fn run(
         config: config.clone(),
         command,
         setpoint,
+        realtime: false,
         rejected: rejected.clone(),
         handling: LatencyHistogram::default(),
     }));
@@ -142,6 +147,8 @@ fn zerr(what: &str) -> impl FnOnce(zenoh::Error) -> anyhow::Error {
 /// Fields are listed in the reverse order of their declaration so that they drop (are
 /// undeclared) last-declared first, as the separate locals they replace did.
 struct Inputs {
+    _stream: Subscriber<()>,
+    _stop: Queryable<()>,
     _alarms: Option<Subscriber<()>>,
     _twin_alive: Subscriber<()>,
     _info: Queryable<()>,
@@ -152,8 +159,8 @@ struct Inputs {
 
 impl Inputs {
     /// Declares, in this order, the state subscriber, the plan queryable and subscriber, the
-    /// info queryable, the twin-liveliness subscriber and (when `stop_on` is set) the shadow
-    /// alarm subscriber; each forwards its decoded input to `tx`, but for lockstep states,
+    /// info queryable, the twin-liveliness subscriber, (when `stop_on` is set) the shadow
+    /// alarm subscriber, the stop queryable and the setpoint-stream subscriber; each forwards its decoded input to `tx`, but for lockstep states,
     /// which the state subscriber acts on itself.
     fn declare(
         session: &Session,
@@ -193,7 +200,11 @@ impl Inputs {
         } else {
             Some(declare_alarm_subscriber(session, keys, tx, rejected)?)
         };
+        let _stop = forward(session, &keys.controller_stop(), tx, Event::Stop)?;
+        let _stream = declare_stream_subscriber(session, keys, tx, rejected)?;
         Ok(Inputs {
+            _stream,
+            _stop,
             _alarms,
             _twin_alive,
             _info,
@@ -254,12 +265,44 @@ fn declare_alarm_subscriber(
         .map_err(zerr("alarm subscriber"))
 }
 
+/// Declares the subscriber that decodes streamed setpoints and sends each to `tx` (a
+/// payload that does not decode is counted as rejected).
+fn declare_stream_subscriber(
+    session: &Session,
+    keys: &Keys,
+    tx: &Sender<Event>,
+    rejected: &Arc<RejectCounter>,
+) -> anyhow::Result<Subscriber<()>> {
+    let (tx, rejected, key) = (tx.clone(), rejected.clone(), keys.controller_stream());
+    session
+        .declare_subscriber(keys.controller_stream())
+        .callback(
+            move |s| match StreamSetpoint::decode(&s.payload().to_bytes()) {
+                Ok(sp) => {
+                    let _ = tx.send(Event::Stream(sp));
+                }
+                Err(e) => rejected.reject(&key, &e),
+            },
+        )
+        .wait()
+        .map_err(zerr("stream subscriber"))
+}
+
+/// The setpoint publishers, both express: a lockstep cell's blocks on congestion (the cell
+/// waits for its slowest subscriber anyway, as the twin's states do, and a recording of it
+/// loses no setpoint: dropped ones split a bag's runs); a real-time cell's drops (a slow
+/// observer must not stall the loop).
+struct SetpointPublishers {
+    lockstep: Publisher<'static>,
+    realtime: Publisher<'static>,
+}
+
 /// Declares the command publisher (express, real-time priority, blocking on congestion) and
-/// the setpoint publisher (express, dropped on congestion).
+/// the setpoint publishers.
 fn declare_publishers(
     session: &Session,
     keys: &Keys,
-) -> anyhow::Result<(Publisher<'static>, Publisher<'static>)> {
+) -> anyhow::Result<(Publisher<'static>, SetpointPublishers)> {
     let command = session
         .declare_publisher(keys.command())
         .encoding(JointCommand::encoding())
@@ -268,14 +311,20 @@ fn declare_publishers(
         .congestion_control(CongestionControl::Block)
         .wait()
         .map_err(zerr("command publisher"))?;
-    let setpoint = session
-        .declare_publisher(keys.setpoint())
-        .encoding(Setpoint::encoding())
-        .express(true)
-        .congestion_control(CongestionControl::Drop)
-        .wait()
-        .map_err(zerr("setpoint publisher"))?;
-    Ok((command, setpoint))
+    let setpoint = |congestion| {
+        session
+            .declare_publisher(keys.setpoint())
+            .encoding(Setpoint::encoding())
+            .express(true)
+            .congestion_control(congestion)
+            .wait()
+            .map_err(zerr("setpoint publisher"))
+    };
+    let setpoints = SetpointPublishers {
+        lockstep: setpoint(CongestionControl::Block)?,
+        realtime: setpoint(CongestionControl::Drop)?,
+    };
+    Ok((command, setpoints))
 }
 
 fn forward(
@@ -321,7 +370,9 @@ struct Node {
     robot: Robot,
     config: NodeConfig,
     command: Publisher<'static>,
-    setpoint: Publisher<'static>,
+    setpoint: SetpointPublishers,
+    /// Whether the last state came from a real-time twin (which setpoint publisher).
+    realtime: bool,
     rejected: Arc<RejectCounter>,
     /// Arrival of a state during a run to its command sent (and the setpoint), µs.
     handling: LatencyHistogram,
@@ -368,6 +419,8 @@ fn event_loop(node: &Mutex<Node>, rx: &Receiver<Event>) {
             Event::Info(query) => lock(node).info(&query),
             Event::TwinGone => lock(node).apply(Lifecycle::twin_gone),
             Event::Alarm(alarm) => lock(node).apply(|l| l.on_alarm(alarm)),
+            Event::Stop(query) => lock(node).stop(&query),
+            Event::Stream(sp) => lock(node).stream(&sp),
         }
     }
 }
@@ -458,6 +511,7 @@ impl Node {
 
     /// One (newest) state; its handling time is recorded while a run goes on.
     fn on_state(&mut self, state: JointState, arrived: Instant) {
+        self.realtime = state.flags.contains(StateFlags::REALTIME);
         if self.apply(|l| l.on_state(state, Instant::now())) {
             self.handling.record(micros(arrived.elapsed()));
         }
@@ -481,6 +535,44 @@ impl Node {
         admission
     }
 
+    /// A stop request by query: the lifecycle's answer, an error reply when nothing was
+    /// stopped (or the request did not decode, counted as rejected).
+    fn stop(&mut self, query: &Query) {
+        let bytes = query
+            .payload()
+            .map(|p| p.to_bytes().into_owned())
+            .unwrap_or_default();
+        let request = match StopRequest::decode(&bytes) {
+            Ok(r) => r,
+            Err(e) => {
+                self.rejected.reject(&self.keys.controller_stop(), &e);
+                let refused = octotwin_core::msg::StopReply {
+                    schema: octotwin_core::msg::StopReply::VERSION,
+                    run_id: 0,
+                    stopped: false,
+                    reason: Some(e.to_string()),
+                };
+                return octotwin_core::session::reply_err(query, &refused);
+            }
+        };
+        let reply = self.apply(|l| l.stop_run(&request));
+        if reply.stopped {
+            octotwin_core::session::reply(query, &reply);
+        } else {
+            octotwin_core::session::reply_err(query, &reply);
+        }
+    }
+
+    /// A streamed setpoint; a refused one is counted as a rejected payload.
+    fn stream(&mut self, sp: &StreamSetpoint) {
+        let now = Instant::now();
+        if let Err(reason) = self.apply(|l| l.on_stream(sp, now)) {
+            let kind = StreamSetpoint::KIND;
+            let e = octotwin_core::DecodeError::Invalid { kind, reason };
+            self.rejected.reject(&self.keys.controller_stream(), &e);
+        }
+    }
+
     /// Publishes the lifecycle's outputs in order and hands finished runs to the recorder.
     fn carry_out(&mut self) {
         for output in self.lifecycle.outputs() {
@@ -491,7 +583,12 @@ impl Node {
                     }
                 }
                 Output::Setpoint(sp) => {
-                    let _ = self.setpoint.put(sp.encode()).wait();
+                    let publisher = if self.realtime {
+                        &self.setpoint.realtime
+                    } else {
+                        &self.setpoint.lockstep
+                    };
+                    let _ = publisher.put(sp.encode()).wait();
                 }
                 Output::Status(status) => {
                     octotwin_core::session::publish(
@@ -542,95 +639,5 @@ impl Node {
             &self.robot,
             &config,
         );
-    }
-}
-
-/// File stem of the record and samples of run `id` in `dir`: `run-000042`, or when that
-/// record exists (the optimiser runs an aborted plan again under its id) `run-000042.2`,
-/// `.3`, …, so that no record on disk is ever overwritten.
-fn record_stem(dir: &Path, id: u64) -> String {
-    let base = format!("run-{id:06}");
-    std::iter::once(base.clone())
-        .chain((2..).map(|k| format!("{base}.{k}")))
-        .find(|stem| {
-            !dir.join(format!("{stem}.json")).exists() && !dir.join(format!("{stem}.csv")).exists()
-        })
-        .unwrap_or(base) // unreachable: the candidates never end
-}
-
-/// Writes finished runs' records (JSON) and samples (CSV), then publishes the record and the
-/// controller status. It runs on a thread of its own under the normal scheduling policy: a
-/// run's files take tens of milliseconds, which on the thread that ends the run (Zenoh's
-/// callback in lockstep, the loop thread in real time, perhaps under SCHED_FIFO and pinned
-/// to the twin's CPU) would stall the cell.
-struct RecordWriter {
-    session: Session,
-    keys: Keys,
-    runs_dir: PathBuf,
-}
-
-impl RecordWriter {
-    /// Starts the recorder thread; it ends when the sender is dropped and every run sent
-    /// before is written.
-    fn spawn(self) -> std::io::Result<(Sender<Finished>, std::thread::JoinHandle<()>)> {
-        let (tx, rx) = mpsc::channel::<Finished>();
-        let handle = std::thread::Builder::new()
-            .name("recorder".into())
-            .spawn(move || {
-                octotwin_core::realtime::leave_realtime();
-                for finished in rx {
-                    self.write(finished);
-                }
-            })?;
-        Ok((tx, handle))
-    }
-
-    fn write(&self, f: Finished) {
-        let mut record = f.record();
-        let dir = &self.runs_dir;
-        let stem = record_stem(dir, record.run_id);
-        let csv = dir.join(format!("{stem}.csv"));
-        match f.run.write_samples(&csv) {
-            Ok(()) => record.samples_file = Some(csv.display().to_string()),
-            Err(e) => tracing::error!("writing samples of run {}: {e}", record.run_id),
-        }
-        let bytes = record.encode();
-        let json = dir.join(format!("{stem}.json"));
-        if let Err(e) = std::fs::write(&json, &bytes) {
-            tracing::error!("writing {}: {e}", json.display());
-        }
-        tracing::info!(
-            run = record.run_id,
-            outcome = ?record.outcome,
-            p_tot = record.planned_p_tot,
-            current_ratio = record.worst_current_ratio,
-            velocity_ratio = record.worst_velocity_ratio,
-            "run finished"
-        );
-        let put = self
-            .session
-            .put(self.keys.run_record(record.run_id), bytes)
-            .encoding(RunRecord::encoding())
-            // A record spans many batches: wait for room rather than drop one of them.
-            .congestion_control(CongestionControl::Block)
-            .wait();
-        if let Err(e) = put {
-            tracing::error!("publishing record: {e}");
-        }
-        let event = match f.outcome {
-            RunOutcome::Completed => ControllerEvent::Completed,
-            RunOutcome::Tripped => ControllerEvent::Tripped,
-            RunOutcome::Aborted => ControllerEvent::Aborted,
-        };
-        let detail = f
-            .reason
-            .or_else(|| record.trip.as_ref().map(|t| format!("{t:?}")));
-        let status = ControllerStatus {
-            schema: ControllerStatus::VERSION,
-            run_id: record.run_id,
-            event,
-            detail,
-        };
-        octotwin_core::session::publish(&self.session, &self.keys.controller_status(), &status);
     }
 }

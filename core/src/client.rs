@@ -13,7 +13,7 @@ use anyhow::{Context, bail};
 use zenoh::Session;
 
 use crate::keys::{Component, Keys};
-use crate::msg::{ComponentInfo, Plan, PlanReply, RunRecord};
+use crate::msg::{ComponentInfo, Plan, PlanReply, RunRecord, StopReply, StopRequest};
 use crate::{DecodeError, Message};
 
 /// A handle on one cell: its session and keys.
@@ -170,6 +170,41 @@ impl CellClient<'_> {
             }
         }
         Ok(())
+    }
+
+    /// Asks the controller to stop the run in progress (run `run_id` only, if given; `by`
+    /// names who asks, for the record's reason) and resolves with its answer: `Ok` with the
+    /// run stopped (its record, aborted, follows), `Err(Refused)` when there was none to
+    /// stop or another run is in progress.
+    pub async fn stop(&self, run_id: Option<u64>, by: &str) -> Result<u64, SubmitError> {
+        let request = StopRequest {
+            schema: StopRequest::VERSION,
+            run_id,
+            by: by.into(),
+        };
+        let replies = self
+            .session
+            .get(self.keys.controller_stop())
+            .payload(request.encode())
+            .encoding(StopRequest::encoding())
+            .timeout(Duration::from_secs(10))
+            .await
+            .map_err(|e| SubmitError::Unavailable(format!("sending the stop request: {e}")))?;
+        let reply = replies
+            .recv_async()
+            .await
+            .map_err(|_| SubmitError::Unavailable("no controller answered the stop".into()))?;
+        let answer = match reply.result() {
+            Ok(s) => StopReply::decode(&s.payload().to_bytes()),
+            Err(e) => StopReply::decode(&e.payload().to_bytes()),
+        };
+        match answer {
+            Ok(r) if r.stopped => Ok(r.run_id),
+            Ok(r) => Err(SubmitError::Refused(r.reason.unwrap_or_default())),
+            Err(e) => Err(SubmitError::Unavailable(format!(
+                "unreadable stop reply: {e}"
+            ))),
+        }
     }
 }
 

@@ -1,32 +1,132 @@
-//! Rigid-body dynamics of the two arms: recursive Newton–Euler (inverse dynamics, bias
-//! forces) and the composite-rigid-body algorithm (mass matrix), both in world coordinates
-//! on fixed-size types.
+//! Rigid-body dynamics of the two arms in spatial (6-D) vectors: recursive Newton–Euler
+//! (inverse dynamics, bias forces) and the composite-rigid-body algorithm (mass matrix), both
+//! in world coordinates about the world origin on fixed-size types, with no allocation.
 //!
 //! Equation of motion per arm (the paper's 2.1 without its simplifications, plus 2.6):
 //!   τ = M(q)·q̈ + C(q, q̇)·q̇ + G(q),
 //! with M including the reflected rotor inertia N²·Jm on its diagonal (the rotor's gyroscopic
 //! coupling is neglected, as usual for high gear ratios: Spong's simplified motor model) and
-//! a point-mass payload at the TCP treated as one more body on link 4. That body reproduces
-//! the paper's payload term Jᵀ·m·(J·q̈ + J̇·q̇ + g) of (2.6) exactly. The arms share no body,
+//! a point-mass payload at the TCP added to the inertia of link 4. That mass reproduces the
+//! paper's payload term Jᵀ·m·(J·q̈ + J̇·q̇ + g) of (2.6) exactly. The arms share no body,
 //! so the 8×8 mass matrix is block-diagonal.
+//!
+//! Every quantity is expressed in the world frame at its origin (Featherstone, *Rigid Body
+//! Dynamics Algorithms*, 2008, ch. 2, Plücker coordinates, angular part first), so a chain
+//! needs no coordinate transforms between its links: joint k's motion axis is the twist
+//! s_k = (z_k, p_k × z_k), a link's spatial inertia is (m, h = m·c, I_O) with I_O its
+//! rotational inertia about the origin, and the bodies beyond a joint add up by plain sums.
 
 use crate::kinematics::ArmPose;
 use crate::robot::{ARM_JOINTS, Arm, ArmChain, JOINTS, JointVec, Robot};
-use crate::statics;
 use nalgebra::{Matrix3, Matrix4, SMatrix, Vector3, Vector4};
 
 pub use crate::statics::GRAVITY;
 
-/// Maximum number of bodies on one arm: four links and the payload.
-const BODIES: usize = ARM_JOINTS + 1;
+/// A spatial motion vector (twist) at the world origin: angular velocity ω and the velocity
+/// v of the body point at the origin.
+#[derive(Clone, Copy, Debug, Default)]
+struct Motion {
+    w: Vector3<f64>,
+    v: Vector3<f64>,
+}
 
-/// One rigid body in world coordinates, carried by joint `joint` (and all before it).
-#[derive(Clone, Copy, Debug)]
-struct Body {
-    joint: usize,
+/// A spatial force vector (wrench) at the world origin: moment n about the origin, force f.
+#[derive(Clone, Copy, Debug, Default)]
+struct Force {
+    n: Vector3<f64>,
+    f: Vector3<f64>,
+}
+
+impl Motion {
+    #[inline]
+    fn scaled(&self, s: f64) -> Motion {
+        Motion {
+            w: self.w * s,
+            v: self.v * s,
+        }
+    }
+
+    #[inline]
+    fn plus(&self, o: &Motion) -> Motion {
+        Motion {
+            w: self.w + o.w,
+            v: self.v + o.v,
+        }
+    }
+
+    /// Motion cross product (Featherstone 2.31): (ω × ω₂, ω × v₂ + v × ω₂).
+    #[inline]
+    fn cross(&self, o: &Motion) -> Motion {
+        Motion {
+            w: self.w.cross(&o.w),
+            v: self.w.cross(&o.v) + self.v.cross(&o.w),
+        }
+    }
+
+    /// Force cross product (Featherstone 2.32): (ω × n + v × f, ω × f).
+    #[inline]
+    fn cross_force(&self, f: &Force) -> Force {
+        Force {
+            n: self.w.cross(&f.n) + self.v.cross(&f.f),
+            f: self.w.cross(&f.f),
+        }
+    }
+
+    /// Power of `f` on this motion: ω·n + v·f.
+    #[inline]
+    fn dot(&self, f: &Force) -> f64 {
+        self.w.dot(&f.n) + self.v.dot(&f.f)
+    }
+}
+
+impl Force {
+    #[inline]
+    fn plus(&self, o: &Force) -> Force {
+        Force {
+            n: self.n + o.n,
+            f: self.f + o.f,
+        }
+    }
+}
+
+/// Spatial inertia at the world origin: mass m, first moment h = m·c and rotational inertia
+/// about the origin I_O = I_c + m·(|c|²·E − c·cᵀ) (Featherstone 2.63).
+#[derive(Clone, Copy, Debug, Default)]
+struct Inertia {
     mass: f64,
-    com: Vector3<f64>,
-    inertia: Matrix3<f64>,
+    moment: Vector3<f64>,
+    rotational: Matrix3<f64>,
+}
+
+impl Inertia {
+    /// A body of mass `mass` at `com` with inertia `about_com` about its centre of mass.
+    #[inline]
+    fn body(mass: f64, com: &Vector3<f64>, about_com: &Matrix3<f64>) -> Inertia {
+        let offset = Matrix3::from_diagonal_element(com.norm_squared()) - com * com.transpose();
+        Inertia {
+            mass,
+            moment: com * mass,
+            rotational: about_com + offset * mass,
+        }
+    }
+
+    #[inline]
+    fn plus(&self, o: &Inertia) -> Inertia {
+        Inertia {
+            mass: self.mass + o.mass,
+            moment: self.moment + o.moment,
+            rotational: self.rotational + o.rotational,
+        }
+    }
+
+    /// Momentum of the body moving with `m`: (I_O·ω + h × v, m·v − h × ω).
+    #[inline]
+    fn apply(&self, m: &Motion) -> Force {
+        Force {
+            n: self.rotational * m.w + self.moment.cross(&m.v),
+            f: m.v * self.mass - self.moment.cross(&m.w),
+        }
+    }
 }
 
 /// The inertial model of one arm, ready for the recursive algorithms.
@@ -43,8 +143,10 @@ pub struct ArmModel {
 pub struct ArmFrames {
     /// Forward kinematics.
     pub pose: ArmPose,
-    axes: [Vector3<f64>; ARM_JOINTS],
-    bodies: [Body; BODIES],
+    /// Motion axis s_k = (z_k, p_k × z_k) of each joint.
+    axes: [Motion; ARM_JOINTS],
+    /// Spatial inertia of each link (the payload's point mass included in link 4's).
+    bodies: [Inertia; ARM_JOINTS],
 }
 
 impl ArmModel {
@@ -56,32 +158,34 @@ impl ArmModel {
         }
     }
 
-    /// Kinematics and body placement at `q` with a point mass `payload` (kg) at the TCP.
+    /// Kinematics and spatial inertias at `q` with a point mass `payload` (kg) at the TCP.
     pub fn frames(&self, q: &[f64; ARM_JOINTS], payload: f64) -> ArmFrames {
         let pose = self.chain.pose(q);
-        let axes = std::array::from_fn(|k| pose.axis(&self.chain, k));
-        let mut placed = statics::bodies(&self.chain, &pose, payload);
-        let bodies = std::array::from_fn(|_| {
-            // `statics::bodies` yields exactly the four links and the payload.
-            let (joint, mass, com, inertia) = placed.next().unwrap_or_default();
-            Body {
-                joint,
-                mass,
-                com,
-                inertia,
-            }
-        });
+        let mut axes = [Motion::default(); ARM_JOINTS];
+        let mut bodies = [Inertia::default(); ARM_JOINTS];
+        for (k, link) in self.chain.links.iter().enumerate() {
+            let joint = &pose.joints[k];
+            let z = joint.rotation * link.axis;
+            axes[k] = Motion {
+                w: z,
+                v: joint.translation.cross(&z),
+            };
+            let r = joint.rotation;
+            let about_com = r * link.inertia * r.transpose();
+            bodies[k] = Inertia::body(link.mass, &joint.apply(&link.com), &about_com);
+        }
+        let tcp = Inertia::body(payload, &pose.tcp.translation, &Matrix3::zeros());
+        bodies[ARM_JOINTS - 1] = bodies[ARM_JOINTS - 1].plus(&tcp);
         ArmFrames { pose, axes, bodies }
     }
 
     /// Recursive Newton–Euler: the joint torques that produce `qdd` at velocity `qd` under
     /// gravity scaled by `gravity_scale` (1 for the real plant, 0 for pure inertial terms).
     ///
-    /// Forward pass (world frame, Luh–Walker–Paul): ω_k = ω_{k−1} + z_k q̇_k,
-    /// ω̇_k = ω̇_{k−1} + z_k q̈_k + ω_{k−1} × z_k q̇_k, joint origin acceleration
-    /// a_k = a_{k−1} + ω̇_{k−1} × d + ω_{k−1} × (ω_{k−1} × d), with a_0 = −g (gravity as base
-    /// acceleration). Backward pass: Newton and Euler equations of each body, summed about
-    /// each joint origin; τ_k = z_k · n_k + N²Jm·q̈_k.
+    /// Forward pass (Featherstone 5.7–5.9): v_k = v_{k−1} + s_k·q̇_k,
+    /// a_k = a_{k−1} + s_k·q̈_k + v_k × s_k·q̇_k with a_0 = (0, −g) (gravity as base
+    /// acceleration), body force f_k = I_k·a_k + v_k ×* I_k·v_k. Backward pass: each joint
+    /// carries the forces of the bodies beyond it, τ_k = s_kᵀ·Σ_{i≥k} f_i + N²Jm·q̈_k.
     pub fn rnea(
         &self,
         frames: &ArmFrames,
@@ -89,72 +193,44 @@ impl ArmModel {
         qdd: &[f64; ARM_JOINTS],
         gravity_scale: f64,
     ) -> [f64; ARM_JOINTS] {
-        let p = |k: usize| frames.pose.joints[k].translation;
-        let mut omega = Vector3::zeros();
-        let mut omega_dot = Vector3::zeros();
-        let mut accel = Vector3::new(0.0, 0.0, GRAVITY * gravity_scale);
-        let mut prev = p(0);
-        // Angular velocity/acceleration and origin acceleration of each joint frame.
-        let mut w = [Vector3::zeros(); ARM_JOINTS];
-        let mut wd = [Vector3::zeros(); ARM_JOINTS];
-        let mut a = [Vector3::zeros(); ARM_JOINTS];
+        let mut v = Motion::default();
+        let mut a = Motion {
+            w: Vector3::zeros(),
+            v: Vector3::new(0.0, 0.0, GRAVITY * gravity_scale),
+        };
+        let mut f = [Force::default(); ARM_JOINTS];
         for k in 0..ARM_JOINTS {
-            let d = p(k) - prev;
-            accel += omega_dot.cross(&d) + omega.cross(&omega.cross(&d));
-            let z = frames.axes[k];
-            omega_dot += z * qdd[k] + omega.cross(&(z * qd[k]));
-            omega += z * qd[k];
-            (w[k], wd[k], a[k]) = (omega, omega_dot, accel);
-            prev = p(k);
-        }
-        // Force and moment (about each joint's origin) of the bodies beyond each joint.
-        let mut force = [Vector3::zeros(); ARM_JOINTS];
-        let mut moment = [Vector3::zeros(); ARM_JOINTS];
-        for b in &frames.bodies {
-            let k = b.joint;
-            let r = b.com - p(k);
-            let acc = a[k] + wd[k].cross(&r) + w[k].cross(&w[k].cross(&r));
-            let f = acc * b.mass;
-            force[k] += f;
-            moment[k] += b.inertia * wd[k] + w[k].cross(&(b.inertia * w[k])) + r.cross(&f);
+            let s = &frames.axes[k];
+            let joint = s.scaled(qd[k]);
+            v = v.plus(&joint);
+            a = a.plus(&s.scaled(qdd[k])).plus(&v.cross(&joint));
+            let body = &frames.bodies[k];
+            f[k] = body.apply(&a).plus(&v.cross_force(&body.apply(&v)));
         }
         let mut tau = [0.0; ARM_JOINTS];
+        let mut beyond = Force::default();
         for k in (0..ARM_JOINTS).rev() {
-            if k + 1 < ARM_JOINTS {
-                let d = p(k + 1) - p(k);
-                let (f_next, n_next) = (force[k + 1], moment[k + 1]);
-                force[k] += f_next;
-                moment[k] += n_next + d.cross(&f_next);
-            }
-            tau[k] = frames.axes[k].dot(&moment[k]) + self.rotor[k] * qdd[k];
+            beyond = beyond.plus(&f[k]);
+            tau[k] = frames.axes[k].dot(&beyond) + self.rotor[k] * qdd[k];
         }
         tau
     }
 
-    /// Composite-rigid-body algorithm: M_ij (i ≤ j) = z_i · (n_j + (p_j − p_i) × f_j), where
-    /// f_j, n_j are the force and the moment about p_j of the bodies beyond joint j under a
-    /// unit acceleration of joint j alone: f_j = Σ m·(z_j × r), n_j = Σ (I·z_j + r × m(z_j × r)),
-    /// r = c − p_j. Plus N²·Jm on the diagonal.
+    /// Composite-rigid-body algorithm (Featherstone 6.2): with I^c_j the summed spatial
+    /// inertia of the bodies beyond joint j, M_ij = s_iᵀ·I^c_j·s_j for i ≤ j (one frame, so
+    /// no transforms). Plus N²·Jm on the diagonal.
     pub fn mass_matrix(&self, frames: &ArmFrames) -> Matrix4<f64> {
         let mut m = Matrix4::zeros();
-        for j in 0..ARM_JOINTS {
-            let pj = frames.pose.joints[j].translation;
-            let z = frames.axes[j];
-            let mut f = Vector3::zeros();
-            let mut n = Vector3::zeros();
-            for b in frames.bodies.iter().filter(|b| b.joint >= j) {
-                let r = b.com - pj;
-                let fb = z.cross(&r) * b.mass;
-                f += fb;
-                n += b.inertia * z + r.cross(&fb);
-            }
-            for i in 0..=j {
-                let d = pj - frames.pose.joints[i].translation;
-                let mij = frames.axes[i].dot(&(n + d.cross(&f)));
+        let mut composite = Inertia::default();
+        for j in (0..ARM_JOINTS).rev() {
+            composite = composite.plus(&frames.bodies[j]);
+            let f = composite.apply(&frames.axes[j]);
+            for i in 0..j {
+                let mij = frames.axes[i].dot(&f);
                 m[(i, j)] = mij;
                 m[(j, i)] = mij;
             }
-            m[(j, j)] += self.rotor[j];
+            m[(j, j)] = frames.axes[j].dot(&f) + self.rotor[j];
         }
         m
     }
@@ -165,13 +241,9 @@ impl ArmModel {
         self.rnea(frames, &zero, &zero, 1.0)
     }
 
-    /// Potential energy of the arm's bodies relative to z = 0, J.
+    /// Potential energy of the arm's bodies relative to z = 0, J: g·Σ m·c_z.
     pub fn potential_energy(&self, frames: &ArmFrames) -> f64 {
-        frames
-            .bodies
-            .iter()
-            .map(|b| b.mass * GRAVITY * b.com.z)
-            .sum()
+        frames.bodies.iter().map(|b| GRAVITY * b.moment.z).sum()
     }
 }
 

@@ -20,11 +20,14 @@ pub enum Component {
     Shadow,
     /// The ROS 2 bridge (`octotwin-ros2`): the cell on rmw_zenoh.
     Ros2,
+    /// An evaluation worker (`octotwin-optimizer worker`): plans run on embedded cells for
+    /// the optimisers of the cell; a cell may have many, each with its own id.
+    Worker,
 }
 
 impl Component {
     /// Every component, in a fixed order (used for default loopback ports).
-    pub const ALL: [Component; 7] = [
+    pub const ALL: [Component; 8] = [
         Component::Twin,
         Component::Controller,
         Component::Optimizer,
@@ -32,6 +35,7 @@ impl Component {
         Component::Launcher,
         Component::Shadow,
         Component::Ros2,
+        Component::Worker,
     ];
 
     /// Lower-case name: `twin`, `controller`, …
@@ -44,8 +48,16 @@ impl Component {
             Component::Launcher => "launcher",
             Component::Shadow => "shadow",
             Component::Ros2 => "ros2",
+            Component::Worker => "worker",
         }
     }
+}
+
+/// Whether `name` is a single, non-wildcard key chunk (cell names, worker ids).
+pub fn valid_chunk(name: &str) -> bool {
+    !name.is_empty()
+        && !name.contains(['/', '*', '$', '?', '#', ' '])
+        && name.chars().all(|c| c.is_ascii_graphic())
 }
 
 /// Default cell name.
@@ -61,9 +73,7 @@ impl Keys {
     /// Keys of cell `cell`; the name must be a single, non-wildcard key chunk.
     pub fn new(cell: &str) -> anyhow::Result<Keys> {
         ensure!(
-            !cell.is_empty()
-                && !cell.contains(['/', '*', '$', '?', '#', ' '])
-                && cell.chars().all(|c| c.is_ascii_graphic()),
+            valid_chunk(cell),
             "cell name `{cell}` must be a non-empty key chunk without / * $ ? # or spaces"
         );
         Ok(Keys {
@@ -121,6 +131,17 @@ impl Keys {
         self.key("controller/status")
     }
 
+    /// Queryable of the controller: [`crate::msg::StopRequest`] → [`crate::msg::StopReply`],
+    /// stops the run in progress.
+    pub fn controller_stop(&self) -> String {
+        self.key("controller/stop")
+    }
+
+    /// Anyone → controller: [`crate::msg::StreamSetpoint`], streamed position targets.
+    pub fn controller_stream(&self) -> String {
+        self.key("controller/stream")
+    }
+
     /// Optimiser → viewer: progress per iteration.
     pub fn optimizer_status(&self) -> String {
         self.key("optimizer/status")
@@ -150,6 +171,29 @@ impl Keys {
     /// Liveliness token of one component.
     pub fn alive(&self, component: Component) -> String {
         self.key(&format!("alive/{}", component.name()))
+    }
+
+    /// Liveliness token of the evaluation worker `id` (a cell has any number of workers,
+    /// so each token has its own key below `alive/worker`).
+    pub fn worker_alive(&self, id: &str) -> String {
+        self.key(&format!("alive/worker/{id}"))
+    }
+
+    /// The liveliness tokens of every worker of the cell.
+    pub fn workers_alive(&self) -> String {
+        self.key("alive/worker/*")
+    }
+
+    /// The worker id a worker token's key names (the inverse of [`Keys::worker_alive`]).
+    pub fn worker_of_token<'k>(&self, key: &'k str) -> Option<&'k str> {
+        let id = key.strip_prefix(&self.key("alive/worker/"))?;
+        valid_chunk(id).then_some(id)
+    }
+
+    /// Queryable of the evaluation worker `id`: [`crate::msg::EvalRequest`] →
+    /// [`crate::msg::EvalReply`].
+    pub fn worker_eval(&self, id: &str) -> String {
+        self.key(&format!("worker/{id}/eval"))
     }
 
     /// `octotwin bench`: ping and pong of the bare Zenoh round trip.
@@ -201,6 +245,10 @@ mod tests {
         for bad in ["", "a/b", "*", "c d", "x$"] {
             assert!(Keys::new(bad).is_err(), "{bad:?} accepted");
         }
+        assert_eq!(k.worker_alive("w1"), "octotwin/cell7/alive/worker/w1");
+        assert_eq!(k.worker_of_token(&k.worker_alive("w1")), Some("w1"));
+        assert_eq!(k.worker_of_token("octotwin/cell8/alive/worker/w1"), None);
+        assert_eq!(k.worker_eval("w1"), "octotwin/cell7/worker/w1/eval");
         let every = Keys::every_cell();
         assert_eq!(every.alive_all(), "octotwin/*/alive/*");
         assert_eq!(every.run_records(), "octotwin/*/run/*/record");

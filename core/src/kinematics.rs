@@ -34,15 +34,17 @@ impl ArmChain {
     /// Forward kinematics: T_k = T_{k−1} · origin_k · Rot(axis_k, q_k).
     pub fn pose(&self, q: &[f64; ARM_JOINTS]) -> ArmPose {
         let mut frame = Frame::identity();
-        let joints = std::array::from_fn(|k| {
-            let link = &self.links[k];
+        let mut joints = [frame; ARM_JOINTS];
+        for (k, (link, joint)) in self.links.iter().zip(&mut joints).enumerate() {
             let rotation = Rotation3::from_axis_angle(&Unit::new_unchecked(link.axis), q[k]);
-            frame = frame.then(&link.origin).then(&Frame {
-                rotation: *rotation.matrix(),
-                translation: Vector3::zeros(),
-            });
-            frame
-        });
+            // origin_k, then the joint's rotation about its own origin (no translation).
+            let at_origin = frame.then(&link.origin);
+            frame = Frame {
+                rotation: at_origin.rotation * rotation.matrix(),
+                translation: at_origin.translation,
+            };
+            *joint = frame;
+        }
         ArmPose {
             joints,
             tcp: frame.then(&self.tcp),

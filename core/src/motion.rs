@@ -308,6 +308,18 @@ pub fn grid_velocities(plan: &Plan, timing: &PathTiming) -> Vec<(usize, JointVec
     out
 }
 
+impl Plan {
+    /// Executed duration: the timing's when the plan carries one, else p_tot. The plan must
+    /// have passed [`crate::Message::validate`] (a plan with an empty timing counts as untimed).
+    pub fn duration(&self) -> f64 {
+        if self.timing.as_ref().is_some_and(|t| t.s.len() >= 2) {
+            Motion::new(self).duration()
+        } else {
+            self.p_tot()
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

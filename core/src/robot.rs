@@ -98,6 +98,7 @@ impl Frame {
     }
 
     /// This transform followed by `child` (`self ∘ child`).
+    #[inline]
     pub fn then(&self, child: &Frame) -> Frame {
         Frame {
             rotation: self.rotation * child.rotation,
@@ -106,6 +107,7 @@ impl Frame {
     }
 
     /// A point given in the child frame, expressed in the parent frame.
+    #[inline]
     pub fn apply(&self, point: &Vector3<f64>) -> Vector3<f64> {
         self.translation + self.rotation * point
     }
@@ -269,6 +271,16 @@ impl Robot {
     /// The reference robot, or the one in `dir` when given.
     pub fn load_or_reference(dir: Option<&Path>) -> anyhow::Result<Robot> {
         dir.map_or_else(|| Ok(Robot::reference()), Robot::load)
+    }
+
+    /// The URDF text of the robot in `dir` (the reference robot's without one), as
+    /// [`Robot::load_or_reference`] reads it: what `robot_description` carries.
+    pub fn urdf_or_reference(dir: Option<&Path>) -> anyhow::Result<String> {
+        let Some(dir) = dir else {
+            return Ok(REFERENCE_URDF.to_string());
+        };
+        let path = dir.join(URDF_FILE);
+        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))
     }
 
     /// Parses a URDF text and a drive-table text and checks them.

@@ -8,11 +8,13 @@ use octotwin_core::Robot;
 use octotwin_ident::identify::{self, Options, Report};
 
 /// Identify base inertial parameters, friction and payload from the samples (CSV) of one or
-/// more runs, and write a robot directory for `--robot DIR`.
+/// more runs, or from MCAP bags of a robot's `/joint_states` (with efforts; optionally the
+/// commands on `/octotwin/setpoint`), and write a robot directory for `--robot DIR`.
 #[derive(Parser, Debug)]
 #[command(version, about)]
 struct Cli {
-    /// Samples files of the runs (`runs/run-NNNNNN.csv`).
+    /// Samples files of the runs (`runs/run-NNNNNN.csv`) or MCAP bags (`*.mcap`: each
+    /// stretch of states answered by setpoints is a run, a bag without setpoints one run).
     #[arg(required = true)]
     runs: Vec<PathBuf>,
     /// Where the identified description is written.
@@ -49,15 +51,37 @@ fn main() -> anyhow::Result<()> {
         }
         None => Robot::reference_texts().0.to_string(),
     };
-    let runs = cli
-        .runs
-        .iter()
-        .map(|path| identify::read_run(path))
-        .collect::<anyhow::Result<Vec<_>>>()?;
+    let mut measured_current = cli.measured_current;
+    let mut runs = Vec::with_capacity(cli.runs.len());
+    for path in &cli.runs {
+        if path.extension().is_some_and(|e| e == "mcap") {
+            let min_duration = Options::default().min_duration;
+            let bag = octotwin_ident::bag::read_bag(path, &nominal, min_duration)?;
+            if !bag.commands && !measured_current {
+                println!(
+                    "note: {} has no setpoints: the measured current is fitted (as with \
+                     --measured-current)",
+                    path.display()
+                );
+                measured_current = true;
+            }
+            if bag.short_stretches > 0 {
+                println!(
+                    "note: {}: {} stretches of commanded states shorter than {min_duration} s \
+                     left out",
+                    path.display(),
+                    bag.short_stretches
+                );
+            }
+            runs.extend(bag.runs);
+        } else {
+            runs.push(identify::read_run(path)?);
+        }
+    }
     let opts = Options {
         cutoff_hz: cli.cutoff,
         band_hz: cli.band,
-        measured_current: cli.measured_current,
+        measured_current,
         known_payload: [cli.known_payload[0], cli.known_payload[1]],
         ..Options::default()
     };

@@ -6,8 +6,7 @@
 //! 1–3 are off and link 4 is as described, the payload in each hand comes out within
 //! 0.02 kg; bad input is refused and writes nothing.
 
-#[path = "../../tests/common/mod.rs"]
-mod common;
+use octotwin_testkit as common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -44,18 +43,18 @@ fn write_plant(dir: &Path, text: &str) -> PathBuf {
 }
 
 /// The cells take turns: three lockstep excitation runs of debug builds at once on two
-/// loaded cores can outlast the client's wait for a record (30 s + 3·p_tot).
+/// loaded cores would crawl (and once outlasted the client's own wait for a record).
 static TURN: Mutex<()> = Mutex::new(());
 
 /// A cell of twin and controller that holds the turn while it lives.
 struct TurnCell {
-    cell: common::Cell,
+    cell: common::TestCell,
     _turn: MutexGuard<'static, ()>,
 }
 
 impl std::ops::Deref for TurnCell {
-    type Target = common::Cell;
-    fn deref(&self) -> &common::Cell {
+    type Target = common::TestCell;
+    fn deref(&self) -> &common::TestCell {
         &self.cell
     }
 }
@@ -83,9 +82,30 @@ fn cell(name: &str, plant: &Path, robot: Option<&Path>) -> TurnCell {
     TurnCell { cell, _turn: turn }
 }
 
-fn run(cell: &common::Cell, mut plan: Plan, id: u64) -> (RunRecord, PathBuf) {
+/// The longest a run's record is waited for. The client's own wait (30 s + 3·p_tot, 60 s
+/// for an excitation run) is a real-time run's: a lockstep cell of debug builds sharing two
+/// cores with this file's other tests (their identifications) and parallel builds outlasted
+/// it, the bag test's most often, whose viewer is a third process in the loop.
+const RUN_WAIT: std::time::Duration = std::time::Duration::from_secs(600);
+
+fn run(cell: &common::TestCell, mut plan: Plan, id: u64) -> (RunRecord, PathBuf) {
+    use octotwin_core::Message;
+    use zenoh::Wait;
     plan.run_id = id;
-    let record = cell.client().run(&plan).expect("the run completes");
+    // Declared before the plan is sent: the record cannot come before it.
+    let records = cell
+        .session
+        .declare_subscriber(cell.keys.run_record(id))
+        .wait()
+        .unwrap();
+    octotwin_core::client::block_on(cell.client().send(&plan))
+        .unwrap()
+        .expect("the controller accepts the run");
+    let sample = records
+        .recv_timeout(RUN_WAIT)
+        .expect("the session is open")
+        .unwrap_or_else(|| panic!("no record for run {id} within {RUN_WAIT:?}"));
+    let record = RunRecord::decode(&sample.payload().to_bytes()).expect("a record");
     assert_eq!(record.outcome, RunOutcome::Completed, "{:?}", record.reason);
     let csv = cell
         .dir
@@ -378,4 +398,102 @@ fn bad_input_is_refused_and_writes_nothing() {
     }
     let output = identify(&[dir.join("missing.csv")], &dir.join("out-missing"));
     assert!(!output.status.success());
+}
+
+/// The same three excitation runs of the perturbed plant, recorded by the viewer as one MCAP
+/// bag (`--save-mcap`), identify to within 1 % of their samples files: every base
+/// parameter's torque contribution (value × column RMS) within 1 % of the CSV result's, or
+/// of `SIGNIFICANT` for a parameter whose contribution is below it.
+#[test]
+fn a_recorded_bag_identifies_as_its_samples_files() {
+    let scratch = common::scratch("ident-bag");
+    let plant = write_plant(&scratch, PLANT);
+    let excitation = tasks::build(&Robot::reference(), TaskKind::Excitation, 1)
+        .unwrap()
+        .plan;
+    let turn = TURN.lock().unwrap_or_else(PoisonError::into_inner);
+    let twin = vec!["--perturb".to_string(), plant.display().to_string()];
+    let viewer = vec!["--save-mcap".to_string(), "runs.mcap".to_string()];
+    let mut cell = common::start(
+        "ident-bag-runs",
+        &[
+            ("octotwin-twin", twin),
+            ("octotwin-controller", vec![]),
+            ("octotwin-viewer", viewer),
+        ],
+    );
+    for c in [
+        octotwin_core::Component::Twin,
+        octotwin_core::Component::Controller,
+        octotwin_core::Component::Viewer,
+    ] {
+        cell.client()
+            .wait_for(c, std::time::Duration::from_secs(30))
+            .expect("component up");
+    }
+    let csvs: Vec<PathBuf> = (1..=3)
+        .map(|id| run(&cell, excitation.clone(), id).1)
+        .collect();
+    // Every state the twin published is logged before the viewer is stopped (the info
+    // queries travel beside, not behind, the twin's and the controller's traffic).
+    let steps = common::twin_stats(&cell.session, &cell.keys).steps;
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+    loop {
+        let info: octotwin_core::msg::ViewerInfo =
+            common::info(&cell, octotwin_core::Component::Viewer);
+        println!("viewer {:?}, twin steps {steps}", info.stats);
+        assert_eq!(info.stats.dropped, 0, "the viewer's queue overflowed");
+        if info.stats.states >= steps {
+            break;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the viewer never caught up"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    }
+    let viewer = cell.local.child("octotwin-viewer").unwrap();
+    let stopped = Command::new("kill")
+        .args(["-TERM", &viewer.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(stopped.success() && viewer.wait().unwrap().success());
+    let bag = cell.dir.join("runs.mcap");
+    drop(cell);
+    drop(turn);
+
+    let reports = [("csv", csvs), ("mcap", vec![bag])].map(|(name, inputs)| {
+        let out = scratch.join(name);
+        let output = identify(&inputs, &out);
+        let stdout = String::from_utf8_lossy(&output.stdout);
+        assert!(
+            output.status.success(),
+            "{name}: {stdout}\n{}",
+            String::from_utf8_lossy(&output.stderr)
+        );
+        println!("{name}:\n{stdout}");
+        read_report(&out).unwrap()
+    });
+    let [csv, mcap] = &reports;
+    assert_eq!(mcap.runs, 3, "one run per excitation run in the bag");
+    let mut failures = Vec::new();
+    for (a, m) in csv.arms.iter().zip(&mcap.arms) {
+        for (c, b) in a.parameters.iter().zip(&m.parameters) {
+            assert_eq!(c.name, b.name);
+            let contribution = (c.value * c.column_rms).abs().max(SIGNIFICANT);
+            let off = ((b.value - c.value) * c.column_rms).abs() / contribution;
+            println!(
+                "{:>5} {:<60} csv {:>10.5} mcap {:>10.5} off {:.3} %",
+                a.arm.name(),
+                c.name,
+                c.value,
+                b.value,
+                100.0 * off
+            );
+            if off > 0.01 {
+                failures.push(format!("{} {}", a.arm.name(), c.name));
+            }
+        }
+    }
+    assert!(failures.is_empty(), "more than 1 % off: {failures:?}");
 }

@@ -2,13 +2,17 @@
 //! of one run, the throughput of one and two cells, and robust optimisations against the
 //! nominal one — printed as an [`EmbeddedBench`] for `octotwin bench`.
 
-use std::time::Instant;
+use std::hint::black_box;
+use std::time::{Duration, Instant};
 
-use crate::embedded::EmbeddedCell;
-use octotwin_core::msg::{EmbeddedBench, Plan, RobustBench};
+use crate::embedded::{EmbeddedCell, Trace};
+use octotwin_controller::lifecycle::{Finished, Lifecycle, LifecycleConfig, Output, reset_request};
+use octotwin_core::bench::{EmbeddedBench, PeriodCosts, RobustBench};
+use octotwin_core::msg::{JointState, Plan, StateFlags};
 use octotwin_core::tasks::{self, TaskKind};
-use octotwin_core::{CONTROL_PERIOD, Robot};
+use octotwin_core::{CONTROL_PERIOD, Message, Robot};
 use octotwin_twin::perturb::Perturbation;
+use octotwin_twin::sim::{Sim, SimConfig};
 
 use crate::cell::{Cell, Embedded, Spread, cores};
 use crate::node::{LoopOptions, Outcome, optimize};
@@ -26,6 +30,7 @@ pub fn bench(robot: &Robot) -> anyhow::Result<EmbeddedBench> {
     let mut safe = tasks::build(robot, TaskKind::BShape, 2)?.plan;
     safe.run_id = 1;
     let (run_simulated_s, run_wall_s) = one_run(robot, &safe)?;
+    let (run_physics_wall_s, period) = itemise(robot, &safe, run_wall_s)?;
     let throughput = [throughput(robot, &safe, 1)?, throughput(robot, &safe, 2)?];
     let threads = cores();
     let nominal = search(&mut Embedded::nominal(robot)?, robot)?;
@@ -37,6 +42,8 @@ pub fn bench(robot: &Robot) -> anyhow::Result<EmbeddedBench> {
     Ok(EmbeddedBench {
         run_simulated_s,
         run_wall_s,
+        run_physics_wall_s,
+        period,
         throughput,
         robust,
     })
@@ -55,6 +62,119 @@ fn one_run(robot: &Robot, plan: &Plan) -> anyhow::Result<(f64, f64)> {
     }
     walls.sort_by(f64::total_cmp);
     Ok((simulated, walls[walls.len() / 2]))
+}
+
+/// Repetitions of each timed replay (the median counts).
+const REPLAYS: usize = 5;
+
+/// The median of `REPLAYS` durations that `f` measures.
+fn median(mut f: impl FnMut() -> anyhow::Result<Duration>) -> anyhow::Result<f64> {
+    let mut times = (0..REPLAYS)
+        .map(|_| f().map(|d| d.as_secs_f64()))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    times.sort_by(f64::total_cmp);
+    Ok(times[times.len() / 2])
+}
+
+/// One traced run of `plan` (whose embedded wall time is `wall_s`), then each side replayed
+/// alone on what passed: the twin's simulation on the run's commands (its wall time, s,
+/// is the physics limit of the run), the controller on the run's states, the limit monitor
+/// on the run's rows, the record from them.
+fn itemise(robot: &Robot, plan: &Plan, wall_s: f64) -> anyhow::Result<(f64, PeriodCosts)> {
+    let mut cell = EmbeddedCell::with_defaults(robot, &Perturbation::default())?;
+    let mut trace = Trace::default();
+    cell.run_traced(plan, Some(&mut trace))
+        .map_err(anyhow::Error::msg)?;
+    let periods = trace.commands.len().max(1) as f64;
+    let physics = median(|| {
+        let mut sim = Sim::perturbed(robot, &SimConfig::default(), &Perturbation::default())?;
+        sim.reset(&reset_request(plan))
+            .map_err(anyhow::Error::msg)?;
+        let began = Instant::now();
+        for cmd in &trace.commands {
+            sim.command(cmd);
+            sim.advance();
+            black_box(sim.state());
+        }
+        Ok(began.elapsed())
+    })?;
+    let mut finished = None;
+    let controller = median(|| {
+        let (took, done) = control(robot, plan, &trace)?;
+        finished = Some(done);
+        Ok(took)
+    })?;
+    let finished = finished.ok_or_else(|| anyhow::anyhow!("no run replayed"))?;
+    let monitor = median(|| Ok(monitor(&finished)))?;
+    let record = median(|| {
+        let began = Instant::now();
+        black_box(finished.record());
+        Ok(began.elapsed())
+    })?;
+    let ns = |s: f64| s * 1e9 / periods;
+    Ok((
+        physics,
+        PeriodCosts {
+            embedded_ns: ns(wall_s),
+            physics_ns: ns(physics),
+            controller_ns: ns(controller),
+            monitor_ns: ns(monitor),
+            record_ns: ns(record),
+        },
+    ))
+}
+
+/// The controller's lifecycle alone given the states of `trace`: its time, and the run.
+fn control(robot: &Robot, plan: &Plan, trace: &Trace) -> anyhow::Result<(Duration, Finished)> {
+    let mut lifecycle = Lifecycle::new(robot, &LifecycleConfig::default());
+    let reset = trace
+        .reset
+        .clone()
+        .ok_or_else(|| anyhow::anyhow!("no reset traced"))?;
+    let bytes = plan.encode();
+    let now = Instant::now();
+    let mut finished = None;
+    let began = Instant::now();
+    lifecycle.admit(&bytes);
+    lifecycle.outputs().for_each(drop);
+    lifecycle.reset_answer(reset, now);
+    for state in &trace.states {
+        lifecycle.on_state(state.clone(), now);
+        for output in lifecycle.outputs() {
+            if let Output::Finished(f) = output {
+                finished = Some(*f);
+            }
+        }
+    }
+    let took = began.elapsed();
+    Ok((
+        took,
+        finished.ok_or_else(|| anyhow::anyhow!("the replayed run did not finish"))?,
+    ))
+}
+
+/// The limit monitor alone on every row of a finished run.
+fn monitor(finished: &Finished) -> Duration {
+    let run = &finished.run;
+    let states: Vec<JointState> = run
+        .rows()
+        .iter()
+        .map(|r| JointState {
+            schema: JointState::VERSION,
+            step: 0,
+            sim_time: r.t,
+            q: r.q,
+            qd: r.qd,
+            current: r.current,
+            torque: r.torque,
+            flags: StateFlags::default(),
+        })
+        .collect();
+    let began = Instant::now();
+    for (row, state) in run.rows().iter().zip(&states) {
+        black_box(run.monitor(row.t, state, &row.desired, &row.output));
+    }
+    began.elapsed()
 }
 
 /// Runs per wall second of `cells` cells, each on its own thread running `plan` 4 times.

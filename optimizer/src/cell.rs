@@ -17,6 +17,11 @@ pub trait Cell {
     fn run(&mut self, plan: &Plan, aborted: &mut u32) -> anyhow::Result<RunRecord>;
     /// Publishes the optimiser's progress where there is a network (embedded: nowhere).
     fn publish(&self, _status: &OptimizerStatus) {}
+    /// The plants the plans run on where the optimiser drew them itself (`--robust`), for
+    /// timings that must hold on each of them; empty otherwise.
+    fn plants(&self) -> Vec<Perturbation> {
+        Vec::new()
+    }
 }
 
 /// A twin and a controller over Zenoh, waited for up to `wait` when absent.
@@ -89,6 +94,9 @@ pub fn cores() -> usize {
 pub struct Embedded {
     cells: Vec<EmbeddedCell>,
     threads: usize,
+    /// Whether the plants are the optimiser's own draws ([`Embedded::drawn`]), which its
+    /// timings may plan for, rather than a plant standing for an unknown robot.
+    drawn: bool,
 }
 
 impl Embedded {
@@ -107,6 +115,7 @@ impl Embedded {
         Ok(Embedded {
             cells,
             threads: threads.max(1),
+            drawn: false,
         })
     }
 
@@ -122,10 +131,9 @@ impl Embedded {
         (k, first_seed): (u64, u64),
         threads: usize,
     ) -> anyhow::Result<Self> {
-        let plants = (first_seed..first_seed + k)
-            .map(|seed| Perturbation::draw(spread.spreads(seed)))
-            .collect::<anyhow::Result<Vec<_>>>()?;
-        Embedded::new(robot, &plants, threads)
+        let mut cells = Embedded::new(robot, &draw(spread, (k, first_seed))?, threads)?;
+        cells.drawn = true;
+        Ok(cells)
     }
 
     /// Runs `plan` on every plant; the records in plant order.
@@ -156,6 +164,26 @@ impl Cell for Embedded {
         let records = self.run_each(plan)?;
         worst_case(&records).ok_or_else(|| anyhow::anyhow!("no plant to run on"))
     }
+
+    /// The drawn plants of `--robust`; none for a plant that stands for an unknown robot
+    /// (`compare --embedded --perturb`), which a timing must not know.
+    fn plants(&self) -> Vec<Perturbation> {
+        match self.drawn {
+            true => self
+                .cells
+                .iter()
+                .map(|c| c.perturbation().clone())
+                .collect(),
+            false => Vec::new(),
+        }
+    }
+}
+
+/// `k` plants drawn with `spread`, seeds `first_seed` … `first_seed + k − 1`.
+pub fn draw(spread: Spread, (k, first_seed): (u64, u64)) -> anyhow::Result<Vec<Perturbation>> {
+    (first_seed..first_seed + k)
+        .map(|seed| Perturbation::draw(spread.spreads(seed)))
+        .collect()
 }
 
 /// How far the robust optimiser's plants differ from the description.

@@ -16,12 +16,24 @@
 
 use std::time::Instant;
 
-use octotwin_core::msg::{Plan, RunRecord};
+use octotwin_core::msg::{JointCommand, JointState, Plan, ResetReply, RunRecord};
 use octotwin_core::{Message, Robot};
 use octotwin_twin::perturb::Perturbation;
 use octotwin_twin::sim::{Sim, SimConfig};
 
 use octotwin_controller::lifecycle::{Lifecycle, LifecycleConfig, Output};
+
+/// What passed between the twin and the controller in one run, in order (for replaying
+/// either side alone: [`crate::bench`] times them apart).
+#[derive(Clone, Debug, Default)]
+pub struct Trace {
+    /// The simulation's answer to the run's reset.
+    pub reset: Option<Result<ResetReply, String>>,
+    /// Every state the controller was given after the reset.
+    pub states: Vec<JointState>,
+    /// Every command the simulation applied and integrated a period with.
+    pub commands: Vec<JointCommand>,
+}
 
 /// A twin and a controller in this process.
 pub struct EmbeddedCell {
@@ -57,6 +69,15 @@ impl EmbeddedCell {
     /// description can) is answered as the distributed controller answers a twin that
     /// refuses its reset: the slow move to the plan's start, then the plan.
     pub fn run(&mut self, plan: &Plan) -> Result<RunRecord, String> {
+        self.run_traced(plan, None)
+    }
+
+    /// [`EmbeddedCell::run`], keeping what passed between the two sides in `trace`.
+    pub fn run_traced(
+        &mut self,
+        plan: &Plan,
+        mut trace: Option<&mut Trace>,
+    ) -> Result<RunRecord, String> {
         // The lifecycle's clock only times out silent twins, which this cell never is.
         let now = Instant::now();
         let admission = self.lifecycle.admit(&plan.encode());
@@ -65,13 +86,20 @@ impl EmbeddedCell {
             return Err(admission.reply.reason.unwrap_or_default());
         };
         let answer = self.sim.reset(&reset);
+        if let Some(t) = trace.as_deref_mut() {
+            t.reset = Some(answer.clone());
+        }
         self.lifecycle.reset_answer(answer, now);
         let mut record = None;
-        self.answer(&mut record);
+        self.answer(&mut record, trace.as_deref_mut());
         loop {
             // The state the twin publishes after its reset, and after each period.
-            self.lifecycle.on_state(self.sim.state(), now);
-            if !self.answer(&mut record) {
+            let state = self.sim.state();
+            if let Some(t) = trace.as_deref_mut() {
+                t.states.push(state.clone());
+            }
+            self.lifecycle.on_state(state, now);
+            if !self.answer(&mut record, trace.as_deref_mut()) {
                 break; // nothing commanded: a lockstep twin would wait here
             }
         }
@@ -81,13 +109,17 @@ impl EmbeddedCell {
     /// Carries out the controller's outputs as the lockstep twin does: a command for the
     /// twin's step is applied and integrated over one period (one for another step is
     /// dropped); a finished run's record goes to `record`. Whether a period was integrated.
-    fn answer(&mut self, record: &mut Option<RunRecord>) -> bool {
+    fn answer(&mut self, record: &mut Option<RunRecord>, trace: Option<&mut Trace>) -> bool {
         let mut integrated = false;
+        let mut trace = trace;
         for output in self.lifecycle.outputs() {
             match output {
                 Output::Command(cmd) if cmd.step == self.sim.step() => {
                     self.sim.command(&cmd);
                     self.sim.advance();
+                    if let Some(t) = trace.as_deref_mut() {
+                        t.commands.push(cmd);
+                    }
                     integrated = true;
                 }
                 Output::Finished(finished) => *record = Some(finished.record()),

@@ -10,6 +10,7 @@
 //! - [`node`]: the loop; [`cell`]: where its plans run — a distributed cell over Zenoh, or
 //!   cells embedded in this process ([`embedded`]: the twin's simulation and the controller's
 //!   lifecycle called directly), on one plant or on K perturbed plants (robust plans);
+//! - [`workers`]: evaluations spread over the `octotwin-optimizer worker`s of the cell;
 //! - [`compare`]: every method on every task, one table;
 //! - [`retime`]: the time-optimal (TOPP-RA) timing of a path, run and corrected from the
 //!   measured currents.
@@ -30,3 +31,4 @@ pub mod methods;
 pub mod node;
 pub mod retime;
 pub mod tuner;
+pub mod workers;

@@ -16,6 +16,7 @@ use octotwin_optimizer::node::{
 };
 use octotwin_optimizer::retime::{RetimeOptions, Retimed, retime};
 use octotwin_optimizer::tuner::{Method, Settings};
+use octotwin_optimizer::workers::{self, OnWorkers, Workers};
 
 /// Run-after-run minimum-time optimiser of the octotwin dual-arm robot.
 #[derive(Parser, Debug)]
@@ -29,6 +30,22 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// Serve plan evaluations (plan × plant → run record, on embedded cells) to the
+    /// optimisers of the cell, as worker `--id` of `--cell`, until stopped.
+    Worker {
+        #[command(flatten)]
+        zenoh: ZenohArgs,
+        /// Directory with `octotwin.urdf` and `drives.toml` (default: the reference robot);
+        /// the same as the optimisers'.
+        #[arg(long)]
+        robot: Option<PathBuf>,
+        /// This worker's id in the cell (default: made from the process id and the time).
+        #[arg(long)]
+        id: Option<String>,
+        /// Evaluations run at once (one per core the worker may use).
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+    },
     /// Plans evaluated by cells embedded in this process: one B-shape run's speed, the
     /// throughput of one and two cells, robust optimisations against the nominal one (one
     /// JSON object, read by `octotwin bench`).
@@ -46,10 +63,26 @@ enum Command {
         /// Methods to compare (default: all).
         #[arg(long, value_enum, value_delimiter = ',')]
         methods: Vec<Method>,
-        /// Run the twin with this perturbation file (`octotwin-twin --perturb`): a plant that
-        /// differs from the description everything else uses.
+        /// Run the twin with these perturbation files (`octotwin-twin --perturb`), one after
+        /// another: plants that differ from the description everything else uses.
+        #[arg(long, value_delimiter = ',')]
+        perturb: Vec<PathBuf>,
+        /// With `--perturb`: run the nominal plant too, first.
         #[arg(long)]
-        perturb: Option<PathBuf>,
+        nominal: bool,
+        /// Run on a cell embedded in this process (the same records as a lockstep twin)
+        /// instead of a private lockstep twin and controller.
+        #[arg(long, conflicts_with = "workers")]
+        embedded: bool,
+        /// Evaluate the runs on the cell's `octotwin-optimizer worker`s (embedded cells of
+        /// the same plant) instead of on a private lockstep twin, the rows side by side.
+        #[arg(long)]
+        workers: bool,
+        /// Evaluations sent to one worker at once.
+        #[arg(long, default_value_t = workers::IN_FLIGHT, requires = "workers")]
+        in_flight: usize,
+        #[command(flatten)]
+        zenoh: ZenohArgs,
     },
 }
 
@@ -118,6 +151,13 @@ struct OptimizeArgs {
     /// Seed of the first robust plant (the others follow).
     #[arg(long, default_value_t = 1, requires = "robust")]
     plant_seed: u64,
+    /// Spread the robust evaluations over every live `octotwin-optimizer worker` of the
+    /// cell (found by their liveliness tokens); in this process while none is up.
+    #[arg(long, requires = "robust")]
+    workers: bool,
+    /// Evaluations sent to one worker at once.
+    #[arg(long, default_value_t = workers::IN_FLIGHT, requires = "workers")]
+    in_flight: usize,
     /// After the search, run the time-optimal (TOPP-RA) timing of the best plan's path,
     /// corrected from the measured currents (up to --max-runs runs), print it against the
     /// search and the bound, and write the faster of the two as the best plan.
@@ -128,6 +168,15 @@ struct OptimizeArgs {
 fn main() -> anyhow::Result<()> {
     let _log = init_logging();
     let cli = Cli::parse();
+    if let Some(Command::Worker {
+        zenoh,
+        robot,
+        id,
+        threads,
+    }) = &cli.command
+    {
+        return worker(zenoh, robot.as_deref(), id.clone(), *threads);
+    }
     let args = cli.run;
     let robot = Robot::load_or_reference(args.robot.as_deref())?;
     anyhow::ensure!(
@@ -144,18 +193,44 @@ fn main() -> anyhow::Result<()> {
         margin,
         methods,
         perturb,
+        nominal,
+        embedded,
+        workers,
+        in_flight,
+        zenoh,
     }) = cli.command
     {
+        let session = workers
+            .then(|| zenoh.open(Component::Optimizer))
+            .transpose()?;
+        let keys = zenoh.keys()?;
+        let workers = session
+            .as_ref()
+            .map(|s| Workers::new(s, &keys, in_flight, workers::EVAL_TIMEOUT))
+            .transpose()?;
+        if let Some(w) = &workers {
+            w.wait_for(1, Duration::from_secs(2));
+        }
         let options = compare::CompareOptions {
             tasks: vec![TaskKind::BShape, TaskKind::PegInHole],
+            // The time-optimal rows are always added (`topp` alone, `topp-corrected`).
             methods: if methods.is_empty() {
-                Method::ALL.to_vec()
+                Method::ALL
+                    .into_iter()
+                    .filter(|m| *m != Method::Topp)
+                    .collect()
             } else {
                 methods
             },
             max_runs,
             margin,
-            perturb,
+            plants: (nominal || perturb.is_empty())
+                .then_some(None)
+                .into_iter()
+                .chain(perturb.into_iter().map(Some))
+                .collect(),
+            workers: workers.as_ref(),
+            embedded,
         };
         let rows = compare::compare(&robot, &options)?;
         compare::print(&rows, &robot, margin);
@@ -253,6 +328,10 @@ fn search(args: &OptimizeArgs, robot: &Robot) -> anyhow::Result<(Outcome, Option
     };
     match (args.embedded, args.robust) {
         (false, None) => distributed(args, robot, start, settings, &options),
+        (_, Some(k)) if args.workers => {
+            let plants = octotwin_optimizer::cell::draw(args.spread, (k, args.plant_seed))?;
+            on_workers(args, robot, &plants, (start, settings), &options)
+        }
         (_, robust) => {
             let threads = octotwin_optimizer::cell::cores();
             let mut cell = match robust {
@@ -284,6 +363,68 @@ fn then_time_optimal(
     retime(cell, robot, best, &options).map(Some)
 }
 
+/// An evaluation worker of the cell.
+fn worker(
+    zenoh: &ZenohArgs,
+    robot: Option<&std::path::Path>,
+    id: Option<String>,
+    threads: usize,
+) -> anyhow::Result<()> {
+    let robot = Robot::load_or_reference(robot)?;
+    let keys = zenoh.keys()?;
+    let session = zenoh.open(Component::Worker)?;
+    let id = id.unwrap_or_else(|| format!("{}-{}", std::process::id(), fresh_run_id()));
+    workers::serve(&session, &keys, &robot, &id, threads)
+}
+
+/// The optimiser's session on the cell, its keys and its liveliness token.
+fn optimizer_session(
+    zenoh: &ZenohArgs,
+) -> anyhow::Result<(
+    zenoh::Session,
+    octotwin_core::Keys,
+    zenoh::liveliness::LivelinessToken,
+)> {
+    let keys = zenoh.keys()?;
+    let session = zenoh.open(Component::Optimizer)?;
+    let alive = zenoh::Wait::wait(
+        session
+            .liveliness()
+            .declare_token(keys.alive(Component::Optimizer)),
+    )
+    .map_err(|e| anyhow::anyhow!("liveliness token: {e}"))?;
+    Ok((session, keys, alive))
+}
+
+/// The robust search with its evaluations on the cell's workers.
+fn on_workers(
+    args: &OptimizeArgs,
+    robot: &Robot,
+    plants: &[octotwin_twin::perturb::Perturbation],
+    (start, settings): (Plan, Settings),
+    options: &LoopOptions,
+) -> anyhow::Result<(Outcome, Option<Retimed>)> {
+    let (session, keys, _alive) = optimizer_session(&args.zenoh)?;
+    let workers = Workers::new(&session, &keys, args.in_flight, workers::EVAL_TIMEOUT)?;
+    // Workers already up are in the tokens' history; give it a moment to arrive.
+    workers.wait_for(1, Duration::from_secs(2));
+    let mut cell = OnWorkers::new(&workers, robot, plants)?;
+    let searched = optimize(&mut cell, robot, start, settings, options).and_then(|outcome| {
+        let retimed = then_time_optimal(args, &mut cell, robot, &outcome)?;
+        Ok((outcome, retimed))
+    });
+    let t = &cell.tally;
+    eprintln!(
+        "evaluations: {} on workers {:?}, {} in this process, {} asked again",
+        t.remote.values().sum::<usize>(),
+        t.remote,
+        t.local,
+        t.retried
+    );
+    let _ = zenoh::Wait::wait(session.close());
+    searched
+}
+
 /// The search on the cell over Zenoh.
 fn distributed(
     args: &OptimizeArgs,
@@ -292,14 +433,7 @@ fn distributed(
     settings: Settings,
     options: &LoopOptions,
 ) -> anyhow::Result<(Outcome, Option<Retimed>)> {
-    let keys = args.zenoh.keys()?;
-    let session = args.zenoh.open(Component::Optimizer)?;
-    let _alive = zenoh::Wait::wait(
-        session
-            .liveliness()
-            .declare_token(keys.alive(Component::Optimizer)),
-    )
-    .map_err(|e| anyhow::anyhow!("liveliness token: {e}"))?;
+    let (session, keys, _alive) = optimizer_session(&args.zenoh)?;
     let client = CellClient {
         session: &session,
         keys: &keys,

@@ -58,7 +58,7 @@ pub fn optimize(
         start,
         done,
     } = open_journal(options, settings, start)?;
-    let mut tuner = Tuner::new(start.clone(), robot, settings.clone());
+    let mut tuner = Tuner::new(start.clone(), robot, settings.clone()).on_plants(&cell.plants());
     let mut plan = tuner.first();
     let mut stopped = replay(&mut tuner, &mut plan, &done)?;
     let bar = options
@@ -225,7 +225,7 @@ fn status(
         method: settings.method.name().into(),
         run_id: plan.run_id,
         p_tot: it.p_tot,
-        best_p_tot: tuner.best().map(|(p, _)| p.p_tot()),
+        best_p_tot: tuner.best().map(|(p, _)| p.duration()),
         step: it.step,
         current_ratio: it.current_ratio,
         velocity_ratio: it.velocity_ratio,
@@ -243,9 +243,9 @@ pub fn print_table(outcome: &Outcome) {
     match &outcome.best {
         Some((plan, record)) => println!(
             "  best p_tot {:.3} s (from {:.3} s: ×{:.2}){}; stopped: {}",
-            plan.p_tot(),
+            plan.duration(),
             outcome.start_p_tot,
-            outcome.start_p_tot / plan.p_tot(),
+            outcome.start_p_tot / plan.duration(),
             bound_text(record),
             outcome.reason
         ),
@@ -281,11 +281,11 @@ pub fn print_iterations(history: &[Iteration]) {
     }
 }
 
-/// ", N % above its bound of B s" when the record carries the bound.
+/// ", N.N % above its bound of B s" when the record carries the bound.
 pub fn bound_text(record: &RunRecord) -> String {
     record.bound.map_or(String::new(), |b| {
         format!(
-            ", {:.0} % above its bound of {:.3} s",
+            ", {:.1} % above its bound of {:.3} s",
             100.0 * b.gap,
             b.seconds
         )

@@ -5,13 +5,15 @@
 //! [`Tuner::observe`] is a pure function of the records it is fed, so a journal of records
 //! replays to exactly the same state (that is how `--resume` works).
 
-use octotwin_core::Robot;
 use octotwin_core::cartesian::Floors;
 use octotwin_core::msg::{Plan, RunOutcome, RunRecord, TimeBound};
 use octotwin_core::tuning;
+use octotwin_core::{JOINTS, Robot};
+use octotwin_twin::perturb::Perturbation;
 use serde::{Deserialize, Serialize};
 
 use crate::methods::{self, Limits, with_transitions};
+use crate::retime::{self, GRID_POINTS};
 
 /// Which update rule.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -25,11 +27,21 @@ pub enum Method {
     Model,
     /// Black-box Nelder–Mead on the log transition times (the paper's foil).
     Search,
+    /// The time-optimal timing of the start's path on the description's model, planned for
+    /// what the controller and drives add to its current ([`crate::retime`]), then its
+    /// per-joint current factors corrected from the measured peaks.
+    Topp,
 }
 
 impl Method {
     /// Every method, in table order.
-    pub const ALL: [Method; 4] = [Method::Paper, Method::Sqrt, Method::Model, Method::Search];
+    pub const ALL: [Method; 5] = [
+        Method::Paper,
+        Method::Sqrt,
+        Method::Model,
+        Method::Search,
+        Method::Topp,
+    ];
 
     /// Name as on the command line.
     pub fn name(self) -> &'static str {
@@ -38,6 +50,7 @@ impl Method {
             Method::Sqrt => "sqrt",
             Method::Model => "model",
             Method::Search => "search",
+            Method::Topp => "topp",
         }
     }
 
@@ -47,7 +60,7 @@ impl Method {
             Method::Paper => 0.5,
             Method::Sqrt => 0.7,
             Method::Model => 0.8,
-            Method::Search => 1.0,
+            Method::Search | Method::Topp => 1.0,
         }
     }
 }
@@ -136,6 +149,14 @@ pub struct Tuner {
     stall: u32,
     history: Vec<Iteration>,
     simplex: Option<NelderMead>,
+    /// The description, for the time-optimal timings of [`Method::Topp`].
+    robot: Robot,
+    /// The per-joint current factors of the next time-optimal timing.
+    topp_limits: octotwin_topp::Limits,
+    /// The current factors each time-optimal timing ran with, by run (first run: index 0).
+    topp_scales: Vec<octotwin_core::JointVec>,
+    /// Plants the time-optimal timings must hold on beside the description.
+    topp_plants: Vec<octotwin_topp::Plant>,
 }
 
 pub(crate) fn max_error(record: &RunRecord) -> f64 {
@@ -157,6 +178,7 @@ impl Tuner {
                 0.35,
             )
         });
+        let settings_margin = settings.margin;
         Tuner {
             step: settings.step,
             settings,
@@ -168,6 +190,82 @@ impl Tuner {
             stall: 0,
             history: Vec::new(),
             simplex,
+            topp_limits: retime::first_run_limits(robot, settings_margin),
+            topp_scales: Vec::new(),
+            topp_plants: Vec::new(),
+            robot: robot.clone(),
+        }
+    }
+
+    /// The same search with its time-optimal timings ([`Method::Topp`]) planned to hold on
+    /// every plant of `plants` (the cell's, when it knows them: `--robust`) as well as on the
+    /// description, so that even the first run is within the limits on each of them.
+    pub fn on_plants(mut self, plants: &[Perturbation]) -> Tuner {
+        self.topp_plants = plants
+            .iter()
+            .filter(|p| !p.is_identity())
+            .map(|p| octotwin_topp::Plant {
+                robot: p.apply(&self.robot),
+                extra_payload: p.payload,
+            })
+            .collect();
+        if !self.topp_plants.is_empty() {
+            self.topp_limits = retime::robust_first_run_limits(&self.robot, self.settings.margin);
+        }
+        self
+    }
+
+    /// The time-optimal timing of the start's path with the current factors in use; the
+    /// start itself if its path has none (the reason logged).
+    fn timed(&self, run: u32) -> Plan {
+        let mut plan = match octotwin_topp::timed_plan_on(
+            &self.robot,
+            &self.topp_plants,
+            &self.start,
+            &self.topp_limits,
+            GRID_POINTS,
+        ) {
+            Ok((plan, _)) => plan,
+            Err(e) => {
+                tracing::warn!("no time-optimal timing of {}: {e}", self.start.label);
+                self.start.clone()
+            }
+        };
+        plan.run_id = self.start.run_id + u64::from(run) - 1;
+        plan
+    }
+
+    /// After run `run` of a time-optimal timing: the next timing with the current factors
+    /// corrected from the base run's peaks with the step — the run itself when it was
+    /// accepted, else the best accepted run, the step halved (as the update rules back off),
+    /// and with no accepted run yet this run with the whole correction — or done when they
+    /// no longer move.
+    fn next_timing(&mut self, record: &RunRecord, accepted: bool, run: u32) -> Next {
+        let ran = self.topp_limits.current_scale;
+        self.topp_scales.push(ran);
+        let base = match (&self.base, accepted) {
+            (_, true) => Some((ran, record.peak_current)),
+            (Some((plan, base)), false) => plan
+                .run_id
+                .checked_sub(self.start.run_id)
+                .and_then(|k| self.topp_scales.get(k as usize))
+                .map(|scale| (*scale, base.peak_current)),
+            (None, false) => None,
+        };
+        // No accepted run yet: the whole correction from this one's peaks.
+        let (scale, peak, step) = match base {
+            Some((scale, peak)) => (scale, peak, self.step),
+            None => (ran, record.peak_current, 1.0),
+        };
+        let next = retime::corrected_scale(&scale, &peak, &self.robot, step);
+        let moved = (0..JOINTS).any(|j| (next[j] / ran[j] - 1.0).abs() > self.settings.tolerance);
+        self.topp_limits.current_scale = next;
+        match (moved, accepted) {
+            (true, _) => Next::Run(Box::new(self.timed(run + 1))),
+            (false, true) => Next::Done("converged: the current factors no longer move"),
+            (false, false) => {
+                Next::Done("stalled: over a limit the current correction does not change")
+            }
         }
     }
 
@@ -178,6 +276,7 @@ impl Tuner {
                 let x = nm.ask();
                 self.plan_at(&x, 1)
             }
+            None if self.settings.method == Method::Topp => self.timed(1),
             None => self.start.clone(),
         }
     }
@@ -212,10 +311,9 @@ impl Tuner {
         let accepted = record.within_limits();
         let run = self.history.len() as u32 + 1;
         if accepted {
-            let improved_time = self
-                .best
-                .as_ref()
-                .is_none_or(|(b, _)| plan.p_tot() < b.p_tot() * (1.0 - self.settings.tolerance));
+            let improved_time = self.best.as_ref().is_none_or(|(b, _)| {
+                plan.duration() < b.duration() * (1.0 - self.settings.tolerance)
+            });
             // Accuracy improves only on the lowest tracking error of any accepted run.
             let improved_accuracy =
                 max_error(record) < self.best_error * (1.0 - self.settings.tolerance);
@@ -225,7 +323,7 @@ impl Tuner {
             if self
                 .best
                 .as_ref()
-                .is_none_or(|(b, _)| plan.p_tot() < b.p_tot())
+                .is_none_or(|(b, _)| plan.duration() < b.duration())
             {
                 self.best = Some((plan.clone(), record.clone()));
             }
@@ -242,7 +340,7 @@ impl Tuner {
         }
         self.history.push(Iteration {
             run,
-            p_tot: plan.p_tot(),
+            p_tot: plan.duration(),
             current_ratio: record.worst_current_ratio,
             velocity_ratio: record.worst_velocity_ratio,
             max_error: max_error(record),
@@ -256,6 +354,9 @@ impl Tuner {
         }
         if accepted && self.near_bound(record) {
             return Next::Done("converged: within the gap tolerance of the time-optimal bound");
+        }
+        if self.settings.method == Method::Topp {
+            return self.next_timing(record, accepted, run);
         }
         // The paper's stopping rule; the black-box search stops on its simplex instead
         // (most of its evaluations improve nothing by design).
@@ -294,6 +395,7 @@ impl Tuner {
             Method::Sqrt => methods::sqrt(plan, record, l, s),
             Method::Model => methods::model(plan, record, l, s),
             Method::Search => unreachable!("the search method proposes through its simplex"),
+            Method::Topp => unreachable!("the time-optimal timing is corrected in next_timing"),
         }
     }
 }

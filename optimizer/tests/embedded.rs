@@ -22,8 +22,7 @@ use octotwin_optimizer::cell::{Cell, Embedded, Spread, cores};
 use octotwin_optimizer::embedded::EmbeddedCell;
 use octotwin_twin::perturb::Perturbation;
 
-#[path = "../../tests/common/mod.rs"]
-mod common;
+use octotwin_testkit as common;
 
 /// The scratch directory of test `name`.
 fn scratch(name: &str) -> PathBuf {

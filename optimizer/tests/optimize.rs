@@ -22,8 +22,7 @@ use octotwin_optimizer::node::{LoopOptions, Outcome, optimize};
 use octotwin_optimizer::tuner::{Method, Settings};
 use zenoh::Wait;
 
-#[path = "../../tests/common/mod.rs"]
-mod common;
+use octotwin_testkit as common;
 
 /// The scratch directory of test `name`.
 fn scratch(name: &str) -> PathBuf {

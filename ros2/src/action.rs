@@ -56,8 +56,12 @@ pub mod status {
     pub const ACCEPTED: i8 = 1;
     /// Running.
     pub const EXECUTING: i8 = 2;
+    /// A cancel was accepted; the goal is being stopped.
+    pub const CANCELING: i8 = 3;
     /// Ended as asked.
     pub const SUCCEEDED: i8 = 4;
+    /// Ended by a cancel.
+    pub const CANCELED: i8 = 5;
     /// Ended otherwise.
     pub const ABORTED: i8 = 6;
 }
@@ -74,8 +78,17 @@ pub mod error_code {
     pub const PATH_TOLERANCE_VIOLATED: i32 = -4;
 }
 
+/// `CancelGoal` return code: the goals listed are canceling.
+pub const CANCEL_NONE: i8 = 0;
+
 /// `CancelGoal` return code: the server refuses to cancel.
 pub const CANCEL_REJECTED: i8 = 1;
+
+/// `CancelGoal` return code: no such goal.
+pub const CANCEL_UNKNOWN_GOAL: i8 = 2;
+
+/// `CancelGoal` return code: the goal has already ended.
+pub const CANCEL_TERMINATED: i8 = 3;
 
 /// `control_msgs/JointTolerance`.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]

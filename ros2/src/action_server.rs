@@ -6,8 +6,13 @@
 //! any other goal the bridge or the controller refuses (a run in progress among them),
 //! PATH_TOLERANCE_VIOLATED with the record's reason for a run that tripped or stopped,
 //! SUCCESSFUL for a completed run. `get_result` is answered when the result is known (the
-//! query is held until then). Cancelling is refused: the controller has no way yet to stop a
-//! run on request.
+//! query is held until then). A cancel of the running goal (or, with a zero goal id, of
+//! whichever goal runs) asks the controller to stop its run: the goal is CANCELING from then,
+//! the CancelGoal answer lists it once the controller stopped the run (ERROR_GOAL_TERMINATED
+//! if the run had already ended), and its result, when the aborted run's record comes, is
+//! CANCELED with the record's reason (`cancelled by …`) and SUCCESSFUL, as
+//! joint_trajectory_controller's. A cancel of an unknown goal is ERROR_UNKNOWN_GOAL_ID, of an
+//! ended one ERROR_GOAL_TERMINATED.
 
 use anyhow::anyhow;
 use zenoh::liveliness::LivelinessToken;
@@ -160,14 +165,16 @@ impl ActionServer {
         }
     }
 
-    /// Ends the goal of run `run_id`, if there is one: `completed` gives SUCCESSFUL, else
-    /// `code` with `reason`.
+    /// Ends the goal of run `run_id`, if there is one: `completed` gives SUCCESSFUL, a goal
+    /// being cancelled CANCELED (SUCCESSFUL, with `reason`), any other `code` with `reason`.
     pub fn run_ended(&mut self, run_id: u64, completed: bool, code: i32, reason: String) {
         let Some(i) = self.goals.iter().position(|g| g.run_id == Some(run_id)) else {
             return;
         };
         let (state, code, reason) = if completed {
             (status::SUCCEEDED, error_code::SUCCESSFUL, String::new())
+        } else if self.goals[i].status == status::CANCELING {
+            (status::CANCELED, error_code::SUCCESSFUL, reason)
         } else {
             (status::ABORTED, code, reason)
         };
@@ -221,11 +228,52 @@ impl ActionServer {
         }
     }
 
-    /// Refuses a cancel request (see the module docs).
-    pub fn cancel(&self, query: &Query, request: &Attachment) {
+    /// A cancel request for the goal `info` names (a zero id: the running one): its run,
+    /// whose stop the caller asks the controller for, the goal CANCELING meanwhile; or the
+    /// CancelGoal return code that refuses it.
+    pub fn cancel_request(&mut self, info: &GoalInfo) -> Result<u64, i8> {
+        let goal = if info.goal_id == GoalId::default() {
+            self.goals.iter_mut().rev().find(|g| g.result.is_none())
+        } else {
+            self.goals
+                .iter_mut()
+                .find(|g| g.info.goal_id == info.goal_id)
+        };
+        let goal = goal.ok_or(action::CANCEL_UNKNOWN_GOAL)?;
+        match (goal.run_id, goal.status) {
+            _ if goal.result.is_some() => Err(action::CANCEL_TERMINATED),
+            (Some(run_id), status::EXECUTING) => {
+                goal.status = status::CANCELING;
+                self.publish_status();
+                Ok(run_id)
+            }
+            _ => Err(action::CANCEL_REJECTED),
+        }
+    }
+
+    /// Answers a cancel request of the goal of run `run_id` once the controller answered
+    /// its stop: the goal canceling when `stopped`; otherwise (the run had ended, or never
+    /// started) ERROR_GOAL_TERMINATED, and a goal still without a result executes again.
+    pub fn cancel_answer(
+        &mut self,
+        query: &Query,
+        request: &Attachment,
+        run_id: u64,
+        stopped: bool,
+    ) {
+        let Some(i) = self.goals.iter().position(|g| g.run_id == Some(run_id)) else {
+            return cancel_refused(query, request, action::CANCEL_UNKNOWN_GOAL);
+        };
+        if !stopped {
+            if self.goals[i].status == status::CANCELING {
+                self.goals[i].status = status::EXECUTING;
+                self.publish_status();
+            }
+            return cancel_refused(query, request, action::CANCEL_TERMINATED);
+        }
         let response = CancelGoalResponse {
-            return_code: action::CANCEL_REJECTED,
-            goals_canceling: Vec::new(),
+            return_code: action::CANCEL_NONE,
+            goals_canceling: vec![self.goals[i].info],
         };
         reply(query, request, action::to_cdr(&response));
     }
@@ -271,6 +319,15 @@ impl ActionServer {
             .collect();
         self.status.put(&GoalStatusArray { status_list });
     }
+}
+
+/// Refuses a cancel request with CancelGoal's return `code`, listing no goal.
+pub fn cancel_refused(query: &Query, request: &Attachment, code: i8) {
+    let response = CancelGoalResponse {
+        return_code: code,
+        goals_canceling: Vec::new(),
+    };
+    reply(query, request, action::to_cdr(&response));
 }
 
 /// The key and token data of a service: its request/response type stands for it.

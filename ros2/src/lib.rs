@@ -16,6 +16,8 @@
 //! - [`trajectory`]: `trajectory_msgs/JointTrajectory` → an octotwin plan;
 //! - [`action`], [`action_server`]: `control_msgs/action/FollowJointTrajectory` — its
 //!   services' and topics' types, and the server on Zenoh;
+//! - [`stream`]: ros2_control's topic hardware pair — every state on `robot_joint_states`,
+//!   position commands from `robot_joint_commands` streamed to the controller;
 //! - [`node`]: the Zenoh node publishing them, `robot_description` for late joiners, and the
 //!   trajectory subscription that submits plans to the controller.
 //!
@@ -27,9 +29,11 @@
 
 pub mod action;
 pub mod action_server;
-pub mod bridge;
-pub mod cdr;
-pub mod msgs;
 pub mod node;
 pub mod rmw;
+pub mod stream;
 pub mod trajectory;
+
+// The message types, their CDR and the conversion of twin states live in `octotwin-rosmsg` (the viewer's MCAP recorder,
+// identification and the shadow replay use them too); re-exported under their old paths.
+pub use octotwin_rosmsg::{cdr, convert as bridge, msgs};

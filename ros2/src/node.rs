@@ -16,16 +16,22 @@
 //! ([`crate::trajectory`]) sent to the controller from a thread of its own, one run at a time;
 //! what is refused — by the bridge (bad CDR, no attachment, bad content, a run in progress)
 //! or by the controller (with its reason) — is counted in the info, and moves nothing. The
-//! `FollowJointTrajectory` action ([`crate::action_server`]) runs its goals the same way.
+//! `FollowJointTrajectory` action ([`crate::action_server`]) runs its goals the same way; a
+//! cancel asks the controller to stop the goal's run.
+//!
+//! `robot_joint_states` and `robot_joint_commands` are the topic pair of ros2_control's
+//! topic hardware ([`crate::stream`]): every state out, streamed position commands in, each
+//! put to the controller as a setpoint of a streaming run.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use anyhow::anyhow;
 use octotwin_core::client::{CellClient, SubmitError, block_on, fresh_run_id};
 use octotwin_core::codec::RejectCounter;
+use octotwin_core::histogram::{LatencyHistogram, Spread, micros};
 use octotwin_core::msg::RunRecord;
 use octotwin_core::{Component, DecodeError, JointVec, Keys, Message, Robot, msg};
 use serde::{Deserialize, Serialize};
@@ -44,6 +50,7 @@ use crate::rmw::{
     Attachment, DEFAULT_QOS, Durability, EntityKind, NodeId, Qos, Reliability, Token, TopicInfo,
     now_ns, qualify,
 };
+use crate::stream::CommandStream;
 
 /// Capacity of the queue between Zenoh's callbacks and the bridge's thread.
 const QUEUE: usize = 4096;
@@ -75,8 +82,11 @@ pub struct Ros2Info {
     pub tf: u64,
     /// Late joiners answered with the robot description.
     pub description_replies: u64,
-    /// Messages and queries dropped because the queue was full.
+    /// Messages and queries dropped because the queue was full (twin states among them).
     pub dropped: u64,
+    /// Twin states dropped because the queue was full: received, never converted. Every
+    /// state the twin published is in `states`, in this, or among `rejected`.
+    pub states_dropped: u64,
     /// Input refused by the bridge: undecodable twin states or ones whose time ROS cannot
     /// carry; trajectories without rmw_zenoh's attachment, of malformed CDR, of bad content,
     /// or sent while a run is in progress.
@@ -93,15 +103,30 @@ pub struct Ros2Info {
     pub last_run: Option<(u64, msg::RunOutcome, Option<String>)>,
     /// FollowJointTrajectory goals received.
     pub goals: u64,
-    /// Cancel requests (refused: see the action server's docs).
+    /// Cancel requests.
+    pub cancels: u64,
+    /// Cancel requests refused: an unknown or ended goal, or a run the controller did not
+    /// stop.
     pub cancels_refused: u64,
+    /// `sensor_msgs/JointState` samples published on `robot_joint_states`.
+    pub robot_joint_states: u64,
+    /// Commands received on `robot_joint_commands` (the refused ones among `rejected`).
+    pub commands: u64,
+    /// Setpoints put to the controller from them.
+    pub setpoints: u64,
+    /// Streaming runs opened by them.
+    pub streams: u64,
+    /// A twin state's arrival at the bridge to its `joint_states` sample put, µs (the
+    /// queue to the bridge's thread, the conversion and the put).
+    pub latency: Spread,
     /// Shadow-twin alarms republished on `octotwin/alarms`.
     pub alarms: u64,
 }
 
 /// What the bridge's thread gets from the callbacks.
 enum Event {
-    State(Vec<u8>),
+    /// A twin state's payload, with the instant it arrived.
+    State(Vec<u8>, Instant),
     Info(Query),
     /// A trajectory's payload, or why its sample was refused.
     Trajectory(Result<Vec<u8>, String>),
@@ -113,6 +138,10 @@ enum Event {
     Alarm(Vec<u8>),
     /// A query to one of the action's services.
     Action(Service, Query),
+    /// A command's payload on `robot_joint_commands`, or why its sample was refused.
+    Command(Result<Vec<u8>, String>),
+    /// The controller's answer to the stop of run `.0`, asked by a cancel request.
+    Stopped(u64, Query, Attachment, Result<u64, SubmitError>),
 }
 
 /// A ROS 2 publisher: its Zenoh publisher, its liveliness token, its GID and its counter.
@@ -262,12 +291,15 @@ struct Node {
     _trajectory: (Subscriber<()>, LivelinessToken),
     action: ActionServer,
     alarms: RosPublisher,
+    robot_joint_states: RosPublisher,
+    _commands: (Subscriber<()>, LivelinessToken),
 }
 
 impl Node {
     /// Declares the node `node` with its publishers (entity ids 1, 2, 3 after the node's 0),
-    /// its trajectory subscription (4), the action (5–9), which queue on `tx`, and the
-    /// alarms' publisher (10).
+    /// its trajectory subscription (4), the action (5–9), which queue on `tx`, the alarms'
+    /// publisher (10), and ros2_control's topic pair: the state publisher (11) and the
+    /// command subscription (12), which queues on `tx`.
     fn declare(
         session: &Session,
         node: &NodeId,
@@ -306,6 +338,17 @@ impl Node {
                 move |service, query| drop(tx.try_send(Event::Action(service, query)))
             })?,
             alarms: RosPublisher::declare(session, node, 10, alarms)?,
+            robot_joint_states: RosPublisher::declare(
+                session,
+                node,
+                11,
+                crate::stream::states_topic(node),
+            )?,
+            _commands: crate::stream::subscribe_commands(session, node, 12, {
+                let tx = tx.clone();
+                // A full queue drops the command: the stream's next one replaces it.
+                move |payload| drop(tx.try_send(Event::Command(payload)))
+            })?,
         })
     }
 }
@@ -318,6 +361,37 @@ pub struct Options {
     pub urdf: String,
     /// Set (by a signal handler) to stop.
     pub stop: Arc<AtomicBool>,
+    /// The nice value the calling thread, which converts and publishes, runs at from the
+    /// start (0: unchanged). See [`yield_cpu`].
+    pub nice: i32,
+}
+
+/// Lowers the calling thread's CPU priority to `nice` (Linux: the value is per thread, and
+/// threads it starts inherit it; Zenoh's own threads, started with the session, keep
+/// theirs).
+///
+/// Why: in lockstep the cell steps as fast as its round trip allows, and each period the
+/// bridge's thread wakes to convert and publish a state. On a host short of CPU a thread of
+/// the same priority that wakes preempts the twin's or the controller's, and every such
+/// preemption lands on the loop's round trip. At a lower priority the bridge takes the CPU
+/// the cell leaves; when that is too little its queue fills and states are dropped
+/// (counted), but the callbacks that receive the twin's states never wait, so the twin's
+/// publisher (congestion control Block) never waits for the bridge. A refusal is logged.
+pub fn yield_cpu(nice: i32) {
+    if nice == 0 {
+        return;
+    }
+    #[cfg(target_os = "linux")]
+    {
+        // SAFETY: a plain syscall on the calling thread (who 0: on Linux the calling
+        // thread, not the whole process); it reads no memory of ours.
+        let rc = unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, nice) };
+        if rc != 0 {
+            tracing::warn!("nice {nice}: {}", std::io::Error::last_os_error());
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    tracing::warn!("nice {nice}: only on Linux");
 }
 
 /// Runs the bridge until `options.stop` is set; returns its final counters.
@@ -327,7 +401,12 @@ pub fn run(
     robot: &Robot,
     options: Options,
 ) -> anyhow::Result<Ros2Info> {
-    let Options { config, urdf, stop } = options;
+    let Options {
+        config,
+        urdf,
+        stop,
+        nice,
+    } = options;
     let converter = Converter::new(robot.clone(), &urdf)?;
     let node_id = NodeId {
         domain: config.domain,
@@ -341,8 +420,9 @@ pub fn run(
     let (tx, rx) = mpsc::sync_channel(QUEUE);
     let mut node = Node::declare(session, &node_id, &urdf, replies.clone(), &tx)?;
     let dropped = Arc::new(AtomicU64::new(0));
+    let states_dropped = Arc::new(AtomicU64::new(0));
     let _subs = [
-        subscribe(session, keys.twin_state(), &tx, &dropped, Event::State)?,
+        subscribe_states(session, keys, &tx, [&dropped, &states_dropped])?,
         subscribe(session, keys.run_records(), &tx, &dropped, Event::Record)?,
         subscribe(session, keys.shadow_alarm(), &tx, &dropped, Event::Alarm)?,
     ];
@@ -366,16 +446,24 @@ pub fn run(
         events: tx,
         q_now: None,
         running: None,
+        stream: CommandStream::default(),
         converter,
         decimator: Decimator::new(config.rate_hz),
         rejected: RejectCounter::default(),
+        latency: LatencyHistogram::default(),
         info: Ros2Info {
             config: Some(config),
             ..Ros2Info::default()
         },
     };
-    bridge.serve(&rx, &stop, &mut node, &dropped, &replies);
-    Ok(bridge.info_now(&dropped, &replies))
+    yield_cpu(nice);
+    let counters = Counters {
+        dropped,
+        states_dropped,
+        replies,
+    };
+    bridge.serve(&rx, &stop, &mut node, &counters);
+    Ok(bridge.info_now(&counters))
 }
 
 /// The subscription to `octotwin/joint_trajectory` (entity `eid` of `node`) with its token:
@@ -394,6 +482,23 @@ fn subscribe_trajectories(
             ..DEFAULT_QOS
         },
     );
+    let tx = tx.clone();
+    // A full queue drops the trajectory: nothing moves, the sender sees no run.
+    subscribe_ros(session, node, eid, topic, move |event| {
+        let _ = tx.try_send(Event::Trajectory(event));
+    })
+}
+
+/// A ROS 2 subscription to `topic` (entity `eid` of `node`) with its liveliness token:
+/// `deliver` gets each payload that carries rmw_zenoh's attachment, or why its sample is
+/// refused (rmw_zenoh itself drops samples without one).
+pub(crate) fn subscribe_ros(
+    session: &Session,
+    node: &NodeId,
+    eid: u64,
+    topic: TopicInfo,
+    deliver: impl Fn(Result<Vec<u8>, String>) + Send + Sync + 'static,
+) -> anyhow::Result<(Subscriber<()>, LivelinessToken)> {
     let key = topic.key_expr(node.domain);
     let token = Token {
         node: node.clone(),
@@ -401,7 +506,6 @@ fn subscribe_trajectories(
         kind: EntityKind::Subscription,
         topic: Some(topic),
     };
-    let tx = tx.clone();
     let sub = session
         .declare_subscriber(key.clone())
         .callback(move |s| {
@@ -409,9 +513,7 @@ fn subscribe_trajectories(
                 Some(a) => Attachment::decode(&a.to_bytes()).map_err(|e| e.0),
                 None => Err("no attachment (rmw_zenoh drops such samples)".into()),
             };
-            let event = attached.map(|_| s.payload().to_bytes().into_owned());
-            // A full queue drops the trajectory: nothing moves, the sender sees no run.
-            let _ = tx.try_send(Event::Trajectory(event));
+            deliver(attached.map(|_| s.payload().to_bytes().into_owned()));
         })
         .wait()
         .map_err(|e| anyhow!("subscribing to {key}: {e}"))?;
@@ -445,6 +547,31 @@ fn subscribe(
         .map_err(|e| anyhow!("subscribing to {key}: {e}"))
 }
 
+/// Queues every twin state on `tx` with the instant it arrived (counted in both `dropped`
+/// counters if the queue is full). The callback never waits: the twin's publisher blocks on
+/// congestion, so a callback that waited would stall the twin.
+fn subscribe_states(
+    session: &Session,
+    keys: &Keys,
+    tx: &SyncSender<Event>,
+    dropped: [&Arc<AtomicU64>; 2],
+) -> anyhow::Result<Subscriber<()>> {
+    let tx = tx.clone();
+    let [all, states] = dropped.map(Arc::clone);
+    session
+        .declare_subscriber(keys.twin_state())
+        .callback(move |s| {
+            let arrived = Instant::now();
+            let bytes = s.payload().to_bytes().into_owned();
+            if tx.try_send(Event::State(bytes, arrived)).is_err() {
+                all.fetch_add(1, Ordering::Relaxed);
+                states.fetch_add(1, Ordering::Relaxed);
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow!("subscribing to the twin's states: {e}"))
+}
+
 /// Queues the bridge's info queries on `tx`.
 fn serve_info(
     session: &Session,
@@ -464,6 +591,13 @@ fn serve_info(
         .map_err(|e| anyhow!("info queryable: {e}"))
 }
 
+/// The counters the callbacks keep.
+struct Counters {
+    dropped: Arc<AtomicU64>,
+    states_dropped: Arc<AtomicU64>,
+    replies: Arc<AtomicU64>,
+}
+
 /// The bridge's thread: converts and publishes, and keeps the counters.
 struct Bridge<'a> {
     keys: &'a Keys,
@@ -476,9 +610,13 @@ struct Bridge<'a> {
     q_now: Option<JointVec>,
     /// The run of a trajectory in progress (from sending its plan to its record).
     running: Option<u64>,
+    /// The streaming run of ros2_control's commands.
+    stream: CommandStream,
     converter: Converter,
     decimator: Decimator,
     rejected: RejectCounter,
+    /// State arrival → `joint_states` put, µs.
+    latency: LatencyHistogram,
     info: Ros2Info,
 }
 
@@ -488,14 +626,13 @@ impl Bridge<'_> {
         rx: &Receiver<Event>,
         stop: &AtomicBool,
         node: &mut Node,
-        dropped: &AtomicU64,
-        replies: &AtomicU64,
+        counters: &Counters,
     ) {
         while !stop.load(Ordering::Relaxed) {
             match rx.recv_timeout(Duration::from_millis(100)) {
-                Ok(Event::State(bytes)) => self.state(&bytes, node),
+                Ok(Event::State(bytes, arrived)) => self.state(&bytes, arrived, node),
                 Ok(Event::Info(query)) => {
-                    let info = self.info_now(dropped, replies);
+                    let info = self.info_now(counters);
                     octotwin_core::session::reply_info(
                         &query,
                         Component::Ros2,
@@ -509,6 +646,10 @@ impl Bridge<'_> {
                 Ok(Event::Record(bytes)) => self.record(&bytes, node),
                 Ok(Event::Alarm(bytes)) => self.alarm(&bytes, node),
                 Ok(Event::Action(service, query)) => self.action(service, query, node),
+                Ok(Event::Command(payload)) => self.command(payload),
+                Ok(Event::Stopped(run_id, query, attachment, answer)) => {
+                    self.stopped(run_id, &query, &attachment, answer, node);
+                }
                 Err(RecvTimeoutError::Timeout) => {}
                 Err(RecvTimeoutError::Disconnected) => break,
             }
@@ -517,7 +658,7 @@ impl Bridge<'_> {
 
     /// Decodes one twin state and, if the rate lets it through, publishes its joint state
     /// and its transforms.
-    fn state(&mut self, bytes: &[u8], node: &mut Node) {
+    fn state(&mut self, bytes: &[u8], arrived: Instant, node: &mut Node) {
         let key = self.keys.twin_state();
         let state = match msg::JointState::decode(bytes) {
             Ok(s) => s,
@@ -528,21 +669,26 @@ impl Bridge<'_> {
         if let Some(stamp) = Time::from_secs(state.sim_time) {
             node.action.state(self.running, stamp, &state.q, &state.qd);
         }
-        if !self.decimator.admit(state.sim_time) {
-            return;
-        }
-        let converted = self
-            .converter
-            .joint_state(&state)
-            .zip(self.converter.tf(&state));
-        let Some((js, tf)) = converted else {
+        let Some(js) = self.converter.joint_state(&state) else {
             let reason = format!("time {} s does not fit ROS's int32 seconds", state.sim_time);
             let kind = msg::JointState::KIND;
             return self
                 .rejected
                 .reject(&key, &DecodeError::Invalid { kind, reason });
         };
+        // ros2_control's topic hardware reads every state, whatever the rate.
+        if node.robot_joint_states.put(&js).is_some() {
+            self.info.robot_joint_states += 1;
+        }
+        if !self.decimator.admit(state.sim_time) {
+            return;
+        }
+        // The time fitted the joint state's stamp: it fits the transforms' too.
+        let Some(tf) = self.converter.tf(&state) else {
+            return;
+        };
         if node.joint_states.put(&js).is_some() {
+            self.latency.record(micros(arrived.elapsed()));
             self.info.joint_states += 1;
         }
         if node.tf.put(&tf).is_some() {
@@ -620,6 +766,10 @@ impl Bridge<'_> {
         let Ok(record) = RunRecord::decode(bytes) else {
             return;
         };
+        if self.stream.run_id() == Some(record.run_id) {
+            self.stream.ended(record.run_id);
+            self.info.last_run = Some((record.run_id, record.outcome, record.reason.clone()));
+        }
         if self.running == Some(record.run_id) {
             self.running = None;
             self.info.runs += 1;
@@ -679,12 +829,85 @@ impl Bridge<'_> {
                 Err(reason) => refused(self, &query, reason),
             },
             Service::CancelGoal => match action_server::request::<GoalInfo>(&query) {
-                Ok((attachment, _)) => {
-                    self.info.cancels_refused += 1;
-                    node.action.cancel(&query, &attachment);
-                }
+                Ok((attachment, goal)) => self.cancel(query, attachment, &goal, node),
                 Err(reason) => refused(self, &query, reason),
             },
+        }
+    }
+
+    /// A cancel request: the goal's run stopped by the controller, asked from a thread of
+    /// its own (the answer comes back as [`Event::Stopped`]), or the request refused.
+    fn cancel(&mut self, query: Query, attachment: Attachment, goal: &GoalInfo, node: &mut Node) {
+        self.info.cancels += 1;
+        let run_id = match node.action.cancel_request(goal) {
+            Ok(run_id) => run_id,
+            Err(code) => {
+                self.info.cancels_refused += 1;
+                return action_server::cancel_refused(&query, &attachment, code);
+            }
+        };
+        let (session, keys, events) =
+            (self.session.clone(), self.keys.clone(), self.events.clone());
+        std::thread::spawn(move || {
+            let client = CellClient {
+                session: &session,
+                keys: &keys,
+            };
+            let by = "a ROS 2 FollowJointTrajectory cancel";
+            let answer = block_on(client.stop(Some(run_id), by))
+                .unwrap_or_else(|e| Err(SubmitError::Unavailable(e.to_string())));
+            let _ = events.send(Event::Stopped(run_id, query, attachment, answer));
+        });
+    }
+
+    /// The controller's answer to the stop a cancel asked for.
+    fn stopped(
+        &mut self,
+        run_id: u64,
+        query: &Query,
+        attachment: &Attachment,
+        answer: Result<u64, SubmitError>,
+        node: &mut Node,
+    ) {
+        if let Err(e) = &answer {
+            tracing::warn!(run_id, "cancel not carried out: {e}");
+            self.info.cancels_refused += 1;
+            self.info.last_refusal = Some(e.to_string());
+        }
+        node.action
+            .cancel_answer(query, attachment, run_id, answer.is_ok());
+    }
+
+    /// A command of ros2_control's topic hardware: a setpoint put to the controller, or
+    /// refused (counted, with its reason).
+    fn command(&mut self, payload: Result<Vec<u8>, String>) {
+        self.info.commands += 1;
+        let setpoint = payload.and_then(|bytes| {
+            let cmd = crate::stream::decode_command(&bytes)?;
+            if self.running.is_some() {
+                return Err("a trajectory's run is in progress: commands wait for its end".into());
+            }
+            let q_now = self
+                .q_now
+                .ok_or("no twin state yet: the start is unknown")?;
+            self.stream.setpoint(&cmd, &q_now, self.robot)
+        });
+        let setpoint = match setpoint {
+            Ok(sp) => sp,
+            Err(reason) => return self.refuse("JointState", crate::stream::COMMANDS_TOPIC, reason),
+        };
+        if setpoint.seq == 1 {
+            self.info.streams += 1;
+        }
+        let put = self
+            .session
+            .put(self.keys.controller_stream(), setpoint.encode())
+            .encoding(msg::StreamSetpoint::encoding())
+            .express(true)
+            .wait();
+        match put {
+            Ok(()) => self.info.setpoints += 1,
+            Err(e) => tracing::warn!("putting a setpoint: {e}"),
         }
     }
 
@@ -705,11 +928,13 @@ impl Bridge<'_> {
         crate::trajectory::to_plan(trajectory, &q_now, fresh_run_id()).map_err(invalid)
     }
 
-    fn info_now(&self, dropped: &AtomicU64, replies: &AtomicU64) -> Ros2Info {
+    fn info_now(&self, counters: &Counters) -> Ros2Info {
         Ros2Info {
-            dropped: dropped.load(Ordering::Relaxed),
+            dropped: counters.dropped.load(Ordering::Relaxed),
+            states_dropped: counters.states_dropped.load(Ordering::Relaxed),
             rejected: self.rejected.count(),
-            description_replies: replies.load(Ordering::Relaxed),
+            description_replies: counters.replies.load(Ordering::Relaxed),
+            latency: self.latency.spread(),
             ..self.info.clone()
         }
     }

@@ -3,8 +3,7 @@
 //! rmw_zenoh's rules): what it printed is checked against the states the twin published.
 //! Says SKIPPED when python3 lacks eclipse-zenoh or rosbags.
 
-#[path = "../../tests/common/mod.rs"]
-mod common;
+use octotwin_testkit as common;
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::io::Read;
@@ -30,31 +29,16 @@ const CLIENT: &str = "tests/python/ros2_client.py";
 
 /// Why python3 cannot run the client here, if it cannot.
 fn python_ready() -> Result<String, String> {
-    let out = Command::new("python3")
-        .args([
-            "-c",
-            "import zenoh, zenoh.ext, rosbags, importlib.metadata as m; \
-             print(m.version('eclipse-zenoh'), m.version('rosbags'))",
-        ])
-        .output()
-        .map_err(|e| format!("python3 does not start ({e})"))?;
-    if out.status.success() {
-        Ok(String::from_utf8_lossy(&out.stdout).trim().to_string())
-    } else {
-        Err(format!(
-            "python3 lacks eclipse-zenoh or rosbags ({}); install them with \
-             `python3 -m pip install eclipse-zenoh==1.10.2 rosbags`",
-            String::from_utf8_lossy(&out.stderr)
-                .lines()
-                .last()
-                .unwrap_or_default()
-        ))
-    }
+    common::python_with(
+        &["zenoh", "zenoh.ext", "rosbags"],
+        &["eclipse-zenoh", "rosbags"],
+        "python3 -m pip install eclipse-zenoh==1.10.2 rosbags==0.11.9",
+    )
 }
 
 /// Runs the client with `args` against the cell's endpoints, killed after `timeout`: its
 /// JSON lines.
-fn run_client(cell: &common::Cell, args: &[String], timeout: Duration) -> Vec<Value> {
+fn run_client(cell: &common::TestCell, args: &[String], timeout: Duration) -> Vec<Value> {
     let mut cmd = Command::new("python3");
     cmd.arg(CLIENT).args(args);
     for e in &cell.local.endpoints {
@@ -116,7 +100,7 @@ fn moving_plan(run_id: u64) -> Plan {
 /// Every twin state the test session sees, by its ROS stamp.
 type States = Arc<Mutex<BTreeMap<Time, msg::JointState>>>;
 
-fn record_states(cell: &common::Cell) -> (States, zenoh::pubsub::Subscriber<()>) {
+fn record_states(cell: &common::TestCell) -> (States, zenoh::pubsub::Subscriber<()>) {
     let states: States = Arc::default();
     let seen = states.clone();
     let sub = cell
@@ -167,7 +151,7 @@ fn one_gid_counting_up(samples: &[&Value], topic: &str) -> String {
 }
 
 /// Twin, controller and the bridge (with `bridge_args`) of cell `name`, all up.
-fn start_cell(name: &str, bridge_args: &[&str]) -> common::Cell {
+fn start_cell(name: &str, bridge_args: &[&str]) -> common::TestCell {
     let bridge = bridge_args.iter().map(|a| a.to_string()).collect();
     let cell = common::start(
         name,
@@ -205,7 +189,7 @@ fn stand_in_alarm() -> msg::ShadowAlarm {
 /// 200 ms meanwhile and the client waits for one on `/octotwin/alarms`. Only the plan's
 /// acceptance is awaited: on a loaded host a lockstep run may take longer than the client's
 /// wait for a record allows.
-fn read_while_moving(cell: &common::Cell, count: usize, alarms: bool) -> Vec<Value> {
+fn read_while_moving(cell: &common::TestCell, count: usize, alarms: bool) -> Vec<Value> {
     let client = cell.client();
     octotwin_core::client::block_on(client.send(&moving_plan(71)))
         .unwrap()
@@ -292,9 +276,9 @@ fn gid_of(token: &Value) -> String {
     gid.iter().map(|b| format!("{b:02x}")).collect()
 }
 
-/// One node token and the tokens of its entities (four publishers, the trajectory
-/// subscription, the action's three services and two publishers), as rmw_zenoh's rules
-/// parsed them, each
+/// One node token and the tokens of its entities (five publishers, the trajectory and
+/// command subscriptions, the action's three services and two publishers), as rmw_zenoh's
+/// rules parsed them, each
 /// publisher's GID (`gids`: joint states, TF) the XXH3-128 of its token; returns the
 /// description publisher's GID.
 fn check_tokens(out: &[Value], gids: [&str; 2]) -> String {
@@ -341,12 +325,23 @@ fn check_tokens(out: &[Value], gids: [&str; 2]) -> String {
     for t in [js, tf, rd] {
         assert_eq!((&t["zid"], &t["nid"]), (&node[0]["zid"], &node[0]["nid"]));
     }
-    let subscriptions: Vec<&&Value> = ours.iter().filter(|t| t["kind"] == "MS").collect();
-    assert_eq!(subscriptions.len(), 1, "{ours:?}");
-    let sub = subscriptions[0];
-    assert_eq!(sub["topic"], "/octotwin/joint_trajectory");
+    let subscriptions: BTreeMap<&str, &&Value> = ours
+        .iter()
+        .filter(|t| t["kind"] == "MS")
+        .map(|t| (t["topic"].as_str().unwrap(), t))
+        .collect();
+    assert_eq!(subscriptions.len(), 2, "{ours:?}");
+    let sub = subscriptions["/octotwin/joint_trajectory"];
     assert_eq!(sub["type"], "trajectory_msgs::msg::dds_::JointTrajectory_");
     assert_eq!(sub["hash"], JointTrajectory::TYPE_HASH);
+    // ros2_control's topic hardware: commands in (depth 1), every state out.
+    let commands = subscriptions["/robot_joint_commands"];
+    assert_eq!(commands["type"], "sensor_msgs::msg::dds_::JointState_");
+    assert_eq!(commands["qos"]["depth"], 1);
+    assert_eq!(
+        publisher("/robot_joint_states")["hash"],
+        JointState::TYPE_HASH
+    );
     // The action: three service servers and its feedback and status publishers.
     let services: BTreeSet<&str> = ours
         .iter()
@@ -364,7 +359,7 @@ fn check_tokens(out: &[Value], gids: [&str; 2]) -> String {
         publisher("/octotwin/alarms")["type"],
         "std_msgs::msg::dds_::String_"
     );
-    assert_eq!(ours.len(), 11, "{ours:?}");
+    assert_eq!(ours.len(), 13, "{ours:?}");
     assert_eq!([gid_of(js), gid_of(tf)], gids);
     assert_ne!(gids[0], gids[1]);
     println!(
@@ -469,7 +464,7 @@ fn the_rate_namespace_and_domain_options() {
         .into_iter()
         .map(|l| &l["token"])
         .collect();
-    assert_eq!(tokens.len(), 11, "{tokens:?}");
+    assert_eq!(tokens.len(), 13, "{tokens:?}");
     for t in &tokens {
         assert_eq!(
             (t["domain"].as_i64(), t["namespace"].as_str()),
@@ -525,7 +520,7 @@ fn left_trajectory(end: [f64; 2]) -> JointTrajectory {
 }
 
 /// The bridge's info once `done` holds of it (or after 30 s, for the caller to assert on).
-fn info_when(cell: &common::Cell, done: impl Fn(&Ros2Info) -> bool) -> Ros2Info {
+fn info_when(cell: &common::TestCell, done: impl Fn(&Ros2Info) -> bool) -> Ros2Info {
     let deadline = Instant::now() + Duration::from_secs(30);
     loop {
         let info: Ros2Info = common::info(cell, Component::Ros2);
@@ -536,28 +531,9 @@ fn info_when(cell: &common::Cell, done: impl Fn(&Ros2Info) -> bool) -> Ros2Info 
     }
 }
 
-type Records = Arc<Mutex<Vec<msg::RunRecord>>>;
-
-/// Every run record of the cell, as they arrive.
-fn record_runs(cell: &common::Cell) -> (Records, zenoh::pubsub::Subscriber<()>) {
-    let records: Records = Arc::default();
-    let seen = records.clone();
-    let sub = cell
-        .session
-        .declare_subscriber(cell.keys.run_records())
-        .callback(move |s| {
-            if let Ok(r) = msg::RunRecord::decode(&s.payload().to_bytes()) {
-                seen.lock().unwrap().push(r);
-            }
-        })
-        .wait()
-        .expect("record subscriber");
-    (records, sub)
-}
-
 /// Puts `payload` on the bridge's trajectory key from the test session, with an rmw_zenoh
 /// attachment of sequence number `seq` unless `None`.
-fn put_trajectory(cell: &common::Cell, payload: Vec<u8>, seq: Option<i64>) {
+fn put_trajectory(cell: &common::TestCell, payload: Vec<u8>, seq: Option<i64>) {
     let key =
         TopicInfo::of::<JointTrajectory>("/octotwin/joint_trajectory", DEFAULT_QOS).key_expr(0);
     let mut put = cell.session.put(key, payload);
@@ -584,7 +560,7 @@ fn last_q(states: &States) -> [f64; JOINTS] {
 
 /// Bad trajectories, each refused by the bridge with its reason (`rejected` counting on from
 /// `before`), then one outside the limits refused by the controller with its reason.
-fn refuse_bad_trajectories(cell: &common::Cell, before: u64) -> Ros2Info {
+fn refuse_bad_trajectories(cell: &common::TestCell, before: u64) -> Ros2Info {
     let mut unknown = left_trajectory([0.3, -0.4]);
     unknown.joint_names[1] = "left_9".into();
     let mut nan = left_trajectory([0.3, -0.4]);
@@ -620,7 +596,7 @@ fn a_joint_trajectory_runs_as_a_plan_and_bad_ones_move_nothing() {
     let cell = start_cell("ros2-trajectory", &[]);
     let info = info_when(&cell, |i| i.states > 0);
     assert!(info.states > 0, "the bridge saw no state");
-    let (records, _records) = record_runs(&cell);
+    let (records, _records) = common::record_runs(&cell);
     let (states, _states) = record_states(&cell);
 
     // The good one, from the independent client (rosbags' CDR)…
@@ -701,7 +677,7 @@ fn follow_joint_trajectory_goals_end_with_their_ros_error_codes() {
     let cell = start_cell("ros2-action", &[]);
     let info = info_when(&cell, |i| i.states > 0);
     assert!(info.states > 0, "the bridge saw no state");
-    let (records, _records) = record_runs(&cell);
+    let (records, _records) = common::record_runs(&cell);
     let (states, _states) = record_states(&cell);
     let end = [-0.3, 0.35];
     let mut unknown = left_trajectory(end);
@@ -729,7 +705,6 @@ fn follow_joint_trajectory_goals_end_with_their_ros_error_codes() {
     for goal in goals {
         args.extend(["--goal".to_string(), goal_json(goal)]);
     }
-    args.push("--cancel".into());
     let out = run_client(&cell, &args, Duration::from_secs(600));
     for l in &out {
         println!("{l}");
@@ -742,8 +717,6 @@ fn follow_joint_trajectory_goals_end_with_their_ros_error_codes() {
             "{out:?}"
         );
     }
-    // Cancelling is refused (ERROR_REJECTED); the goal runs on.
-    assert_eq!(lines(&out, "cancel")[0]["cancel"], 1, "{out:?}");
     // The good goal: executing, then succeeded, with feedback of its two joints.
     let good = result_of(&out, 0);
     assert_eq!(
@@ -827,10 +800,270 @@ fn follow_joint_trajectory_goals_end_with_their_ros_error_codes() {
     println!("bridge info: {info:?}");
     let counts = (
         info.goals,
-        info.cancels_refused,
+        info.cancels,
         info.rejected,
         info.refused,
         info.runs,
     );
-    assert_eq!(counts, (4, 1, 1, 1, 2), "{info:?}");
+    assert_eq!(counts, (4, 0, 1, 1, 2), "{info:?}");
+}
+
+/// The last twin state.
+fn last_state(states: &States) -> msg::JointState {
+    states
+        .lock()
+        .unwrap()
+        .last_key_value()
+        .map(|(_, s)| s.clone())
+        .expect("a state")
+}
+
+/// Waits (up to 60 s, for a loaded host) until `records` holds `n` records.
+fn wait_records(records: &common::Records, n: usize) -> Vec<msg::RunRecord> {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while records.lock().unwrap().len() < n && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    records.lock().unwrap().clone()
+}
+
+/// The drives are off and the brakes on in `state`.
+fn drives_off(state: &msg::JointState) -> bool {
+    !state.flags.contains(msg::StateFlags::ENABLED) && state.flags.contains(msg::StateFlags::BRAKES)
+}
+
+#[test]
+fn a_cancelled_goal_stops_its_run_with_drives_off_and_ends_canceled() {
+    if let Err(why) = python_ready() {
+        println!("SKIPPED: {why}");
+        return;
+    }
+    let cell = start_cell("ros2-cancel", &[]);
+    let info = info_when(&cell, |i| i.states > 0);
+    assert!(info.states > 0, "the bridge saw no state");
+    let (records, _records) = common::record_runs(&cell);
+    let (states, _states) = record_states(&cell);
+    let args = [
+        "--goal".to_string(),
+        goal_json(left_trajectory([-0.3, 0.35])),
+        "--cancel".into(),
+    ];
+    let out = run_client(&cell, &args, Duration::from_secs(300));
+    for l in &out {
+        println!("{l}");
+    }
+    // The cancel is accepted: the goal listed as canceling (ERROR_NONE).
+    let cancel = &lines(&out, "cancel")[0];
+    assert_eq!(cancel["cancel"], 0, "{out:?}");
+    // Its result: CANCELED, SUCCESSFUL as joint_trajectory_controller's, with the reason.
+    let result = result_of(&out, 0);
+    assert_eq!(
+        (
+            result["status"].as_i64(),
+            result["result"]["error_code"].as_i64()
+        ),
+        (Some(5), Some(0)),
+        "{result}"
+    );
+    assert_eq!(result["statuses"], serde_json::json!([2, 3, 5]), "{result}");
+    let why = result["result"]["error_string"].as_str().unwrap();
+    assert!(why.starts_with("cancelled by"), "{why}");
+    // The record: aborted mid-run, for that reason; the drives off, the brakes on.
+    let record = wait_records(&records, 1)
+        .first()
+        .cloned()
+        .expect("the cancelled run's record");
+    println!(
+        "record: {:?} {:?} p_tot {} of {}",
+        record.outcome, record.reason, record.achieved_p_tot, record.planned_p_tot
+    );
+    assert_eq!(record.outcome, RunOutcome::Aborted);
+    assert_eq!(record.reason.as_deref(), Some(why));
+    assert!(record.achieved_p_tot < record.planned_p_tot, "{record:?}");
+    std::thread::sleep(Duration::from_millis(500));
+    let state = last_state(&states);
+    assert!(drives_off(&state), "{:?}", state.flags);
+    // Stopped on the way: past the 0.02 rad the client waited for, short of the goal.
+    println!("stopped at {:?}", &state.q[..2]);
+    let moved = state.q[0].abs().max(state.q[1].abs());
+    assert!(moved >= 0.02, "{:?}", state.q);
+    assert!(
+        state.q[0] > -0.3 + 0.02 && state.q[1] < 0.35 - 0.02,
+        "{:?}",
+        state.q
+    );
+    let info: Ros2Info = common::info(&cell, Component::Ros2);
+    println!("bridge info: {info:?}");
+    assert_eq!(
+        (info.goals, info.cancels, info.cancels_refused),
+        (1, 1, 0),
+        "{info:?}"
+    );
+}
+
+/// Puts a `sensor_msgs/JointState` command on `robot_joint_commands` from the test session,
+/// with an rmw_zenoh attachment.
+fn put_command(cell: &common::TestCell, names: &[&str], position: &[f64], seq: i64) {
+    let cmd = JointState {
+        name: names.iter().map(|n| n.to_string()).collect(),
+        position: position.to_vec(),
+        ..JointState::default()
+    };
+    let key = TopicInfo::of::<JointState>("/robot_joint_commands", DEFAULT_QOS).key_expr(0);
+    let a = Attachment {
+        sequence_number: seq,
+        source_timestamp: 1,
+        gid: [9; 16],
+    };
+    cell.session
+        .put(key, cmd.to_cdr())
+        .attachment(a.encode().to_vec())
+        .wait()
+        .unwrap();
+}
+
+/// Joint tracking tolerance of a streamed ramp, rad (as for a trajectory's end).
+const STREAM_TOLERANCE: f64 = 5e-3;
+
+#[test]
+fn streamed_commands_drive_the_twin_and_a_stopped_stream_ends_in_a_protective_stop() {
+    if let Err(why) = python_ready() {
+        println!("SKIPPED: {why}");
+        return;
+    }
+    let cell = start_cell("ros2-stream", &[]);
+    let info = info_when(&cell, |i| i.states > 0);
+    assert!(info.states > 0, "the bridge saw no state");
+    let (records, _records) = common::record_runs(&cell);
+    let (states, _states) = record_states(&cell);
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while states.lock().unwrap().is_empty() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let before = last_q(&states);
+    // A slow ramp of left_2 by 0.15 rad over 1.5 s at 100 Hz, the end held until the twin
+    // is within 1 mrad of it (a lockstep twin on a loaded host runs slower than the wall
+    // clock; at most 60 s), then silence.
+    let spec = serde_json::json!({
+        "joint": "left_2", "delta": 0.15, "seconds": 1.5, "hold": 60.0, "reach": 1e-3,
+        "rate": 100, "after": 1.0, "quiet": true
+    });
+    let out = run_client(
+        &cell,
+        &["--stream".into(), spec.to_string()],
+        Duration::from_secs(120),
+    );
+    for l in &out {
+        println!("{l}");
+    }
+    let streamed = &lines(&out, "streamed")[0];
+    let target = streamed["end"].as_f64().unwrap();
+    let rjs = &lines(&out, "robot_joint_states")[0];
+    assert!(
+        rjs["robot_joint_states"].as_u64().unwrap() > 0 && rjs["full"] == true,
+        "{rjs}"
+    );
+    // The stream's run: aborted by the stream's watchdog, drives off, brakes on.
+    let record = wait_records(&records, 1)
+        .first()
+        .cloned()
+        .expect("the streaming run's record");
+    println!(
+        "record: {:?} {:?}, {} periods, max error {:?}, final error {:?}",
+        record.outcome, record.reason, record.steps, record.max_error, record.final_error
+    );
+    let twin: msg::TwinInfo = common::info(&cell, Component::Twin);
+    println!("twin stats: {:?}", twin.stats);
+    let ctl: msg::ControllerInfo = common::info(&cell, Component::Controller);
+    println!(
+        "controller: handling {:?} rejected {}",
+        ctl.handling, ctl.rejected
+    );
+    assert_eq!(record.outcome, RunOutcome::Aborted);
+    let reason = record.reason.clone().unwrap_or_default();
+    assert!(
+        reason.contains("no streamed setpoint within the stream timeout"),
+        "{reason}"
+    );
+    // The drives went off (as the client saw the efforts vanish) not before the
+    // controller's stream timeout of 0.1 s after the last command, and within it plus 1 s
+    // (room for a loaded host: a liveness bound, not a measure).
+    let stopped = rjs["stopped_after_s"]
+        .as_f64()
+        .expect("the drives went off");
+    assert!(
+        (0.1..1.1).contains(&stopped),
+        "drives off {stopped} s after the last command"
+    );
+    // The twin followed: within the tolerance of the servoed reference all along, and of the
+    // last command at the stop; the other joints held.
+    assert!(
+        record.max_error.iter().all(|e| e.abs() < STREAM_TOLERANCE),
+        "{:?}",
+        record.max_error
+    );
+    assert!(
+        record
+            .final_error
+            .iter()
+            .all(|e| e.abs() < STREAM_TOLERANCE),
+        "{:?}",
+        record.final_error
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    let state = last_state(&states);
+    assert!(drives_off(&state), "{:?}", state.flags);
+    assert!(
+        (state.q[1] - target).abs() < STREAM_TOLERANCE,
+        "{:?} for {target}",
+        state.q
+    );
+    assert!(
+        (state.q[1] - before[1] - 0.15).abs() < STREAM_TOLERANCE,
+        "{:?}",
+        state.q
+    );
+    for j in [0, 2, 3, 4, 5, 6, 7] {
+        assert!(
+            (state.q[j] - before[j]).abs() < STREAM_TOLERANCE,
+            "joint {j}: {:?}",
+            state.q
+        );
+    }
+    let info = info_when(&cell, |i| i.last_run.is_some());
+    println!("bridge info: {info:?}");
+    // Every command (at most those sent: a put may be dropped) became a setpoint of one
+    // streaming run.
+    assert_eq!((info.streams, info.rejected), (1, 0), "{info:?}");
+    assert!(
+        info.setpoints == info.commands && info.commands <= streamed["streamed"].as_u64().unwrap(),
+        "{info:?}"
+    );
+    let commands = info.commands;
+
+    // Bad commands: refused by the bridge with their reason, counted, nothing moves.
+    let rest = last_q(&states);
+    let bad: [(&[&str], &[f64], &str); 3] = [
+        (&["left_2"], &[f64::NAN], "non-finite"),
+        (&["left_7"], &[0.1], "unknown joint `left_7`"),
+        (&["left_2"], &[2.0], "outside"),
+    ];
+    for (k, (names, position, why)) in bad.into_iter().enumerate() {
+        put_command(&cell, names, position, k as i64 + 1);
+        let want = k as u64 + 1;
+        let info = info_when(&cell, |i| i.rejected == want);
+        assert_eq!(info.rejected, want, "{why}: {info:?}");
+        let reason = info.last_refusal.unwrap_or_default();
+        assert!(reason.contains(why), "{why}: {reason}");
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    assert_eq!(records.lock().unwrap().len(), 1, "no other run");
+    let moved = last_q(&states);
+    assert!(
+        moved.iter().zip(rest).all(|(a, b)| (a - b).abs() < 1e-6),
+        "{moved:?}"
+    );
+    let info: Ros2Info = common::info(&cell, Component::Ros2);
+    assert_eq!((info.streams, info.commands), (1, commands + 3), "{info:?}");
+    assert_eq!(info.setpoints, commands, "{info:?}");
 }

@@ -14,28 +14,17 @@ use octotwin_ros2::msgs::{
 use serde::Serialize;
 use serde_json::{Value, json};
 
+use octotwin_testkit as common;
+
 const SCRIPT: &str = "tests/python/rosbags_roundtrip.py";
 
 /// Why python3 with rosbags is not usable here, if it is not.
 fn python_with_rosbags() -> Result<String, String> {
-    let out = Command::new("python3")
-        .args([
-            "-c",
-            "import rosbags, importlib.metadata as m; print(m.version('rosbags'))",
-        ])
-        .output()
-        .map_err(|e| format!("python3 does not start ({e})"))?;
-    if out.status.success() {
-        Ok(String::from_utf8_lossy(&out.stdout).trim().to_string())
-    } else {
-        Err(format!(
-            "`import rosbags` fails in python3; install it with `python3 -m pip install rosbags` ({})",
-            String::from_utf8_lossy(&out.stderr)
-                .lines()
-                .last()
-                .unwrap_or_default()
-        ))
-    }
+    common::python_with(
+        &["rosbags"],
+        &["rosbags"],
+        "python3 -m pip install rosbags==0.11.9",
+    )
 }
 
 fn hex(bytes: &[u8]) -> String {

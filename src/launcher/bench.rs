@@ -6,24 +6,22 @@ use std::path::Path;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use octotwin_core::client::CellClient;
-use octotwin_core::msg::{
-    EmbeddedBench, JointState, PhysicsBench, RunRecord, StateFlags, TwinInfo, TwinStats,
-};
-use octotwin_core::process::{
-    ChildGuard, ChildLog, LocalCell, LocalLink, sibling_binary, spawn_local,
-};
+use octotwin_core::bench::{EmbeddedBench, PhysicsBench};
+use octotwin_core::msg::{JointState, StateFlags, TwinInfo, TwinStats};
+use octotwin_core::process::{ChildGuard, LocalCell, LocalLink, sibling_binary};
 use octotwin_core::session::ZenohArgs;
-use octotwin_core::tasks::{self, TaskKind};
-use octotwin_core::{Component, JOINTS, Message, Robot};
+use octotwin_core::tasks::TaskKind;
+use octotwin_core::{Component, JOINTS, Message};
 use serde_json::Value;
+
+use super::measure::{Table, cell_of, info_of, open, quantiles, run_task};
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::{Session, Wait};
 
 /// Options of the bench (`octotwin bench`).
 #[derive(clap::Args, Debug)]
 pub struct BenchOptions {
-    /// Duration of the real-time run, s.
+    /// Duration of the real-time run, s (also of the recording's real-time cell).
     #[arg(long, default_value_t = 60.0)]
     pub realtime_secs: f64,
     /// Round trips of the bare Zenoh ping-pong.
@@ -50,6 +48,14 @@ pub struct BenchOptions {
     /// two cells, robust optimisations), then stop.
     #[arg(long, conflicts_with_all = ["realtime_only", "soak", "web_load"])]
     pub embedded: bool,
+    /// Measure only the evaluation workers (one and two `octotwin-optimizer worker`s on
+    /// this host, and the projection for several hosts), then stop.
+    #[arg(long, conflicts_with_all = ["realtime_only", "soak", "web_load", "embedded"])]
+    pub workers: bool,
+    /// Measure only the router rows (1, 4 and 16 lockstep cells behind one `octotwin
+    /// router` against peer to peer, and the router's CPU per cell), then stop.
+    #[arg(long, conflicts_with_all = ["realtime_only", "soak", "web_load", "embedded", "workers"])]
+    pub routers: bool,
     /// Measure only the lockstep rows (round trips and a lockstep run, default and
     /// low-latency transport), then stop.
     #[arg(long, conflicts_with_all = ["realtime_only", "soak", "web_load", "embedded"])]
@@ -58,39 +64,23 @@ pub struct BenchOptions {
     /// excitation runs), then stop.
     #[arg(long, conflicts_with_all = ["realtime_only", "soak", "web_load", "embedded", "lockstep_only"])]
     pub identification: bool,
-}
-
-/// The bench's Markdown table, printed row by row as it is measured.
-pub(super) struct Table(Vec<[String; 3]>);
-
-impl Table {
-    /// Prints and keeps one row.
-    pub(super) fn row(&mut self, what: &str, value: String, note: &str) {
-        println!("| {what} | {value} | {note} |");
-        self.0.push([what.into(), value, note.into()]);
-    }
-}
-
-/// A session of the launcher connected to every process of `local`.
-pub(super) fn open(
-    cell: &str,
-    local: &LocalCell,
-) -> anyhow::Result<(Session, octotwin_core::Keys)> {
-    let args = ZenohArgs::endpoints(cell, &[], &local.endpoints);
-    Ok((args.open(Component::Launcher)?, args.keys()?))
+    /// Measure only the MCAP recording (`octotwin-viewer --save-mcap`: the size of 60 s of a
+    /// real-time cell beside its `.rrd`, and the lockstep period with and without it), then
+    /// stop.
+    #[arg(long, conflicts_with_all = ["realtime_only", "soak", "web_load", "embedded", "lockstep_only", "identification"])]
+    pub recording: bool,
+    /// Measure only the ROS 2 bridge's cost (the lockstep period without and with
+    /// `octotwin-ros2`, its state → `/joint_states` time in real time), then stop.
+    #[arg(long, conflicts_with_all = ["realtime_only", "soak", "web_load", "embedded", "lockstep_only", "identification"])]
+    pub ros2: bool,
+    /// Lockstep rounds of the ROS 2 bridge's cost, each a fresh cell without and one with
+    /// the bridge (fewer for a quick look: `--ros2 --ros2-rounds 1`).
+    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..))]
+    pub ros2_rounds: u64,
 }
 
 fn twin_stats(session: &Session, keys: &octotwin_core::Keys) -> anyhow::Result<TwinStats> {
     Ok(info_of::<TwinInfo>(session, keys, Component::Twin)?.stats)
-}
-
-/// `component`'s info `config`, read as its struct `T` ([`TwinInfo`], …).
-pub(super) fn info_of<T: serde::de::DeserializeOwned>(
-    session: &Session,
-    keys: &octotwin_core::Keys,
-    component: Component,
-) -> anyhow::Result<T> {
-    CellClient { session, keys }.info(component)
 }
 
 /// `octotwin echo`: answers every ping with the same bytes from the callback.
@@ -116,12 +106,6 @@ pub fn echo(cell: &str, listen: &str, low_latency: bool) -> anyhow::Result<()> {
     loop {
         std::thread::park();
     }
-}
-
-pub(super) fn quantiles(mut v: Vec<f64>) -> (f64, f64) {
-    v.sort_by(f64::total_cmp);
-    let at = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
-    (at(0.5), at(0.99))
 }
 
 /// Bare Zenoh round trip between two processes with the loop's payload, session settings
@@ -199,50 +183,11 @@ fn ping_pong(
     Ok(quantiles(rtt))
 }
 
-/// Twin + controller; `twin` extra arguments for the twin, `both` for both of them.
-pub(super) fn cell_of(
-    dir: &Path,
-    cell: &str,
-    twin: Vec<String>,
-    both: Vec<String>,
-    extra_connect: &[String],
-) -> anyhow::Result<LocalCell> {
-    let connect: Vec<String> = extra_connect
-        .iter()
-        .flat_map(|e| ["-e".to_string(), e.clone()])
-        .collect();
-    let controller = [vec![], connect.clone(), both.clone()].concat();
-    spawn_local(
-        cell,
-        &[
-            ("octotwin-twin", [twin, connect, both].concat()),
-            ("octotwin-controller", controller),
-        ],
-        dir,
-        ChildLog::Silent,
-    )
-}
-
-/// Runs a task's safe plan; returns its record.
-pub(super) fn run_task(
-    session: &Session,
-    keys: &octotwin_core::Keys,
-    kind: TaskKind,
-    id: u64,
-) -> anyhow::Result<RunRecord> {
-    let client = CellClient { session, keys };
-    client.wait_for(Component::Twin, Duration::from_secs(30))?;
-    client.wait_for(Component::Controller, Duration::from_secs(30))?;
-    let mut plan = tasks::build(&Robot::reference(), kind, 2)?.plan;
-    plan.run_id = id;
-    Ok(client.run(&plan)?)
-}
-
 /// Runs the whole bench and prints the table.
 pub fn bench(options: &BenchOptions) -> anyhow::Result<()> {
     let dir = std::env::temp_dir().join(format!("octotwin-bench-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
-    let mut t = Table(Vec::new());
+    let mut t = Table::default();
     println!("| measurement | median / value | note |");
     println!("|---|---|---|");
     measure_all(&dir, &mut t, options)?;
@@ -254,7 +199,7 @@ pub fn bench(options: &BenchOptions) -> anyhow::Result<()> {
 /// The measurements `options` ask for, in the table's order.
 fn measure_all(dir: &Path, t: &mut Table, options: &BenchOptions) -> anyhow::Result<()> {
     if let Some(secs) = options.soak {
-        return super::realtime::soak(dir, t, secs, options.load);
+        return super::realtime_bench::soak(dir, t, secs, options.load);
     }
     if options.web_load {
         return super::web_load::measure(dir, t, options.web_clients);
@@ -262,8 +207,20 @@ fn measure_all(dir: &Path, t: &mut Table, options: &BenchOptions) -> anyhow::Res
     if options.embedded {
         return embedded(t);
     }
+    if options.workers {
+        return super::workers_bench::measure(dir, t);
+    }
+    if options.routers {
+        return super::router_bench::measure(dir, t);
+    }
     if options.identification {
         return super::ident_bench::measure(dir, t);
+    }
+    if options.recording {
+        return super::recording_bench::measure(dir, t, options.realtime_secs);
+    }
+    if options.ros2 {
+        return super::ros2_bench::measure(dir, t, options.ros2_rounds);
     }
     if !options.realtime_only {
         for low_latency in [false, true] {
@@ -274,8 +231,8 @@ fn measure_all(dir: &Path, t: &mut Table, options: &BenchOptions) -> anyhow::Res
         }
     }
     // Real time at 1 kHz across processes, without and with the real-time measures.
-    for setup in super::realtime::Setup::standard() {
-        super::realtime::measure(dir, t, options.realtime_secs, &setup, false)?;
+    for setup in super::realtime_bench::Setup::standard() {
+        super::realtime_bench::measure(dir, t, options.realtime_secs, &setup, false)?;
     }
     if options.realtime_only {
         return Ok(());
@@ -283,9 +240,13 @@ fn measure_all(dir: &Path, t: &mut Table, options: &BenchOptions) -> anyhow::Res
     physics(t)?;
     optimisation(dir, t)?;
     embedded(t)?;
+    super::workers_bench::measure(dir, t)?;
     super::ident_bench::measure(dir, t)?;
+    super::recording_bench::measure(dir, t, options.realtime_secs)?;
     scaling(dir, t)?;
-    super::web_load::measure(dir, t, options.web_clients)
+    super::router_bench::measure(dir, t)?;
+    super::web_load::measure(dir, t, options.web_clients)?;
+    super::ros2_bench::measure(dir, t, options.ros2_rounds)
 }
 
 /// Rounds of the lockstep measurement: round trip and lockstep run alternate, so that the
@@ -401,6 +362,27 @@ fn physics(t: &mut Table) -> anyhow::Result<()> {
         format!("{:.2} µs", p.substep_ns / 1e3),
         "goal ≤ 2 µs",
     );
+    match &p.mujoco {
+        Ok(m) => {
+            // The bar: MuJoCo's faster loop (its native rollout also copies each state out).
+            let best = m.rollout_step_ns.min(m.python_step_ns);
+            t.row(
+                &format!("MuJoCo {}: one mj_step of the same robot", m.version),
+                format!("{:.2} µs", best / 1e3),
+                &format!(
+                    "native rollout {:.2} µs, Python loop {:.2} µs; the substep is {:.1}× faster; goal ≥ 5×",
+                    m.rollout_step_ns / 1e3,
+                    m.python_step_ns / 1e3,
+                    best / p.substep_ns
+                ),
+            );
+        }
+        Err(why) => t.row(
+            "MuJoCo: one mj_step of the same robot",
+            format!("not measured: {why}"),
+            "pip install mujoco",
+        ),
+    }
     t.row(
         "physics: one control period (10 substeps)",
         format!("{:.1} µs", p.period_ns / 1e3),
@@ -474,6 +456,30 @@ fn embedded(t: &mut Table) -> anyhow::Result<()> {
             "{:.1} s simulated in {:.3} s (median of 5); goal ≥ 30×",
             e.run_simulated_s, e.run_wall_s
         ),
+    );
+    t.row(
+        "embedded cell: the same run's physics alone (the twin's simulation on its commands)",
+        format!("{:.0}× real time", e.run_simulated_s / e.run_physics_wall_s),
+        &format!(
+            "{:.3} s wall; the embedded run at {:.0} % of this limit; goal ≥ 80 %",
+            e.run_physics_wall_s,
+            100.0 * e.run_physics_wall_s / e.run_wall_s
+        ),
+    );
+    let p = &e.period;
+    let rest = p.embedded_ns - p.physics_ns - p.controller_ns - p.record_ns;
+    t.row(
+        "embedded cell: one period, physics + controller (of it the limit monitor) + record + rest",
+        format!(
+            "{:.1} = {:.1} + {:.1} ({:.2}) + {:.2} + {:.1} µs",
+            p.embedded_ns / 1e3,
+            p.physics_ns / 1e3,
+            p.controller_ns / 1e3,
+            p.monitor_ns / 1e3,
+            p.record_ns / 1e3,
+            rest / 1e3
+        ),
+        "each timed alone on what passed in the run; rest: the cell's calls between them",
     );
     let [one, two] = e.throughput;
     t.row(

@@ -9,7 +9,7 @@ use std::time::Instant;
 use octotwin_core::process::sibling_binary;
 use octotwin_core::tasks::TaskKind;
 
-use super::bench::{Table, cell_of, open, quantiles, run_task};
+use super::measure::{Table, cell_of, open, quantiles, run_task};
 
 /// The plant, embedded so the bench runs from any directory.
 const PLANT: &str = include_str!("../../robot/perturbed/identification.toml");

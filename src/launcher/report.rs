@@ -529,7 +529,7 @@ fn tcp_section(inputs: &Inputs, tracks: &[Track], robot: &Robot) -> String {
 }
 
 /// A numeric cell: the exact value in `data-value`, `digits` decimals shown.
-fn cell(v: f64, digits: usize) -> String {
+fn table_number(v: f64, digits: usize) -> String {
     format!("<td data-value=\"{v}\">{v:.digits$}</td>")
 }
 
@@ -553,15 +553,47 @@ fn table_section(iterations: &[Iteration]) -> String {
             r.run_id,
             r.outcome,
             if r.within_limits() { "yes" } else { "no" },
-            cell(r.planned_p_tot, 4),
-            cell(r.achieved_p_tot, 4),
-            cell(r.worst_current_ratio, 4),
-            cell(r.worst_velocity_ratio, 4),
-            cell(max_error, 6),
+            table_number(r.planned_p_tot, 4),
+            table_number(r.achieved_p_tot, 4),
+            table_number(r.worst_current_ratio, 4),
+            table_number(r.worst_velocity_ratio, 4),
+            table_number(max_error, 6),
             r.steps,
             r.steps
         );
     }
     s.push_str("</table></section>");
     s
+}
+
+/// Options of `octotwin report`.
+#[derive(clap::Args, Debug)]
+pub struct ReportArgs {
+    /// The controller's runs directory (`run-N.json` + `run-N.csv`).
+    #[arg(long, default_value = "runs")]
+    pub runs: PathBuf,
+    /// The optimiser's journal (JSON lines).
+    #[arg(long, default_value = "optimizer-journal.jsonl")]
+    pub journal: PathBuf,
+    /// Where to write the report.
+    #[arg(long, default_value = "octotwin-report.html")]
+    pub out: PathBuf,
+    /// Directory with `octotwin.urdf` and `drives.toml` (default: the reference robot).
+    #[arg(long)]
+    pub robot: Option<PathBuf>,
+}
+
+/// Writes the report, says on stderr what could not be read and prints the report's path.
+pub fn write_and_say(
+    runs: &std::path::Path,
+    journal: &std::path::Path,
+    robot: &Robot,
+    out: &std::path::Path,
+) -> anyhow::Result<()> {
+    let problems = write_report(runs, journal, robot, out)?;
+    for p in &problems {
+        eprintln!("report: {p}");
+    }
+    println!("report written to {}", out.display());
+    Ok(())
 }

@@ -34,15 +34,14 @@ pub fn run_beside(cmd: Command, cell: &mut LocalCell) -> anyhow::Result<ExitStat
 }
 
 #[cfg(test)]
-#[path = "../../tests/common/mod.rs"]
-mod common;
+use octotwin_testkit as common;
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
     /// A real twin on a loopback port of its own, in a scratch directory.
-    fn twin_cell(name: &str) -> super::common::Cell {
+    fn twin_cell(name: &str) -> super::common::TestCell {
         super::common::start(name, &[("octotwin-twin", Vec::new())])
     }
 

@@ -12,11 +12,12 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use octotwin_core::Component;
-use octotwin_core::msg::{StreamCounts, StreamLoadLine, TwinInfo, ViewerInfo};
+use octotwin_core::bench::{StreamCounts, StreamLoadLine};
+use octotwin_core::msg::{TwinInfo, ViewerInfo};
 use octotwin_core::process::{ChildLog, free_loopback_port, sibling_binary, spawn_local};
 use octotwin_core::tasks::TaskKind;
 
-use super::bench::{Table, info_of, open, run_task};
+use super::measure::{Table, info_of, open, run_task};
 
 /// Rounds per setup, alternated (without, with, without, …) so that a drift of the host's
 /// speed falls on both.

@@ -5,7 +5,9 @@ use octotwin_core::msg::Plan;
 use octotwin_core::{Message, Robot};
 
 use crate::path::Path;
-use crate::{Limits, Profile, ToppError, executable_timing, parameterize};
+use crate::smooth::{executable_timing_on, smoothed_excess};
+use crate::solve::parameterize_all;
+use crate::{Limits, Profile, SMOOTHING_WINDOW, ToppError, parameterize};
 
 /// The shortest time in which the twin can follow a plan's geometric path.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -65,16 +67,42 @@ pub fn timed_plan(
     limits: &Limits,
     grid_points: usize,
 ) -> Result<(Plan, f64), ToppError> {
-    let limits = &Limits {
-        velocity_window: limits.velocity_window.max(crate::EXECUTION_VELOCITY_WINDOW),
-        ..*limits
-    };
+    timed_plan_on(robot, &[], plan, limits, grid_points)
+}
+
+/// A plant a timing must hold on beside the description it is planned with: the robot as it
+/// is (e.g. the description with a drawn plant's deviations) and the payload it carries at
+/// each TCP beyond the plan's, kg.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Plant {
+    /// The robot.
+    pub robot: Robot,
+    /// Payload beyond the plan's at the left and right TCP, kg.
+    pub extra_payload: [f64; 2],
+}
+
+/// [`timed_plan`] within the limits on `robot` and on every plant of `plants` at once: every
+/// grid point carries each plant's current and voltage rows, and the smoothed timing is
+/// checked on each. The controller's feed-forward stays `robot`'s; a plant's own dynamics is
+/// what its drives must deliver.
+pub fn timed_plan_on(
+    robot: &Robot,
+    plants: &[Plant],
+    plan: &Plan,
+    limits: &Limits,
+    grid_points: usize,
+) -> Result<(Plan, f64), ToppError> {
     let source = Plan {
         timing: None,
         ..plan.clone()
     };
-    let (path, profile) = time_optimal(robot, &source, limits, grid_points)?;
-    let (timing, lambda) = executable_timing(robot, plan.payload, &path, &profile, limits)?;
+    let path = Path::from_plan(&source, grid_points)?.with_tcp_speed_limits(robot, &source);
+    let with = |extra: [f64; 2]| [0, 1].map(|a| plan.payload[a] + extra[a]);
+    let all: Vec<(&Robot, [f64; 2])> = std::iter::once((robot, plan.payload))
+        .chain(plants.iter().map(|p| (&p.robot, with(p.extra_payload))))
+        .collect();
+    let profile = smoothable_profile(&all, &path, limits)?;
+    let (timing, lambda) = executable_timing_on(&all, &path, &profile, limits)?;
     let timed = Plan {
         timing: Some(timing),
         ..source
@@ -83,4 +111,48 @@ pub fn timed_plan(
     timed.validate().map_err(ToppError::InvalidPlan)?;
     timed.check_limits(robot).map_err(ToppError::InvalidPlan)?;
     Ok((timed, lambda))
+}
+
+/// Most re-parameterisations with local speed caps ([`smoothable_profile`]).
+const CAP_PASSES: usize = 12;
+
+/// The time-optimal profile of `path` slowed down only where its smoothed timing
+/// ([`executable_timing`]) would exceed a limit: where the smoothed timing reaches r > 1
+/// times a limit in a grid interval, every grid point within the smoothing window of it gets
+/// the speed cap x ≤ x_i/r² (x_i the profile's own), and the path is parameterised again
+/// with the caps, up to [`CAP_PASSES`] times. A whole piece then needs no uniform slow-down
+/// for a few milliseconds over a limit at one corner.
+fn smoothable_profile(
+    plants: &[(&Robot, [f64; 2])],
+    path: &Path,
+    limits: &Limits,
+) -> Result<Profile, ToppError> {
+    let models: Vec<RobotModel> = plants.iter().map(|(r, _)| RobotModel::new(r)).collect();
+    let all: Vec<(&Robot, &RobotModel, [f64; 2])> = plants
+        .iter()
+        .zip(&models)
+        .map(|(&(r, p), m)| (r, m, p))
+        .collect();
+    let mut capped = path.clone();
+    let mut profile = parameterize_all(&all, &capped, limits)?;
+    for _ in 0..CAP_PASSES {
+        // Checked against the path's own limits, not the caps.
+        let excess = smoothed_excess(plants, path, &profile, limits);
+        if excess.iter().all(|r| *r <= 1.0) {
+            break;
+        }
+        let time = &profile.time;
+        for (i, r) in excess.iter().enumerate().filter(|(_, r)| **r > 1.0) {
+            let lo = time.partition_point(|t| *t < time[i] - SMOOTHING_WINDOW);
+            let hi = time.partition_point(|t| *t <= time[i + 1] + SMOOTHING_WINDOW);
+            for k in lo..hi {
+                let x = profile.sd[k] * profile.sd[k];
+                if x > 0.0 {
+                    capped.cap(k, x / (r * r));
+                }
+            }
+        }
+        profile = parameterize_all(&all, &capped, limits)?;
+    }
+    Ok(profile)
 }

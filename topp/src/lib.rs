@@ -82,11 +82,11 @@ mod smooth;
 mod solve;
 mod stage;
 
-pub use bound::{Bound, plan_bound, time_optimal, timed_plan};
+pub use bound::{Bound, Plant, plan_bound, time_optimal, timed_plan, timed_plan_on};
 pub use error::ToppError;
 pub use path::Path;
 pub use profile::{Profile, TimedSample};
-pub use smooth::{SMOOTHING_WINDOW, executable_timing};
+pub use smooth::{END_WINDOW, SMOOTHING_WINDOW, executable_timing};
 pub use solve::parameterize;
 
 /// Which limits the parameterisation respects, and how tightly.
@@ -103,14 +103,11 @@ pub struct Limits {
     /// measured runs (1 by default).
     pub current_scale: [f64; octotwin_core::JOINTS],
     /// Grid points on either side over which each point's velocity bound takes its minimum:
-    /// 0 (the default) for the exact bound; a timing to be executed uses
-    /// [`EXECUTION_VELOCITY_WINDOW`] so the profile does not chatter along the velocity
-    /// limit.
+    /// 0 (the default) for the exact bound. Timings sent to the controller use 0 too: their
+    /// profile is slowed down locally where its smoothing would exceed a limit (a window of
+    /// 8 points, used before, cost the B-shape 3 % and kept no run further from a limit).
     pub velocity_window: usize,
 }
-
-/// The velocity window of timings sent to the controller.
-pub const EXECUTION_VELOCITY_WINDOW: usize = 8;
 
 impl Default for Limits {
     /// Margin 0.05, voltage on, two refinement passes.

@@ -153,6 +153,11 @@ impl Path {
         self
     }
 
+    /// Lowers the largest x = ṡ² allowed at grid point i to `x` (if that is lower).
+    pub(crate) fn cap(&mut self, i: usize, x: f64) {
+        self.x_cap[i] = self.x_cap[i].min(x);
+    }
+
     /// Largest x = ṡ² the path's own limits (TCP speed) allow at grid point i.
     pub fn x_cap(&self, i: usize) -> f64 {
         self.x_cap[i]

@@ -18,26 +18,41 @@ pub fn parameterize(
     path: &Path,
     limits: &Limits,
 ) -> Result<Profile, ToppError> {
+    parameterize_all(&[(robot, model, payload)], path, limits)
+}
+
+/// [`parameterize`] with the current and voltage rows of every plant (robot, model, payload)
+/// at every grid point: the profile holds the limits on each of them.
+pub(crate) fn parameterize_all(
+    plants: &[(&Robot, &RobotModel, [f64; 2])],
+    path: &Path,
+    limits: &Limits,
+) -> Result<Profile, ToppError> {
     limits.check()?;
-    check_inputs(robot, payload, path)?;
-    let stages = stage::stages(robot, model, payload, path, limits);
-    let drives = Drives::new(robot, limits);
-    // First linearisation at the velocity bound (1 where that bound is infinite or 0).
-    let mut x_bar: Vec<f64> = stages
-        .iter()
-        .map(|s| {
-            if s.x_max.is_finite() && s.x_max > 0.0 {
-                s.x_max
-            } else {
-                1.0
-            }
+    let mut sets = Vec::with_capacity(plants.len());
+    for &(robot, model, payload) in plants {
+        check_inputs(robot, payload, path)?;
+        let stages = stage::stages(robot, model, payload, path, limits);
+        sets.push((stages, Drives::new(robot, limits)));
+    }
+    // The velocity bound of each grid point: the lowest of the plants' (they share limits).
+    let x_max: Vec<f64> = (0..path.len())
+        .map(|i| {
+            sets.iter()
+                .map(|(st, _)| st[i].x_max)
+                .fold(f64::INFINITY, f64::min)
         })
+        .collect();
+    // First linearisation at the velocity bound (1 where that bound is infinite or 0).
+    let mut x_bar: Vec<f64> = x_max
+        .iter()
+        .map(|&x| if x.is_finite() && x > 0.0 { x } else { 1.0 })
         .collect();
     let mut best: Option<Profile> = None;
     let mut solver = Solver::new(path.len());
     for _ in 0..=limits.refinements {
-        solver.build_rows(&stages, &drives, &x_bar);
-        let x = solver.solve(path, &stages)?;
+        solver.build_rows(&sets, &x_bar);
+        let x = solver.solve(path, &x_max)?;
         let profile = Profile::new(path, &x)?;
         let improved = best.as_ref().is_none_or(|b| profile.duration < b.duration);
         let converged = best
@@ -104,12 +119,15 @@ impl Solver {
         }
     }
 
-    fn build_rows(&mut self, stages: &[Stage], drives: &Drives, x_bar: &[f64]) {
+    /// The rows of every plant's stage at each grid point, linearised at `x_bar`.
+    fn build_rows(&mut self, sets: &[(Vec<Stage>, Drives)], x_bar: &[f64]) {
         self.rows.clear();
         self.offsets.clear();
         self.offsets.push(0);
-        for (stage, &xb) in stages.iter().zip(x_bar) {
-            stage.rows(drives, xb, &mut self.rows);
+        for (i, &xb) in x_bar.iter().enumerate() {
+            for (stages, drives) in sets {
+                stages[i].rows(drives, xb, &mut self.rows);
+            }
             self.offsets.push(self.rows.len());
         }
     }
@@ -120,10 +138,10 @@ impl Solver {
 
     /// Loads the problem of interval i (interpolation discretisation): stage i's rows on
     /// (u, x), stage i+1's rows on (u, x + 2Δu), x ∈ [0, x̂_i], x + 2Δu ∈ `next`.
-    fn load(&mut self, stages: &[Stage], path: &Path, i: usize, next: (f64, f64)) {
+    fn load(&mut self, x_max: &[f64], path: &Path, i: usize, next: (f64, f64)) {
         let two_delta = 2.0 * (path.s()[i + 1] - path.s()[i]);
         let mut lp = std::mem::take(&mut self.lp);
-        lp.reset(stages[i].x_max);
+        lp.reset(x_max[i]);
         for &r in self.stage_rows(i) {
             lp.add(r);
         }
@@ -134,17 +152,17 @@ impl Solver {
                 ..r
             });
         }
-        let hi = next.1.min(stages[i + 1].x_max);
+        let hi = next.1.min(x_max[i + 1]);
         lp.add_next(two_delta, (next.0, hi));
         self.lp = lp;
     }
 
     /// Backward pass for the controllable sets K_i, then the greedy forward pass; returns x_i.
-    fn solve(&mut self, path: &Path, stages: &[Stage]) -> Result<Vec<f64>, ToppError> {
+    fn solve(&mut self, path: &Path, x_max: &[f64]) -> Result<Vec<f64>, ToppError> {
         let n = path.len() - 1;
         self.sets[n] = (0.0, 0.0);
         for i in (0..n).rev() {
-            self.load(stages, path, i, self.sets[i + 1]);
+            self.load(x_max, path, i, self.sets[i + 1]);
             self.sets[i] = self
                 .lp
                 .x_range()
@@ -155,7 +173,7 @@ impl Solver {
         }
         let mut x = vec![0.0; n + 1];
         for i in 0..n {
-            self.load(stages, path, i, self.sets[i + 1]);
+            self.load(x_max, path, i, self.sets[i + 1]);
             let (u_max, _) = self.lp.u_bounds(x[i]);
             let two_delta = 2.0 * (path.s()[i + 1] - path.s()[i]);
             let (lo, hi) = self.sets[i + 1];

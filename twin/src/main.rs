@@ -35,6 +35,14 @@ struct Cli {
     /// Real time: command watchdog, in control periods.
     #[arg(long, default_value_t = 5)]
     watchdog: u64,
+    /// Real time, paced (for twins on shared hosts): never integrate a period before its
+    /// command has come, so a stall of the host stretches simulated time instead of
+    /// stopping the run; the watchdog is then `--pace-timeout`.
+    #[arg(long, requires = "realtime")]
+    pace: bool,
+    /// Paced: protective stop after this long without a command, s.
+    #[arg(long, default_value_t = TwinNode::default().paced_timeout.as_secs_f64(), requires = "pace")]
+    pace_timeout: f64,
     /// Turn on measurement noise with this seed (same seed, same run).
     #[arg(long)]
     noise_seed: Option<u64>,
@@ -62,6 +70,11 @@ struct Cli {
     /// alarms, never command anything (`--payload` is the payload known until a plan says).
     #[arg(long, conflicts_with_all = ["realtime", "perturb", "faults", "noise_seed", "steps"])]
     shadow: bool,
+    /// With `--shadow`: replay this MCAP bag (the viewer's `--save-mcap`, or a robot's
+    /// `/joint_states` with `/octotwin/setpoint`) as fast as it computes, printing each alarm
+    /// as its JSON and a summary, instead of following a cell.
+    #[arg(long, requires = "shadow")]
+    replay: Option<PathBuf>,
     #[command(subcommand)]
     command: Option<Command>,
 }
@@ -71,7 +84,7 @@ enum Command {
     /// JSON lines on stdin → mass matrix, gravity, inverse dynamics on stdout.
     Model,
     /// Time the physics (median of 50 batches) and print JSON: ns per forward dynamics,
-    /// per substep, per control period.
+    /// per substep, per control period, and MuJoCo's step of the same robot.
     Bench,
 }
 
@@ -88,7 +101,7 @@ fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     let robot = Robot::load_or_reference(cli.robot.as_deref())?;
     if let Some(Command::Bench) = cli.command {
-        let figures = octotwin_twin::plant::time_physics(&robot);
+        let figures = octotwin_twin::bench::time_physics(&robot, cli.robot.as_deref());
         println!("{}", serde_json::to_string(&figures)?);
         return Ok(());
     }
@@ -109,11 +122,14 @@ fn main() -> anyhow::Result<()> {
         let payload = [cli.payload[0], cli.payload[1]];
         octotwin_core::msg::check_payload(&payload).map_err(anyhow::Error::msg)?;
         shadow.set_payload(payload);
+        if let Some(bag) = &cli.replay {
+            return replay(bag, &robot, shadow, cli.period);
+        }
         let keys = cli.zenoh.keys()?;
         let measures = cli.realtime_args.apply(false)?;
         let session = cli.zenoh.open(Component::Shadow)?;
         measures.enter_loop()?;
-        let result = octotwin_twin::shadow_node::run(&session, &keys, &robot, shadow);
+        let result = octotwin_twin::shadow::node::run(&session, &keys, &robot, shadow);
         let _ = zenoh::Wait::wait(session.close());
         return result;
     }
@@ -145,6 +161,9 @@ fn main() -> anyhow::Result<()> {
             Clock::Lockstep
         },
         watchdog_periods: cli.watchdog,
+        paced: cli.pace,
+        paced_timeout: Duration::try_from_secs_f64(cli.pace_timeout)
+            .map_err(|e| anyhow::anyhow!("--pace-timeout {}: {e}", cli.pace_timeout))?,
         max_steps: cli.steps,
         drop_commands: cli.drop_commands,
         drop_seed: cli.drop_seed,
@@ -161,4 +180,30 @@ fn main() -> anyhow::Result<()> {
     let result = node::run(&session, &keys, &robot, sim, &node_config);
     let _ = zenoh::Wait::wait(session.close());
     result.map(|_| ())
+}
+
+/// `--shadow --replay`: the bag through the shadow, alarms printed as they come, then the
+/// replay's counts and speed.
+fn replay(
+    bag: &std::path::Path,
+    robot: &Robot,
+    shadow: octotwin_twin::shadow::Shadow,
+    period: f64,
+) -> anyhow::Result<()> {
+    let started = std::time::Instant::now();
+    let stats = octotwin_twin::shadow::replay::replay(bag, robot, shadow, period, |out| {
+        out.alarms
+            .iter()
+            .for_each(octotwin_twin::shadow::replay::print_alarm)
+    })?;
+    let elapsed = started.elapsed().as_secs_f64();
+    if let Some(why) = &stats.truncated {
+        tracing::warn!("{} ends early: {why}", bag.display());
+    }
+    eprintln!(
+        "replayed {} states ({} with their command, {} bad messages left out, {} alarms) of \
+         {:.3} s in {elapsed:.3} s",
+        stats.states, stats.commands, stats.bad_messages, stats.alarms, stats.duration
+    );
+    Ok(())
 }

@@ -28,6 +28,10 @@ use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
 use rand_distr::{Distribution, StandardUniform};
 
+use crate::clock::{
+    Lateness, LockstepCommand, Pending, lockstep_command, must_wait, next_deadline,
+    realtime_command_applies, watchdog_expired,
+};
 use crate::sim::{Sim, StopCause};
 
 enum Event {
@@ -62,11 +66,8 @@ impl CommandSink {
 struct Twin {
     node: Node,
     sim: Sim,
-    /// Lockstep: the last state published, when, and whether right after a command (loop
-    /// periods are measured only between two such states, not across idle gaps).
-    pending: Vec<u8>,
-    published_at: Instant,
-    streaming: bool,
+    /// Lockstep: the last state published, waiting for its command.
+    pending: Pending,
 }
 
 /// The twin, whatever a thread that panicked while holding it left (its counters at worst).
@@ -95,9 +96,7 @@ pub fn run(
     let node = Node::new(keys, robot, config, rejected.clone(), dropped.clone());
     let publisher = Arc::new(declare_state_publisher(session, keys)?);
     let twin = Arc::new(Mutex::new(Twin {
-        pending: Vec::new(),
-        published_at: Instant::now(),
-        streaming: false,
+        pending: Pending::new(Instant::now()),
         node,
         sim,
     }));
@@ -150,11 +149,13 @@ pub fn run(
 fn lockstep(twin: &Mutex<Twin>, rx: &Receiver<Event>, publish: impl Fn(&[u8])) {
     {
         let mut t = lock(twin);
-        if t.pending.is_empty() {
-            t.pending = t.sim.state().encode(); // unless a command came first
+        if t.pending.state.is_empty() {
+            // Unless a command came first.
+            let state = t.sim.state().encode();
+            t.pending.published(state, Instant::now());
         }
-        publish(&t.pending);
-        t.published_at = Instant::now();
+        publish(&t.pending.state);
+        t.pending.published_at = Instant::now();
     }
     loop {
         let wait = {
@@ -162,8 +163,7 @@ fn lockstep(twin: &Mutex<Twin>, rx: &Receiver<Event>, publish: impl Fn(&[u8])) {
             if t.node.done(&t.sim) {
                 break;
             }
-            let republish = t.node.config.republish;
-            republish.saturating_sub(t.published_at.elapsed())
+            t.pending.wait(Instant::now(), t.node.config.republish)
         };
         match rx.recv_timeout(wait) {
             Ok(Event::Command(cmd, arrived)) => lock(twin).on_command(&cmd, arrived, &publish),
@@ -183,42 +183,41 @@ impl Twin {
     /// Lockstep: command k for the current step k is applied, one period integrated and
     /// state k + 1 published; any other is stale and counted. Nothing after `max_steps`.
     fn on_command(&mut self, cmd: &JointCommand, arrived: Instant, publish: impl Fn(&[u8])) {
-        if self.node.done(&self.sim) {
-            return;
+        match lockstep_command(cmd.step, self.sim.step(), self.node.done(&self.sim)) {
+            LockstepCommand::Done => return,
+            LockstepCommand::Stale => {
+                self.node.stats.stale_commands += 1;
+                return;
+            }
+            LockstepCommand::Step => {}
         }
-        if cmd.step != self.sim.step() {
-            self.node.stats.stale_commands += 1;
-            return;
-        }
-        let since = arrived.saturating_duration_since(self.published_at);
+        let since = arrived.saturating_duration_since(self.pending.published_at);
         self.node.latencies.record(micros(since));
         self.sim.command(cmd);
         self.sim.advance();
         self.node.stats.steps += 1;
-        self.pending = self.sim.state().encode();
-        publish(&self.pending);
-        let now = Instant::now();
-        if self.streaming {
-            self.node.periods.record(micros(now - self.published_at));
+        let state = self.sim.state().encode();
+        publish(&state);
+        if let Some(period) = self.pending.stepped(state, Instant::now()) {
+            self.node.periods.record(micros(period));
         }
-        (self.published_at, self.streaming) = (now, true);
     }
 
     /// Lockstep: a reset query; a reset that changed the state publishes the new one.
     fn on_reset(&mut self, query: &Query, publish: impl Fn(&[u8])) {
         if self.node.reset(&mut self.sim, query) {
-            self.pending = self.sim.state().encode();
-            publish(&self.pending);
-            (self.published_at, self.streaming) = (Instant::now(), false);
+            let state = self.sim.state().encode();
+            publish(&state);
+            self.pending.published(state, Instant::now());
         }
     }
 
     /// Lockstep: republishes the pending state if no publication for `republish`.
     fn republish_if_due(&mut self, publish: impl Fn(&[u8])) {
-        if self.published_at.elapsed() >= self.node.config.republish {
+        if self.pending.due(Instant::now(), self.node.config.republish) {
             self.node.stats.republished += 1;
-            publish(&self.pending);
-            (self.published_at, self.streaming) = (Instant::now(), false);
+            publish(&self.pending.state);
+            self.pending.republished(Instant::now());
         }
     }
 }
@@ -300,6 +299,8 @@ struct Node {
     latencies: LatencyHistogram,
     periods: LatencyHistogram,
     stages: Stages,
+    /// Real time: when the loop began and its period, s (for the real-time factor).
+    started: Option<(Instant, f64)>,
 }
 
 /// Real time: where each period's time goes, stage by stage.
@@ -329,6 +330,7 @@ impl Node {
             latencies: LatencyHistogram::default(),
             periods: LatencyHistogram::default(),
             stages: Stages::default(),
+            started: None,
         }
     }
 
@@ -343,20 +345,24 @@ impl Node {
         // one tick ago (it arrived while the twin slept) and is applied from this tick on.
         let mut published = [(sim.step(), Instant::now()); 2];
         let mut last_command_step = sim.step();
+        self.started = Some((Instant::now(), period.as_secs_f64()));
         let mut deadline = Instant::now() + period;
         while !self.done(sim) {
-            let fresh = self.take_events(sim, rx, &published, &mut last_command_step);
+            let mut fresh = self.take_events(sim, rx, &published, &mut last_command_step);
+            if must_wait(
+                self.config.paced,
+                sim.enabled(),
+                sim.step(),
+                last_command_step,
+            ) {
+                fresh = self.await_command(sim, rx, &published, &mut last_command_step);
+            }
             match (sim.enabled(), fresh) {
                 (false, _) => self.stats.idle_periods += 1,
                 (true, true) => self.stats.fresh_commands += 1,
                 (true, false) => self.stats.missed_commands += 1,
             }
-            let age = sim.step().saturating_sub(last_command_step);
-            if sim.enabled() && age > self.config.watchdog_periods {
-                self.stats.watchdog_stops += 1;
-                tracing::warn!(age_periods = age, "command watchdog expired");
-                sim.protective_stop(StopCause::Watchdog);
-            }
+            self.watchdog(sim, last_command_step);
             let began = ThreadMark::now();
             sim.advance();
             self.stats.steps += 1;
@@ -375,19 +381,69 @@ impl Node {
             );
             self.periods.record(micros(now - published[1].1));
             published = [published[1], (sim.step(), now)];
-            if now > deadline + period / 2 {
-                self.stats.deadline_misses += 1;
-                if now > deadline + 10 * period {
-                    deadline = now; // far behind: resynchronise, do not burst
-                }
-            }
-            deadline += period;
+            deadline = self.next_deadline(deadline, now, period);
         }
     }
 
+    /// Real time: the deadline after one at `deadline` whose state went out at `now`. A
+    /// period over half a period late is a deadline miss in the hard mode (caught up, unless
+    /// ten periods behind: then resynchronised rather than burst) and a stall absorbed in
+    /// the paced mode (always resynchronised: simulated time stretches).
+    fn next_deadline(&mut self, deadline: Instant, now: Instant, period: Duration) -> Instant {
+        let (next, lateness) = next_deadline(deadline, now, period, self.config.paced);
+        match lateness {
+            Lateness::OnTime => {}
+            Lateness::Stalled => {
+                self.stats.paced_stalls += 1;
+                self.stats.paced_stretch_us += micros(now - deadline);
+            }
+            Lateness::Missed | Lateness::MissedResync => self.stats.deadline_misses += 1,
+        }
+        next
+    }
+
+    /// Real time: a protective stop when the drives are on and the last command is older
+    /// than `watchdog_periods` (the paced mode has its own, wall-clock watchdog).
+    fn watchdog(&mut self, sim: &mut Sim, last_command_step: u64) {
+        let (paced, limit) = (self.config.paced, self.config.watchdog_periods);
+        if watchdog_expired(paced, sim.enabled(), sim.step(), last_command_step, limit) {
+            let age = sim.step() - last_command_step;
+            self.stats.watchdog_stops += 1;
+            tracing::warn!(age_periods = age, "command watchdog expired");
+            sim.protective_stop(StopCause::Watchdog);
+        }
+    }
+
+    /// Paced: waits for the command that answers the last state published, serving resets
+    /// and info queries meanwhile; returns whether it came. None within `paced_timeout`
+    /// means the controller is gone: a protective stop.
+    fn await_command(
+        &mut self,
+        sim: &mut Sim,
+        rx: &Receiver<Event>,
+        published: &[(u64, Instant); 2],
+        last_command_step: &mut u64,
+    ) -> bool {
+        let until = Instant::now() + self.config.paced_timeout;
+        let mut applied = false;
+        while sim.enabled() && *last_command_step < sim.step() {
+            let event = until
+                .checked_duration_since(Instant::now())
+                .ok_or(RecvTimeoutError::Timeout)
+                .and_then(|wait| rx.recv_timeout(wait));
+            let Ok(event) = event else {
+                self.stats.watchdog_stops += 1;
+                tracing::warn!(timeout = ?self.config.paced_timeout, "no command: paced watchdog expired");
+                sim.protective_stop(StopCause::Watchdog);
+                return false;
+            };
+            applied |= self.on_event(sim, event, published, last_command_step);
+        }
+        applied
+    }
+
     /// Real time: takes everything that arrived during the period; returns whether a new
-    /// command was applied. The newest command wins: one older than the last applied, or
-    /// for a state not yet published, is not applied.
+    /// command was applied.
     fn take_events(
         &mut self,
         sim: &mut Sim,
@@ -397,29 +453,46 @@ impl Node {
     ) -> bool {
         let mut fresh = false;
         while let Ok(event) = rx.try_recv() {
-            match event {
-                Event::Command(cmd, arrived) => {
-                    if cmd.step > sim.step() || cmd.step < *last_command_step {
-                        self.stats.stale_commands += 1;
-                        continue;
-                    }
-                    if let Some((_, at)) = published.iter().find(|(k, _)| *k == cmd.step) {
-                        self.latencies
-                            .record(micros(arrived.saturating_duration_since(*at)));
-                    }
-                    *last_command_step = (*last_command_step).max(cmd.step);
-                    sim.command(&cmd);
-                    fresh = true;
-                }
-                Event::Reset(query) => {
-                    if self.reset(sim, &query) {
-                        *last_command_step = sim.step();
-                    }
-                }
-                Event::Info(query) => self.info(sim, &query),
-            }
+            fresh |= self.on_event(sim, event, published, last_command_step);
         }
         fresh
+    }
+
+    /// Real time: one event; returns whether it was a command that was applied. The newest
+    /// command wins: one older than the last applied, or for a state not yet published, is
+    /// not applied.
+    fn on_event(
+        &mut self,
+        sim: &mut Sim,
+        event: Event,
+        published: &[(u64, Instant); 2],
+        last_command_step: &mut u64,
+    ) -> bool {
+        match event {
+            Event::Command(cmd, arrived) => {
+                if !realtime_command_applies(cmd.step, sim.step(), *last_command_step) {
+                    self.stats.stale_commands += 1;
+                    return false;
+                }
+                if let Some((_, at)) = published.iter().find(|(k, _)| *k == cmd.step) {
+                    self.latencies
+                        .record(micros(arrived.saturating_duration_since(*at)));
+                }
+                *last_command_step = (*last_command_step).max(cmd.step);
+                sim.command(&cmd);
+                true
+            }
+            Event::Reset(query) => {
+                if self.reset(sim, &query) {
+                    *last_command_step = sim.step();
+                }
+                false
+            }
+            Event::Info(query) => {
+                self.info(sim, &query);
+                false
+            }
+        }
     }
 
     /// Real time: the stage times of one period — its step and encoding, the instant the
@@ -513,6 +586,9 @@ impl Node {
         self.stats.rejected = self.rejected.count();
         self.stats.dropped_commands = self.dropped.load(Ordering::Relaxed);
         let s = &mut self.stats;
+        if let Some((started, period)) = self.started {
+            s.realtime_factor = s.steps as f64 * period / started.elapsed().as_secs_f64();
+        }
         (s.latency_p50_us, s.latency_p99_us, s.latency_max_us) = self.latencies.summary();
         (s.period_p50_us, s.period_p99_us, s.period_max_us) = self.periods.summary();
         let t = &self.stages;

@@ -211,6 +211,15 @@ impl Perturbation {
         Ok(p)
     }
 
+    /// Reads and checks a resolved perturbation from the JSON of its fields (an evaluation
+    /// request's plant): its scales are final, and a `random` draw in it is only the record
+    /// of how they were drawn, not drawn again.
+    pub fn from_json(value: serde_json::Value) -> anyhow::Result<Perturbation> {
+        let p: Perturbation = serde_json::from_value(value).context("reading the plant")?;
+        p.check()?;
+        Ok(p)
+    }
+
     /// A seeded draw with `spreads` around the description, and no other perturbation (no
     /// sensor noise, no drive delay).
     pub fn draw(spreads: Spreads) -> anyhow::Result<Perturbation> {

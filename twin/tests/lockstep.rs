@@ -6,7 +6,7 @@
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use common::Cell;
+use common::TestCell;
 use octotwin_core::dynamics::RobotModel;
 use octotwin_core::msg::{
     ComponentInfo, JointCommand, JointState, ResetReply, ResetRequest, StateFlags, TwinInfo,
@@ -14,18 +14,24 @@ use octotwin_core::msg::{
 use octotwin_core::{Component, JOINTS, JointVec, Message, Robot};
 use zenoh::Wait;
 
-#[path = "../../tests/common/mod.rs"]
-mod common;
+use octotwin_testkit as common;
 
 const TIMEOUT: Duration = Duration::from_secs(10);
 
 /// Starts the twin binary on its own loopback port and a test session connected to it.
-fn start(cell: &str, extra: &[&str]) -> Cell {
+fn start(cell: &str, extra: &[&str]) -> TestCell {
     let args = extra.iter().map(|a| a.to_string()).collect();
     common::start(cell, &[("octotwin-twin", args)])
 }
 
-impl Cell {
+/// The twin's queries and a scripted controller, on a test cell.
+trait TwinClient {
+    fn query<T: Message>(&self, key: &str, payload: Option<Vec<u8>>) -> Result<T, String>;
+    fn reset(&self, q: JointVec, payload: [f64; 2]) -> Result<ResetReply, String>;
+    fn hold(&self, target: JointVec, payload: [f64; 2], from: u64, steps: u64) -> Vec<Vec<u8>>;
+}
+
+impl TwinClient for TestCell {
     fn query<T: Message>(&self, key: &str, payload: Option<Vec<u8>>) -> Result<T, String> {
         // The twin may still be starting: retry until it answers.
         for _ in 0..50 {

@@ -7,16 +7,20 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use clap::Parser;
 use octotwin_core::session::{ZenohArgs, init_logging};
 use octotwin_core::{Component, Robot};
+use octotwin_viewer::bag::McapRecorder;
 use octotwin_viewer::bridge::Bridge;
+use octotwin_viewer::node::Sinks;
 use octotwin_viewer::web::{QueuedSink, WebArgs, WebViewer};
 use rerun::sink::LogSink;
 
-/// Rerun bridge of an octotwin cell: 3D arms and track records, live or to `.rrd`.
+/// Rerun bridge of an octotwin cell: 3D arms and track records, live or to `.rrd`, and its
+/// MCAP recorder (a ROS 2 bag).
 #[derive(Parser, Debug)]
 #[command(version, about)]
-// One sink, or --serve-web with --save: checked by clap before any server starts.
+// One rerun sink, or --serve-web with --save, and --save-mcap with any or alone: checked by
+// clap before any server starts.
 #[command(group(clap::ArgGroup::new("sink").required(true).multiple(true)
-    .args(["save", "spawn", "viewer_url", "serve_web"])))]
+    .args(["save", "spawn", "viewer_url", "serve_web", "save_mcap"])))]
 struct Cli {
     #[command(flatten)]
     zenoh: ZenohArgs,
@@ -26,6 +30,11 @@ struct Cli {
     /// Save the recording to this `.rrd` file.
     #[arg(long)]
     save: Option<PathBuf>,
+    /// Record the cell to this MCAP file (ROS 2 profile: `/joint_states`, `/tf`,
+    /// `/robot_description`, `/octotwin/setpoint`, `/octotwin/alarms`, and plans, run records
+    /// and optimiser status as JSON), alone or beside a rerun sink.
+    #[arg(long = "save-mcap")]
+    save_mcap: Option<PathBuf>,
     /// Spawn a local rerun viewer (needs the `rerun` binary on PATH).
     #[arg(long, conflicts_with_all = ["save", "viewer_url", "serve_web"])]
     spawn: bool,
@@ -67,8 +76,21 @@ fn main() -> anyhow::Result<()> {
             "web viewer served: open this address in a browser"
         );
     }
-    let rec = recording(&cli, stream)?;
-    let bridge = Bridge::new(rec, &robot, cli.period)?;
+    let rerun = recording(&cli, stream)?
+        .map(|rec| Bridge::new(rec, &robot, cli.period))
+        .transpose()?;
+    let mcap = match &cli.save_mcap {
+        Some(path) => {
+            let urdf = Robot::urdf_or_reference(cli.robot.as_deref())?;
+            Some(McapRecorder::create(path, &robot, &urdf)?)
+        }
+        None => None,
+    };
+    let sinks = Sinks {
+        rerun,
+        mcap,
+        period: cli.period,
+    };
     let stop = Arc::new(AtomicBool::new(false));
     {
         let stop = stop.clone();
@@ -85,7 +107,7 @@ fn main() -> anyhow::Result<()> {
         &session,
         &keys,
         &robot,
-        bridge,
+        sinks,
         octotwin_viewer::node::Options {
             stop,
             exit_with,
@@ -104,11 +126,12 @@ fn main() -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The recording stream into the chosen sinks: a file, a spawned or remote viewer, the served
-/// web viewer, or the web viewer and a file together.
-fn recording(cli: &Cli, web: Option<QueuedSink>) -> anyhow::Result<rerun::RecordingStream> {
+/// The recording stream into the chosen rerun sinks: a file, a spawned or remote viewer, the
+/// served web viewer, or the web viewer and a file together; none with `--save-mcap` alone.
+fn recording(cli: &Cli, web: Option<QueuedSink>) -> anyhow::Result<Option<rerun::RecordingStream>> {
     let builder = rerun::RecordingStreamBuilder::new("octotwin");
-    Ok(match (&cli.save, cli.spawn, &cli.viewer_url, web) {
+    Ok(Some(match (&cli.save, cli.spawn, &cli.viewer_url, web) {
+        (None, false, None, None) if cli.save_mcap.is_some() => return Ok(None),
         (Some(path), false, None, None) => builder.save(path)?,
         (None, true, None, None) => builder.spawn()?,
         (None, false, Some(url), None) => builder.connect_grpc_opts(url.clone())?,
@@ -124,5 +147,5 @@ fn recording(cli: &Cli, web: Option<QueuedSink>) -> anyhow::Result<rerun::Record
             "choose one sink: --save, --spawn, --viewer-url or --serve-web (--serve-web can \
              go with --save)"
         ),
-    })
+    }))
 }

@@ -1,8 +1,11 @@
-//! The viewer on Zenoh: subscribes to the whole cell, queues what arrives and logs it.
+//! The viewer on Zenoh: subscribes to the whole cell, queues what arrives and logs it into
+//! its sinks: the rerun bridge, the MCAP recorder, or both.
 //!
 //! Callbacks only copy bytes into a bounded queue, so a slow sink never stalls the robot's
 //! loop; if the queue is ever full the message is dropped and counted, and the count is
 //! logged (it has not happened at lockstep full speed on this machine: see docs/viewer.md).
+//! When it stops (a signal, or the watched component gone) it undeclares its callbacks and
+//! logs what they had queued before finishing the recordings.
 
 use std::ops::ControlFlow;
 use std::sync::Arc;
@@ -20,6 +23,7 @@ use zenoh::query::{Query, Queryable};
 use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
+use crate::bag::McapRecorder;
 use crate::bridge::Bridge;
 
 /// Capacity of the queue between Zenoh's callbacks and the logger.
@@ -49,6 +53,29 @@ pub struct Options {
     pub web: Option<WebStatus>,
 }
 
+/// Where the viewer logs the cell: rerun (a file, a viewer or the served web viewer), an
+/// MCAP file, or both.
+pub struct Sinks {
+    /// The rerun bridge.
+    pub rerun: Option<Bridge>,
+    /// The MCAP recorder (`--save-mcap`).
+    pub mcap: Option<McapRecorder>,
+    /// Control period of the twin, s (a setpoint's step to its state's time).
+    pub period: f64,
+}
+
+impl Sinks {
+    /// States logged once each (a republished one is not counted again): the rerun
+    /// bridge's count, or the MCAP recorder's without one.
+    fn logged_states(&self) -> u64 {
+        match (&self.rerun, &self.mcap) {
+            (Some(bridge), _) => bridge.logged_states,
+            (None, Some(mcap)) => mcap.joint_states,
+            (None, None) => 0,
+        }
+    }
+}
+
 /// The served web viewer, as the info reports it.
 pub struct WebStatus {
     /// The page's address, reported as `web_viewer_url`.
@@ -57,13 +84,14 @@ pub struct WebStatus {
     pub dropped: Arc<AtomicU64>,
 }
 
-/// Logs the cell's traffic into `bridge` until `options.stop` is set or, with `exit_with`,
-/// until that component's liveliness token disappears.
+/// Logs the cell's traffic into `sinks` until `options.stop` is set or, with `exit_with`,
+/// until that component's liveliness token disappears. An MCAP write that fails (a full
+/// disk) stops the viewer: the error, naming the file, is returned.
 pub fn run(
     session: &Session,
     keys: &Keys,
     robot: &Robot,
-    bridge: Bridge,
+    sinks: Sinks,
     options: Options,
 ) -> anyhow::Result<ViewerStats> {
     let Options {
@@ -73,9 +101,9 @@ pub fn run(
     } = options;
     let (tx, rx) = mpsc::sync_channel(QUEUE);
     let dropped = Arc::new(AtomicU64::new(0));
-    let _subs = subscribe_cell(session, keys, &tx, &dropped)?;
-    let _info = serve_info(session, keys, &tx, &dropped)?;
-    let _exit = exit_with
+    let subs = subscribe_cell(session, keys, &tx, &dropped)?;
+    let info = serve_info(session, keys, &tx, &dropped)?;
+    let exit = exit_with
         .map(|component| watch_exit(session, keys, component, &tx))
         .transpose()?;
     let _alive = session
@@ -88,13 +116,18 @@ pub fn run(
     let mut logger = CellLogger {
         keys,
         robot,
-        bridge,
+        sinks,
+        failed: None,
         web,
         dropped,
         rejected: RejectCounter::default(),
         reported_drops: 0,
     };
     logger.log_until_stopped(&rx, &stop);
+    // What arrived before the stop is recorded: nothing more is queued once the callbacks
+    // are gone, then the queue is logged to its end.
+    drop((subs, info, exit));
+    logger.drain(&rx);
     logger.finish()
 }
 
@@ -173,11 +206,13 @@ fn watch_exit(
         .map_err(|e| anyhow::anyhow!("liveliness subscriber: {e}"))
 }
 
-/// What the logging loop shares: the bridge it logs into and the counters it reports.
+/// What the logging loop shares: the sinks it logs into and the counters it reports.
 struct CellLogger<'a> {
     keys: &'a Keys,
     robot: &'a Robot,
-    bridge: Bridge,
+    sinks: Sinks,
+    /// The MCAP write that failed, which stopped the logging.
+    failed: Option<anyhow::Error>,
     web: Option<WebStatus>,
     /// Messages and queries the callbacks dropped because the queue was full.
     dropped: Arc<AtomicU64>,
@@ -203,40 +238,58 @@ impl CellLogger<'_> {
         }
     }
 
-    /// Decodes one event and logs it into the bridge (or answers the info query), warning
-    /// if the bridge fails; breaks on [`Event::Exit`].
+    /// Logs what is left in the queue (the callbacks are undeclared), unless a write failed.
+    fn drain(&mut self, rx: &Receiver<Event>) {
+        while self.failed.is_none()
+            && let Ok(event) = rx.try_recv()
+        {
+            if !matches!(event, Event::Exit) && self.handle(event).is_break() {
+                break;
+            }
+        }
+    }
+
+    /// Decodes one event and logs it into the sinks (or answers the info query), warning
+    /// if the rerun bridge fails; breaks on [`Event::Exit`] and on a failed MCAP write.
     fn handle(&mut self, event: Event) -> ControlFlow<()> {
         let (keys, rejected) = (self.keys, &self.rejected);
-        let bridge = &mut self.bridge;
-        let result = match event {
-            Event::State(b) => {
-                decode(&b, &keys.twin_state(), rejected).map(|s: JointState| bridge.state(&s))
-            }
-            Event::Setpoint(b) => {
-                decode(&b, &keys.setpoint(), rejected).map(|s: Setpoint| bridge.setpoint(&s))
-            }
+        let decoded = match event {
+            Event::State(b) => decode(&b, &keys.twin_state(), rejected).map(Decoded::State),
+            Event::Setpoint(b) => decode(&b, &keys.setpoint(), rejected).map(Decoded::Setpoint),
             Event::Plan(b) => decode(&b, &keys.active_plan(), rejected)
                 // Drawn only if this robot can reach it (the controller checks the same).
                 .filter(|p: &Plan| plan_in_reach(p, keys, self.robot, rejected))
-                .map(|p| bridge.plan(&p)),
+                .map(Decoded::Plan),
             Event::Record(b) => {
-                decode(&b, &keys.run_records(), rejected).map(|r: RunRecord| bridge.record(&r))
+                decode(&b, &keys.run_records(), rejected).map(|r| Decoded::Record(Box::new(r)))
             }
-            Event::Status(b) => decode(&b, &keys.optimizer_status(), rejected)
-                .map(|s: OptimizerStatus| bridge.optimizer(&s)),
-            Event::Residual(b) => decode(&b, &keys.shadow_residual(), rejected)
-                .map(|r: ShadowResidual| bridge.residual(&r)),
-            Event::Alarm(b) => {
-                decode(&b, &keys.shadow_alarm(), rejected).map(|a: ShadowAlarm| bridge.alarm(&a))
+            Event::Status(b) => decode(&b, &keys.optimizer_status(), rejected).map(Decoded::Status),
+            Event::Residual(b) => {
+                decode(&b, &keys.shadow_residual(), rejected).map(Decoded::Residual)
             }
+            Event::Alarm(b) => decode(&b, &keys.shadow_alarm(), rejected).map(Decoded::Alarm),
             Event::Info(query) => {
                 self.reply_info(&query);
                 None
             }
             Event::Exit => return ControlFlow::Break(()),
         };
-        if let Some(Err(e)) = result {
+        let Some(decoded) = decoded else {
+            return ControlFlow::Continue(());
+        };
+        if let Some(Err(e)) = self.sinks.rerun.as_mut().map(|b| decoded.log_rerun(b)) {
             tracing::warn!("{e}");
+        }
+        let period = self.sinks.period;
+        if let Some(Err(e)) = self
+            .sinks
+            .mcap
+            .as_mut()
+            .map(|m| decoded.log_mcap(m, period))
+        {
+            tracing::error!("{e:#}: recording stopped");
+            self.failed = Some(e);
+            return ControlFlow::Break(());
         }
         ControlFlow::Continue(())
     }
@@ -244,7 +297,7 @@ impl CellLogger<'_> {
     /// Answers an info query with the counters so far.
     fn reply_info(&self, query: &Query) {
         let stats = ViewerStats {
-            states: self.bridge.logged_states,
+            states: self.sinks.logged_states(),
             dropped: self.dropped.load(Ordering::Relaxed),
             rejected: self.rejected.count(),
         };
@@ -260,15 +313,62 @@ impl CellLogger<'_> {
         }
     }
 
-    /// Finishes the recording and returns the final counters (drops read after the flush).
+    /// Finishes the recordings and returns the final counters (drops read after the
+    /// flush), or the MCAP write that failed.
     fn finish(self) -> anyhow::Result<ViewerStats> {
-        let states = self.bridge.logged_states;
-        self.bridge.finish()?;
+        if let Some(e) = self.failed {
+            return Err(e);
+        }
+        let states = self.sinks.logged_states();
+        if let Some(bridge) = self.sinks.rerun {
+            bridge.finish()?;
+        }
+        if let Some(mcap) = self.sinks.mcap {
+            mcap.finish()?;
+        }
         Ok(ViewerStats {
             states,
             dropped: self.dropped.load(Ordering::Relaxed),
             rejected: self.rejected.count(),
         })
+    }
+}
+
+/// A message of the cell, decoded and checked.
+enum Decoded {
+    State(JointState),
+    Setpoint(Setpoint),
+    Plan(Plan),
+    Record(Box<RunRecord>),
+    Status(OptimizerStatus),
+    Residual(ShadowResidual),
+    Alarm(ShadowAlarm),
+}
+
+impl Decoded {
+    fn log_rerun(&self, bridge: &mut Bridge) -> anyhow::Result<()> {
+        match self {
+            Decoded::State(s) => bridge.state(s),
+            Decoded::Setpoint(s) => bridge.setpoint(s),
+            Decoded::Plan(p) => bridge.plan(p),
+            Decoded::Record(r) => bridge.record(r),
+            Decoded::Status(s) => bridge.optimizer(s),
+            Decoded::Residual(r) => bridge.residual(r),
+            Decoded::Alarm(a) => bridge.alarm(a),
+        }
+    }
+
+    /// Residuals have no ROS type and no JSON form: not recorded to MCAP.
+    fn log_mcap(&self, mcap: &mut McapRecorder, period: f64) -> anyhow::Result<()> {
+        match self {
+            Decoded::State(s) => mcap.state(s),
+            Decoded::Setpoint(s) => mcap.setpoint(s, period),
+            Decoded::Plan(p) => mcap.plan(p),
+            Decoded::Record(r) => mcap.record(r),
+            Decoded::Status(s) => mcap.optimizer(s),
+            Decoded::Residual(_) => Ok(()),
+            Decoded::Alarm(a) => mcap.alarm(a),
+        }
     }
 }
 

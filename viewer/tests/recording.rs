@@ -15,8 +15,7 @@ use octotwin_core::tasks::{self, TaskKind};
 use octotwin_core::{Component, Robot};
 use zenoh::Wait;
 
-#[path = "../../tests/common/mod.rs"]
-mod common;
+use octotwin_testkit as common;
 
 /// Rows per entity path in an `.rrd` file.
 fn rows_per_entity(path: &Path) -> HashMap<String, usize> {

@@ -19,9 +19,8 @@ use octotwin_core::{Component, Message, Robot};
 use octotwin_viewer::bridge::{ALARM_COLOR, LEFT_ARM_COLOR, RIGHT_ARM_COLOR};
 use zenoh::Wait;
 
-#[path = "../../tests/common/mod.rs"]
-mod common;
 use common::{bless_picture, scratch};
+use octotwin_testkit as common;
 
 /// The served viewer's ports.
 struct Ports {

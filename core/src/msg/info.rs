@@ -1,4 +1,4 @@
-//! What each component answers in the `config` of its `info` ([`super::ComponentInfo`]):
+//! What each component answers on its `info` key: [`ComponentInfo`], and in its `config`
 //! one struct per component, written by it and read back through the same struct by the
 //! launcher, the fleet page and the tests. Counters and the figures other processes use are
 //! typed; a component's own settings that only people read (the twin's friction model,
@@ -10,8 +10,104 @@ use std::time::Duration;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use super::RealtimeMeasures;
+use super::Message;
 use crate::histogram::Spread;
+use crate::robot::{JOINTS, Robot};
+
+/// Summary of one joint in [`ComponentInfo`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct JointInfo {
+    /// Joint name, `left_1` … `right_4`: the one scheme of the URDF, the viewer's entity
+    /// paths and the reports.
+    pub name: String,
+    /// What the joint's drive is called in the drive table (`shoulder`); empty from a
+    /// component built before this field.
+    #[serde(default)]
+    pub drive: String,
+    /// Position limits, rad.
+    pub lower: f64,
+    /// Upper position limit, rad.
+    pub upper: f64,
+    /// Velocity limit, rad/s.
+    pub velocity_limit: f64,
+    /// Current limit, A.
+    pub current_limit: f64,
+    /// Gear ratio.
+    pub gear: f64,
+}
+
+/// The real-time measures a twin or controller took at start-up (in its `info`).
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct RealtimeMeasures {
+    /// SCHED_FIFO priority of the loop thread, if taken.
+    pub fifo_priority: Option<u8>,
+    /// SCHED_FIFO priority of Zenoh's threads, if taken.
+    pub zenoh_priority: Option<u8>,
+    /// Whether all memory is locked (`mlockall`).
+    pub memory_locked: bool,
+    /// CPUs the process is pinned to (empty: not pinned).
+    pub cpus: Vec<usize>,
+    /// The measures the host refused, each with why and what it costs.
+    pub refused: Vec<String>,
+}
+
+/// Reply of every component's `info` queryable. JSON.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct ComponentInfo {
+    /// Schema version.
+    pub schema: u16,
+    /// Component name.
+    pub component: String,
+    /// Crate version.
+    pub version: String,
+    /// Cell name.
+    pub cell: String,
+    /// Component-specific configuration and live counters: one of [`TwinInfo`],
+    /// [`ControllerInfo`], [`ViewerInfo`], [`ShadowInfo`] (read it with
+    /// [`ComponentInfo::config_as`]); `null` if the component could not serialise it (logged
+    /// there).
+    pub config: serde_json::Value,
+    /// URDF robot name.
+    pub robot: String,
+    /// The joints, ordered left 1–4, right 1–4.
+    pub joints: Vec<JointInfo>,
+}
+
+impl ComponentInfo {
+    /// The `config` as the component's info struct `T` ([`TwinInfo`], …).
+    pub fn config_as<T: serde::de::DeserializeOwned>(&self) -> Result<T, crate::DecodeError> {
+        serde_json::from_value(self.config.clone()).map_err(|e| crate::DecodeError::Invalid {
+            kind: Self::KIND,
+            reason: format!("{} info: {e}", self.component),
+        })
+    }
+
+    /// Info of `component` running `robot`, with its own configuration.
+    pub fn new(component: &str, cell: &str, robot: &Robot, config: serde_json::Value) -> Self {
+        let joints = (0..JOINTS)
+            .map(|j| JointInfo {
+                name: crate::robot::joint_name(j),
+                drive: robot.drives[j].name.clone(),
+                lower: robot.limits[j].lower,
+                upper: robot.limits[j].upper,
+                velocity_limit: robot.limits[j].velocity,
+                current_limit: robot.drives[j].current_limit,
+                gear: robot.drives[j].gear,
+            })
+            .collect();
+        ComponentInfo {
+            schema: ComponentInfo::VERSION,
+            component: component.into(),
+            version: env!("CARGO_PKG_VERSION").into(),
+            cell: cell.into(),
+            config,
+            robot: robot.name.clone(),
+            joints,
+        }
+    }
+}
+
+wire_message!(ComponentInfo, Json, version 3, oldest 1);
 
 /// How the twin advances time.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
@@ -23,8 +119,10 @@ pub enum Clock {
     Realtime,
 }
 
-/// Options of the twin node (`node` in its info).
+/// Options of the twin node (`node` in its info). Fields missing from an older twin's info
+/// take their defaults.
 #[derive(Clone, Debug, Serialize, Deserialize, JsonSchema)]
+#[serde(default)]
 pub struct TwinNode {
     /// Lockstep or real time.
     pub clock: Clock,
@@ -52,6 +150,15 @@ pub struct TwinNode {
     pub spin: Duration,
     /// The real-time measures taken at start-up.
     pub realtime: RealtimeMeasures,
+    /// Real time, paced (`--pace`): with the drives on, a period is never integrated before
+    /// the command answering the last state has arrived, so a stall of the host stretches
+    /// simulated time instead of starving the plant of commands; the watchdog is then the
+    /// wall-clock `paced_timeout`, not `watchdog_periods`.
+    pub paced: bool,
+    /// Paced: a protective stop when no command has come for this long (seconds on the wire).
+    #[serde(with = "secs")]
+    #[schemars(with = "f64")]
+    pub paced_timeout: Duration,
 }
 
 impl Default for TwinNode {
@@ -65,6 +172,8 @@ impl Default for TwinNode {
             drop_seed: 0,
             spin: Duration::from_micros(200),
             realtime: RealtimeMeasures::default(),
+            paced: false,
+            paced_timeout: Duration::from_millis(200),
         }
     }
 }
@@ -83,8 +192,10 @@ mod secs {
     }
 }
 
-/// The twin's counters (`stats` in its info, and in its log when it stops).
+/// The twin's counters (`stats` in its info, and in its log when it stops). Counters missing
+/// from an older twin's info read as zero.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(default)]
 pub struct TwinStats {
     /// Control periods integrated.
     pub steps: u64,
@@ -156,6 +267,14 @@ pub struct TwinStats {
     pub publish_p99_us: f64,
     /// Maximum of that time, µs.
     pub publish_max_us: f64,
+    /// Paced: periods that began over half a period late (the command came late, or the loop
+    /// woke late) and stretched simulated time instead of being caught up.
+    pub paced_stalls: u64,
+    /// Paced: wall time those stalls added to the run, summed, µs.
+    pub paced_stretch_us: f64,
+    /// Real time: simulated time over wall time since the loop started (1 on a host that
+    /// keeps up; below 1 by the stretch of a paced twin).
+    pub realtime_factor: f64,
 }
 
 impl TwinStats {
@@ -310,100 +429,4 @@ pub struct ShadowInfo {
     pub rejected: u64,
     /// Messages dropped because the shadow's queue was full.
     pub dropped: u64,
-}
-
-/// What `octotwin-optimizer bench` prints (one JSON object on stdout), read by
-/// `octotwin bench`: plans evaluated by cells embedded in the optimiser's process.
-#[derive(Clone, Debug, Serialize, Deserialize, JsonSchema)]
-pub struct EmbeddedBench {
-    /// Simulated time of one run of the B-shape's safe start, s.
-    pub run_simulated_s: f64,
-    /// Median wall time of that run on one embedded cell, s.
-    pub run_wall_s: f64,
-    /// Runs per wall second on one cell on one thread, and on two cells on two threads.
-    pub throughput: [f64; 2],
-    /// Robust optimisations of the B-shape on K perturbed plants, one per spread.
-    pub robust: Vec<RobustBench>,
-}
-
-/// A robust optimisation against the nominal one (part of [`EmbeddedBench`]).
-#[derive(Clone, Debug, Serialize, Deserialize, JsonSchema)]
-pub struct RobustBench {
-    /// How far the plants differ from the description (the optimiser's `--spread`).
-    pub spread: String,
-    /// Plants every plan runs on.
-    pub plants: u64,
-    /// Iterations of the robust search.
-    pub runs: usize,
-    /// Wall time of the robust search, s.
-    pub wall_s: f64,
-    /// p_tot of the plan accepted on the nominal plant, s.
-    pub nominal_p_tot: f64,
-    /// p_tot of the robust plan, s.
-    pub robust_p_tot: f64,
-    /// Fresh plants (not the K) each plan was checked on.
-    pub fresh_plants: usize,
-    /// Of those, how many the nominal plan exceeded a limit on.
-    pub nominal_over: usize,
-    /// Of those, how many the robust plan exceeded a limit on.
-    pub robust_over: usize,
-}
-
-/// What `octotwin-twin bench` prints (one JSON object on stdout), read by `octotwin bench`.
-#[derive(Clone, Debug, Serialize, Deserialize, JsonSchema)]
-pub struct PhysicsBench {
-    /// Median time of one forward-dynamics evaluation of both arms, ns.
-    pub forward_dynamics_ns: f64,
-    /// Median time of one integration substep, ns.
-    pub substep_ns: f64,
-    /// Median time of one control period (10 substeps), ns.
-    pub period_ns: f64,
-    /// Median time of one shadow-twin period (prediction + observer), ns.
-    pub shadow_step_ns: f64,
-    /// The shadow twin's collision detection delays.
-    pub shadow_detection: DetectionBench,
-}
-
-/// The shadow twin's detection of simulated collisions (part of [`PhysicsBench`]).
-#[derive(Clone, Debug, Serialize, Deserialize, JsonSchema)]
-pub struct DetectionBench {
-    /// Collisions struck.
-    pub collisions: usize,
-    /// Collisions alarmed on the right joint with the right class.
-    pub detected: usize,
-    /// Collisions never alarmed.
-    pub missed: usize,
-    /// Collisions alarmed on another joint or as another class.
-    pub wrong: usize,
-    /// Each wrong alarm, described.
-    pub wrong_alarms: Vec<String>,
-    /// Detection delays of each joint's collisions, ms.
-    pub delays_ms_per_joint: Vec<Vec<f64>>,
-    /// Median detection delay, ms (none when nothing was detected).
-    pub delay_p50_ms: Option<f64>,
-    /// 90th percentile detection delay, ms.
-    pub delay_p90_ms: Option<f64>,
-    /// Maximum detection delay, ms.
-    pub delay_max_ms: Option<f64>,
-}
-
-/// What `octotwin-stream-load` prints, one JSON line each: `ready` when every client has
-/// received its first message, `done` when its standard input closed (read by
-/// `octotwin bench --web-load`).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
-#[serde(rename_all = "snake_case")]
-pub enum StreamLoadLine {
-    /// Every client is connected: what each received so far.
-    Ready(Vec<StreamCounts>),
-    /// The clients stop: what each received in all.
-    Done(Vec<StreamCounts>),
-}
-
-/// What one stream client received.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
-pub struct StreamCounts {
-    /// Messages.
-    pub messages: u64,
-    /// Their encoded bytes (the gRPC messages' protobuf encoding).
-    pub bytes: u64,
 }

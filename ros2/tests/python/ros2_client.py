@@ -10,7 +10,10 @@ detection). With --send-trajectory it instead publishes one trajectory_msgs/Join
 a publisher token of its own, as `ros2 topic pub` would. With --goal it is a
 FollowJointTrajectory action client: it sends each goal, asks for its result (held by the
 server until the run ends), counts the feedback and prints the results; --cancel asks to
-cancel the first goal. Prints one JSON object per line;
+cancel the first goal once its feedback shows it moving. With --stream it is ros2_control's
+topic hardware seen from the controller manager: it reads /robot_joint_states, then streams
+sensor_msgs/JointState position commands on /robot_joint_commands (a ramp of one joint) and
+stops. Prints one JSON object per line;
 the Rust test checks them.
 """
 
@@ -329,6 +332,15 @@ def run_goals(session, domain, goals, cancel):
         if response is None:
             continue
         if cancel and i == 0:
+            # Mid-run: once the goal's feedback shows a joint 0.02 rad from where it started.
+            until, gid = time.time() + 60.0, bytes(uuid.uuid).hex()
+
+            def moved():
+                fb = feedback.get(gid, [])
+                return fb and max(abs(a - b) for a, b in zip(
+                    fb[-1]["actual"]["positions"], fb[0]["actual"]["positions"])) >= 0.02
+            while not moved() and time.time() < until:
+                time.sleep(0.005)
             info = T["action_msgs/msg/GoalInfo"](goal_id=uuid, stamp=response.stamp)
             key = action_key(domain, "cancel_goal", "action_msgs::srv::dds_::CancelGoal_",
                              SERVICE_HASHES["cancel_goal"])
@@ -347,6 +359,85 @@ def run_goals(session, domain, goals, cancel):
               "statuses": sorted({st for array in statuses for (g, st) in array if g == gid})})
     for s in subs:
         s.undeclare()
+
+
+def stream(session, domain, spec, timeout):
+    """Reads /robot_joint_states, then streams a ramp of one joint on /robot_joint_commands
+    from its present angle by spec["delta"] over spec["seconds"] at spec["rate"] Hz (as
+    joint_state_topic_hardware_interface publishes its commands), holds the end until the
+    state is within spec["reach"] rad of it (at most spec["hold"] s), then stops and keeps
+    reading the states for spec["after"] s. With spec["quiet"] the states are not read
+    during the ramp."""
+    # Kept raw with their arrival, decoded afterwards: decoding thousands of lockstep states
+    # a second would take the CPU the cell runs on.
+    states, first = [], threading.Event()
+
+    def on_state(sample):
+        states.append((time.time_ns(), sample.payload.to_bytes(), sample.attachment is not None))
+        first.set()
+
+    def decoded(raw):
+        return plain(STORE.deserialize_cdr(raw, JOINT_STATE))
+
+    sub = session.declare_subscriber(data_key(domain, "/robot_joint_states", JOINT_STATE),
+                                     on_state)
+    if not first.wait(timeout):
+        emit({"error": "no /robot_joint_states"})
+        sys.exit(1)
+    latest = decoded(states[-1][1])
+    if spec.get("quiet"):
+        sub.undeclare()
+    names = latest["name"]
+    joint = names.index(spec["joint"])
+    start = latest["position"][joint]
+    key = data_key(domain, "/robot_joint_commands", JOINT_STATE)
+    zid = str(session.zid())
+    token = (f"@ros2_lv/{domain}/{zid}/0/2/MP/%/%/controller_manager/%robot_joint_commands/"
+             + "/".join(key.split("/")[-2:]) + "/::,1:,:,:,,")
+    live = session.liveliness().declare_token(token)
+    publisher = session.declare_publisher(key)
+    time.sleep(1.0)  # let the bridge's subscription be known before the first command
+    gid, n = secrets.token_bytes(16), int(spec["seconds"] * spec["rate"])
+    end = start + spec["delta"]
+
+    def send(k, position):
+        value = {"header": {"stamp": {"sec": 0, "nanosec": 0}, "frame_id": ""},
+                 "name": [spec["joint"]], "position": [position], "velocity": [], "effort": []}
+        payload = bytes(STORE.serialize_cdr(build(JOINT_STATE, value), JOINT_STATE))
+        sent = time.time_ns()
+        att = (k + 1).to_bytes(8, "little") + sent.to_bytes(8, "little") + bytes([16]) + gid
+        publisher.put(payload, attachment=att)
+        time.sleep(1.0 / spec["rate"])
+        return sent
+
+    for k in range(n + 1):
+        sent = send(k, start + spec["delta"] * k / n)
+    # Then the end is held, as a trajectory controller holds its goal, until the state is
+    # within spec["reach"] of it (a lockstep twin may run slower than the wall clock).
+    if spec.get("quiet"):
+        sub = session.declare_subscriber(
+            data_key(domain, "/robot_joint_states", JOINT_STATE), on_state)
+    k, until = n + 1, time.time() + spec["hold"]
+    while time.time() < until:
+        if abs(decoded(states[-1][1])["position"][joint] - end) < spec["reach"]:
+            break
+        sent, k = send(k, end), k + 1
+    emit({"streamed": k, "joint": spec["joint"], "start": start, "end": end,
+          "last_sent_ns": sent})
+    time.sleep(spec["after"])
+    sub.undeclare()
+    live.undeclare()
+    if not all(attached for _, _, attached in states):
+        emit({"bad_attachment": "robot_joint_states", "why": "missing"})
+    messages = [(t, decoded(raw)) for t, raw, _ in states]
+    full = all(len(m["name"]) == 8 and len(m["position"]) == 8 and len(m["velocity"]) == 8
+               and len(m["effort"]) == 8 for _, m in messages)
+    # The drives went off (every effort, a joint torque from the drive currents, zero) at
+    # the first such state after the last command: how long after it, s.
+    off = [t for t, m in messages
+           if t > sent and len(m["effort"]) == 8 and all(abs(e) < 1e-3 for e in m["effort"])]
+    emit({"robot_joint_states": len(states), "full": full, "names": names,
+          "stopped_after_s": (off[0] - sent) * 1e-9 if off else None})
 
 
 def alarm(session, domain, timeout):
@@ -381,6 +472,8 @@ def main():
                     help="a FollowJointTrajectory goal (repeatable)")
     ap.add_argument("--cancel", action="store_true", help="ask to cancel the first goal")
     ap.add_argument("--alarm", action="store_true", help="also wait for one /octotwin/alarms")
+    ap.add_argument("--stream", metavar="JSON",
+                    help='stream a ramp: {"joint", "delta", "seconds", "rate", "after"}')
     args = ap.parse_args()
     global NAMESPACE
     NAMESPACE = args.namespace
@@ -390,6 +483,9 @@ def main():
     conf.insert_json5("connect/endpoints", json.dumps(args.connect))
     conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
     with zenoh.open(conf) as session:
+        if args.stream:
+            stream(session, args.domain, json.loads(args.stream), args.timeout)
+            return
         if args.goal:
             run_goals(session, args.domain, [json.loads(g) for g in args.goal], args.cancel)
             return

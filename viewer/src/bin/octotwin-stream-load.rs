@@ -5,7 +5,7 @@
 //! `ReadMessages`) and counts the messages and their encoded bytes; unlike a browser it does
 //! not decode or render them, so the measured cost is the serving host's alone. When every
 //! client has received its first message it prints a `ready` line; when its standard input
-//! closes, a `done` line (`octotwin_core::msg::StreamLoadLine`), and exits.
+//! closes, a `done` line (`octotwin_core::bench::StreamLoadLine`), and exits.
 
 use std::io::Read as _;
 use std::sync::Arc;
@@ -13,7 +13,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use clap::Parser;
-use octotwin_core::msg::{StreamCounts, StreamLoadLine};
+use octotwin_core::bench::{StreamCounts, StreamLoadLine};
 use prost::Message as _;
 use re_protos::sdk_comms::v1alpha1::ReadMessagesRequest;
 use re_protos::sdk_comms::v1alpha1::message_proxy_service_client::MessageProxyServiceClient;

@@ -1,6 +1,7 @@
 //! The shadow twin's core: follows a robot from its measured states and the commands it was
 //! sent, predicts each next state, and says when the robot stops behaving like its model.
-//! No networking here: [`crate::shadow_node`] puts this on Zenoh.
+//! No networking here: [`node`] puts this on Zenoh, [`replay`] feeds it a recorded bag and
+//! [`exercise`] a simulated robot in process.
 //!
 //! Per state k (period T), with v_k the encoder velocity (mean over [k−1, k]):
 //! - **Prediction.** The nominal plant, started from state k−1 (velocity extrapolated to
@@ -61,6 +62,9 @@ use crate::plant::{DriveInput, Plant, PlantConfig, PlantState};
 use octotwin_core::dynamics::RobotModel;
 
 mod drive;
+pub mod exercise;
+pub mod node;
+pub mod replay;
 use drive::{Evidence, Window};
 
 /// Tuning of the shadow twin.
@@ -1211,8 +1215,8 @@ fn part(v: &JointVec, arm: Arm) -> [f64; ARM_JOINTS] {
 
 #[cfg(test)]
 mod tests {
+    use super::exercise::exercise;
     use super::*;
-    use crate::exercise::exercise;
     use crate::fault::{Fault, FaultKind};
 
     #[test]

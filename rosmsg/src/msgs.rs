@@ -1,6 +1,7 @@
 //! The ROS 2 message types the bridge speaks, field for field as in their Jazzy `.msg`
 //! definitions (field names too, so their JSON is what `rosbags` builds them from), each with
-//! its CDR layout and, for the topic types, the Jazzy type name and RIHS01 type hash.
+//! its CDR layout and, for the topic types, the Jazzy type name and RIHS01 type hash; the
+//! types recorded to MCAP also carry their `.msg` text ([`Definition`]).
 
 use serde::{Deserialize, Serialize};
 
@@ -36,6 +37,42 @@ pub trait RosMessage: Cdr {
         Ok(msg)
     }
 }
+
+/// One `.msg` definition: the type's `package/Name` and its fields, one a line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct MsgDef {
+    /// `package/Name`, as a nested field names the type.
+    pub name: &'static str,
+    /// The fields (Jazzy's, without comments or constants).
+    pub text: &'static str,
+}
+
+/// A topic type whose `.msg` definition travels with it: an MCAP `ros2msg` schema.
+pub trait Definition: RosMessage {
+    /// The type's own definition, then every type it nests, each once.
+    const DEFINITIONS: &'static [MsgDef];
+
+    /// The `ros2msg` schema text (as rosbag2 writes it): the type's own fields, then for each
+    /// nested type a line of 80 `=`, `MSG: package/Name` and its fields.
+    fn schema_text() -> String {
+        let mut parts = Self::DEFINITIONS.iter();
+        let mut text = parts.next().map(|d| d.text.to_string()).unwrap_or_default();
+        for d in parts {
+            text.push_str(&"=".repeat(80));
+            text.push_str(&format!("\nMSG: {}\n{}", d.name, d.text));
+        }
+        text
+    }
+}
+
+const TIME_MSG: MsgDef = MsgDef {
+    name: "builtin_interfaces/Time",
+    text: "int32 sec\nuint32 nanosec\n",
+};
+const HEADER_MSG: MsgDef = MsgDef {
+    name: "std_msgs/Header",
+    text: "builtin_interfaces/Time stamp\nstring frame_id\n",
+};
 
 /// `builtin_interfaces/msg/Time`: seconds and nanoseconds since an epoch.
 #[derive(
@@ -153,6 +190,18 @@ impl RosMessage for JointState {
         "RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e";
 }
 
+impl Definition for JointState {
+    const DEFINITIONS: &'static [MsgDef] = &[
+        MsgDef {
+            name: "sensor_msgs/JointState",
+            text: "std_msgs/Header header\nstring[] name\nfloat64[] position\n\
+                   float64[] velocity\nfloat64[] effort\n",
+        },
+        HEADER_MSG,
+        TIME_MSG,
+    ];
+}
+
 /// `std_msgs/msg/String`.
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct StringMsg {
@@ -175,6 +224,13 @@ impl RosMessage for StringMsg {
     const TYPE_NAME: &'static str = "std_msgs/msg/String";
     const TYPE_HASH: &'static str =
         "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18";
+}
+
+impl Definition for StringMsg {
+    const DEFINITIONS: &'static [MsgDef] = &[MsgDef {
+        name: "std_msgs/String",
+        text: "string data\n",
+    }];
 }
 
 /// `geometry_msgs/msg/Vector3`.
@@ -289,6 +345,34 @@ impl RosMessage for TfMessage {
     const TYPE_NAME: &'static str = "tf2_msgs/msg/TFMessage";
     const TYPE_HASH: &'static str =
         "RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087";
+}
+
+impl Definition for TfMessage {
+    const DEFINITIONS: &'static [MsgDef] = &[
+        MsgDef {
+            name: "tf2_msgs/TFMessage",
+            text: "geometry_msgs/TransformStamped[] transforms\n",
+        },
+        MsgDef {
+            name: "geometry_msgs/TransformStamped",
+            text: "std_msgs/Header header\nstring child_frame_id\n\
+                   geometry_msgs/Transform transform\n",
+        },
+        HEADER_MSG,
+        TIME_MSG,
+        MsgDef {
+            name: "geometry_msgs/Transform",
+            text: "geometry_msgs/Vector3 translation\ngeometry_msgs/Quaternion rotation\n",
+        },
+        MsgDef {
+            name: "geometry_msgs/Vector3",
+            text: "float64 x\nfloat64 y\nfloat64 z\n",
+        },
+        MsgDef {
+            name: "geometry_msgs/Quaternion",
+            text: "float64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1\n",
+        },
+    ];
 }
 
 /// `trajectory_msgs/msg/JointTrajectoryPoint`.
@@ -505,6 +589,28 @@ mod tests {
         );
         assert_eq!(Time::from_secs(f64::NAN), None);
         assert_eq!(Time::from_secs(3e9), None);
+    }
+
+    #[test]
+    fn schema_texts_chain_the_nested_definitions_as_rosbag2_does() {
+        let js = JointState::schema_text();
+        assert!(
+            js.starts_with("std_msgs/Header header\nstring[] name\n"),
+            "{js}"
+        );
+        let sep = format!("{}\nMSG: ", "=".repeat(80));
+        assert_eq!(js.matches(&sep).count(), 2, "{js}");
+        assert!(js.contains(&format!(
+            "{sep}std_msgs/Header\nbuiltin_interfaces/Time stamp\n"
+        )));
+        let tf = TfMessage::schema_text();
+        for nested in ["TransformStamped", "Transform\n", "Vector3", "Quaternion"] {
+            assert!(
+                tf.contains(&format!("{sep}geometry_msgs/{nested}")),
+                "{nested}: {tf}"
+            );
+        }
+        assert_eq!(StringMsg::schema_text(), "string data\n");
     }
 
     #[test]

@@ -1,5 +1,5 @@
 //! The shadow twin on Zenoh (`octotwin-twin --shadow`): subscribes to a cell's states,
-//! commands and active plan, runs [`crate::shadow::Shadow`] on them and publishes residuals
+//! commands and active plan, runs [`super::Shadow`] on them and publishes residuals
 //! and alarms. It never publishes on a command, plan or reset key.
 //!
 //! The states may come from the plant twin or from a real robot's driver publishing the same
@@ -24,7 +24,7 @@ use zenoh::qos::CongestionControl;
 use zenoh::query::{Query, Queryable};
 use zenoh::{Session, Wait};
 
-use crate::shadow::Shadow;
+use super::Shadow;
 
 /// How long a state waits for the command of its period.
 pub const COMMAND_WAIT: Duration = Duration::from_millis(20);

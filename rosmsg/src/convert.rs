@@ -1,6 +1,7 @@
 //! From octotwin's messages to ROS 2's, without I/O: a twin state becomes a
-//! `sensor_msgs/JointState` and a `tf2_msgs/TFMessage`; [`Decimator`] thins the stream to a
-//! rate in the twin's own time.
+//! `sensor_msgs/JointState` and a `tf2_msgs/TFMessage` (what the ROS 2 bridge publishes and
+//! the viewer records to MCAP); [`Decimator`] thins the stream to a rate in the twin's own
+//! time.
 
 use anyhow::{Context, ensure};
 use nalgebra::{Rotation3, UnitQuaternion};

@@ -12,7 +12,7 @@ use octotwin_core::msg::{ControllerInfo, RealtimeMeasures, RunOutcome, TwinInfo,
 use octotwin_core::process::{ChildGuard, ChildLog, LocalCell, LocalLink, sibling_binary};
 use octotwin_core::tasks::TaskKind;
 
-use super::bench::{Table, info_of, open, run_task};
+use super::measure::{Table, info_of, open, run_task};
 
 /// One way of running the real-time cell.
 pub struct Setup {
@@ -20,6 +20,8 @@ pub struct Setup {
     pub label: String,
     /// Arguments given to both twin and controller.
     pub args: Vec<String>,
+    /// Arguments given to the twin only.
+    pub twin_args: Vec<String>,
     /// How the two processes are linked.
     pub link: LocalLink,
 }
@@ -29,8 +31,14 @@ impl Setup {
         Setup {
             label: label.into(),
             args: args.iter().map(|a| a.to_string()).collect(),
+            twin_args: Vec::new(),
             link,
         }
+    }
+
+    /// Whether the twin of this setup is paced.
+    fn paced(&self) -> bool {
+        self.twin_args.iter().any(|a| a == "--pace")
     }
 
     /// The bench's two real-time setups: the default scheduler, and the real-time measures
@@ -43,8 +51,8 @@ impl Setup {
     }
 
     /// The soak's setups: the standard two, the measures with Zenoh's threads one below the
-    /// loop's priority, over unix sockets, and (on a host with a core to spare) the cell pinned to
-    /// the last CPU as well.
+    /// loop's priority, over unix sockets, (on a host with a core to spare) the cell pinned to
+    /// the last CPU as well, and that best hard setup with a paced twin.
     pub fn soak() -> Vec<Setup> {
         let mut setups = Setup::standard();
         setups.push(Setup::new(
@@ -63,6 +71,19 @@ impl Setup {
             setups.push(Setup {
                 label: format!("real-time measures, unix sockets, --cpu {last}"),
                 args: vec!["--cpu".into(), last],
+                twin_args: Vec::new(),
+                link: LocalLink::Unix,
+            });
+        }
+        let best = setups.last().map(|s| (s.label.clone(), s.args.clone()));
+        if let Some((label, args)) = best {
+            setups.push(Setup {
+                label: format!(
+                    "paced twin, {}",
+                    label.trim_start_matches("real-time measures, ")
+                ),
+                args,
+                twin_args: vec!["--pace".into()],
                 link: LocalLink::Unix,
             });
         }
@@ -121,6 +142,18 @@ pub(super) fn measure(
         show(o.twin.period()),
         "nominal 1000 µs",
     );
+    if setup.paced() {
+        t.row(
+            &format!("paced: real-time factor; stalls absorbed{mode}"),
+            format!(
+                "{:.4}; {} stalls, {:.1} ms stretched",
+                o.twin.realtime_factor,
+                o.twin.paced_stalls,
+                o.twin.paced_stretch_us / 1e3
+            ),
+            "goal: every run completed, factor ≥ 0.99",
+        );
+    }
     if soak {
         stage_rows(t, &o, &mode)?;
     }
@@ -219,7 +252,12 @@ fn run_for(dir: &Path, secs: f64, setup: &Setup) -> anyhow::Result<Outcome> {
 
 /// A real-time twin and a controller of `setup`, silent.
 fn realtime_cell(dir: &Path, cell: &str, setup: &Setup) -> anyhow::Result<LocalCell> {
-    let twin = [vec!["--realtime".to_string()], setup.args.clone()].concat();
+    let twin = [
+        vec!["--realtime".to_string()],
+        setup.args.clone(),
+        setup.twin_args.clone(),
+    ]
+    .concat();
     let controller = [vec!["--realtime".into()], setup.args.clone()].concat();
     octotwin_core::process::spawn_local_linked(
         cell,

@@ -7,8 +7,8 @@ use octotwin_core::Message;
 use octotwin_core::msg::{JointCommand, JointState, ResetRequest, ShadowAlarm};
 use octotwin_core::robot::{JOINTS, JointVec, Robot};
 
+use super::{Shadow, ShadowConfig};
 use crate::fault::Fault;
-use crate::shadow::{Shadow, ShadowConfig};
 use crate::sim::{Sim, SimConfig};
 use octotwin_core::dynamics::RobotModel;
 
@@ -109,7 +109,7 @@ fn computed_torque(robot: &Robot, model: &RobotModel, s: &JointState, t: f64) ->
 /// swing, a torque step of 20 % of the joint's peak torque, sensor noise on):
 /// median, 90th percentile and maximum delay from onset to alarm (ms), and how many were
 /// missed or alarmed with another class or joint within 100 ms.
-pub fn detection_latency(robot: &Robot) -> octotwin_core::msg::DetectionBench {
+pub fn detection_latency(robot: &Robot) -> octotwin_core::bench::DetectionBench {
     let mut delays = Vec::new();
     let mut per_joint = vec![Vec::new(); JOINTS];
     let (mut missed, mut wrong) = (0, Vec::new());
@@ -152,7 +152,7 @@ pub fn detection_latency(robot: &Robot) -> octotwin_core::msg::DetectionBench {
             .get(((delays.len() as f64 - 1.0) * p).round() as usize)
             .copied()
     };
-    octotwin_core::msg::DetectionBench {
+    octotwin_core::bench::DetectionBench {
         collisions: 3 * JOINTS,
         detected: delays.len(),
         missed,
