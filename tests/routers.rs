@@ -16,7 +16,7 @@ use std::time::Duration;
 
 use octotwin_core::client::{CellClient, SubmitError};
 use octotwin_core::msg::{JointCommand, RunOutcome};
-use octotwin_core::process::{ChildGuard, free_loopback_port, sibling_binary};
+use octotwin_core::process::{ChildGuard, await_listening, free_loopback_port, sibling_binary};
 use octotwin_core::tasks::{self, TaskKind};
 use octotwin_core::{Component, JOINTS, Keys, Message, Robot};
 use zenoh::{Config, Session, Wait};
@@ -84,14 +84,7 @@ fn router(dir: &Path) -> (ChildGuard, String) {
         .spawn()
         .unwrap();
     // A client gives up at once when its router is not there yet.
-    let deadline = std::time::Instant::now() + Duration::from_secs(30);
-    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
-        assert!(
-            std::time::Instant::now() < deadline,
-            "the router never listened"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    await_listening(([127, 0, 0, 1], port).into(), Duration::from_secs(30)).unwrap();
     (ChildGuard(child), endpoint)
 }
 

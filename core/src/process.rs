@@ -2,6 +2,7 @@
 
 use std::path::PathBuf;
 use std::process::{Child, ExitStatus};
+use std::time::{Duration, Instant};
 
 /// Path of a binary built in the same target directory as the running executable (the
 /// launcher's siblings, or for a test in `target/<profile>/deps` the binaries one level up).
@@ -49,6 +50,25 @@ pub fn free_loopback_port() -> std::io::Result<u16> {
     Ok(std::net::TcpListener::bind("127.0.0.1:0")?
         .local_addr()?
         .port())
+}
+
+/// Waits up to `within` for a server to accept TCP connections at `addr` (an unspecified
+/// address is tried on loopback). A Zenoh client gives up at once when its router or peer is
+/// not listening yet, so whoever starts a server and then its clients waits here between.
+pub fn await_listening(addr: std::net::SocketAddr, within: Duration) -> anyhow::Result<()> {
+    let mut addr = addr;
+    if addr.ip().is_unspecified() {
+        addr.set_ip(std::net::IpAddr::from([127, 0, 0, 1]));
+    }
+    let deadline = Instant::now() + within;
+    while std::net::TcpStream::connect_timeout(&addr, Duration::from_millis(200)).is_err() {
+        anyhow::ensure!(
+            Instant::now() < deadline,
+            "nothing answers at {addr} after {within:?}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    Ok(())
 }
 
 /// Component processes started on one host on private loopback ports, found by the

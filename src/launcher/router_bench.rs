@@ -7,7 +7,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use octotwin_core::msg::TwinInfo;
-use octotwin_core::process::{ChildGuard, free_loopback_port, sibling_binary};
+use octotwin_core::process::{ChildGuard, await_listening, free_loopback_port, sibling_binary};
 use octotwin_core::session::{Mode, ZenohArgs};
 use octotwin_core::tasks::TaskKind;
 use octotwin_core::{Component, Keys};
@@ -87,7 +87,8 @@ fn behind_router(dir: &Path, cells: usize) -> anyhow::Result<(f64, f64)> {
         &config,
         "{ mode: \"router\", scouting: { multicast: { enabled: false } } }\n",
     )?;
-    let endpoint = format!("tcp/127.0.0.1:{}", free_loopback_port()?);
+    let port = free_loopback_port()?;
+    let endpoint = format!("tcp/127.0.0.1:{port}");
     let router = ChildGuard(
         Command::new(sibling_binary("octotwin")?)
             .args(["router", "-c"])
@@ -97,6 +98,8 @@ fn behind_router(dir: &Path, cells: usize) -> anyhow::Result<(f64, f64)> {
             .stderr(Stdio::null())
             .spawn()?,
     );
+    // The cells' processes are its clients, which give up at once when it is not there yet.
+    await_listening(([127, 0, 0, 1], port).into(), Duration::from_secs(30))?;
     let mut children = Vec::new();
     let mut sessions = Vec::new();
     for c in 0..cells {

@@ -14,12 +14,14 @@
 //! itself allows only localhost, 127.0.0.1 and rerun.io. Neither server authenticates: both
 //! are read-only views of the cell, bound where `--serve-web` says (see docs/viewer.md).
 
-use std::net::{IpAddr, SocketAddr, TcpListener, TcpStream};
+use std::net::{IpAddr, SocketAddr, TcpListener};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{self, Sender};
 use std::time::{Duration, Instant};
 
+use anyhow::Context;
+use octotwin_core::process::await_listening;
 use re_web_viewer_server::WebViewerServer;
 use rerun::grpc_server::GrpcServerSink;
 use rerun::log::{ChunkBatcherConfig, LogMsg};
@@ -105,7 +107,8 @@ impl WebArgs {
             ..Default::default()
         };
         let sink = GrpcServerSink::new(&web.ip().to_string(), self.grpc_port, options)?;
-        await_listening(stream)?;
+        await_listening(stream, Duration::from_secs(2))
+            .context("the stream's server does not answer")?;
         let stream_url = format!("rerun+http://{host}:{}/proxy", self.grpc_port);
         let url = format!("{origin}/?url={}", percent_encode(&stream_url));
         Ok(Some((
@@ -113,22 +116,6 @@ impl WebArgs {
             QueuedSink::new(sink)?,
         )))
     }
-}
-
-/// Waits up to 2 s for a server to accept connections at `addr` (0.0.0.0: on loopback).
-fn await_listening(addr: SocketAddr) -> anyhow::Result<()> {
-    let mut addr = addr;
-    if addr.ip().is_unspecified() {
-        addr.set_ip(IpAddr::from([127, 0, 0, 1]));
-    }
-    let deadline = Instant::now() + Duration::from_secs(2);
-    while TcpStream::connect_timeout(&addr, Duration::from_millis(200)).is_err() {
-        if Instant::now() > deadline {
-            anyhow::bail!("the stream's server at {addr} does not answer");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    Ok(())
 }
 
 /// The stream's sink behind a queue of its own. Rerun's gRPC server waits for its slowest
