@@ -422,8 +422,10 @@ impl RosMessage for GoalStatusArray {
         "RIHS01_6c1684b00f177d37438febe6e709fc4e2b0d4248dca4854946f9ed8b30cda83e";
 }
 
-/// `FollowJointTrajectory_FeedbackMessage`: the goal and the joints' actual state (the
-/// desired and error points are left empty, as are the multi-DOF fields).
+/// `FollowJointTrajectory_FeedbackMessage`: the goal and, for its joints, the state's actual
+/// point, the controller's desired point of the same control period and their error
+/// (desired − actual, as joint_trajectory_controller reports it). The multi-DOF fields are
+/// empty.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct FeedbackMessage {
     /// The goal.
@@ -432,8 +434,13 @@ pub struct FeedbackMessage {
     pub header: Header,
     /// The goal's joints.
     pub joint_names: Vec<String>,
+    /// Setpoint positions, velocities and accelerations of those joints; `time_from_start`
+    /// the run's time.
+    pub desired: JointTrajectoryPoint,
     /// Positions and velocities of those joints.
     pub actual: JointTrajectoryPoint,
+    /// Desired − actual positions and velocities.
+    pub error: JointTrajectoryPoint,
 }
 
 impl Cdr for FeedbackMessage {
@@ -441,9 +448,9 @@ impl Cdr for FeedbackMessage {
         write_id(w, &self.goal_id);
         self.header.write(w);
         w.string_seq(&self.joint_names);
-        JointTrajectoryPoint::default().write(w); // desired
+        self.desired.write(w);
         self.actual.write(w);
-        JointTrajectoryPoint::default().write(w); // error
+        self.error.write(w);
         w.count(0); // multi_dof_joint_names
         for _ in 0..3 {
             // multi_dof desired, actual, error: no transforms, velocities, accelerations
@@ -455,9 +462,9 @@ impl Cdr for FeedbackMessage {
         let goal_id = read_id(r)?;
         let header = Header::read(r)?;
         let joint_names = r.string_seq("joint_names")?;
-        JointTrajectoryPoint::read(r)?;
+        let desired = JointTrajectoryPoint::read(r)?;
         let actual = JointTrajectoryPoint::read(r)?;
-        JointTrajectoryPoint::read(r)?;
+        let error = JointTrajectoryPoint::read(r)?;
         r.string_seq("multi_dof_joint_names")?;
         for _ in 0..3 {
             for field in ["transforms", "velocities", "accelerations"] {
@@ -471,7 +478,9 @@ impl Cdr for FeedbackMessage {
             goal_id,
             header,
             joint_names,
+            desired,
             actual,
+            error,
         })
     }
 }
@@ -559,9 +568,22 @@ mod tests {
         let f = FeedbackMessage {
             goal_id: [9; 16],
             joint_names: vec!["left_1".into()],
+            desired: JointTrajectoryPoint {
+                positions: vec![0.52],
+                velocities: vec![0.12],
+                accelerations: vec![1.5],
+                time_from_start: Duration { sec: 1, nanosec: 5 },
+                ..JointTrajectoryPoint::default()
+            },
             actual: JointTrajectoryPoint {
                 positions: vec![0.5],
                 velocities: vec![0.1],
+                ..JointTrajectoryPoint::default()
+            },
+            error: JointTrajectoryPoint {
+                positions: vec![0.02],
+                velocities: vec![0.02],
+                time_from_start: Duration { sec: 1, nanosec: 5 },
                 ..JointTrajectoryPoint::default()
             },
             ..FeedbackMessage::default()

@@ -12,9 +12,15 @@
 //! if the run had already ended), and its result, when the aborted run's record comes, is
 //! CANCELED with the record's reason (`cancelled by …`) and SUCCESSFUL, as
 //! joint_trajectory_controller's. A cancel of an unknown goal is ERROR_UNKNOWN_GOAL_ID, of an
-//! ended one ERROR_GOAL_TERMINATED.
+//! ended one ERROR_GOAL_TERMINATED. Feedback comes with every [`FEEDBACK_EVERY`]th setpoint
+//! of the goal's run: the state of the setpoint's period (actual), the setpoint (desired) and
+//! desired − actual (error).
+
+use std::collections::VecDeque;
 
 use anyhow::anyhow;
+use octotwin_core::JointVec;
+use octotwin_core::msg::{JointState, Setpoint};
 use zenoh::liveliness::LivelinessToken;
 use zenoh::query::{Query, Queryable};
 use zenoh::{Session, Wait};
@@ -33,8 +39,16 @@ use crate::rmw::{
 /// Goals kept for `get_result` after they ended.
 const KEPT_GOALS: usize = 32;
 
-/// Feedback is published with every this many twin states of a running goal.
+/// Feedback is published for every this many twin states of a running goal.
 pub const FEEDBACK_EVERY: u64 = 10;
+
+/// The running goal's latest states, kept for the setpoints of their periods (the
+/// controller makes the setpoint of a period from its state, so it comes after it, and in
+/// lockstep the twin's next state may come before it).
+const KEPT_STATES: usize = 8;
+
+/// A state of the running goal: step, stamp, angles and velocities.
+type StateOf = (u64, Time, JointVec, JointVec);
 
 /// Which service a query came to.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -66,7 +80,8 @@ pub struct ActionServer {
     feedback: RosPublisher,
     status: RosPublisher,
     goals: Vec<Goal>,
-    states_seen: u64,
+    setpoints_seen: u64,
+    states: VecDeque<StateOf>,
 }
 
 /// Replies to a service request with `payload`, echoing the request's sequence number and
@@ -125,7 +140,8 @@ impl ActionServer {
             feedback: RosPublisher::declare(session, node, first_eid + 3, feedback)?,
             status: RosPublisher::declare(session, node, first_eid + 4, status)?,
             goals: Vec::new(),
-            states_seen: 0,
+            setpoints_seen: 0,
+            states: VecDeque::with_capacity(KEPT_STATES),
         })
     }
 
@@ -168,6 +184,7 @@ impl ActionServer {
     /// Ends the goal of run `run_id`, if there is one: `completed` gives SUCCESSFUL, a goal
     /// being cancelled CANCELED (SUCCESSFUL, with `reason`), any other `code` with `reason`.
     pub fn run_ended(&mut self, run_id: u64, completed: bool, code: i32, reason: String) {
+        self.states.clear();
         let Some(i) = self.goals.iter().position(|g| g.run_id == Some(run_id)) else {
             return;
         };
@@ -278,20 +295,41 @@ impl ActionServer {
         reply(query, request, action::to_cdr(&response));
     }
 
-    /// Publishes feedback for the running goal of run `run_id` every [`FEEDBACK_EVERY`]
-    /// states: the actual angles and velocities of its joints.
-    pub fn state(&mut self, run_id: Option<u64>, stamp: Time, q: &[f64], qd: &[f64]) {
-        let Some(goal) = self
-            .goals
-            .iter()
-            .find(|g| g.run_id.is_some() && g.run_id == run_id)
-        else {
-            return;
-        };
-        self.states_seen += 1;
-        if !(self.states_seen - 1).is_multiple_of(FEEDBACK_EVERY) {
+    /// Takes a twin state while run `run_id` is in progress (kept if it is a goal's).
+    pub fn state(&mut self, run_id: Option<u64>, stamp: Time, state: &JointState) {
+        if run_id.is_some_and(|r| self.goal_of(r).is_some()) {
+            if self.states.len() == KEPT_STATES {
+                self.states.pop_front();
+            }
+            self.states
+                .push_back((state.step, stamp, state.q, state.qd));
+        }
+    }
+
+    /// Takes a controller setpoint: for every [`FEEDBACK_EVERY`]th setpoint of a goal's run,
+    /// the feedback of the state of its period, with the setpoint as the desired point.
+    pub fn setpoint(&mut self, setpoint: &Setpoint) {
+        if self.goal_of(setpoint.run_id).is_none() {
             return;
         }
+        self.setpoints_seen += 1;
+        if !(self.setpoints_seen - 1).is_multiple_of(FEEDBACK_EVERY) {
+            return;
+        }
+        if let Some(state) = self.states.iter().find(|s| s.0 == setpoint.step) {
+            self.publish_feedback(setpoint, *state);
+        }
+    }
+
+    /// Publishes the feedback of `state` for the joints of `desired`'s goal.
+    fn publish_feedback(&mut self, desired: &Setpoint, state: StateOf) {
+        let Some(goal) = self.goal_of(desired.run_id) else {
+            return;
+        };
+        let (_, stamp, q, qd) = state;
+        let pick = |v: &JointVec| goal.joints.iter().map(|(j, _)| v[*j]).collect();
+        let minus = |a: &JointVec, b: &JointVec| std::array::from_fn(|j| a[j] - b[j]);
+        let time_from_start = Time::from_secs(desired.time).unwrap_or_default();
         let message = FeedbackMessage {
             goal_id: goal.info.goal_id,
             header: Header {
@@ -299,13 +337,31 @@ impl ActionServer {
                 frame_id: String::new(),
             },
             joint_names: goal.joints.iter().map(|(_, n)| n.clone()).collect(),
+            desired: JointTrajectoryPoint {
+                positions: pick(&desired.q),
+                velocities: pick(&desired.qd),
+                accelerations: pick(&desired.qdd),
+                effort: vec![],
+                time_from_start,
+            },
             actual: JointTrajectoryPoint {
-                positions: goal.joints.iter().map(|(j, _)| q[*j]).collect(),
-                velocities: goal.joints.iter().map(|(j, _)| qd[*j]).collect(),
+                positions: pick(&q),
+                velocities: pick(&qd),
+                ..JointTrajectoryPoint::default()
+            },
+            error: JointTrajectoryPoint {
+                positions: pick(&minus(&desired.q, &q)),
+                velocities: pick(&minus(&desired.qd, &qd)),
+                time_from_start,
                 ..JointTrajectoryPoint::default()
             },
         };
         self.feedback.put(&message);
+    }
+
+    /// The goal whose plan is run `run_id`.
+    fn goal_of(&self, run_id: u64) -> Option<&Goal> {
+        self.goals.iter().find(|g| g.run_id == Some(run_id))
     }
 
     fn publish_status(&mut self) {

@@ -142,6 +142,8 @@ enum Event {
     Command(Result<Vec<u8>, String>),
     /// The controller's answer to the stop of run `.0`, asked by a cancel request.
     Stopped(u64, Query, Attachment, Result<u64, SubmitError>),
+    /// A controller setpoint (subscribed to while a goal runs, for its feedback).
+    Setpoint(Vec<u8>),
 }
 
 /// A ROS 2 publisher: its Zenoh publisher, its liveliness token, its GID and its counter.
@@ -444,8 +446,10 @@ pub fn run(
         robot,
         session: session.clone(),
         events: tx,
+        dropped: dropped.clone(),
         q_now: None,
         running: None,
+        setpoints: None,
         stream: CommandStream::default(),
         converter,
         decimator: Decimator::new(config.rate_hz),
@@ -606,10 +610,16 @@ struct Bridge<'a> {
     session: Session,
     /// Where those threads report the end of their run.
     events: SyncSender<Event>,
+    /// Events the queue had no room for.
+    dropped: Arc<AtomicU64>,
     /// The joint angles of the last twin state.
     q_now: Option<JointVec>,
     /// The run of a trajectory in progress (from sending its plan to its record).
     running: Option<u64>,
+    /// The subscription to the controller's setpoints while a goal's run is in progress:
+    /// its feedback's desired points (otherwise the controller publishes them to nobody
+    /// more, which costs the lockstep loop nothing).
+    setpoints: Option<Subscriber<()>>,
     /// The streaming run of ros2_control's commands.
     stream: CommandStream,
     converter: Converter,
@@ -650,6 +660,7 @@ impl Bridge<'_> {
                 Ok(Event::Stopped(run_id, query, attachment, answer)) => {
                     self.stopped(run_id, &query, &attachment, answer, node);
                 }
+                Ok(Event::Setpoint(bytes)) => self.setpoint(&bytes, node),
                 Err(RecvTimeoutError::Timeout) => {}
                 Err(RecvTimeoutError::Disconnected) => break,
             }
@@ -667,7 +678,7 @@ impl Bridge<'_> {
         self.info.states += 1;
         self.q_now = Some(state.q);
         if let Some(stamp) = Time::from_secs(state.sim_time) {
-            node.action.state(self.running, stamp, &state.q, &state.qd);
+            node.action.state(self.running, stamp, &state);
         }
         let Some(js) = self.converter.joint_state(&state) else {
             let reason = format!("time {} s does not fit ROS's int32 seconds", state.sim_time);
@@ -745,6 +756,36 @@ impl Bridge<'_> {
         });
     }
 
+    /// Subscribes to the controller's setpoints for the goal about to run (its feedback
+    /// goes without desired points if that fails).
+    fn follow_setpoints(&mut self) {
+        let key = self.keys.setpoint();
+        match subscribe(
+            &self.session,
+            key,
+            &self.events,
+            &self.dropped,
+            Event::Setpoint,
+        ) {
+            Ok(sub) => self.setpoints = Some(sub),
+            Err(e) => tracing::warn!("feedback without desired points: {e}"),
+        }
+    }
+
+    /// The run in progress has ended: no run, no setpoints.
+    fn run_over(&mut self) {
+        self.running = None;
+        self.setpoints = None;
+    }
+
+    /// A controller setpoint, for the running goal's feedback.
+    fn setpoint(&mut self, bytes: &[u8], node: &mut Node) {
+        match msg::Setpoint::decode(bytes) {
+            Ok(setpoint) => node.action.setpoint(&setpoint),
+            Err(e) => self.rejected.reject(&self.keys.setpoint(), &e),
+        }
+    }
+
     /// Counts the controller's refusal of a trajectory's plan (an acceptance waits for the
     /// record).
     fn plan_answer(&mut self, run_id: u64, answer: Result<(), SubmitError>, node: &mut Node) {
@@ -753,7 +794,7 @@ impl Bridge<'_> {
             self.info.refused += 1;
             self.info.last_refusal = Some(e.to_string());
             if self.running == Some(run_id) {
-                self.running = None;
+                self.run_over();
             }
             let code = error_code::INVALID_GOAL;
             node.action.run_ended(run_id, false, code, e.to_string());
@@ -771,7 +812,7 @@ impl Bridge<'_> {
             self.info.last_run = Some((record.run_id, record.outcome, record.reason.clone()));
         }
         if self.running == Some(record.run_id) {
-            self.running = None;
+            self.run_over();
             self.info.runs += 1;
             let completed = record.outcome == msg::RunOutcome::Completed;
             let reason = run_failure(&record);
@@ -818,7 +859,10 @@ impl Bridge<'_> {
                     node.action
                         .accept(&query, &attachment, request.goal_id, joints, run);
                     match plan {
-                        Ok(plan) => self.submit(plan),
+                        Ok(plan) => {
+                            self.follow_setpoints();
+                            self.submit(plan);
+                        }
                         Err((_, reason)) => self.refuse("FollowJointTrajectory", &key, reason),
                     }
                 }

@@ -733,6 +733,27 @@ fn follow_joint_trajectory_goals_end_with_their_ros_error_codes() {
         good["last_feedback"]["joint_names"],
         serde_json::json!(["left_1", "left_2"])
     );
+    // Every feedback has its desired point (the controller's setpoint of the state's own
+    // period); error = desired − actual as rosbags decodes it, and never larger than the
+    // run record's largest tracking error (the record has every period, the feedback every
+    // tenth).
+    assert_eq!(good["feedback_desired"], good["feedback"], "{good}");
+    assert!(
+        good["feedback_error_mismatch"].as_f64().unwrap() < 1e-12,
+        "{good}"
+    );
+    let largest = good["feedback_largest_error"].as_f64().unwrap();
+    let good_record = records
+        .lock()
+        .unwrap()
+        .first()
+        .cloned()
+        .expect("the good run's record");
+    let recorded = good_record.max_error[..2]
+        .iter()
+        .fold(0.0, |m: f64, e| m.max(e.abs()));
+    println!("feedback: largest error {largest:.3e} rad, the record's {recorded:.3e} rad");
+    assert!(largest > 0.0 && largest <= recorded + 1e-12, "{good}");
     let rest = last_q(&states);
     println!("at rest after the goal: {rest:?}");
     assert!(

@@ -299,6 +299,20 @@ def attachment_of(sample):
     return attachment(sample)
 
 
+def feedback_errors(fb):
+    """Of the feedback with a desired point: how many, the largest |error| (position, rad)
+    and the largest difference between error and desired - actual (positions, velocities)."""
+    full = [f for f in fb if f["desired"]["positions"]]
+    mismatch, largest = 0.0, 0.0
+    for f in full:
+        for field in ("positions", "velocities"):
+            for d, a, e in zip(f["desired"][field], f["actual"][field], f["error"][field]):
+                mismatch = max(mismatch, abs(e - (d - a)))
+        largest = max([largest] + [abs(e) for e in f["error"]["positions"]])
+    return {"feedback_desired": len(full), "feedback_largest_error": largest,
+            "feedback_error_mismatch": mismatch}
+
+
 def run_goals(session, domain, goals, cancel):
     register_action_types()
     T = STORE.types
@@ -355,7 +369,7 @@ def run_goals(session, domain, goals, cancel):
         fb = feedback.get(gid, [])
         emit({"result": None if got is None else plain(got.result), "goal": i, "why": why,
               "status": None if got is None else int(got.status), "feedback": len(fb),
-              "last_feedback": fb[-1] if fb else None,
+              "last_feedback": fb[-1] if fb else None, **feedback_errors(fb),
               "statuses": sorted({st for array in statuses for (g, st) in array if g == gid})})
     for s in subs:
         s.undeclare()
