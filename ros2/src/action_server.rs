@@ -30,8 +30,8 @@ use crate::action::{
     GetResultResponse, GoalId, GoalInfo, GoalStatus, GoalStatusArray, SEND_GOAL, SendGoalResponse,
     ServiceType, error_code, status,
 };
+use crate::entity::RosPublisher;
 use crate::msgs::{Cdr, Header, JointTrajectoryPoint, Time};
-use crate::node::RosPublisher;
 use crate::rmw::{
     Attachment, DEFAULT_QOS, EntityKind, NodeId, Qos, Token, TopicInfo, now_ns, qualify,
 };

@@ -12,6 +12,8 @@
 //! - [`rmw`]: key expressions, liveliness tokens (with their parser), QoS strings, the
 //!   33-byte attachment and rmw_zenoh's GID rule (XXH3-128 of the token, by `xxhash-rust`,
 //!   which the workspace already builds for rerun);
+//! - [`entity`]: a ROS 2 publisher or subscription on Zenoh with its token and the
+//!   attachment of every sample;
 //! - [`bridge`]: twin states → `sensor_msgs/JointState` and `tf2_msgs/TFMessage`;
 //! - [`trajectory`]: `trajectory_msgs/JointTrajectory` → an octotwin plan;
 //! - [`action`], [`action_server`]: `control_msgs/action/FollowJointTrajectory` — its
@@ -29,6 +31,7 @@
 
 pub mod action;
 pub mod action_server;
+pub mod entity;
 pub mod node;
 pub mod rmw;
 pub mod stream;

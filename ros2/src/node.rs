@@ -36,8 +36,7 @@ use octotwin_core::msg::RunRecord;
 use octotwin_core::{Component, DecodeError, JointVec, Keys, Message, Robot, msg};
 use serde::{Deserialize, Serialize};
 use zenoh::liveliness::LivelinessToken;
-use zenoh::pubsub::{Publisher, Subscriber};
-use zenoh::qos::CongestionControl;
+use zenoh::pubsub::Subscriber;
 use zenoh::query::{Query, Queryable};
 use zenoh::{Session, Wait};
 
@@ -45,10 +44,10 @@ use crate::action::{GoalIdRequest, GoalInfo, SendGoalRequest, error_code};
 use crate::action_server;
 use crate::action_server::{ActionServer, Service};
 use crate::bridge::{Converter, Decimator};
+use crate::entity::{RosPublisher, subscribe_ros};
 use crate::msgs::{JointState, JointTrajectory, RosMessage, StringMsg, TfMessage, Time};
 use crate::rmw::{
-    Attachment, DEFAULT_QOS, Durability, EntityKind, NodeId, Qos, Reliability, Token, TopicInfo,
-    now_ns, qualify,
+    Attachment, DEFAULT_QOS, Durability, EntityKind, NodeId, Qos, Token, TopicInfo, qualify,
 };
 use crate::stream::CommandStream;
 
@@ -144,83 +143,6 @@ enum Event {
     Stopped(u64, Query, Attachment, Result<u64, SubmitError>),
     /// A controller setpoint (subscribed to while a goal runs, for its feedback).
     Setpoint(Vec<u8>),
-}
-
-/// A ROS 2 publisher: its Zenoh publisher, its liveliness token, its GID and its counter.
-pub(crate) struct RosPublisher {
-    topic: TopicInfo,
-    key: String,
-    publisher: Publisher<'static>,
-    gid: [u8; 16],
-    sequence: i64,
-    _token: LivelinessToken,
-}
-
-impl RosPublisher {
-    /// Declares the publisher of `topic` as entity `eid` of `node`, with its token.
-    pub(crate) fn declare(
-        session: &Session,
-        node: &NodeId,
-        eid: u64,
-        topic: TopicInfo,
-    ) -> anyhow::Result<RosPublisher> {
-        let key = topic.key_expr(node.domain);
-        let token = Token {
-            node: node.clone(),
-            eid,
-            kind: EntityKind::Publisher,
-            topic: Some(topic.clone()),
-        };
-        // rmw_zenoh: RELIABLE → reliable (Zenoh's default; choosing it is an unstable
-        // API), and Drop unless RELIABLE + KEEP_ALL. The bridge's topics are all RELIABLE.
-        debug_assert_eq!(topic.qos.reliability, Reliability::Reliable);
-        let publisher = session
-            .declare_publisher(key.clone())
-            .congestion_control(CongestionControl::Drop)
-            .wait()
-            .map_err(|e| anyhow!("publisher on {key}: {e}"))?;
-        let live = session
-            .liveliness()
-            .declare_token(token.to_string())
-            .wait()
-            .map_err(|e| anyhow!("liveliness token {token}: {e}"))?;
-        Ok(RosPublisher {
-            gid: token.gid(),
-            topic,
-            key,
-            publisher,
-            sequence: 0,
-            _token: live,
-        })
-    }
-
-    /// The attachment of the next sample.
-    fn next_attachment(&mut self) -> Attachment {
-        self.sequence += 1;
-        Attachment {
-            sequence_number: self.sequence,
-            source_timestamp: now_ns(),
-            gid: self.gid,
-        }
-    }
-
-    /// Publishes `msg` with its attachment; returns the attachment, or `None` if the put
-    /// failed (logged).
-    pub(crate) fn put<T: RosMessage>(&mut self, msg: &T) -> Option<Attachment> {
-        let attachment = self.next_attachment();
-        let sent = self
-            .publisher
-            .put(msg.to_cdr())
-            .attachment(attachment.encode().to_vec())
-            .wait();
-        match sent {
-            Ok(()) => Some(attachment),
-            Err(e) => {
-                tracing::warn!("publishing on {}: {e}", self.topic.name);
-                None
-            }
-        }
-    }
 }
 
 /// The transient-local `robot_description`: its publisher and what answers late joiners.
@@ -491,42 +413,6 @@ fn subscribe_trajectories(
     subscribe_ros(session, node, eid, topic, move |event| {
         let _ = tx.try_send(Event::Trajectory(event));
     })
-}
-
-/// A ROS 2 subscription to `topic` (entity `eid` of `node`) with its liveliness token:
-/// `deliver` gets each payload that carries rmw_zenoh's attachment, or why its sample is
-/// refused (rmw_zenoh itself drops samples without one).
-pub(crate) fn subscribe_ros(
-    session: &Session,
-    node: &NodeId,
-    eid: u64,
-    topic: TopicInfo,
-    deliver: impl Fn(Result<Vec<u8>, String>) + Send + Sync + 'static,
-) -> anyhow::Result<(Subscriber<()>, LivelinessToken)> {
-    let key = topic.key_expr(node.domain);
-    let token = Token {
-        node: node.clone(),
-        eid,
-        kind: EntityKind::Subscription,
-        topic: Some(topic),
-    };
-    let sub = session
-        .declare_subscriber(key.clone())
-        .callback(move |s| {
-            let attached = match s.attachment() {
-                Some(a) => Attachment::decode(&a.to_bytes()).map_err(|e| e.0),
-                None => Err("no attachment (rmw_zenoh drops such samples)".into()),
-            };
-            deliver(attached.map(|_| s.payload().to_bytes().into_owned()));
-        })
-        .wait()
-        .map_err(|e| anyhow!("subscribing to {key}: {e}"))?;
-    let live = session
-        .liveliness()
-        .declare_token(token.to_string())
-        .wait()
-        .map_err(|e| anyhow!("liveliness token {token}: {e}"))?;
-    Ok((sub, live))
 }
 
 /// Queues every payload on `key` on `tx` as `wrap` makes it an event (counted in `dropped`

@@ -108,7 +108,7 @@ pub fn subscribe_commands(
             ..DEFAULT_QOS
         },
     );
-    crate::node::subscribe_ros(session, node, eid, topic, queue)
+    crate::entity::subscribe_ros(session, node, eid, topic, queue)
 }
 
 /// The state topic's description for `node` (depth 10, as `joint_states`).
