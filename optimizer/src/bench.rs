@@ -14,8 +14,8 @@ use octotwin_core::{CONTROL_PERIOD, Message, Robot};
 use octotwin_twin::perturb::Perturbation;
 use octotwin_twin::sim::{Sim, SimConfig};
 
-use crate::cell::{Cell, Embedded, Spread, cores};
 use crate::node::{LoopOptions, Outcome, optimize};
+use crate::runner::{Embedded, PlanRunner, Spread, cores};
 use crate::tuner::{Method, Settings};
 
 /// Plants of a robust optimisation.
@@ -199,7 +199,7 @@ fn throughput(robot: &Robot, plan: &Plan, cells: usize) -> anyhow::Result<f64> {
 }
 
 /// The paper's rule on the B-shape from its safe start, on `cell`.
-pub fn search(cell: &mut dyn Cell, robot: &Robot) -> anyhow::Result<Outcome> {
+pub fn search(cell: &mut dyn PlanRunner, robot: &Robot) -> anyhow::Result<Outcome> {
     let mut start = tasks::build(robot, TaskKind::BShape, 2)?.plan;
     start.run_id = 1000;
     let options = LoopOptions {

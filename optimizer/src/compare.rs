@@ -17,9 +17,9 @@ use octotwin_core::session::ZenohArgs;
 use octotwin_core::tasks::{self, TaskKind};
 use octotwin_core::{Component, Robot, tuning};
 
-use crate::cell::{Cell, Distributed, Embedded};
 use crate::node::{LoopOptions, Outcome, optimize};
 use crate::retime::{RetimeOptions, Retimed, retime};
+use crate::runner::{Distributed, Embedded, PlanRunner};
 use crate::tuner::{Iteration, Method, Settings};
 use crate::workers::{OnWorkers, Workers};
 use octotwin_twin::perturb::Perturbation;
@@ -175,7 +175,7 @@ fn on_lockstep(
 
 /// Every method, then the time-optimal rows, of every task, one after another on `cell`.
 fn rows_on(
-    cell: &mut dyn Cell,
+    cell: &mut dyn PlanRunner,
     robot: &Robot,
     options: &CompareOptions,
 ) -> anyhow::Result<Vec<Row>> {
@@ -266,7 +266,7 @@ fn best_plan(rows: &[Row]) -> Option<Plan> {
 
 /// One optimiser method on one task from the safe start.
 fn method_row(
-    cell: &mut dyn Cell,
+    cell: &mut dyn PlanRunner,
     robot: &Robot,
     task: TaskKind,
     method: Method,
@@ -297,7 +297,7 @@ fn method_row(
 /// The time-optimal timing of `plan`'s path alone and corrected run after run; the rows'
 /// start is the task's safe plan (`start_p_tot`), as for every row of the task.
 fn topp_rows(
-    cell: &mut dyn Cell,
+    cell: &mut dyn PlanRunner,
     robot: &Robot,
     task: TaskKind,
     (plan, start_p_tot): (&Plan, f64),

@@ -7,7 +7,7 @@
 //! - [`tuner`]: the search with its safety rules and stopping rule, and a Nelder–Mead
 //!   black-box baseline;
 //! - [`journal`]: the JSON-lines log that makes `--resume` exact;
-//! - [`node`]: the loop; [`cell`]: where its plans run — a distributed cell over Zenoh, or
+//! - [`node`]: the loop; [`runner`]: where its plans run — a distributed cell over Zenoh, or
 //!   cells embedded in this process ([`embedded`]: the twin's simulation and the controller's
 //!   lifecycle called directly), on one plant or on K perturbed plants (robust plans);
 //! - [`workers`]: evaluations spread over the `octotwin-optimizer worker`s of the cell;
@@ -23,12 +23,12 @@
 #![warn(missing_docs)]
 
 pub mod bench;
-pub mod cell;
 pub mod compare;
 pub mod embedded;
 pub mod journal;
 pub mod methods;
 pub mod node;
 pub mod retime;
+pub mod runner;
 pub mod tuner;
 pub mod workers;

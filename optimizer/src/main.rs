@@ -9,12 +9,12 @@ use octotwin_core::msg::Plan;
 use octotwin_core::session::{ZenohArgs, init_logging};
 use octotwin_core::tasks::{self, TaskKind};
 use octotwin_core::{Component, Robot, tuning};
-use octotwin_optimizer::cell::{Cell, Distributed, Embedded, Spread};
 use octotwin_optimizer::compare;
 use octotwin_optimizer::node::{
     LoopOptions, Outcome, bound_text, optimize, print_iterations, print_table,
 };
 use octotwin_optimizer::retime::{RetimeOptions, Retimed, retime};
+use octotwin_optimizer::runner::{Distributed, Embedded, PlanRunner, Spread};
 use octotwin_optimizer::tuner::{Method, Settings};
 use octotwin_optimizer::workers::{self, OnWorkers, Workers};
 
@@ -329,11 +329,11 @@ fn search(args: &OptimizeArgs, robot: &Robot) -> anyhow::Result<(Outcome, Option
     match (args.embedded, args.robust) {
         (false, None) => distributed(args, robot, start, settings, &options),
         (_, Some(k)) if args.workers => {
-            let plants = octotwin_optimizer::cell::draw(args.spread, (k, args.plant_seed))?;
+            let plants = octotwin_optimizer::runner::draw(args.spread, (k, args.plant_seed))?;
             on_workers(args, robot, &plants, (start, settings), &options)
         }
         (_, robust) => {
-            let threads = octotwin_optimizer::cell::cores();
+            let threads = octotwin_optimizer::runner::cores();
             let mut cell = match robust {
                 Some(k) => Embedded::drawn(robot, args.spread, (k, args.plant_seed), threads)?,
                 None => Embedded::nominal(robot)?,
@@ -348,7 +348,7 @@ fn search(args: &OptimizeArgs, robot: &Robot) -> anyhow::Result<(Outcome, Option
 /// The time-optimal timing of the search's best path, when asked for and there is one.
 fn then_time_optimal(
     args: &OptimizeArgs,
-    cell: &mut dyn Cell,
+    cell: &mut dyn PlanRunner,
     robot: &Robot,
     outcome: &Outcome,
 ) -> anyhow::Result<Option<Retimed>> {

@@ -8,7 +8,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use octotwin_core::msg::{OptimizerStatus, Plan, RunRecord};
 use octotwin_core::{Message, Robot};
 
-use crate::cell::Cell;
+use crate::runner::PlanRunner;
 
 use crate::journal::{Journal, Line};
 use crate::tuner::{Iteration, Next, Settings, Tuner};
@@ -45,7 +45,7 @@ pub struct LoopOptions<'a> {
 
 /// Runs the search from `start` (ignored when resuming) until the tuner stops.
 pub fn optimize(
-    cell: &mut dyn Cell,
+    cell: &mut dyn PlanRunner,
     robot: &Robot,
     start: Plan,
     settings: Settings,
@@ -179,7 +179,7 @@ fn progress_bar(settings: &Settings, start: &Plan, done: usize) -> ProgressBar {
 /// Reports the iteration the tuner just observed (of `plan`): publishes its status and
 /// moves the progress bar, if any, to it.
 fn report_iteration(
-    cell: &dyn Cell,
+    cell: &dyn PlanRunner,
     settings: &Settings,
     tuner: &Tuner,
     plan: &Plan,

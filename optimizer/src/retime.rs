@@ -43,8 +43,8 @@ use octotwin_core::client::fresh_run_id;
 use octotwin_core::msg::{Plan, RunRecord};
 use octotwin_core::{JointVec, Robot};
 
-use crate::cell::Cell;
 use crate::node::{LoopOptions, optimize};
+use crate::runner::PlanRunner;
 use crate::tuner::{Iteration, Method, Settings};
 
 /// Grid points of the time-optimal timing sent to the controller.
@@ -146,7 +146,7 @@ pub fn corrected_scale(scale: &JointVec, peak: &JointVec, robot: &Robot, step: f
 /// Runs the time-optimal timing of `start`'s path, corrected from each run's peak currents
 /// for up to `options.max_runs` runs: the optimiser's [`Method::Topp`] from `start`.
 pub fn retime(
-    cell: &mut dyn Cell,
+    cell: &mut dyn PlanRunner,
     robot: &Robot,
     start: &Plan,
     options: &RetimeOptions,

@@ -27,8 +27,8 @@ use tokio::task::JoinSet;
 use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
-use crate::cell::{Cell, cores, worst_case};
 use crate::embedded::EmbeddedCell;
+use crate::runner::{PlanRunner, cores, worst_case};
 
 /// Evaluations a worker is sent at once by default: one running, one waiting, so that it
 /// never idles for a network round trip between two.
@@ -380,7 +380,7 @@ async fn ask(
 
 /// The optimiser's cell for plans that must hold on several plants, evaluated on the
 /// workers of a cell: the tuner sees the plants' [`worst_case`], as with
-/// [`crate::cell::Embedded`], and the records are the same.
+/// [`crate::runner::Embedded`], and the records are the same.
 pub struct OnWorkers<'w> {
     workers: &'w Workers,
     robot: Robot,
@@ -415,7 +415,7 @@ impl<'w> OnWorkers<'w> {
     }
 }
 
-impl Cell for OnWorkers<'_> {
+impl PlanRunner for OnWorkers<'_> {
     fn run(&mut self, plan: &Plan, _aborted: &mut u32) -> anyhow::Result<RunRecord> {
         let records = self.run_each(plan)?;
         worst_case(&records).ok_or_else(|| anyhow!("no plant to run on"))

@@ -18,8 +18,8 @@ use octotwin_core::session::ZenohArgs;
 use octotwin_core::tasks::{self, TaskKind};
 use octotwin_core::{Component, Robot};
 use octotwin_optimizer::bench::{best, search};
-use octotwin_optimizer::cell::{Cell, Embedded, Spread, cores};
 use octotwin_optimizer::embedded::EmbeddedCell;
+use octotwin_optimizer::runner::{Embedded, PlanRunner, Spread, cores};
 use octotwin_twin::perturb::Perturbation;
 
 use octotwin_testkit as common;
@@ -134,7 +134,7 @@ fn an_embedded_cell_gives_the_records_of_a_distributed_one_on_a_noisy_perturbed_
 }
 
 /// The fastest B-shape plan that `cell` accepts with the paper's rule (the bench's search).
-fn optimised(cell: &mut dyn Cell, robot: &Robot) -> Plan {
+fn optimised(cell: &mut dyn PlanRunner, robot: &Robot) -> Plan {
     best(&search(cell, robot).unwrap()).unwrap()
 }
 

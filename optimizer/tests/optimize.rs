@@ -17,8 +17,8 @@ use octotwin_core::process::{
 use octotwin_core::session::ZenohArgs;
 use octotwin_core::tasks::{self, TaskKind};
 use octotwin_core::{Component, Message, Robot};
-use octotwin_optimizer::cell::Distributed;
 use octotwin_optimizer::node::{LoopOptions, Outcome, optimize};
+use octotwin_optimizer::runner::Distributed;
 use octotwin_optimizer::tuner::{Method, Settings};
 use zenoh::Wait;
 

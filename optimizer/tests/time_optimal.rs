@@ -14,10 +14,10 @@ use std::sync::OnceLock;
 use octotwin_core::msg::{Plan, RunRecord};
 use octotwin_core::tasks::{self, TaskKind};
 use octotwin_core::{Robot, tuning};
-use octotwin_optimizer::cell::{Embedded, Spread, draw};
 use octotwin_optimizer::embedded::EmbeddedCell;
 use octotwin_optimizer::node::{LoopOptions, optimize};
 use octotwin_optimizer::retime::{GRID_POINTS, first_run_limits, robust_first_run_limits};
+use octotwin_optimizer::runner::{Embedded, Spread, draw};
 use octotwin_optimizer::tuner::{Method, Settings};
 use octotwin_twin::perturb::Perturbation;
 

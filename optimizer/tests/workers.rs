@@ -20,7 +20,7 @@ use octotwin_core::process::{ChildGuard, free_loopback_port};
 use octotwin_core::session::ZenohArgs;
 use octotwin_core::tasks::{self, TaskKind};
 use octotwin_core::{Component, Message, Robot};
-use octotwin_optimizer::cell::{Embedded, Spread, draw};
+use octotwin_optimizer::runner::{Embedded, Spread, draw};
 use octotwin_optimizer::workers::{OnWorkers, Workers};
 use octotwin_twin::perturb::Perturbation;
 

@@ -10,7 +10,7 @@ use octotwin_core::process::{ChildGuard, free_loopback_port, sibling_binary};
 use octotwin_core::session::ZenohArgs;
 use octotwin_core::tasks::{self, TaskKind};
 use octotwin_core::{Component, Message, Robot};
-use octotwin_optimizer::cell::{Spread, draw};
+use octotwin_optimizer::runner::{Spread, draw};
 use octotwin_optimizer::workers::{IN_FLIGHT, OnWorkers, Workers, evaluate};
 
 use super::measure::Table;

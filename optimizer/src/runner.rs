@@ -11,8 +11,9 @@ use octotwin_core::msg::{OptimizerStatus, Plan, RunOutcome, RunRecord};
 use octotwin_core::{Component, JOINTS, Robot};
 use octotwin_twin::perturb::{Perturbation, Spreads};
 
-/// Something that runs a plan to the record the tuner observes.
-pub trait Cell {
+/// Something that runs a plan to the record the tuner observes: a cell over Zenoh, cells
+/// embedded in this process, or evaluation workers.
+pub trait PlanRunner {
     /// Runs `plan`; a run aborted for want of a cell and retried counts in `aborted`.
     fn run(&mut self, plan: &Plan, aborted: &mut u32) -> anyhow::Result<RunRecord>;
     /// Publishes the optimiser's progress where there is a network (embedded: nowhere).
@@ -32,7 +33,7 @@ pub struct Distributed<'a> {
     pub wait: Duration,
 }
 
-impl Cell for Distributed<'_> {
+impl PlanRunner for Distributed<'_> {
     fn run(&mut self, plan: &Plan, aborted: &mut u32) -> anyhow::Result<RunRecord> {
         block_on(run_with_retries(self.client, plan, self.wait, aborted))?
     }
@@ -159,7 +160,7 @@ impl Embedded {
     }
 }
 
-impl Cell for Embedded {
+impl PlanRunner for Embedded {
     fn run(&mut self, plan: &Plan, _aborted: &mut u32) -> anyhow::Result<RunRecord> {
         let records = self.run_each(plan)?;
         worst_case(&records).ok_or_else(|| anyhow::anyhow!("no plant to run on"))
