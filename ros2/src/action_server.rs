@@ -39,7 +39,7 @@ use crate::rmw::{
 /// Goals kept for `get_result` after they ended.
 const KEPT_GOALS: usize = 32;
 
-/// Feedback is published for every this many twin states of a running goal.
+/// Feedback is published for every this many setpoints of a goal's run.
 pub const FEEDBACK_EVERY: u64 = 10;
 
 /// The running goal's latest states, kept for the setpoints of their periods (the
