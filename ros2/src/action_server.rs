@@ -80,7 +80,10 @@ pub struct ActionServer {
     feedback: RosPublisher,
     status: RosPublisher,
     goals: Vec<Goal>,
+    /// Setpoints of the running goal's run so far, and the count at which its next
+    /// feedback is due (it stays due until the state of a setpoint's step is at hand).
     setpoints_seen: u64,
+    feedback_due: u64,
     states: VecDeque<StateOf>,
 }
 
@@ -141,6 +144,7 @@ impl ActionServer {
             status: RosPublisher::declare(session, node, first_eid + 4, status)?,
             goals: Vec::new(),
             setpoints_seen: 0,
+            feedback_due: 1,
             states: VecDeque::with_capacity(KEPT_STATES),
         })
     }
@@ -176,7 +180,12 @@ impl ActionServer {
             waiting: Vec::new(),
         });
         match plan {
-            Ok(_) => self.publish_status(),
+            Ok(_) => {
+                // Feedback counts the new run's setpoints from its first.
+                (self.setpoints_seen, self.feedback_due) = (0, 1);
+                self.states.clear();
+                self.publish_status();
+            }
             Err((code, reason)) => self.finish_last(status::ABORTED, code, reason),
         }
     }
@@ -306,18 +315,23 @@ impl ActionServer {
         }
     }
 
-    /// Takes a controller setpoint: for every [`FEEDBACK_EVERY`]th setpoint of a goal's run,
-    /// the feedback of the state of its period, with the setpoint as the desired point.
+    /// Takes a controller setpoint of a running goal's run: the feedback of the state of its
+    /// period, with the setpoint as the desired point, once every [`FEEDBACK_EVERY`]
+    /// setpoints (a due feedback whose state is not at hand waits for the next setpoint).
     pub fn setpoint(&mut self, setpoint: &Setpoint) {
-        if self.goal_of(setpoint.run_id).is_none() {
+        if self
+            .goal_of(setpoint.run_id)
+            .is_none_or(|g| g.result.is_some())
+        {
             return;
         }
         self.setpoints_seen += 1;
-        if !(self.setpoints_seen - 1).is_multiple_of(FEEDBACK_EVERY) {
+        if self.setpoints_seen < self.feedback_due {
             return;
         }
         if let Some(state) = self.states.iter().find(|s| s.0 == setpoint.step) {
             self.publish_feedback(setpoint, *state);
+            self.feedback_due = self.setpoints_seen + FEEDBACK_EVERY;
         }
     }
 

@@ -642,8 +642,8 @@ impl Bridge<'_> {
         });
     }
 
-    /// Subscribes to the controller's setpoints for the goal about to run (its feedback
-    /// goes without desired points if that fails).
+    /// Subscribes to the controller's setpoints for the goal about to run: its feedback is
+    /// made of them, so without the subscription the goal runs without feedback.
     fn follow_setpoints(&mut self) {
         let key = self.keys.setpoint();
         match subscribe(
@@ -654,7 +654,7 @@ impl Bridge<'_> {
             Event::Setpoint,
         ) {
             Ok(sub) => self.setpoints = Some(sub),
-            Err(e) => tracing::warn!("feedback without desired points: {e}"),
+            Err(e) => tracing::warn!("the goal runs without feedback: {e}"),
         }
     }
 

@@ -733,22 +733,31 @@ fn follow_joint_trajectory_goals_end_with_their_ros_error_codes() {
         good["last_feedback"]["joint_names"],
         serde_json::json!(["left_1", "left_2"])
     );
-    // Every feedback has its desired point (the controller's setpoint of the state's own
-    // period); error = desired − actual as rosbags decodes it, and never larger than the
-    // run record's largest tracking error (the record has every period, the feedback every
-    // tenth).
-    assert_eq!(good["feedback_desired"], good["feedback"], "{good}");
-    assert!(
-        good["feedback_error_mismatch"].as_f64().unwrap() < 1e-12,
-        "{good}"
-    );
-    let largest = good["feedback_largest_error"].as_f64().unwrap();
+    // Feedback for every tenth control period of the run (the controller's setpoint of the
+    // period with the twin's state of the same step), each point one value per joint;
+    // error = desired − actual as rosbags decodes it, and never larger than the run
+    // record's largest tracking error (the record has every period, the feedback a tenth).
+    let number = |key: &str| {
+        good[key]
+            .as_f64()
+            .unwrap_or_else(|| panic!("no {key}: {good}"))
+    };
     let good_record = records
         .lock()
         .unwrap()
         .first()
         .cloned()
         .expect("the good run's record");
+    let (feedback, periods) = (number("feedback"), good_record.steps as f64);
+    println!("feedback: {feedback} messages for {periods} control periods");
+    assert!(
+        feedback * 10.0 >= 0.9 * periods && feedback * 10.0 <= periods + 10.0,
+        "{good}"
+    );
+    assert_eq!(number("feedback_desired"), feedback, "{good}");
+    assert_eq!(number("feedback_bad_lengths"), 0.0, "{good}");
+    assert!(number("feedback_error_mismatch") < 1e-12, "{good}");
+    let largest = number("feedback_largest_error");
     let recorded = good_record.max_error[..2]
         .iter()
         .fold(0.0, |m: f64, e| m.max(e.abs()));

@@ -300,9 +300,14 @@ def attachment_of(sample):
 
 
 def feedback_errors(fb):
-    """Of the feedback with a desired point: how many, the largest |error| (position, rad)
-    and the largest difference between error and desired - actual (positions, velocities)."""
+    """Of the feedback: how many have a point whose position, velocity (or desired
+    acceleration) list is not one per joint; of those with a desired point: how many, the
+    largest |error| (position, rad) and the largest difference between error and
+    desired - actual (positions, velocities)."""
     full = [f for f in fb if f["desired"]["positions"]]
+    lists = [(p, k) for p in ("desired", "actual", "error") for k in ("positions", "velocities")]
+    lists.append(("desired", "accelerations"))
+    bad_lengths = sum(1 for f in fb if any(len(f[p][k]) != len(f["joint_names"]) for p, k in lists))
     mismatch, largest = 0.0, 0.0
     for f in full:
         for field in ("positions", "velocities"):
@@ -310,7 +315,7 @@ def feedback_errors(fb):
                 mismatch = max(mismatch, abs(e - (d - a)))
         largest = max([largest] + [abs(e) for e in f["error"]["positions"]])
     return {"feedback_desired": len(full), "feedback_largest_error": largest,
-            "feedback_error_mismatch": mismatch}
+            "feedback_error_mismatch": mismatch, "feedback_bad_lengths": bad_lengths}
 
 
 def run_goals(session, domain, goals, cancel):
