@@ -14,7 +14,6 @@ use octotwin_core::msg::{
 };
 use octotwin_core::tasks::{self, TaskKind};
 use octotwin_core::{Component, Message, Robot};
-use zenoh::Wait;
 
 /// The detection goal: an alarm within 20 ms of the fault's onset.
 const DETECTION: f64 = 0.020;
@@ -59,17 +58,7 @@ fn cell(
     for c in [Component::Twin, Component::Controller, Component::Shadow] {
         client.wait_for(c, Duration::from_secs(20)).unwrap();
     }
-    let (tx, rx) = mpsc::channel();
-    let sub = cell
-        .session
-        .declare_subscriber(cell.keys.shadow_alarm())
-        .callback(move |s| {
-            if let Ok(a) = ShadowAlarm::decode(&s.payload().to_bytes()) {
-                let _ = tx.send(a);
-            }
-        })
-        .wait()
-        .unwrap();
+    let (rx, sub) = common::alarm_stream(&cell.session, &cell.keys);
     (cell, rx, sub)
 }
 
@@ -301,17 +290,7 @@ fn a_recorded_collision_replayed_raises_the_live_alarm_at_the_same_step() {
     ] {
         client.wait_for(c, Duration::from_secs(30)).unwrap();
     }
-    let (tx, rx) = mpsc::channel();
-    let _sub = cell
-        .session
-        .declare_subscriber(cell.keys.shadow_alarm())
-        .callback(move |s| {
-            if let Ok(a) = ShadowAlarm::decode(&s.payload().to_bytes()) {
-                let _ = tx.send(a);
-            }
-        })
-        .wait()
-        .unwrap();
+    let (rx, _sub) = common::alarm_stream(&cell.session, &cell.keys);
     cell.client().run(&b_shape(1)).expect("run");
     std::thread::sleep(Duration::from_millis(300));
     // Answered after what the viewer queued before: the run is recorded.

@@ -58,19 +58,25 @@ fn first_run(robot: &Robot, path: &Plan) -> (Plan, RunRecord) {
     (plan, record)
 }
 
-#[test]
-fn the_first_run_of_the_time_optimal_timing_is_within_the_limits_on_every_task() {
-    let robot = Robot::reference();
+/// The five paths of the tests: each task's safe path and the paper rule's best paths, with
+/// which they are.
+fn every_path(robot: &Robot) -> Vec<(TaskKind, &'static str, Plan)> {
     let safe = [
         TaskKind::BShape,
         TaskKind::PegInHole,
         TaskKind::Repeatability,
     ]
-    .map(|kind| (kind, "safe", tasks::build(&robot, kind, 2).unwrap().plan));
+    .map(|kind| (kind, "safe", tasks::build(robot, kind, 2).unwrap().plan));
     let paper = paper_paths()
         .iter()
         .map(|(kind, plan)| (*kind, "paper rule's", plan.clone()));
-    for (kind, which, path) in safe.into_iter().chain(paper) {
+    safe.into_iter().chain(paper).collect()
+}
+
+#[test]
+fn the_first_run_of_the_time_optimal_timing_is_within_the_limits_on_every_task() {
+    let robot = Robot::reference();
+    for (kind, which, path) in every_path(&robot) {
         let (plan, record) = first_run(&robot, &path);
         let bound = record.bound.expect("bound in the record");
         println!(
@@ -142,15 +148,6 @@ fn the_topp_method_reaches_within_3_percent_of_the_b_shape_bound_in_at_most_3_ru
 #[test]
 fn the_first_run_planned_on_the_robust_plants_is_within_the_limits_on_each() {
     let robot = Robot::reference();
-    let safe = [
-        TaskKind::BShape,
-        TaskKind::PegInHole,
-        TaskKind::Repeatability,
-    ]
-    .map(|kind| (kind, "safe", tasks::build(&robot, kind, 2).unwrap().plan));
-    let paper = paper_paths()
-        .iter()
-        .map(|(kind, plan)| (*kind, "paper rule's", plan.clone()));
     let mut cell = Embedded::drawn(&robot, Spread::AsBuilt, (4, 1), 2).unwrap();
     let plants: Vec<_> = draw(Spread::AsBuilt, (4, 1))
         .unwrap()
@@ -161,7 +158,7 @@ fn the_first_run_planned_on_the_robust_plants_is_within_the_limits_on_each() {
         })
         .collect();
     let limits = robust_first_run_limits(&robot, tuning::MARGIN);
-    for (kind, which, path) in safe.into_iter().chain(paper) {
+    for (kind, which, path) in every_path(&robot) {
         // What the method runs first on these plants ...
         let settings = Settings {
             max_runs: 1,

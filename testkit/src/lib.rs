@@ -214,6 +214,30 @@ pub fn state_stream(
     (rx, sub)
 }
 
+/// The shadow twin's alarms as `session` receives them on `keys`' alarm key (undecodable
+/// ones are left out).
+pub fn alarm_stream(
+    session: &Session,
+    keys: &Keys,
+) -> (
+    std::sync::mpsc::Receiver<octotwin_core::msg::ShadowAlarm>,
+    zenoh::pubsub::Subscriber<()>,
+) {
+    use octotwin_core::Message;
+    use zenoh::Wait;
+    let (tx, rx) = std::sync::mpsc::channel();
+    let sub = session
+        .declare_subscriber(keys.shadow_alarm())
+        .callback(move |s| {
+            if let Ok(a) = octotwin_core::msg::ShadowAlarm::decode(&s.payload().to_bytes()) {
+                let _ = tx.send(a);
+            }
+        })
+        .wait()
+        .expect("alarm subscriber");
+    (rx, sub)
+}
+
 /// Sends `plan` and checks that the controller accepted it, without waiting for its record.
 pub fn submit(cell: &TestCell, plan: &octotwin_core::msg::Plan) {
     use octotwin_core::Message;

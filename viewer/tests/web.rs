@@ -11,13 +11,12 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use octotwin_core::client::CellClient;
-use octotwin_core::msg::{AlarmClass, Plan, RunOutcome, ShadowAlarm};
+use octotwin_core::msg::{AlarmClass, Plan, RunOutcome};
 use octotwin_core::process::{ChildLog, LocalCell, free_loopback_port, spawn_local};
 use octotwin_core::session::ZenohArgs;
 use octotwin_core::tasks::{self, TaskKind};
-use octotwin_core::{Component, Message, Robot};
+use octotwin_core::{Component, Robot};
 use octotwin_viewer::bridge::{ALARM_COLOR, LEFT_ARM_COLOR, RIGHT_ARM_COLOR};
-use zenoh::Wait;
 
 use common::{bless_picture, scratch};
 use octotwin_testkit as common;
@@ -248,17 +247,7 @@ fn headless_chromium_shows_a_collision_the_shadow_caught_on_the_arm() {
     // rendered browser replays the run slowly and the picture must reach the alarm.
     let twin = ["--noise-seed", "1", "--fault", "torque:2:0.3:30"];
     let cell = Served::start("viewer-web-shadow", &twin, true);
-    let (tx, alarms) = std::sync::mpsc::channel();
-    let _sub = cell
-        .session
-        .declare_subscriber(cell.keys.shadow_alarm())
-        .callback(move |s| {
-            if let Ok(a) = ShadowAlarm::decode(&s.payload().to_bytes()) {
-                let _ = tx.send(a);
-            }
-        })
-        .wait()
-        .unwrap();
+    let (alarms, _sub) = common::alarm_stream(&cell.session, &cell.keys);
     let record = cell.client().run(&elbow_nudge(9)).unwrap();
     let alarm = alarms
         .recv_timeout(Duration::from_secs(10))
