@@ -6,8 +6,7 @@
 
 use octotwin_testkit as common;
 
-use std::io::{Read, Write};
-use std::net::{SocketAddr, TcpStream};
+use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -76,7 +75,7 @@ fn start_fleet(dir: &Path, zenoh: &[String]) -> Fleet {
         http,
     };
     let deadline = Instant::now() + Duration::from_secs(20);
-    while get(http, "/fleet.json").is_err() {
+    while common::http_get(http, "/fleet.json").is_err() {
         assert!(
             Instant::now() < deadline,
             "the fleet's HTTP server never answered"
@@ -86,25 +85,9 @@ fn start_fleet(dir: &Path, zenoh: &[String]) -> Fleet {
     fleet
 }
 
-/// A GET of `path` over HTTP/1.0: (status, body).
-fn get(http: SocketAddr, path: &str) -> std::io::Result<(u16, String)> {
-    let mut stream = TcpStream::connect_timeout(&http, Duration::from_secs(2))?;
-    stream.set_read_timeout(Some(Duration::from_secs(5)))?;
-    write!(stream, "GET {path} HTTP/1.0\r\nHost: {http}\r\n\r\n")?;
-    let mut text = String::new();
-    stream.read_to_string(&mut text)?;
-    let (head, body) = text.split_once("\r\n\r\n").unwrap_or((&text, ""));
-    let status = head
-        .split(' ')
-        .nth(1)
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(0);
-    Ok((status, body.to_string()))
-}
-
 /// `/fleet.json`, parsed.
 fn fleet_json(http: SocketAddr) -> Value {
-    let (status, body) = get(http, "/fleet.json").expect("fleet.json");
+    let (status, body) = common::http_get(http, "/fleet.json").expect("fleet.json");
     assert_eq!(status, 200, "{body}");
     serde_json::from_str(&body).expect("fleet.json is JSON")
 }
@@ -304,12 +287,12 @@ fn three_cells_and_a_fleet(names: [&str; 3]) -> (Vec<common::TestCell>, StandIns
     }
     let fleet = start_fleet(&dir, &zenoh);
     let (page, json) = (
-        get(fleet.http, "/").unwrap(),
-        get(fleet.http, "/fleet.json?x=1"),
+        common::http_get(fleet.http, "/").unwrap(),
+        common::http_get(fleet.http, "/fleet.json?x=1"),
     );
     assert_eq!((page.0, json.unwrap().0), (200, 200));
     assert!(page.1.contains("<script>"));
-    assert_eq!(get(fleet.http, "/nothing").unwrap().0, 404);
+    assert_eq!(common::http_get(fleet.http, "/nothing").unwrap().0, 404);
     (cells, extras, fleet, dir)
 }
 

@@ -8,22 +8,9 @@ use std::process::Command;
 
 use octotwin_core::process::sibling_binary;
 
-fn namespaces_available() -> Result<(), String> {
-    let probe = format!("octoprobe{}", std::process::id());
-    let add = Command::new("ip").args(["netns", "add", &probe]).output();
-    match add {
-        Ok(out) if out.status.success() => {
-            let _ = Command::new("ip").args(["netns", "del", &probe]).status();
-            Ok(())
-        }
-        Ok(out) => Err(String::from_utf8_lossy(&out.stderr).trim().to_string()),
-        Err(e) => Err(format!("no `ip` command: {e}")),
-    }
-}
-
 #[test]
 fn the_optimiser_runs_across_four_network_namespaces() {
-    if let Err(why) = namespaces_available() {
+    if let Err(why) = common::netns::available() {
         eprintln!("SKIPPED the multi-host test: network namespaces unavailable here ({why})");
         return;
     }

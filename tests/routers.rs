@@ -9,20 +9,19 @@
 
 use octotwin_testkit as common;
 
+use common::routers::{FORGED_STEP, commands_seen, forged_command};
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::mpsc;
 use std::time::Duration;
 
 use octotwin_core::client::{CellClient, SubmitError};
-use octotwin_core::msg::{JointCommand, RunOutcome};
+use octotwin_core::msg::RunOutcome;
 use octotwin_core::process::{ChildGuard, await_listening, free_loopback_port, sibling_binary};
 use octotwin_core::tasks::{self, TaskKind};
-use octotwin_core::{Component, JOINTS, Keys, Message, Robot};
+use octotwin_core::{Component, Keys, Robot};
 use zenoh::{Config, Session, Wait};
-
-/// A step no real command carries: the forged commands' mark.
-const FORGED_STEP: u64 = u64::MAX - 7;
 
 /// The network: its router's endpoint and the scratch directory with the role configs.
 struct Network {
@@ -33,14 +32,7 @@ struct Network {
 impl Network {
     /// The client config of `role` (the template with the role's user and password).
     fn config_file(&self, role: &str) -> PathBuf {
-        let template = std::fs::read_to_string(common::repo_path("deploy/routers/client.json5"))
-            .unwrap()
-            .replace("tcp/ROUTER:7447", &self.endpoint)
-            .replace("\"cella-controller\"", &format!("\"{role}\""))
-            .replace("\"cella-controller-secret\"", &format!("\"{role}-secret\""));
-        let file = self.dir.join(format!("{role}.json5"));
-        std::fs::write(&file, template).unwrap();
-        file
+        common::routers::client_config(&self.dir, &self.endpoint, role)
     }
 
     /// `binary` of cell `cell` as role `{cell}-{component}`.
@@ -88,35 +80,6 @@ fn router(dir: &Path) -> (ChildGuard, String) {
     (ChildGuard(child), endpoint)
 }
 
-/// Steps of the commands `session` sees on `keys`' command key within `wait` after `put`
-/// has run.
-fn commands_seen(session: &Session, keys: &Keys, put: impl FnOnce()) -> Vec<u64> {
-    let (tx, rx) = mpsc::channel();
-    let _sub = session
-        .declare_subscriber(keys.command())
-        .callback(move |s| {
-            if let Ok(c) = JointCommand::decode(&s.payload().to_bytes()) {
-                let _ = tx.send(c.step);
-            }
-        })
-        .wait()
-        .unwrap();
-    std::thread::sleep(Duration::from_secs(1)); // the subscription reaches the router
-    put();
-    std::thread::sleep(Duration::from_secs(2));
-    rx.try_iter().collect()
-}
-
-fn forged() -> Vec<u8> {
-    JointCommand {
-        schema: JointCommand::VERSION,
-        step: FORGED_STEP,
-        current: [0.0; JOINTS],
-        enable: false,
-    }
-    .encode()
-}
-
 #[test]
 fn cell_a_credentials_cannot_command_cell_b() {
     let dir = common::scratch("routers-acl");
@@ -147,7 +110,7 @@ fn cell_a_credentials_cannot_command_cell_b() {
     let intruder = net.session("cella-controller");
     let put = |keys: &Keys| {
         intruder
-            .put(keys.command(), forged())
+            .put(keys.command(), forged_command())
             .wait()
             .expect("a put is sent (the router drops what the role may not send)")
     };
@@ -247,7 +210,7 @@ fn a_ros_host_reaches_the_bridge_and_not_the_twin() {
         std::thread::sleep(Duration::from_millis(100));
     }
     let on_a = commands_seen(&fleet, &a, || {
-        host.put(a.command(), forged())
+        host.put(a.command(), forged_command())
             .wait()
             .expect("a put is sent (the router drops what the role may not send)")
     });

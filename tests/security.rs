@@ -8,7 +8,7 @@
 
 use octotwin_testkit as common;
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::Command;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
@@ -63,15 +63,7 @@ impl Deployment {
                 "tcp"
             }
             _ => {
-                let make = |out: &Path, roles: &[&str]| {
-                    let status = Command::new(deploy("tls/make-certs.sh"))
-                        .arg(out)
-                        .args(roles)
-                        .stdout(std::process::Stdio::null())
-                        .status()
-                        .expect("deploy/tls/make-certs.sh runs (needs openssl)");
-                    assert!(status.success(), "make-certs.sh failed");
-                };
+                let make = common::make_certs;
                 make(
                     &dir.join("pki"),
                     &[

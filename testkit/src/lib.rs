@@ -5,6 +5,9 @@
 
 #![warn(missing_docs)]
 
+pub mod netns;
+pub mod routers;
+
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -240,11 +243,16 @@ pub fn alarm_stream(
 
 /// Sends `plan` and checks that the controller accepted it, without waiting for its record.
 pub fn submit(cell: &TestCell, plan: &octotwin_core::msg::Plan) {
+    send_plan(&cell.session, &cell.keys, plan);
+}
+
+/// Sends `plan` from `session` to `keys`' controller and checks that it accepted it, without
+/// waiting for its record.
+pub fn send_plan(session: &Session, keys: &Keys, plan: &octotwin_core::msg::Plan) {
     use octotwin_core::Message;
     use zenoh::Wait;
-    let replies = cell
-        .session
-        .get(cell.keys.plan())
+    let replies = session
+        .get(keys.plan())
         .payload(plan.encode())
         .wait()
         .expect("plan query");
@@ -337,4 +345,34 @@ pub fn record_runs(cell: &TestCell) -> (Records, zenoh::pubsub::Subscriber<()>) 
         .wait()
         .expect("record subscriber");
     (records, sub)
+}
+
+/// A GET of `path` over HTTP/1.0 from `http`: (status, body).
+pub fn http_get(http: std::net::SocketAddr, path: &str) -> std::io::Result<(u16, String)> {
+    use std::io::{Read, Write};
+    let mut stream =
+        std::net::TcpStream::connect_timeout(&http, std::time::Duration::from_secs(2))?;
+    stream.set_read_timeout(Some(std::time::Duration::from_secs(5)))?;
+    write!(stream, "GET {path} HTTP/1.0\r\nHost: {http}\r\n\r\n")?;
+    let mut text = String::new();
+    stream.read_to_string(&mut text)?;
+    let (head, body) = text.split_once("\r\n\r\n").unwrap_or((&text, ""));
+    let status = head
+        .split(' ')
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0);
+    Ok((status, body.to_string()))
+}
+
+/// Runs `deploy/tls/make-certs.sh OUT ROLES…` (openssl): a CA and a key and certificate
+/// per role in `OUT/<role>/`.
+pub fn make_certs(out: &std::path::Path, roles: &[&str]) {
+    let status = std::process::Command::new(repo_path("deploy/tls/make-certs.sh"))
+        .arg(out)
+        .args(roles)
+        .stdout(std::process::Stdio::null())
+        .status()
+        .expect("deploy/tls/make-certs.sh runs (needs openssl)");
+    assert!(status.success(), "make-certs.sh failed");
 }
