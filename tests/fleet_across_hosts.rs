@@ -27,7 +27,7 @@ use common::netns::Lan;
 use common::routers::{self, FORGED_STEP, commands_seen, forged_command};
 use octotwin_core::client::CellClient;
 use octotwin_core::msg::{RunOutcome, TwinInfo};
-use octotwin_core::process::{ChildGuard, await_listening, free_loopback_port, sibling_binary};
+use octotwin_core::process::{ChildGuard, free_loopback_port, sibling_binary};
 use octotwin_core::{Component, Keys};
 use serde_json::Value;
 use zenoh::{Config, Session, Wait};
@@ -90,12 +90,9 @@ impl Factory {
             .parse()
             .unwrap();
         let router = self.routers.get_mut(host).unwrap();
-        let deadline = Instant::now() + UP;
-        while await_listening(addr, Duration::from_secs(1)).is_err() {
-            let exited = router.0.try_wait().unwrap();
-            assert!(exited.is_none(), "{host}'s router exited: {exited:?}");
-            assert!(Instant::now() < deadline, "{host}'s router never listened");
-        }
+        router
+            .await_listening(addr, UP)
+            .unwrap_or_else(|e| panic!("{host}'s router: {e:#}"));
     }
 
     /// `binary` of `cell` on `host`, a client of its router as role `{cell}-{component}`.

@@ -18,7 +18,7 @@ use std::time::Duration;
 
 use octotwin_core::client::{CellClient, SubmitError};
 use octotwin_core::msg::RunOutcome;
-use octotwin_core::process::{ChildGuard, await_listening, free_loopback_port, sibling_binary};
+use octotwin_core::process::{ChildGuard, free_loopback_port, sibling_binary};
 use octotwin_core::tasks::{self, TaskKind};
 use octotwin_core::{Component, Keys, Robot};
 use zenoh::{Config, Session, Wait};
@@ -68,16 +68,20 @@ fn router(dir: &Path) -> (ChildGuard, String) {
     .unwrap();
     let port = free_loopback_port().unwrap();
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    let child = Command::new(env!("CARGO_BIN_EXE_octotwin"))
-        .args(["router", "-c"])
-        .arg(common::repo_path("deploy/routers/router.json5"))
-        .args(["-l", &endpoint])
-        .current_dir(dir)
-        .spawn()
-        .unwrap();
+    let mut router = ChildGuard(
+        Command::new(env!("CARGO_BIN_EXE_octotwin"))
+            .args(["router", "-c"])
+            .arg(common::repo_path("deploy/routers/router.json5"))
+            .args(["-l", &endpoint])
+            .current_dir(dir)
+            .spawn()
+            .unwrap(),
+    );
     // A client gives up at once when its router is not there yet.
-    await_listening(([127, 0, 0, 1], port).into(), Duration::from_secs(30)).unwrap();
-    (ChildGuard(child), endpoint)
+    router
+        .await_listening(([127, 0, 0, 1], port).into(), Duration::from_secs(30))
+        .unwrap();
+    (router, endpoint)
 }
 
 #[test]

@@ -56,12 +56,39 @@ pub fn free_loopback_port() -> std::io::Result<u16> {
 /// address is tried on loopback). A Zenoh client gives up at once when its router or peer is
 /// not listening yet, so whoever starts a server and then its clients waits here between.
 pub fn await_listening(addr: std::net::SocketAddr, within: Duration) -> anyhow::Result<()> {
+    poll_listening(addr, within, || None)
+}
+
+impl ChildGuard {
+    /// [`await_listening`] for the server this child runs: fails at once if it exits first.
+    pub fn await_listening(
+        &mut self,
+        addr: std::net::SocketAddr,
+        within: Duration,
+    ) -> anyhow::Result<()> {
+        poll_listening(addr, within, || match self.0.try_wait() {
+            Ok(Some(status)) => Some(format!("the server exited ({status})")),
+            Ok(None) => None,
+            Err(e) => Some(format!("the server's status: {e}")),
+        })
+    }
+}
+
+/// Polls `addr` until it accepts, `within` passes, or `gone` says why the server never will.
+fn poll_listening(
+    addr: std::net::SocketAddr,
+    within: Duration,
+    mut gone: impl FnMut() -> Option<String>,
+) -> anyhow::Result<()> {
     let mut addr = addr;
     if addr.ip().is_unspecified() {
         addr.set_ip(std::net::IpAddr::from([127, 0, 0, 1]));
     }
     let deadline = Instant::now() + within;
     while std::net::TcpStream::connect_timeout(&addr, Duration::from_millis(200)).is_err() {
+        if let Some(why) = gone() {
+            anyhow::bail!("nothing will answer at {addr}: {why}");
+        }
         anyhow::ensure!(
             Instant::now() < deadline,
             "nothing answers at {addr} after {within:?}"
@@ -89,6 +116,21 @@ impl LocalCell {
             .iter_mut()
             .find(|(b, _)| b == binary)
             .map(|(_, guard)| &mut guard.0)
+    }
+
+    /// Stops the process running `binary` as an operator does (SIGTERM) and waits for it to
+    /// exit: its exit status (a component that finishes cleanly exits with success).
+    pub fn terminate(&mut self, binary: &str) -> anyhow::Result<ExitStatus> {
+        let child = self
+            .child(binary)
+            .ok_or_else(|| anyhow::anyhow!("no {binary} running"))?;
+        let pid = libc::pid_t::try_from(child.id())?;
+        // SAFETY: kill(2) on the pid of a child this process has not reaped yet (so it
+        // cannot name another process), with a plain signal number.
+        if unsafe { libc::kill(pid, libc::SIGTERM) } != 0 {
+            anyhow::bail!("SIGTERM to {binary}: {}", std::io::Error::last_os_error());
+        }
+        Ok(child.wait()?)
     }
 
     /// Kills the process running `binary` at once (SIGKILL, as a crash would) and forgets

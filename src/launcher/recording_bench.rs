@@ -3,7 +3,6 @@
 //! 60 s, and what recording costs the lockstep period.
 
 use std::path::Path;
-use std::process::Command;
 use std::time::{Duration, Instant};
 
 use octotwin_core::Component;
@@ -37,13 +36,8 @@ fn cell_with_viewer(
 
 /// Stops the viewer of `local` as an operator does (SIGTERM) and waits for its file.
 fn stop_viewer(local: &mut LocalCell) -> anyhow::Result<()> {
-    let viewer = local
-        .child("octotwin-viewer")
-        .ok_or_else(|| anyhow::anyhow!("no viewer"))?;
-    Command::new("kill")
-        .args(["-TERM", &viewer.id().to_string()])
-        .status()?;
-    anyhow::ensure!(viewer.wait()?.success(), "the viewer failed");
+    let status = local.terminate("octotwin-viewer")?;
+    anyhow::ensure!(status.success(), "the viewer failed: {status}");
     Ok(())
 }
 

@@ -7,7 +7,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use octotwin_core::msg::TwinInfo;
-use octotwin_core::process::{ChildGuard, await_listening, free_loopback_port, sibling_binary};
+use octotwin_core::process::{ChildGuard, free_loopback_port, sibling_binary};
 use octotwin_core::session::{Mode, ZenohArgs};
 use octotwin_core::tasks::TaskKind;
 use octotwin_core::{Component, Keys};
@@ -89,7 +89,7 @@ fn behind_router(dir: &Path, cells: usize) -> anyhow::Result<(f64, f64)> {
     )?;
     let port = free_loopback_port()?;
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    let router = ChildGuard(
+    let mut router = ChildGuard(
         Command::new(sibling_binary("octotwin")?)
             .args(["router", "-c"])
             .arg(&config)
@@ -99,7 +99,7 @@ fn behind_router(dir: &Path, cells: usize) -> anyhow::Result<(f64, f64)> {
             .spawn()?,
     );
     // The cells' processes are its clients, which give up at once when it is not there yet.
-    await_listening(([127, 0, 0, 1], port).into(), Duration::from_secs(30))?;
+    router.await_listening(([127, 0, 0, 1], port).into(), Duration::from_secs(30))?;
     let mut children = Vec::new();
     let mut sessions = Vec::new();
     for c in 0..cells {

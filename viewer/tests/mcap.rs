@@ -186,16 +186,8 @@ fn python_with_mcap() -> Result<String, String> {
 
 /// Stops `binary` the way an operator does (SIGTERM) and checks that it exits cleanly.
 fn stop(local: &mut LocalCell, binary: &str) {
-    let child = local.child(binary).unwrap();
-    let killed = Command::new("kill")
-        .args(["-TERM", &child.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(killed.success());
-    assert!(
-        child.wait().unwrap().success(),
-        "{binary} did not exit cleanly"
-    );
+    let status = local.terminate(binary).unwrap();
+    assert!(status.success(), "{binary} did not exit cleanly: {status}");
 }
 
 #[test]

@@ -3,7 +3,6 @@
 
 use std::collections::HashMap;
 use std::path::Path;
-use std::process::Command;
 use std::time::Duration;
 
 use octotwin_core::Message;
@@ -109,15 +108,10 @@ fn a_saved_run_reads_back_with_both_arms_and_the_track_records() {
     send_progress(&session, &keys, plan.p_tot());
     std::thread::sleep(Duration::from_millis(500)); // let the viewer drain its queue
     // Stop the viewer the way an operator does (SIGTERM); it finishes the file.
-    let viewer = local.child("octotwin-viewer").unwrap();
-    let killed = Command::new("kill")
-        .args(["-TERM", &viewer.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(killed.success());
+    let status = local.terminate("octotwin-viewer").unwrap();
     assert!(
-        viewer.wait().unwrap().success(),
-        "the viewer did not exit cleanly"
+        status.success(),
+        "the viewer did not exit cleanly: {status}"
     );
 
     let rows = rows_per_entity(&dir.join("run.rrd"));
