@@ -72,6 +72,17 @@ fn start(name: &str, dir: &Path, viewer: &[&str]) -> Recorded {
     for c in [Component::Twin, Component::Controller, Component::Viewer] {
         client.wait_for(c, Duration::from_secs(30)).unwrap();
     }
+    // The idle twin republishes its state every 20 ms: once one has come, this session
+    // sees every state from then on (a peer's token can come through another peer before
+    // the direct link to the twin is up, so the tokens alone do not say that).
+    let started = Instant::now();
+    while published.lock().unwrap().is_empty() {
+        assert!(
+            started.elapsed() < Duration::from_secs(30),
+            "no state reached the test"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
     Recorded {
         local,
         session,
@@ -151,12 +162,29 @@ fn ros(state: &JointState) -> msgs::JointState {
     converter.joint_state(state).unwrap()
 }
 
-/// Checks that `recorded` is `published` in order with at most `lost` left out, and
-/// returns how many were left out.
-fn assert_subsequence(recorded: &[msgs::JointState], published: &[JointState], lost: u64) -> u64 {
+/// The idle twin's states (its first, and the controller's drives-off step) that the viewer
+/// may record before the test's subscription is up.
+const BEFORE_THE_TEST: usize = 2;
+
+/// Checks that `recorded` is `published` in order with at most `lost` left out; recorded
+/// states before the first published one are skipped, at most [`BEFORE_THE_TEST`] of them.
+/// Returns how many were skipped and how many left out.
+fn assert_subsequence(
+    recorded: &[msgs::JointState],
+    published: &[JointState],
+    lost: u64,
+) -> (usize, u64) {
+    let early = published
+        .first()
+        .and_then(|p| recorded.iter().position(|r| ros(p) == *r))
+        .unwrap_or(0);
+    assert!(
+        early <= BEFORE_THE_TEST,
+        "{early} recorded states before the test's first one"
+    );
     let mut next = published.iter();
     let mut skipped = 0u64;
-    for (i, r) in recorded.iter().enumerate() {
+    for (i, r) in recorded.iter().enumerate().skip(early) {
         loop {
             let p = next
                 .next()
@@ -172,7 +200,7 @@ fn assert_subsequence(recorded: &[msgs::JointState], published: &[JointState], l
         skipped <= lost,
         "{skipped} published states missing from the recording, the viewer dropped {lost}"
     );
-    skipped
+    (early, skipped)
 }
 
 /// Why python3 with `mcap` and `mcap-ros2-support` is not usable here, if it is not.
@@ -232,7 +260,7 @@ fn a_recorded_run_reads_back_in_python_mcap_and_rerun() {
     let read = read_topic::<msgs::JointState>(&path, "/joint_states").unwrap();
     assert_eq!((read.undecodable, read.truncated.as_deref()), (0, None));
     let ours: Vec<msgs::JointState> = read.messages.into_iter().map(|(_, m)| m).collect();
-    let skipped = assert_subsequence(&ours, &published, info.stats.dropped);
+    let (_, skipped) = assert_subsequence(&ours, &published, info.stats.dropped);
     println!(
         "{} states published, {} recorded, {skipped} missing, {} dropped by the viewer",
         published.len(),
@@ -455,9 +483,12 @@ fn a_killed_recorder_leaves_its_finished_chunks_readable() {
     // What was flushed is the published states in order, with no gap, up to the last
     // finished chunk; one flush period (1 s) or so of them is at most missing at the end.
     assert!(ours.len() >= 1000, "{} states readable", ours.len());
-    assert_subsequence(&ours, &published, published.len() as u64);
-    let first = published.iter().position(|p| ros(p) == ours[0]).unwrap();
-    for (o, p) in ours.iter().zip(&published[first..]) {
+    let (early, _) = assert_subsequence(&ours, &published, published.len() as u64);
+    let first = published
+        .iter()
+        .position(|p| ros(p) == ours[early])
+        .unwrap();
+    for (o, p) in ours[early..].iter().zip(&published[first..]) {
         assert_eq!(*o, ros(p), "a gap in the killed recording");
     }
 }
