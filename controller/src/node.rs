@@ -24,11 +24,12 @@ use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
+use octotwin_core::batch::Batcher;
 use octotwin_core::codec::RejectCounter;
 use octotwin_core::histogram::{LatencyHistogram, micros};
 use octotwin_core::msg::{
-    JointCommand, JointState, ResetReply, ResetRequest, Setpoint, ShadowAlarm, StateFlags,
-    StopRequest, StreamSetpoint,
+    JointCommand, JointState, ResetReply, ResetRequest, Setpoint, SetpointBatch, ShadowAlarm,
+    StateFlags, StopRequest, StreamSetpoint,
 };
 use octotwin_core::{Component, Keys, Message, Robot};
 use serde::Serialize;
@@ -295,6 +296,27 @@ fn declare_stream_subscriber(
 struct SetpointPublishers {
     lockstep: Publisher<'static>,
     realtime: Publisher<'static>,
+    /// The same setpoints gathered for observers (`{p}/controller/setpoints`), by the same
+    /// rule: blocking in lockstep, dropping in real time.
+    lockstep_batch: SetpointBatcher,
+    realtime_batch: SetpointBatcher,
+}
+
+/// The controller's setpoints gathered into batches for observers.
+type SetpointBatcher = Batcher<Setpoint, SetpointBatch>;
+
+impl SetpointPublishers {
+    /// Publishes `sp` for the loop's observers and gathers it into their batch (each alone
+    /// in real time).
+    fn publish(&mut self, sp: Setpoint, realtime: bool) {
+        let (single, batch) = if realtime {
+            (&self.realtime, &mut self.realtime_batch)
+        } else {
+            (&self.lockstep, &mut self.lockstep_batch)
+        };
+        let _ = single.put(sp.encode()).wait();
+        batch.push(sp, realtime);
+    }
 }
 
 /// Declares the command publisher (express, real-time priority, blocking on congestion) and
@@ -320,9 +342,23 @@ fn declare_publishers(
             .wait()
             .map_err(zerr("setpoint publisher"))
     };
+    let batch = |congestion| -> anyhow::Result<SetpointBatcher> {
+        let publisher = session
+            .declare_publisher(keys.setpoints())
+            .encoding(SetpointBatch::encoding())
+            .congestion_control(congestion)
+            .wait()
+            .map_err(zerr("setpoint batch publisher"))?;
+        Ok(Batcher::new(publisher, |setpoints| SetpointBatch {
+            schema: SetpointBatch::VERSION,
+            setpoints,
+        }))
+    };
     let setpoints = SetpointPublishers {
         lockstep: setpoint(CongestionControl::Block)?,
         realtime: setpoint(CongestionControl::Drop)?,
+        lockstep_batch: batch(CongestionControl::Block)?,
+        realtime_batch: batch(CongestionControl::Drop)?,
     };
     Ok((command, setpoints))
 }
@@ -582,15 +618,10 @@ impl Node {
                         tracing::warn!("publishing command: {e}");
                     }
                 }
-                Output::Setpoint(sp) => {
-                    let publisher = if self.realtime {
-                        &self.setpoint.realtime
-                    } else {
-                        &self.setpoint.lockstep
-                    };
-                    let _ = publisher.put(sp.encode()).wait();
-                }
+                Output::Setpoint(sp) => self.setpoint.publish(sp, self.realtime),
                 Output::Status(status) => {
+                    // A run began or ended: the observers get its setpoints so far.
+                    self.setpoint.lockstep_batch.flush();
                     octotwin_core::session::publish(
                         &self.session,
                         &self.keys.controller_status(),

@@ -95,6 +95,12 @@ impl Keys {
         self.key("twin/state")
     }
 
+    /// Twin → observers (viewer, recorders): [`crate::msg::StateBatch`], the states of
+    /// [`Keys::twin_state`] gathered.
+    pub fn twin_states(&self) -> String {
+        self.key("twin/states")
+    }
+
     /// Controller → twin: [`crate::msg::JointCommand`] every control period.
     pub fn command(&self) -> String {
         self.key("controller/command")
@@ -103,6 +109,12 @@ impl Keys {
     /// Controller → viewer: [`crate::msg::Setpoint`] every control period.
     pub fn setpoint(&self) -> String {
         self.key("controller/setpoint")
+    }
+
+    /// Controller → observers: [`crate::msg::SetpointBatch`], the setpoints of
+    /// [`Keys::setpoint`] gathered.
+    pub fn setpoints(&self) -> String {
+        self.key("controller/setpoints")
     }
 
     /// Optimiser/user → controller: plans.
@@ -235,6 +247,8 @@ mod tests {
     fn keys_follow_the_design_table() {
         let k = Keys::new("cell7").unwrap();
         assert_eq!(k.twin_state(), "octotwin/cell7/twin/state");
+        assert_eq!(k.twin_states(), "octotwin/cell7/twin/states");
+        assert_eq!(k.setpoints(), "octotwin/cell7/controller/setpoints");
         assert_eq!(k.command(), "octotwin/cell7/controller/command");
         assert_eq!(k.run_record(12), "octotwin/cell7/run/12/record");
         assert_eq!(k.info(Component::Twin), "octotwin/cell7/twin/info");

@@ -14,9 +14,12 @@ use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
+use octotwin_core::batch::Batcher;
 use octotwin_core::codec::RejectCounter;
 use octotwin_core::histogram::{LatencyHistogram, micros};
-use octotwin_core::msg::{Clock, JointCommand, ResetRequest, TwinInfo, TwinNode, TwinStats};
+use octotwin_core::msg::{
+    Clock, JointCommand, JointState, ResetRequest, StateBatch, TwinInfo, TwinNode, TwinStats,
+};
 use octotwin_core::realtime::{ThreadMark, ThreadSpan};
 use octotwin_core::{Component, Keys, Message, Robot};
 use zenoh::pubsub::{Publisher, Subscriber};
@@ -68,7 +71,12 @@ struct Twin {
     sim: Sim,
     /// Lockstep: the last state published, waiting for its command.
     pending: Pending,
+    /// The states gathered for observers.
+    observers: StateBatcher,
 }
+
+/// The twin's states gathered into batches for observers (`{p}/twin/states`).
+type StateBatcher = Batcher<JointState, StateBatch>;
 
 /// The twin, whatever a thread that panicked while holding it left (its counters at worst).
 fn lock(twin: &Mutex<Twin>) -> MutexGuard<'_, Twin> {
@@ -95,8 +103,15 @@ pub fn run(
     sim.set_realtime(config.clock == Clock::Realtime);
     let node = Node::new(keys, robot, config, rejected.clone(), dropped.clone());
     let publisher = Arc::new(declare_state_publisher(session, keys)?);
+    let observers = Batcher::new(declare_batch_publisher(session, keys)?, |states| {
+        StateBatch {
+            schema: StateBatch::VERSION,
+            states,
+        }
+    });
     let twin = Arc::new(Mutex::new(Twin {
         pending: Pending::new(Instant::now()),
+        observers,
         node,
         sim,
     }));
@@ -132,11 +147,17 @@ pub fn run(
         Clock::Lockstep => lockstep(&twin, &rx, publish),
         Clock::Realtime => {
             let mut guard = lock(&twin);
-            let Twin { node, sim, .. } = &mut *guard;
-            node.realtime(sim, &rx, publish);
+            let Twin {
+                node,
+                sim,
+                observers,
+                ..
+            } = &mut *guard;
+            node.realtime(sim, &rx, publish, observers);
         }
     }
     let mut guard = lock(&twin);
+    guard.observers.flush();
     guard.node.finish_stats();
     tracing::info!(stats = ?guard.node.stats, "twin stopped");
     Ok(guard.node.stats.clone())
@@ -149,13 +170,16 @@ pub fn run(
 fn lockstep(twin: &Mutex<Twin>, rx: &Receiver<Event>, publish: impl Fn(&[u8])) {
     {
         let mut t = lock(twin);
-        if t.pending.state.is_empty() {
+        let first = t.pending.state.is_empty().then(|| t.sim.state());
+        if let Some(state) = &first {
             // Unless a command came first.
-            let state = t.sim.state().encode();
-            t.pending.published(state, Instant::now());
+            t.pending.published(state.encode(), Instant::now());
         }
         publish(&t.pending.state);
         t.pending.published_at = Instant::now();
+        if let Some(state) = first {
+            t.observers.push(state, true);
+        }
     }
     loop {
         let wait = {
@@ -196,28 +220,34 @@ impl Twin {
         self.sim.command(cmd);
         self.sim.advance();
         self.node.stats.steps += 1;
-        let state = self.sim.state().encode();
-        publish(&state);
-        if let Some(period) = self.pending.stepped(state, Instant::now()) {
+        let state = self.sim.state();
+        let bytes = state.encode();
+        publish(&bytes);
+        if let Some(period) = self.pending.stepped(bytes, Instant::now()) {
             self.node.periods.record(micros(period));
         }
+        self.observers.push(state, false);
     }
 
     /// Lockstep: a reset query; a reset that changed the state publishes the new one.
     fn on_reset(&mut self, query: &Query, publish: impl Fn(&[u8])) {
         if self.node.reset(&mut self.sim, query) {
-            let state = self.sim.state().encode();
-            publish(&state);
-            self.pending.published(state, Instant::now());
+            let state = self.sim.state();
+            let bytes = state.encode();
+            publish(&bytes);
+            self.pending.published(bytes, Instant::now());
+            self.observers.push(state, true);
         }
     }
 
-    /// Lockstep: republishes the pending state if no publication for `republish`.
+    /// Lockstep: republishes the pending state if no publication for `republish` (the loop
+    /// idles: the observers get the states gathered so far).
     fn republish_if_due(&mut self, publish: impl Fn(&[u8])) {
         if self.pending.due(Instant::now(), self.node.config.republish) {
             self.node.stats.republished += 1;
             publish(&self.pending.state);
             self.pending.republished(Instant::now());
+            self.observers.flush();
         }
     }
 }
@@ -274,6 +304,17 @@ fn declare_event_queryable(
         })
         .wait()
         .map_err(|e| anyhow::anyhow!("declaring {what} queryable: {e}"))
+}
+
+/// Declares the observers' batch publisher: default priority (below the states the loop
+/// waits for), blocking on congestion so that a recorder loses no state.
+fn declare_batch_publisher(session: &Session, keys: &Keys) -> anyhow::Result<Publisher<'static>> {
+    session
+        .declare_publisher(keys.twin_states())
+        .encoding(StateBatch::encoding())
+        .congestion_control(CongestionControl::Block)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("declaring the state batch publisher: {e}"))
 }
 
 /// Declares the state publisher: express, real-time priority, blocking on congestion so no
@@ -338,9 +379,17 @@ impl Node {
         self.config.max_steps.is_some_and(|n| self.stats.steps >= n) && sim.step() > 0
     }
 
-    fn realtime(&mut self, sim: &mut Sim, rx: &Receiver<Event>, publish: impl Fn(&[u8])) {
+    fn realtime(
+        &mut self,
+        sim: &mut Sim,
+        rx: &Receiver<Event>,
+        publish: impl Fn(&[u8]),
+        observers: &mut StateBatcher,
+    ) {
         let period = Duration::from_secs_f64(self.config_period(sim));
-        publish(&sim.state().encode());
+        let first = sim.state();
+        publish(&first.encode());
+        observers.push(first, true);
         // Publication instants of the last two states: a command answers the state published
         // one tick ago (it arrived while the twin slept) and is applied from this tick on.
         let mut published = [(sim.step(), Instant::now()); 2];
@@ -366,11 +415,12 @@ impl Node {
             let began = ThreadMark::now();
             sim.advance();
             self.stats.steps += 1;
-            let state = sim.state().encode();
+            let state = sim.state();
+            let bytes = state.encode();
             let computed = ThreadMark::now();
             sleep_until(deadline, self.config.spin);
             let woke = ThreadMark::now();
-            publish(&state);
+            publish(&bytes);
             let done = ThreadMark::now();
             let now = done.at();
             self.record_stages(
@@ -382,6 +432,8 @@ impl Node {
             self.periods.record(micros(now - published[1].1));
             published = [published[1], (sim.step(), now)];
             deadline = self.next_deadline(deadline, now, period);
+            // After the loop's own publication: the observers' copy, alone (no waiting).
+            observers.push(state, true);
         }
     }
 

@@ -15,7 +15,8 @@ use std::time::Duration;
 
 use octotwin_core::codec::RejectCounter;
 use octotwin_core::msg::{
-    JointState, OptimizerStatus, Plan, RunRecord, Setpoint, ShadowAlarm, ShadowResidual,
+    JointState, OptimizerStatus, Plan, RunRecord, Setpoint, SetpointBatch, ShadowAlarm,
+    ShadowResidual, StateBatch,
 };
 use octotwin_core::{Component, Keys, Message, Robot};
 use zenoh::pubsub::Subscriber;
@@ -30,8 +31,8 @@ use crate::bridge::Bridge;
 const QUEUE: usize = 200_000;
 
 enum Event {
-    State(Vec<u8>),
-    Setpoint(Vec<u8>),
+    States(Vec<u8>),
+    Setpoints(Vec<u8>),
     Plan(Vec<u8>),
     Record(Vec<u8>),
     Status(Vec<u8>),
@@ -155,8 +156,10 @@ fn subscribe_cell(
             .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))
     };
     Ok([
-        subscribe(keys.twin_state(), Event::State)?,
-        subscribe(keys.setpoint(), Event::Setpoint)?,
+        // The batches, not the single messages the loop closes on: one delivery in
+        // PER_BATCH periods (octotwin_core::batch).
+        subscribe(keys.twin_states(), Event::States)?,
+        subscribe(keys.setpoints(), Event::Setpoints)?,
         subscribe(keys.active_plan(), Event::Plan)?,
         subscribe(keys.run_records(), Event::Record)?,
         subscribe(keys.optimizer_status(), Event::Status)?,
@@ -254,8 +257,16 @@ impl CellLogger<'_> {
     fn handle(&mut self, event: Event) -> ControlFlow<()> {
         let (keys, rejected) = (self.keys, &self.rejected);
         let decoded = match event {
-            Event::State(b) => decode(&b, &keys.twin_state(), rejected).map(Decoded::State),
-            Event::Setpoint(b) => decode(&b, &keys.setpoint(), rejected).map(Decoded::Setpoint),
+            Event::States(b) => {
+                let batch = decode::<StateBatch>(&b, &keys.twin_states(), rejected);
+                let states = batch.into_iter().flat_map(|b| b.states);
+                return self.log_all(states.map(Decoded::State));
+            }
+            Event::Setpoints(b) => {
+                let batch = decode::<SetpointBatch>(&b, &keys.setpoints(), rejected);
+                let setpoints = batch.into_iter().flat_map(|b| b.setpoints);
+                return self.log_all(setpoints.map(Decoded::Setpoint));
+            }
             Event::Plan(b) => decode(&b, &keys.active_plan(), rejected)
                 // Drawn only if this robot can reach it (the controller checks the same).
                 .filter(|p: &Plan| plan_in_reach(p, keys, self.robot, rejected))
@@ -274,9 +285,17 @@ impl CellLogger<'_> {
             }
             Event::Exit => return ControlFlow::Break(()),
         };
-        let Some(decoded) = decoded else {
-            return ControlFlow::Continue(());
-        };
+        self.log_all(decoded)
+    }
+
+    /// Logs each of `decoded` into the sinks; breaks on a failed MCAP write.
+    fn log_all(&mut self, decoded: impl IntoIterator<Item = Decoded>) -> ControlFlow<()> {
+        decoded.into_iter().try_for_each(|d| self.log(&d))
+    }
+
+    /// Logs one message into the sinks, warning if the rerun bridge fails; breaks on a
+    /// failed MCAP write.
+    fn log(&mut self, decoded: &Decoded) -> ControlFlow<()> {
         if let Some(Err(e)) = self.sinks.rerun.as_mut().map(|b| decoded.log_rerun(b)) {
             tracing::warn!("{e}");
         }

@@ -52,8 +52,8 @@ pub use run::{
 };
 pub use shadow::{AlarmClass, ShadowAlarm, ShadowResidual};
 pub use state::{
-    JointCommand, JointState, ResetReply, ResetRequest, Setpoint, StateFlags, StreamSetpoint,
-    check_payload,
+    JointCommand, JointState, MAX_BATCH, PER_BATCH, ResetReply, ResetRequest, Setpoint,
+    SetpointBatch, StateBatch, StateFlags, StreamSetpoint, check_payload,
 };
 pub use status::{ControllerEvent, ControllerStatus, OptimizerStatus};
 

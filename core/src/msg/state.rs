@@ -187,6 +187,65 @@ pub struct Setpoint {
 
 wire_message!(Setpoint, Postcard, version 3, oldest 1);
 
+/// States (or setpoints) gathered into one batch message in lockstep: at most this many
+/// periods, so that an observer gets one message in this many instead of one every period.
+pub const PER_BATCH: usize = 16;
+/// Most items a batch message may hold (a decoder refuses more).
+pub const MAX_BATCH: usize = 256;
+
+/// Consecutive twin states in one message, for observers (viewer, recorders), on
+/// `{p}/twin/states`: every state the twin publishes on `{p}/twin/state` after a step, a
+/// reset or at start (republications left out), in order. In lockstep a batch holds
+/// [`PER_BATCH`] states, or fewer when the loop idles (sent then); in real time each state
+/// goes alone, right after its own publication. The controller closes its loop on the
+/// single states; an observer of the batches costs the loop one delivery every
+/// [`PER_BATCH`] periods instead of one every period. Postcard.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StateBatch {
+    /// Schema version.
+    pub schema: u16,
+    /// The states, oldest first.
+    pub states: Vec<JointState>,
+}
+
+wire_message!(StateBatch, Postcard, version 1, oldest 1, check);
+
+impl StateBatch {
+    /// Content checks: 1 to [`MAX_BATCH`] states, each valid.
+    fn check(&self) -> Result<(), String> {
+        check_batch_len(self.states.len())?;
+        self.states.iter().try_for_each(JointState::check)
+    }
+}
+
+/// Consecutive controller setpoints in one message, for observers, on
+/// `{p}/controller/setpoints`: the setpoints of `{p}/controller/setpoint`, gathered as
+/// [`StateBatch`] gathers states. Postcard.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SetpointBatch {
+    /// Schema version.
+    pub schema: u16,
+    /// The setpoints, oldest first.
+    pub setpoints: Vec<Setpoint>,
+}
+
+wire_message!(SetpointBatch, Postcard, version 1, oldest 1, check);
+
+impl SetpointBatch {
+    /// Content checks: 1 to [`MAX_BATCH`] setpoints.
+    fn check(&self) -> Result<(), String> {
+        check_batch_len(self.setpoints.len())
+    }
+}
+
+fn check_batch_len(n: usize) -> Result<(), String> {
+    if (1..=MAX_BATCH).contains(&n) {
+        Ok(())
+    } else {
+        Err(format!("a batch holds 1 to {MAX_BATCH} items, got {n}"))
+    }
+}
+
 /// One streamed position setpoint of all joints (a ROS 2 `ros2_control` command stream, put
 /// on `{p}/controller/stream`). The first setpoint of a run id, with the controller idle,
 /// starts a streaming run from where the robot is; each later one replaces the target the
