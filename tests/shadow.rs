@@ -295,12 +295,11 @@ fn a_recorded_collision_replayed_raises_the_live_alarm_at_the_same_step() {
     std::thread::sleep(Duration::from_millis(300));
     // Answered after what the viewer queued before: the run is recorded.
     let _: octotwin_core::msg::ViewerInfo = info(&cell, Component::Viewer);
-    let viewer = cell.local.child("octotwin-viewer").unwrap();
-    let stopped = std::process::Command::new("kill")
-        .args(["-TERM", &viewer.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(stopped.success() && viewer.wait().unwrap().success());
+    let stopped = cell.local.terminate("octotwin-viewer").unwrap();
+    assert!(
+        stopped.success(),
+        "the viewer did not exit cleanly: {stopped}"
+    );
     let live: Vec<ShadowAlarm> = rx.try_iter().collect();
 
     let bag = cell.dir.join("collision.mcap");

@@ -6,7 +6,7 @@
 use octotwin_testkit as common;
 
 use octotwin_core::msg::{
-    JointCommand, JointState, Setpoint, ShadowResidual, StateFlags, StreamSetpoint,
+    JointCommand, JointState, Setpoint, ShadowResidual, StateBatch, StateFlags, StreamSetpoint,
 };
 use octotwin_core::{JOINTS, Message};
 
@@ -79,6 +79,43 @@ fn a_state_has_the_documented_layout() {
     assert_eq!(decoded, state);
     assert_eq!(JointState::decode(&wire).unwrap(), state);
     assert_eq!(wire.len(), 1 + 2 + 8 + 4 * 64 + 1);
+}
+
+#[test]
+fn a_state_batch_is_a_count_then_the_states() {
+    let state = |k: u64| JointState {
+        schema: JointState::VERSION,
+        step: k,
+        sim_time: k as f64 * 1e-3,
+        q: vector(k as f64),
+        qd: vector(2.0),
+        current: vector(3.0),
+        torque: vector(4.0),
+        flags: StateFlags::ENABLED,
+    };
+    let batch = StateBatch {
+        schema: StateBatch::VERSION,
+        states: (140..143).map(state).collect(),
+    };
+    let wire = batch.encode();
+    let mut b = Bytes(&wire);
+    assert_eq!(b.varint(), 1, "the batch's schema");
+    let count = b.varint();
+    let states: Vec<JointState> = (0..count)
+        .map(|_| JointState {
+            schema: b.varint() as u16,
+            step: b.varint(),
+            sim_time: b.f64(),
+            q: b.joints(),
+            qd: b.joints(),
+            current: b.joints(),
+            torque: b.joints(),
+            flags: StateFlags(b.varint() as u32),
+        })
+        .collect();
+    assert!(b.0.is_empty(), "{} bytes left", b.0.len());
+    assert_eq!(states, batch.states);
+    assert_eq!(StateBatch::decode(&wire).unwrap(), batch);
 }
 
 #[test]

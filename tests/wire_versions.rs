@@ -17,8 +17,8 @@ use octotwin_core::codec::Format;
 use octotwin_core::msg::{
     AlarmClass, ComponentInfo, Constraint, ControllerStatus, EvalReply, EvalRequest, JointCommand,
     JointState, OptimizerStatus, PathTiming, Plan, PlanReply, ResetReply, ResetRequest, RunRecord,
-    Setpoint, ShadowAlarm, ShadowResidual, StateFlags, StopReply, StopRequest, StreamSetpoint,
-    TimeBound,
+    Setpoint, SetpointBatch, ShadowAlarm, ShadowResidual, StateBatch, StateFlags, StopReply,
+    StopRequest, StreamSetpoint, TimeBound,
 };
 use octotwin_core::{DecodeError, JOINTS, Message};
 
@@ -184,6 +184,14 @@ fn the_per_period_streams_read_their_first_wire() {
         qd: vector(2.0),
         current: vector(3.0),
         external_torque: vector(4.0),
+    });
+    check(StateBatch {
+        schema: StateBatch::VERSION,
+        states: vec![first::<JointState>(); 2],
+    });
+    check(SetpointBatch {
+        schema: SetpointBatch::VERSION,
+        setpoints: vec![first::<Setpoint>(); 2],
     });
     // The first wire's state is today's, field for field.
     let state: JointState = first();

@@ -39,6 +39,11 @@ impl<T, M: Message> Batcher<T, M> {
         }
     }
 
+    /// Whether nothing is gathered.
+    pub fn is_empty(&self) -> bool {
+        self.items.is_empty()
+    }
+
     /// Sends what is gathered, if anything (the loop idles: observers get the last items).
     pub fn flush(&mut self) {
         if self.items.is_empty() {

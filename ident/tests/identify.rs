@@ -452,12 +452,11 @@ fn a_recorded_bag_identifies_as_its_samples_files() {
         );
         std::thread::sleep(std::time::Duration::from_millis(200));
     }
-    let viewer = cell.local.child("octotwin-viewer").unwrap();
-    let stopped = Command::new("kill")
-        .args(["-TERM", &viewer.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(stopped.success() && viewer.wait().unwrap().success());
+    let stopped = cell.local.terminate("octotwin-viewer").unwrap();
+    assert!(
+        stopped.success(),
+        "the viewer did not exit cleanly: {stopped}"
+    );
     let bag = cell.dir.join("runs.mcap");
     drop(cell);
     drop(turn);

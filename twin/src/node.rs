@@ -18,7 +18,8 @@ use octotwin_core::batch::Batcher;
 use octotwin_core::codec::RejectCounter;
 use octotwin_core::histogram::{LatencyHistogram, micros};
 use octotwin_core::msg::{
-    Clock, JointCommand, JointState, ResetRequest, StateBatch, TwinInfo, TwinNode, TwinStats,
+    BATCH_IDLE, Clock, JointCommand, JointState, ResetRequest, StateBatch, TwinInfo, TwinNode,
+    TwinStats,
 };
 use octotwin_core::realtime::{ThreadMark, ThreadSpan};
 use octotwin_core::{Component, Keys, Message, Robot};
@@ -187,7 +188,13 @@ fn lockstep(twin: &Mutex<Twin>, rx: &Receiver<Event>, publish: impl Fn(&[u8])) {
             if t.node.done(&t.sim) {
                 break;
             }
-            t.pending.wait(Instant::now(), t.node.config.republish)
+            let now = Instant::now();
+            let republish = t.pending.wait(now, t.node.config.republish);
+            if t.observers.is_empty() {
+                republish
+            } else {
+                republish.min(t.pending.wait(now, BATCH_IDLE))
+            }
         };
         match rx.recv_timeout(wait) {
             Ok(Event::Command(cmd, arrived)) => lock(twin).on_command(&cmd, arrived, &publish),
@@ -197,7 +204,13 @@ fn lockstep(twin: &Mutex<Twin>, rx: &Receiver<Event>, publish: impl Fn(&[u8])) {
                 let Twin { node, sim, .. } = &mut *t;
                 node.info(sim, &query);
             }
-            Err(RecvTimeoutError::Timeout) => lock(twin).republish_if_due(&publish),
+            Err(RecvTimeoutError::Timeout) => {
+                let mut t = lock(twin);
+                t.republish_if_due(&publish);
+                if t.pending.due(Instant::now(), BATCH_IDLE) {
+                    t.observers.flush();
+                }
+            }
             Err(RecvTimeoutError::Disconnected) => break,
         }
     }
@@ -240,14 +253,16 @@ impl Twin {
         }
     }
 
-    /// Lockstep: republishes the pending state if no publication for `republish` (the loop
-    /// idles: the observers get the states gathered so far).
+    /// Lockstep: republishes the pending state if no publication for `republish`, to the
+    /// observers too (alone: an observer that joined an idle twin sees where it is).
     fn republish_if_due(&mut self, publish: impl Fn(&[u8])) {
         if self.pending.due(Instant::now(), self.node.config.republish) {
             self.node.stats.republished += 1;
             publish(&self.pending.state);
             self.pending.republished(Instant::now());
-            self.observers.flush();
+            if let Ok(state) = JointState::decode(&self.pending.state) {
+                self.observers.push(state, true);
+            }
         }
     }
 }

@@ -52,7 +52,7 @@ pub use run::{
 };
 pub use shadow::{AlarmClass, ShadowAlarm, ShadowResidual};
 pub use state::{
-    JointCommand, JointState, MAX_BATCH, PER_BATCH, ResetReply, ResetRequest, Setpoint,
+    BATCH_IDLE, JointCommand, JointState, MAX_BATCH, PER_BATCH, ResetReply, ResetRequest, Setpoint,
     SetpointBatch, StateBatch, StateFlags, StreamSetpoint, check_payload,
 };
 pub use status::{ControllerEvent, ControllerStatus, OptimizerStatus};

@@ -190,14 +190,17 @@ wire_message!(Setpoint, Postcard, version 3, oldest 1);
 /// States (or setpoints) gathered into one batch message in lockstep: at most this many
 /// periods, so that an observer gets one message in this many instead of one every period.
 pub const PER_BATCH: usize = 16;
+/// A lockstep loop that has published nothing for this long sends its partial batches: an
+/// observer is never further behind an idle loop (the end of a run, a pause) than this.
+pub const BATCH_IDLE: std::time::Duration = std::time::Duration::from_millis(2);
 /// Most items a batch message may hold (a decoder refuses more).
 pub const MAX_BATCH: usize = 256;
 
 /// Consecutive twin states in one message, for observers (viewer, recorders), on
-/// `{p}/twin/states`: every state the twin publishes on `{p}/twin/state` after a step, a
-/// reset or at start (republications left out), in order. In lockstep a batch holds
-/// [`PER_BATCH`] states, or fewer when the loop idles (sent then); in real time each state
-/// goes alone, right after its own publication. The controller closes its loop on the
+/// `{p}/twin/states`: every state the twin publishes on `{p}/twin/state`, in order. In
+/// lockstep a batch holds [`PER_BATCH`] states, or fewer when the loop idles for
+/// [`BATCH_IDLE`] (sent then); a state at start, after a reset or republished by an idle
+/// twin goes alone, as does each state in real time, right after its own publication. The controller closes its loop on the
 /// single states; an observer of the batches costs the loop one delivery every
 /// [`PER_BATCH`] periods instead of one every period. Postcard.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
