@@ -131,8 +131,9 @@ fn every_component_counts_garbage_and_keeps_working() {
     query(keys.twin_reset()); // twin
     put(keys.plan()); // controller
     query(keys.plan()); // controller
-    put(keys.twin_state()); // controller, viewer and shadow
-    put(keys.setpoint()); // viewer
+    put(keys.twin_state()); // controller and shadow
+    put(keys.twin_states()); // viewer
+    put(keys.setpoints()); // viewer
     put(keys.active_plan()); // viewer and shadow
     put(keys.run_record(1)); // viewer
     put(keys.optimizer_status()); // viewer
