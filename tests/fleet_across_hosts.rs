@@ -42,6 +42,8 @@ const FARM: &str = "farm";
 /// The clients' port and the routers' mesh port on every router (deploy/routers/router.json5).
 const CLIENT_PORT: u16 = 7447;
 const MESH_PORT: u16 = 7448;
+/// How long a router that joined the mesh is given before its clients declare anything.
+const MESH_SETTLES: Duration = Duration::from_secs(1);
 /// How soon the fleet page must list every cell (the goal).
 const LISTED_WITHIN: Duration = Duration::from_secs(2);
 /// Liveness: 40 debug-build processes start on a 2-core machine.
@@ -318,11 +320,17 @@ fn sixteen_cells_on_four_networks_behind_routers() {
         return;
     }
     let mut factory = build_factory();
-    for host in [CENTRAL].iter().chain(&NETWORKS) {
-        factory.start_router(host);
-    }
-    let cells: Vec<String> = NETWORKS.iter().flat_map(|n| cell_names(n)).collect();
+    // One network at a time: its router joins the mesh and settles before its cells
+    // declare anything, and its cells are seen from the central host before the next
+    // network starts. (A cell router of zenoh 1.10.2 panicked once, in a `.ci/run`, when four
+    // routers and 32 clients joined at once: "Received router declaration with unknown
+    // routing context id", then `assertion failed: self.owns(ctx.src_face)` in
+    // `hat/peer/queries.rs` — declarations that outran the routers' link state.)
+    factory.start_router(CENTRAL);
+    let watcher = factory.session(CENTRAL, "fleet");
     for network in NETWORKS {
+        factory.start_router(network);
+        std::thread::sleep(MESH_SETTLES);
         for cell in cell_names(network) {
             for (binary, component) in [
                 ("octotwin-twin", "twin"),
@@ -332,20 +340,20 @@ fn sixteen_cells_on_four_networks_behind_routers() {
                 factory._cells.push(child);
             }
         }
-    }
-    let watcher = factory.session(CENTRAL, "fleet");
-    for cell in &cells {
-        let keys = Keys::new(cell).unwrap();
-        let client = CellClient {
-            session: &watcher,
-            keys: &keys,
-        };
-        for c in [Component::Twin, Component::Controller] {
-            client
-                .wait_for(c, UP)
-                .unwrap_or_else(|e| panic!("{cell} {c:?} never up across the mesh: {e:?}"));
+        for cell in cell_names(network) {
+            let keys = Keys::new(&cell).unwrap();
+            let client = CellClient {
+                session: &watcher,
+                keys: &keys,
+            };
+            for c in [Component::Twin, Component::Controller] {
+                client
+                    .wait_for(c, UP)
+                    .unwrap_or_else(|e| panic!("{cell} {c:?} never up across the mesh: {e:?}"));
+            }
         }
     }
+    let cells: Vec<String> = NETWORKS.iter().flat_map(|n| cell_names(n)).collect();
 
     let planner = factory.session(CENTRAL, "optimizer");
     for (k, cell) in cells.iter().enumerate() {
@@ -408,6 +416,7 @@ fn sixteen_cells_on_four_networks_behind_routers() {
     );
 
     factory.start_router(NETWORKS[1]);
+    // Its clients reconnect as soon as it listens: they do not wait for MESH_SETTLES.
     let back = poll_fleet(http, UP, |t| all_are(t, &down, "up"), others_up)
         .unwrap_or_else(|last| panic!("{}'s cells never came back: {last}", NETWORKS[1]));
     std::thread::scope(|scope| {

@@ -5,17 +5,25 @@
 use std::os::fd::AsRawFd;
 use std::process::Command;
 
-/// Whether network namespaces can be made here, or why not (tests say SKIPPED with it).
+/// Whether network namespaces joined by veth links to a bridge can be made here, or why
+/// not (tests say SKIPPED with it).
 pub fn available() -> Result<(), String> {
     let probe = format!("octoprobe{}", std::process::id());
-    match Command::new("ip").args(["netns", "add", &probe]).output() {
-        Ok(out) if out.status.success() => {
-            let _ = Command::new("ip").args(["netns", "del", &probe]).status();
-            Ok(())
-        }
+    let veth = format!("vp{}", std::process::id() % 100_000);
+    let try_ip = |args: &[&str]| match Command::new("ip").args(args).output() {
+        Ok(out) if out.status.success() => Ok(()),
         Ok(out) => Err(String::from_utf8_lossy(&out.stderr).trim().to_string()),
         Err(e) => Err(format!("no `ip` command: {e}")),
-    }
+    };
+    let made = try_ip(&["netns", "add", &probe]).and_then(|()| {
+        try_ip(&["-n", &probe, "link", "add", "br0", "type", "bridge"])?;
+        try_ip(&[
+            "link", "add", &veth, "type", "veth", "peer", "name", "eth0", "netns", &probe,
+        ])
+    });
+    let _ = Command::new("ip").args(["link", "del", &veth]).output();
+    let _ = Command::new("ip").args(["netns", "del", &probe]).output();
+    made
 }
 
 /// One subnet `10.77.<tag>.0/24` of hosts on a bridge; every namespace is deleted on drop.
