@@ -424,13 +424,26 @@ fn sixteen_cells_on_four_networks_behind_routers() {
             let planner = &planner;
             scope.spawn(move || {
                 let keys = Keys::new(cell).unwrap();
-                let plan = common::hold_plan(200 + k as u64, 0.5);
-                let record = CellClient {
+                let client = CellClient {
                     session: planner,
                     keys: &keys,
-                }
-                .run(&plan)
-                .unwrap_or_else(|e| panic!("{cell}'s plan after the restart: {e:?}"));
+                };
+                // The tokens come back before the controller's plan queryable has crossed
+                // the mesh: a plan finds no controller for a moment (a liveness bound).
+                let deadline = Instant::now() + UP;
+                let mut attempt = 0;
+                let record = loop {
+                    attempt += 1;
+                    let plan = common::hold_plan(200 + 10 * attempt + k as u64, 0.5);
+                    match client.run(&plan) {
+                        Ok(record) => break record,
+                        Err(e) if Instant::now() < deadline => {
+                            eprintln!("{cell}'s plan after the restart, again: {e:?}");
+                            std::thread::sleep(Duration::from_millis(500));
+                        }
+                        Err(e) => panic!("{cell}'s plan after the restart: {e:?}"),
+                    }
+                };
                 assert_eq!(record.outcome, RunOutcome::Completed, "{cell}");
             });
         }
