@@ -37,6 +37,20 @@ impl Bytes<'_> {
         std::array::from_fn(|_| self.f64())
     }
 
+    /// A `JointState`, field by field as docs/wire.md lays it out.
+    fn state(&mut self) -> JointState {
+        JointState {
+            schema: self.varint() as u16,
+            step: self.varint(),
+            sim_time: self.f64(),
+            q: self.joints(),
+            qd: self.joints(),
+            current: self.joints(),
+            torque: self.joints(),
+            flags: StateFlags(self.varint() as u32),
+        }
+    }
+
     fn bool(&mut self) -> bool {
         let (byte, rest) = self.0.split_first().expect("a bool byte");
         self.0 = rest;
@@ -65,16 +79,7 @@ fn a_state_has_the_documented_layout() {
     let wire = state.encode();
     assert_eq!(&wire[1..3], &[0xAC, 0x02]);
     let mut b = Bytes(&wire);
-    let decoded = JointState {
-        schema: b.varint() as u16,
-        step: b.varint(),
-        sim_time: b.f64(),
-        q: b.joints(),
-        qd: b.joints(),
-        current: b.joints(),
-        torque: b.joints(),
-        flags: StateFlags(b.varint() as u32),
-    };
+    let decoded = b.state();
     assert!(b.0.is_empty(), "{} bytes left", b.0.len());
     assert_eq!(decoded, state);
     assert_eq!(JointState::decode(&wire).unwrap(), state);
@@ -101,18 +106,7 @@ fn a_state_batch_is_a_count_then_the_states() {
     let mut b = Bytes(&wire);
     assert_eq!(b.varint(), 1, "the batch's schema");
     let count = b.varint();
-    let states: Vec<JointState> = (0..count)
-        .map(|_| JointState {
-            schema: b.varint() as u16,
-            step: b.varint(),
-            sim_time: b.f64(),
-            q: b.joints(),
-            qd: b.joints(),
-            current: b.joints(),
-            torque: b.joints(),
-            flags: StateFlags(b.varint() as u32),
-        })
-        .collect();
+    let states: Vec<JointState> = (0..count).map(|_| b.state()).collect();
     assert!(b.0.is_empty(), "{} bytes left", b.0.len());
     assert_eq!(states, batch.states);
     assert_eq!(StateBatch::decode(&wire).unwrap(), batch);
