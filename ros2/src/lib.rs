@@ -20,6 +20,8 @@
 //!   services' and topics' types, and the server on Zenoh;
 //! - [`stream`]: ros2_control's topic hardware pair — every state on `robot_joint_states`,
 //!   position commands from `robot_joint_commands` streamed to the controller;
+//! - `states`: the twin's states on `joint_states`, `tf` and `robot_joint_states`, published
+//!   from the Zenoh callbacks that receive them;
 //! - [`node`]: the Zenoh node publishing them, `robot_description` for late joiners, and the
 //!   trajectory subscription that submits plans to the controller.
 //!
@@ -34,6 +36,7 @@ pub mod action_server;
 pub mod entity;
 pub mod node;
 pub mod rmw;
+mod states;
 pub mod stream;
 pub mod trajectory;
 

@@ -33,11 +33,11 @@ struct Cli {
     /// ROS node name.
     #[arg(long, default_value = "octotwin_ros2", value_parser = node_name)]
     node: String,
-    /// Nice value of the thread that converts and publishes states and serves commands,
-    /// goals and queries (0: the default priority). Above zero it takes only the CPU the
-    /// cell leaves, for a lockstep cell on a busy host (states it cannot take are dropped,
-    /// counted in its info); commands and goals then wait for CPU too, so not for a cell
-    /// that ros2_control drives on a busy host (the stream's watchdog is 0.1 s).
+    /// Nice value of the bridge's thread, which serves commands, goals and queries (0: the
+    /// default priority; the states are published from Zenoh's callbacks, which keep
+    /// theirs). Above zero it takes only the CPU the cell leaves; commands and goals then
+    /// wait for CPU, so not for a cell that ros2_control drives on a busy host (the
+    /// stream's watchdog is 0.1 s).
     #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(i32).range(0..=19))]
     nice: i32,
 }

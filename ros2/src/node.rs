@@ -1,9 +1,10 @@
 //! The bridge on Zenoh: one ROS 2 node, as rmw_zenoh declares one, whose publishers carry
 //! the twin's states.
 //!
-//! Zenoh's callbacks only queue what arrives (a twin state, an info query) for the bridge's
-//! own thread, which converts and publishes; if the queue is ever full the message is dropped
-//! and counted. `/robot_description` is transient local: it is put once at start and kept
+//! The twin's states are converted and published from the Zenoh callbacks that receive them
+//! (module `states`); every other callback only queues what arrives (a trajectory, a
+//! command, an info query) for the bridge's own thread; if the queue is ever full the message
+//! is dropped and counted. `/robot_description` is transient local: it is put once at start and kept
 //! for late joiners the way a zenoh-ext advanced publisher with a cache keeps it (rmw_zenoh's
 //! publishers are advanced publishers): a queryable and a liveliness token on
 //! `<key>/@adv/pub/<zid>/<eid>/_`, which an advanced subscriber with history queries when it
@@ -23,17 +24,17 @@
 //! topic hardware ([`crate::stream`]): every state out, streamed position commands in, each
 //! put to the controller as a setpoint of a streaming run.
 
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender};
-use std::time::{Duration, Instant};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
 
 use anyhow::anyhow;
 use octotwin_core::client::{CellClient, SubmitError, block_on, fresh_run_id};
 use octotwin_core::codec::RejectCounter;
-use octotwin_core::histogram::{LatencyHistogram, Spread, micros};
+use octotwin_core::histogram::Spread;
 use octotwin_core::msg::RunRecord;
-use octotwin_core::{Component, DecodeError, JointVec, Keys, Message, Robot, msg};
+use octotwin_core::{Component, DecodeError, Keys, Message, Robot, msg};
 use serde::{Deserialize, Serialize};
 use zenoh::liveliness::LivelinessToken;
 use zenoh::pubsub::Subscriber;
@@ -49,6 +50,7 @@ use crate::msgs::{JointState, JointTrajectory, RosMessage, StringMsg, TfMessage,
 use crate::rmw::{
     Attachment, DEFAULT_QOS, Durability, EntityKind, NodeId, Qos, Token, TopicInfo, qualify,
 };
+use crate::states::{StateSink, StateStream, StateTopics, lock, subscribe_states};
 use crate::stream::CommandStream;
 
 /// Capacity of the queue between Zenoh's callbacks and the bridge's thread.
@@ -73,7 +75,8 @@ pub struct Ros2Config {
 pub struct Ros2Info {
     /// The configuration (absent in `Default`).
     pub config: Option<Ros2Config>,
-    /// Twin states received and decoded.
+    /// Twin states received, decoded and new: each state once, from the batches or, while a
+    /// goal runs, alone (whichever came first).
     pub states: u64,
     /// `sensor_msgs/JointState` samples published on `joint_states`.
     pub joint_states: u64,
@@ -83,8 +86,9 @@ pub struct Ros2Info {
     pub description_replies: u64,
     /// Messages and queries dropped because the queue was full (twin states among them).
     pub dropped: u64,
-    /// Twin states dropped because the queue was full: received, never converted. Every
-    /// state the twin published is in `states`, in this, or among `rejected`.
+    /// States of a goal's run published but not forwarded to its feedback because the queue
+    /// was full (also in `dropped`). Every state the twin published is in `states` or among
+    /// `rejected`.
     pub states_dropped: u64,
     /// Input refused by the bridge: undecodable twin states or ones whose time ROS cannot
     /// carry; trajectories without rmw_zenoh's attachment, of malformed CDR, of bad content,
@@ -115,17 +119,17 @@ pub struct Ros2Info {
     pub setpoints: u64,
     /// Streaming runs opened by them.
     pub streams: u64,
-    /// A twin state's arrival at the bridge to its `joint_states` sample put, µs (the
-    /// queue to the bridge's thread, the conversion and the put).
+    /// A twin state's arrival at the bridge to its `joint_states` sample put, µs (decoding,
+    /// converting and the puts of `robot_joint_states` and `joint_states`, in the callback).
     pub latency: Spread,
     /// Shadow-twin alarms republished on `octotwin/alarms`.
     pub alarms: u64,
 }
 
 /// What the bridge's thread gets from the callbacks.
-enum Event {
-    /// A twin state's payload, with the instant it arrived.
-    State(Vec<u8>, Instant),
+pub(crate) enum Event {
+    /// A new twin state, published already (forwarded while a goal runs: its feedback).
+    State(msg::JointState),
     Info(Query),
     /// A trajectory's payload, or why its sample was refused.
     Trajectory(Result<Vec<u8>, String>),
@@ -209,13 +213,12 @@ impl Description {
 /// The bridge's node: its token and its publishers.
 struct Node {
     _token: LivelinessToken,
-    joint_states: RosPublisher,
-    tf: RosPublisher,
+    /// `joint_states`, `tf` and `robot_joint_states`, published by the state callbacks.
+    states: Arc<Mutex<StateTopics>>,
     _description: Description,
     _trajectory: (Subscriber<()>, LivelinessToken),
     action: ActionServer,
     alarms: RosPublisher,
-    robot_joint_states: RosPublisher,
     _commands: (Subscriber<()>, LivelinessToken),
 }
 
@@ -230,6 +233,7 @@ impl Node {
         urdf: &str,
         replies: Arc<AtomicU64>,
         tx: &SyncSender<Event>,
+        (converter, decimator): (Converter, Decimator),
     ) -> anyhow::Result<Node> {
         let token = Token {
             node: node.clone(),
@@ -250,24 +254,28 @@ impl Node {
         let js = TopicInfo::of::<JointState>(&qualify(ns, "joint_states"), qos(10));
         let tf = TopicInfo::of::<TfMessage>(&qualify(ns, "tf"), qos(100));
         let alarms = TopicInfo::of::<StringMsg>(&qualify(ns, "octotwin/alarms"), qos(10));
+        let joint_states = RosPublisher::declare(session, node, 1, js)?;
+        let tf = RosPublisher::declare(session, node, 2, tf)?;
+        let description = Description::declare(session, node, 3, urdf, replies)?;
+        let trajectory = subscribe_trajectories(session, node, 4, tx)?;
+        let action = ActionServer::declare(session, node, 5, {
+            let tx = tx.clone();
+            // A full queue drops the query: the client's call times out.
+            move |service, query| drop(tx.try_send(Event::Action(service, query)))
+        })?;
+        let alarms = RosPublisher::declare(session, node, 10, alarms)?;
+        let robot_joint_states =
+            RosPublisher::declare(session, node, 11, crate::stream::states_topic(node))?;
+        let publishers = [joint_states, tf, robot_joint_states];
         Ok(Node {
             _token: token,
-            joint_states: RosPublisher::declare(session, node, 1, js)?,
-            tf: RosPublisher::declare(session, node, 2, tf)?,
-            _description: Description::declare(session, node, 3, urdf, replies)?,
-            _trajectory: subscribe_trajectories(session, node, 4, tx)?,
-            action: ActionServer::declare(session, node, 5, {
-                let tx = tx.clone();
-                // A full queue drops the query: the client's call times out.
-                move |service, query| drop(tx.try_send(Event::Action(service, query)))
-            })?,
-            alarms: RosPublisher::declare(session, node, 10, alarms)?,
-            robot_joint_states: RosPublisher::declare(
-                session,
-                node,
-                11,
-                crate::stream::states_topic(node),
-            )?,
+            states: Arc::new(Mutex::new(StateTopics::new(
+                publishers, converter, decimator,
+            ))),
+            _description: description,
+            _trajectory: trajectory,
+            action,
+            alarms,
             _commands: crate::stream::subscribe_commands(session, node, 12, {
                 let tx = tx.clone();
                 // A full queue drops the command: the stream's next one replaces it.
@@ -285,8 +293,8 @@ pub struct Options {
     pub urdf: String,
     /// Set (by a signal handler) to stop.
     pub stop: Arc<AtomicBool>,
-    /// The nice value the calling thread, which converts and publishes, runs at from the
-    /// start (0: unchanged). See [`yield_cpu`].
+    /// The nice value the calling thread (the bridge's own: trajectories, the action,
+    /// commands) runs at from the start (0: unchanged). See [`yield_cpu`].
     pub nice: i32,
 }
 
@@ -294,13 +302,12 @@ pub struct Options {
 /// threads it starts inherit it; Zenoh's own threads, started with the session, keep
 /// theirs).
 ///
-/// Why: in lockstep the cell steps as fast as its round trip allows, and each period the
-/// bridge's thread wakes to convert and publish a state. On a host short of CPU a thread of
-/// the same priority that wakes preempts the twin's or the controller's, and every such
-/// preemption lands on the loop's round trip. At a lower priority the bridge takes the CPU
-/// the cell leaves; when that is too little its queue fills and states are dropped
-/// (counted), but the callbacks that receive the twin's states never wait, so the twin's
-/// publisher (congestion control Block) never waits for the bridge. A refusal is logged.
+/// Why: on a host short of CPU a thread of the same priority that wakes preempts the twin's
+/// or the controller's, and every such preemption lands on the loop's round trip. The
+/// states are published from Zenoh's callbacks, which keep their priority; the bridge's
+/// thread wakes for the rest, and for every state of a goal's run (its feedback). At a lower
+/// priority it takes the CPU the cell leaves; when that is too little its queue fills and
+/// events are dropped (counted), but no callback waits for it. A refusal is logged.
 pub fn yield_cpu(nice: i32) {
     if nice == 0 {
         return;
@@ -342,11 +349,18 @@ pub fn run(
     };
     let replies = Arc::new(AtomicU64::new(0));
     let (tx, rx) = mpsc::sync_channel(QUEUE);
-    let mut node = Node::declare(session, &node_id, &urdf, replies.clone(), &tx)?;
+    let publishing = (converter, Decimator::new(config.rate_hz));
+    let mut node = Node::declare(session, &node_id, &urdf, replies.clone(), &tx, publishing)?;
     let dropped = Arc::new(AtomicU64::new(0));
     let states_dropped = Arc::new(AtomicU64::new(0));
+    let sink = StateSink {
+        topics: node.states.clone(),
+        forward: tx.clone(),
+        dropped: [dropped.clone(), states_dropped.clone()],
+        rejected: Arc::new(RejectCounter::default()),
+    };
     let _subs = [
-        subscribe_states(session, keys, &tx, [&dropped, &states_dropped])?,
+        subscribe_states(session, keys, StateStream::Batches, &sink)?,
         subscribe(session, keys.run_records(), &tx, &dropped, Event::Record)?,
         subscribe(session, keys.shadow_alarm(), &tx, &dropped, Event::Alarm)?,
     ];
@@ -360,7 +374,7 @@ pub fn run(
         cell = keys.prefix(),
         node = node_id.name,
         domain = node_id.domain,
-        joint_states = node.joint_states.key,
+        joint_states = lock(&node.states).joint_states_key(),
         "ROS 2 bridge up"
     );
     let mut bridge = Bridge {
@@ -369,14 +383,11 @@ pub fn run(
         session: session.clone(),
         events: tx,
         dropped: dropped.clone(),
-        q_now: None,
+        sink,
         running: None,
         setpoints: None,
+        single_states: None,
         stream: CommandStream::default(),
-        converter,
-        decimator: Decimator::new(config.rate_hz),
-        rejected: RejectCounter::default(),
-        latency: LatencyHistogram::default(),
         info: Ros2Info {
             config: Some(config),
             ..Ros2Info::default()
@@ -437,31 +448,6 @@ fn subscribe(
         .map_err(|e| anyhow!("subscribing to {key}: {e}"))
 }
 
-/// Queues every twin state on `tx` with the instant it arrived (counted in both `dropped`
-/// counters if the queue is full). The callback never waits: the twin's publisher blocks on
-/// congestion, so a callback that waited would stall the twin.
-fn subscribe_states(
-    session: &Session,
-    keys: &Keys,
-    tx: &SyncSender<Event>,
-    dropped: [&Arc<AtomicU64>; 2],
-) -> anyhow::Result<Subscriber<()>> {
-    let tx = tx.clone();
-    let [all, states] = dropped.map(Arc::clone);
-    session
-        .declare_subscriber(keys.twin_state())
-        .callback(move |s| {
-            let arrived = Instant::now();
-            let bytes = s.payload().to_bytes().into_owned();
-            if tx.try_send(Event::State(bytes, arrived)).is_err() {
-                all.fetch_add(1, Ordering::Relaxed);
-                states.fetch_add(1, Ordering::Relaxed);
-            }
-        })
-        .wait()
-        .map_err(|e| anyhow!("subscribing to the twin's states: {e}"))
-}
-
 /// Queues the bridge's info queries on `tx`.
 fn serve_info(
     session: &Session,
@@ -488,7 +474,7 @@ struct Counters {
     replies: Arc<AtomicU64>,
 }
 
-/// The bridge's thread: converts and publishes, and keeps the counters.
+/// The bridge's thread: trajectories, the action, commands, alarms and info, and the counters.
 struct Bridge<'a> {
     keys: &'a Keys,
     robot: &'a Robot,
@@ -498,21 +484,20 @@ struct Bridge<'a> {
     events: SyncSender<Event>,
     /// Events the queue had no room for.
     dropped: Arc<AtomicU64>,
-    /// The joint angles of the last twin state.
-    q_now: Option<JointVec>,
+    /// What the state callbacks share: the publishers, the counters of rejections.
+    sink: StateSink,
     /// The run of a trajectory in progress (from sending its plan to its record).
     running: Option<u64>,
     /// The subscription to the controller's setpoints while a goal's run is in progress:
     /// its feedback's desired points (otherwise the controller publishes them to nobody
     /// more, which costs the lockstep loop nothing).
     setpoints: Option<Subscriber<()>>,
+    /// The subscription to the twin's single states while a goal's run is in progress: its
+    /// feedback pairs each due setpoint with the state of its period as they arrive, which
+    /// the batches (one every 16 periods in lockstep, read otherwise) come too late for.
+    single_states: Option<Subscriber<()>>,
     /// The streaming run of ros2_control's commands.
     stream: CommandStream,
-    converter: Converter,
-    decimator: Decimator,
-    rejected: RejectCounter,
-    /// State arrival → `joint_states` put, µs.
-    latency: LatencyHistogram,
     info: Ros2Info,
 }
 
@@ -526,7 +511,7 @@ impl Bridge<'_> {
     ) {
         while !stop.load(Ordering::Relaxed) {
             match rx.recv_timeout(Duration::from_millis(100)) {
-                Ok(Event::State(bytes, arrived)) => self.state(&bytes, arrived, node),
+                Ok(Event::State(state)) => self.state(&state, node),
                 Ok(Event::Info(query)) => {
                     let info = self.info_now(counters);
                     octotwin_core::session::reply_info(
@@ -553,43 +538,10 @@ impl Bridge<'_> {
         }
     }
 
-    /// Decodes one twin state and, if the rate lets it through, publishes its joint state
-    /// and its transforms.
-    fn state(&mut self, bytes: &[u8], arrived: Instant, node: &mut Node) {
-        let key = self.keys.twin_state();
-        let state = match msg::JointState::decode(bytes) {
-            Ok(s) => s,
-            Err(e) => return self.rejected.reject(&key, &e),
-        };
-        self.info.states += 1;
-        self.q_now = Some(state.q);
+    /// A new twin state of a goal's run (published already): its feedback's.
+    fn state(&mut self, state: &msg::JointState, node: &mut Node) {
         if let Some(stamp) = Time::from_secs(state.sim_time) {
-            node.action.state(self.running, stamp, &state);
-        }
-        let Some(js) = self.converter.joint_state(&state) else {
-            let reason = format!("time {} s does not fit ROS's int32 seconds", state.sim_time);
-            let kind = msg::JointState::KIND;
-            return self
-                .rejected
-                .reject(&key, &DecodeError::Invalid { kind, reason });
-        };
-        // ros2_control's topic hardware reads every state, whatever the rate.
-        if node.robot_joint_states.put(&js).is_some() {
-            self.info.robot_joint_states += 1;
-        }
-        if !self.decimator.admit(state.sim_time) {
-            return;
-        }
-        // The time fitted the joint state's stamp: it fits the transforms' too.
-        let Some(tf) = self.converter.tf(&state) else {
-            return;
-        };
-        if node.joint_states.put(&js).is_some() {
-            self.latency.record(micros(arrived.elapsed()));
-            self.info.joint_states += 1;
-        }
-        if node.tf.put(&tf).is_some() {
-            self.info.tf += 1;
+            node.action.state(self.running, stamp, state);
         }
     }
 
@@ -602,8 +554,8 @@ impl Bridge<'_> {
             if self.running.is_some() {
                 return Err("a run is in progress: send the trajectory when it has ended".into());
             }
-            let q_now = self
-                .q_now
+            let q_now = lock(&self.sink.topics)
+                .q_now()
                 .ok_or("no twin state yet: the start is unknown")?;
             crate::trajectory::to_plan(&traj, &q_now, fresh_run_id())
         });
@@ -619,7 +571,7 @@ impl Bridge<'_> {
             kind,
             reason: reason.clone(),
         };
-        self.rejected.reject(key, &err);
+        self.sink.rejected.reject(key, &err);
         self.info.last_refusal = Some(reason);
     }
 
@@ -642,9 +594,16 @@ impl Bridge<'_> {
         });
     }
 
-    /// Subscribes to the controller's setpoints for the goal about to run: its feedback is
-    /// made of them, so without the subscription the goal runs without feedback.
+    /// Subscribes to the controller's setpoints and the twin's single states for the goal
+    /// about to run, and has its states forwarded: its feedback is made of them, so without
+    /// the subscriptions the goal runs without feedback (or with the batches' states late).
     fn follow_setpoints(&mut self) {
+        let single = StateStream::Single;
+        match subscribe_states(&self.session, self.keys, single, &self.sink) {
+            Ok(sub) => self.single_states = Some(sub),
+            Err(e) => tracing::warn!("the goal's feedback waits for state batches: {e}"),
+        }
+        lock(&self.sink.topics).set_forward(true);
         let key = self.keys.setpoint();
         match subscribe(
             &self.session,
@@ -658,17 +617,19 @@ impl Bridge<'_> {
         }
     }
 
-    /// The run in progress has ended: no run, no setpoints.
+    /// The run in progress has ended: no run, no setpoints, states in batches again.
     fn run_over(&mut self) {
         self.running = None;
         self.setpoints = None;
+        self.single_states = None;
+        lock(&self.sink.topics).set_forward(false);
     }
 
     /// A controller setpoint, for the running goal's feedback.
     fn setpoint(&mut self, bytes: &[u8], node: &mut Node) {
         match msg::Setpoint::decode(bytes) {
             Ok(setpoint) => node.action.setpoint(&setpoint),
-            Err(e) => self.rejected.reject(&self.keys.setpoint(), &e),
+            Err(e) => self.sink.rejected.reject(&self.keys.setpoint(), &e),
         }
     }
 
@@ -720,7 +681,7 @@ impl Bridge<'_> {
                 }
             }
             Err(e) => {
-                self.rejected.reject(&self.keys.shadow_alarm(), &e);
+                self.sink.rejected.reject(&self.keys.shadow_alarm(), &e);
                 self.info.last_refusal = Some(e.to_string());
             }
         }
@@ -817,8 +778,8 @@ impl Bridge<'_> {
             if self.running.is_some() {
                 return Err("a trajectory's run is in progress: commands wait for its end".into());
             }
-            let q_now = self
-                .q_now
+            let q_now = lock(&self.sink.topics)
+                .q_now()
                 .ok_or("no twin state yet: the start is unknown")?;
             self.stream.setpoint(&cmd, &q_now, self.robot)
         });
@@ -852,19 +813,24 @@ impl Bridge<'_> {
                 "a run is in progress: send the goal when it has ended".into(),
             ));
         }
-        let q_now = self
-            .q_now
+        let q_now = lock(&self.sink.topics)
+            .q_now()
             .ok_or_else(|| invalid("no twin state yet".into()))?;
         crate::trajectory::to_plan(trajectory, &q_now, fresh_run_id()).map_err(invalid)
     }
 
     fn info_now(&self, counters: &Counters) -> Ros2Info {
+        let (published, latency) = lock(&self.sink.topics).counts();
         Ros2Info {
             dropped: counters.dropped.load(Ordering::Relaxed),
             states_dropped: counters.states_dropped.load(Ordering::Relaxed),
-            rejected: self.rejected.count(),
+            rejected: self.sink.rejected.count(),
             description_replies: counters.replies.load(Ordering::Relaxed),
-            latency: self.latency.spread(),
+            states: published.states,
+            joint_states: published.joint_states,
+            tf: published.tf,
+            robot_joint_states: published.robot_joint_states,
+            latency,
             ..self.info.clone()
         }
     }

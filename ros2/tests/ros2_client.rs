@@ -410,10 +410,11 @@ fn a_ros2_client_reads_joint_states_tf_tokens_and_a_late_robot_description() {
     assert_eq!(got, stand_in_alarm());
     assert!(out.iter().any(|l| l["ok"] == true));
 
-    // The bridge's info: what it published and, after three garbage states, three refusals.
+    // The bridge's info: what it published and, after three garbage state batches (what it
+    // reads while no goal runs), three refusals.
     for garbage in [&b"\x03"[..], b"", b"not postcard at all"] {
         cell.session
-            .put(cell.keys.twin_state(), garbage)
+            .put(cell.keys.twin_states(), garbage)
             .wait()
             .unwrap();
     }
@@ -993,11 +994,34 @@ fn streamed_commands_drive_the_twin_and_a_stopped_stream_ends_in_a_protective_st
         rjs["robot_joint_states"].as_u64().unwrap() > 0 && rjs["full"] == true,
         "{rjs}"
     );
-    // The stream's run: aborted by the stream's watchdog, drives off, brakes on.
-    let record = wait_records(&records, 1)
-        .first()
-        .cloned()
-        .expect("the streaming run's record");
+    // The stream's run: aborted by the stream's watchdog, drives off, brakes on. One run,
+    // unless the loaded host held the commands back for longer than the controller's stream
+    // timeout, which stops the run (the watchdog at work): the next command then opened
+    // another. Each run ends by that timeout; the last, when the commands stopped, is judged.
+    // (The client returns a second after its last command: the bridge has had them all.)
+    wait_records(&records, 1);
+    let info = info_when(&cell, |i| i.last_run.is_some());
+    let runs = wait_records(&records, info.streams as usize);
+    assert!(
+        info.streams >= 1 && runs.len() as u64 == info.streams,
+        "{} records, {info:?}",
+        runs.len()
+    );
+    for run in &runs {
+        let reason = run.reason.clone().unwrap_or_default();
+        assert!(
+            run.outcome == RunOutcome::Aborted && reason.contains("within the stream timeout"),
+            "{:?}: {reason}",
+            run.outcome
+        );
+    }
+    if runs.len() > 1 {
+        println!(
+            "the host's stalls split the stream into {} runs",
+            runs.len()
+        );
+    }
+    let record = runs.last().cloned().expect("the streaming run's record");
     println!(
         "record: {:?} {:?}, {} periods, max error {:?}, final error {:?}",
         record.outcome, record.reason, record.steps, record.max_error, record.final_error
@@ -1062,9 +1086,13 @@ fn streamed_commands_drive_the_twin_and_a_stopped_stream_ends_in_a_protective_st
     }
     let info = info_when(&cell, |i| i.last_run.is_some());
     println!("bridge info: {info:?}");
-    // Every command (at most those sent: a put may be dropped) became a setpoint of one
-    // streaming run.
-    assert_eq!((info.streams, info.rejected), (1, 0), "{info:?}");
+    // Every command (at most those sent: a put may be dropped) became a setpoint of the
+    // stream's runs.
+    assert_eq!(
+        (info.streams, info.rejected),
+        (runs.len() as u64, 0),
+        "{info:?}"
+    );
     assert!(
         info.setpoints == info.commands && info.commands <= streamed["streamed"].as_u64().unwrap(),
         "{info:?}"
@@ -1087,13 +1115,18 @@ fn streamed_commands_drive_the_twin_and_a_stopped_stream_ends_in_a_protective_st
         assert!(reason.contains(why), "{why}: {reason}");
     }
     std::thread::sleep(Duration::from_millis(500));
-    assert_eq!(records.lock().unwrap().len(), 1, "no other run");
+    assert_eq!(records.lock().unwrap().len(), runs.len(), "no other run");
     let moved = last_q(&states);
     assert!(
         moved.iter().zip(rest).all(|(a, b)| (a - b).abs() < 1e-6),
         "{moved:?}"
     );
     let info: Ros2Info = common::info(&cell, Component::Ros2);
-    assert_eq!((info.streams, info.commands), (1, commands + 3), "{info:?}");
+    let streams = runs.len() as u64;
+    assert_eq!(
+        (info.streams, info.commands),
+        (streams, commands + 3),
+        "{info:?}"
+    );
     assert_eq!(info.setpoints, commands, "{info:?}");
 }

@@ -1,8 +1,8 @@
 //! A lockstep cell (twin, controller) with `octotwin-ros2` and a ROS 2 subscriber that stops
 //! reading (`tests/python/stalled_subscriber.py`: it blocks in its first callback, so the
 //! bridge's sends to it back up): the cell's run still ends within a liveness timeout, and
-//! every twin state the cell published is accounted for in the bridge's info — converted,
-//! dropped for a full queue (counted), or rejected. Not a speed test: the timeout has room
+//! every twin state the cell published is accounted for in the bridge's info — converted and
+//! published (from the callback that received it, so no queue can drop it), or rejected. Not a speed test: the timeout has room
 //! for a loaded host; what it catches is a bridge that holds the twin (whose state publisher
 //! blocks on congestion) by waiting in a callback or on a stuck ROS subscriber.
 //! Says SKIPPED for the stalled subscriber when python3 lacks eclipse-zenoh (the rest runs).
@@ -15,10 +15,10 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, mpsc};
 use std::time::{Duration, Instant};
 
-use octotwin_core::msg::RunOutcome;
+use octotwin_core::msg::{RunOutcome, StateBatch};
 use octotwin_core::process::ChildGuard;
 use octotwin_core::tasks::{self, TaskKind};
-use octotwin_core::{Component, Robot};
+use octotwin_core::{Component, Message, Robot};
 use octotwin_ros2::node::Ros2Info;
 use zenoh::Wait;
 
@@ -73,13 +73,13 @@ fn info_between(cell: &common::TestCell, seen: &AtomicU64) -> (Ros2Info, u64, u6
     (info, before, seen.load(Ordering::SeqCst))
 }
 
-/// The states the bridge has accounted for: converted, dropped or rejected.
+/// The states the bridge has accounted for: converted or rejected.
 fn accounted(info: &Ros2Info) -> u64 {
-    info.states + info.states_dropped + info.rejected
+    info.states + info.rejected
 }
 
 #[test]
-fn a_stalled_ros_subscriber_does_not_hold_a_lockstep_cell_and_dropped_states_are_counted() {
+fn a_stalled_ros_subscriber_does_not_hold_a_lockstep_cell_and_every_state_is_accounted_for() {
     let cell = common::start(
         "ros2stall",
         &[
@@ -96,15 +96,18 @@ fn a_stalled_ros_subscriber_does_not_hold_a_lockstep_cell_and_dropped_states_are
     }
     let seen = Arc::new(AtomicU64::new(0));
     let (records, _records) = common::record_runs(&cell);
+    // The bridge reads the twin's state batches while no goal runs: the test counts their
+    // states (each state the twin publishes is in one batch, republications included).
     let _states = {
         let seen = seen.clone();
         cell.session
-            .declare_subscriber(cell.keys.twin_state())
-            .callback(move |_| {
-                seen.fetch_add(1, Ordering::SeqCst);
+            .declare_subscriber(cell.keys.twin_states())
+            .callback(move |s| {
+                let batch = StateBatch::decode(&s.payload().to_bytes()).expect("a state batch");
+                seen.fetch_add(batch.states.len() as u64, Ordering::SeqCst);
             })
             .wait()
-            .expect("state subscriber")
+            .expect("state batch subscriber")
     };
     // The bridge counted states before the test's subscriber was declared: from here on.
     let (start, start_before, start_after) = info_between(&cell, &seen);
@@ -156,7 +159,7 @@ fn a_stalled_ros_subscriber_does_not_hold_a_lockstep_cell_and_dropped_states_are
         info.joint_states
     );
     assert!(
-        record.steps <= info.states + info.states_dropped,
+        record.steps <= info.states,
         "{} periods in the run, {info:?}",
         record.steps
     );
