@@ -3,6 +3,7 @@
 //! published sample carries.
 
 use anyhow::anyhow;
+use zenoh::bytes::ZBytes;
 use zenoh::liveliness::LivelinessToken;
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::CongestionControl;
@@ -73,10 +74,15 @@ impl RosPublisher {
     /// Publishes `msg` with its attachment; returns the attachment, or `None` if the put
     /// failed (logged).
     pub(crate) fn put<T: RosMessage>(&mut self, msg: &T) -> Option<Attachment> {
+        self.put_cdr(msg.to_cdr().into())
+    }
+
+    /// Publishes a message already in CDR (one encoding for two topics of the same type).
+    pub(crate) fn put_cdr(&mut self, cdr: ZBytes) -> Option<Attachment> {
         let attachment = self.next_attachment();
         let sent = self
             .publisher
-            .put(msg.to_cdr())
+            .put(cdr)
             .attachment(attachment.encode().to_vec())
             .wait();
         match sent {

@@ -24,11 +24,13 @@ use std::time::Instant;
 use octotwin_core::codec::RejectCounter;
 use octotwin_core::histogram::{LatencyHistogram, Spread, micros};
 use octotwin_core::{DecodeError, JointVec, Keys, Message, msg};
+use zenoh::bytes::ZBytes;
 use zenoh::pubsub::Subscriber;
 use zenoh::{Session, Wait};
 
 use crate::bridge::{Converter, Decimator};
 use crate::entity::RosPublisher;
+use crate::msgs::RosMessage;
 use crate::node::Event;
 
 /// The twin's two streams of states.
@@ -156,8 +158,8 @@ impl StateTopics {
 
     /// Publishes `state` if it is new: its joint state on `robot_joint_states` (ros2_control's
     /// topic hardware reads every state) and, if the rate lets it through, on `joint_states`
-    /// with its transforms on `tf`. Returns whether it was new; a time ROS cannot carry is a
-    /// rejection.
+    /// with its transforms on `tf` (computed only then). Returns whether it was new; a time
+    /// ROS cannot carry is a rejection.
     fn publish(
         &mut self,
         state: &msg::JointState,
@@ -176,21 +178,22 @@ impl StateTopics {
             rejected.reject(key, &DecodeError::Invalid { kind, reason });
             return true;
         };
-        if self.robot_joint_states.put(&js).is_some() {
-            self.counts.robot_joint_states += 1;
-        }
-        if !self.decimator.admit(state.sim_time) {
-            return true;
-        }
-        // The time fitted the joint state's stamp: it fits the transforms' too.
-        let Some(tf) = self.converter.tf(state) else {
-            return true;
-        };
-        if self.joint_states.put(&js).is_some() {
+        // One encoding for both topics; `joint_states` first (its latency is the one
+        // measured), then ros2_control's topic hardware, which reads every state.
+        let cdr = ZBytes::from(js.to_cdr());
+        let admitted = self.decimator.admit(state.sim_time);
+        if admitted && self.joint_states.put_cdr(cdr.clone()).is_some() {
             self.latency.record(micros(arrived.elapsed()));
             self.counts.joint_states += 1;
         }
-        if self.tf.put(&tf).is_some() {
+        if self.robot_joint_states.put_cdr(cdr).is_some() {
+            self.counts.robot_joint_states += 1;
+        }
+        // The time fitted the joint state's stamp: it fits the transforms' too.
+        if admitted
+            && let Some(tf) = self.converter.tf(state)
+            && self.tf.put(&tf).is_some()
+        {
             self.counts.tf += 1;
         }
         true
