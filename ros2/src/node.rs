@@ -75,8 +75,7 @@ pub struct Ros2Config {
 pub struct Ros2Info {
     /// The configuration (absent in `Default`).
     pub config: Option<Ros2Config>,
-    /// Twin states received, decoded and new: each state once, from the batches or, while a
-    /// goal runs, alone (whichever came first).
+    /// Twin states received (in the twin's state batches) and decoded.
     pub states: u64,
     /// `sensor_msgs/JointState` samples published on `joint_states`.
     pub joint_states: u64,
@@ -84,14 +83,16 @@ pub struct Ros2Info {
     pub tf: u64,
     /// Late joiners answered with the robot description.
     pub description_replies: u64,
-    /// Messages and queries dropped because the queue was full (twin states among them).
+    /// Messages and queries dropped because the queue to the bridge's thread was full
+    /// (states forwarded to a goal's feedback among them).
     pub dropped: u64,
-    /// States of a goal's run published but not forwarded to its feedback because the queue
-    /// was full (also in `dropped`). Every state the twin published is in `states` or among
-    /// `rejected`.
+    /// Single states of a goal's run not forwarded to its feedback because the queue was
+    /// full (also in `dropped`; they are published from the batches all the same). The
+    /// states the twin published are in `states`, or in a payload counted once among
+    /// `rejected` (a batch that does not decode is one).
     pub states_dropped: u64,
-    /// Input refused by the bridge: undecodable twin states or ones whose time ROS cannot
-    /// carry; trajectories without rmw_zenoh's attachment, of malformed CDR, of bad content,
+    /// Input refused by the bridge: undecodable twin state payloads (a batch counts once) or
+    /// states whose time ROS cannot carry; trajectories without rmw_zenoh's attachment, of malformed CDR, of bad content,
     /// or sent while a run is in progress.
     pub rejected: u64,
     /// Trajectories received on `octotwin/joint_trajectory`.
@@ -120,7 +121,8 @@ pub struct Ros2Info {
     /// Streaming runs opened by them.
     pub streams: u64,
     /// A twin state's arrival at the bridge to its `joint_states` sample put, µs (decoding,
-    /// converting and the puts of `robot_joint_states` and `joint_states`, in the callback).
+    /// converting, encoding and the put, in the callback; for a batch, the states before it
+    /// in the batch too: in lockstep up to 16 states' work, in real time one).
     pub latency: Spread,
     /// Shadow-twin alarms republished on `octotwin/alarms`.
     pub alarms: u64,
@@ -128,7 +130,7 @@ pub struct Ros2Info {
 
 /// What the bridge's thread gets from the callbacks.
 pub(crate) enum Event {
-    /// A new twin state, published already (forwarded while a goal runs: its feedback).
+    /// A single twin state of a goal's run, for its feedback (published from the batches).
     State(msg::JointState),
     Info(Query),
     /// A trajectory's payload, or why its sample was refused.
@@ -538,7 +540,7 @@ impl Bridge<'_> {
         }
     }
 
-    /// A new twin state of a goal's run (published already): its feedback's.
+    /// A twin state of a goal's run: its feedback's.
     fn state(&mut self, state: &msg::JointState, node: &mut Node) {
         if let Some(stamp) = Time::from_secs(state.sim_time) {
             node.action.state(self.running, stamp, state);
@@ -594,16 +596,15 @@ impl Bridge<'_> {
         });
     }
 
-    /// Subscribes to the controller's setpoints and the twin's single states for the goal
-    /// about to run, and has its states forwarded: its feedback is made of them, so without
-    /// the subscriptions the goal runs without feedback (or with the batches' states late).
+    /// Subscribes to the controller's setpoints and the twin's single states (forwarded to
+    /// this thread) for the goal about to run: its feedback is made of them, so without the
+    /// subscriptions the goal runs without feedback.
     fn follow_setpoints(&mut self) {
         let single = StateStream::Single;
         match subscribe_states(&self.session, self.keys, single, &self.sink) {
             Ok(sub) => self.single_states = Some(sub),
-            Err(e) => tracing::warn!("the goal's feedback waits for state batches: {e}"),
+            Err(e) => tracing::warn!("the goal runs without feedback: {e}"),
         }
-        lock(&self.sink.topics).set_forward(true);
         let key = self.keys.setpoint();
         match subscribe(
             &self.session,
@@ -622,7 +623,6 @@ impl Bridge<'_> {
         self.running = None;
         self.setpoints = None;
         self.single_states = None;
-        lock(&self.sink.topics).set_forward(false);
     }
 
     /// A controller setpoint, for the running goal's feedback.

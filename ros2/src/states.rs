@@ -6,15 +6,21 @@
 //! until a state comes cost more than converting and putting it (in one real-time run of
 //! `octotwin bench --ros2`, release build, the 2-core host: 24 µs median and 79 µs p99 from a
 //! state's arrival to the thread, of 39 µs and 104 µs to its `joint_states` put). The puts
-//! never wait (congestion control Drop: a stalled ROS subscriber loses samples, the twin's
-//! publisher is never held), and the bridge's thread takes the lock only for a moment: to
-//! read the counters and the last joint angles, and to start or stop the forwarding of states
-//! to a goal's feedback.
+//! drop on congestion: Zenoh waits at most `wait_before_drop` (1 ms by default) before the
+//! first drop on a congested link and then drops at once while it stays congested, so a
+//! stalled ROS subscriber loses samples and delays the callback — hence the twin's next
+//! publications to the bridge — by at most that now and then, never holds it. The bridge's
+//! thread takes the lock only for a moment, to read the counters and the last joint angles.
 //!
-//! The bridge reads two streams of the same states: the batches (`twin/states`) always, and
-//! the single states (`twin/state`) while a goal runs, whose feedback pairs each setpoint with
-//! the state of its period as they arrive (a batch of 16 lockstep periods comes after its
-//! setpoints). [`StateTopics`] publishes each state once, whichever stream brings it first.
+//! The ROS topics are published from the twin's state batches (`twin/states`) alone, which
+//! hold every state the twin publishes, in order, republications included: so each goes out
+//! once, in order, by construction. While a goal runs the bridge also subscribes to the single
+//! states (`twin/state`), but only to forward them to its thread for the goal's feedback,
+//! which pairs each setpoint with the state of its period as they arrive (a batch of 16
+//! lockstep periods comes after its setpoints). Publishing from whichever stream came first
+//! was tried and dropped: no rule on steps alone tells an idle twin's republication from the
+//! other stream's copy of it in every interleaving (a model check of random interleavings
+//! found states published twice or lost, and a test here saw a republication twice).
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::SyncSender;
@@ -58,35 +64,10 @@ impl StateStream {
     }
 }
 
-/// Tells the states not published yet from the repeats, over both streams: each brings the
-/// states in order and the batches lag the single states, so a state no later than the last
-/// one published is a repeat — except the same step again on the same stream (an idle twin
-/// republishes its last state, so that a late joiner sees the robot) and a step more than a
-/// batch behind (a twin that restarted).
-#[derive(Clone, Copy, Debug, Default)]
-struct Repeats {
-    /// The last state published: its step and the stream it came on.
-    last: Option<(u64, StateStream)>,
-}
-
-impl Repeats {
-    /// Whether the state of `step`, come on `stream`, is new (it then is the last one).
-    fn is_new(&mut self, step: u64, stream: StateStream) -> bool {
-        let lag = msg::MAX_BATCH as u64;
-        let new = self.last.is_none_or(|(last, on)| {
-            step > last || (step == last && stream == on) || step + lag < last
-        });
-        if new {
-            self.last = Some((step, stream));
-        }
-        new
-    }
-}
-
 /// What the bridge's states have published, for its info.
 #[derive(Clone, Copy, Debug, Default)]
 pub(crate) struct StateCounts {
-    /// Twin states received, decoded and new (each state once, whichever stream).
+    /// Twin states received in batches and decoded.
     pub states: u64,
     /// Samples put on `joint_states`.
     pub joint_states: u64,
@@ -104,10 +85,6 @@ pub(crate) struct StateTopics {
     robot_joint_states: RosPublisher,
     converter: Converter,
     decimator: Decimator,
-    /// Which states are new.
-    seen: Repeats,
-    /// Forward each new state to the bridge's thread (while a goal runs: its feedback).
-    forward: bool,
     /// The joint angles of the last state.
     q_now: Option<JointVec>,
     /// State arrival → `joint_states` put, µs.
@@ -128,8 +105,6 @@ impl StateTopics {
             robot_joint_states,
             converter,
             decimator,
-            seen: Repeats::default(),
-            forward: false,
             q_now: None,
             latency: LatencyHistogram::default(),
             counts: StateCounts::default(),
@@ -139,11 +114,6 @@ impl StateTopics {
     /// The key expression of `joint_states`.
     pub(crate) fn joint_states_key(&self) -> &str {
         &self.joint_states.key
-    }
-
-    /// Forward new states to the bridge's thread, or stop.
-    pub(crate) fn set_forward(&mut self, on: bool) {
-        self.forward = on;
     }
 
     /// The joint angles of the last state, if one came.
@@ -156,27 +126,21 @@ impl StateTopics {
         (self.counts, self.latency.spread())
     }
 
-    /// Publishes `state` if it is new: its joint state on `robot_joint_states` (ros2_control's
-    /// topic hardware reads every state) and, if the rate lets it through, on `joint_states`
-    /// with its transforms on `tf` (computed only then). Returns whether it was new; a time
-    /// ROS cannot carry is a rejection.
+    /// Publishes `state`: its joint state on `robot_joint_states` (ros2_control's topic
+    /// hardware reads every state) and, if the rate lets it through, on `joint_states` with
+    /// its transforms on `tf` (computed only then). A time ROS cannot carry is a rejection.
     fn publish(
         &mut self,
         state: &msg::JointState,
-        stream: StateStream,
         arrived: Instant,
         (rejected, key): (&RejectCounter, &str),
-    ) -> bool {
-        if !self.seen.is_new(state.step, stream) {
-            return false;
-        }
+    ) {
         self.counts.states += 1;
         self.q_now = Some(state.q);
         let Some(js) = self.converter.joint_state(state) else {
             let reason = format!("time {} s does not fit ROS's int32 seconds", state.sim_time);
             let kind = msg::JointState::KIND;
-            rejected.reject(key, &DecodeError::Invalid { kind, reason });
-            return true;
+            return rejected.reject(key, &DecodeError::Invalid { kind, reason });
         };
         // One encoding for both topics; `joint_states` first (its latency is the one
         // measured), then ros2_control's topic hardware, which reads every state.
@@ -196,7 +160,6 @@ impl StateTopics {
         {
             self.counts.tf += 1;
         }
-        true
     }
 }
 
@@ -213,7 +176,7 @@ pub(crate) fn lock(topics: &Mutex<StateTopics>) -> MutexGuard<'_, StateTopics> {
 pub(crate) struct StateSink {
     /// The publishers.
     pub topics: Arc<Mutex<StateTopics>>,
-    /// The bridge's queue, for the states forwarded to a goal's feedback.
+    /// The bridge's queue, for the single states forwarded to a goal's feedback.
     pub forward: SyncSender<Event>,
     /// Forwarded states the queue had no room for.
     pub dropped: [Arc<AtomicU64>; 2],
@@ -221,11 +184,12 @@ pub(crate) struct StateSink {
     pub rejected: Arc<RejectCounter>,
 }
 
-/// Subscribes to one of the twin's state streams: every new state is published on the ROS
-/// topics from the callback, and forwarded to the bridge's thread while a goal runs (if the
-/// queue is full, one more in both `dropped` counters: published, missing from the
-/// feedback). The callback never waits: the twin's publishers block on congestion, so a
-/// callback that waited would stall the twin.
+/// Subscribes to one of the twin's state streams: the states of the batches are published
+/// on the ROS topics from the callback; the single states (subscribed to while a goal runs)
+/// are forwarded to the bridge's thread for the goal's feedback (if the queue is full, one
+/// more in both `dropped` counters). The callback never waits for the bridge's thread (the
+/// twin's publishers block on congestion, so a callback that waited would stall the twin);
+/// its puts wait at most Zenoh's `wait_before_drop` on a congested link (module docs).
 pub(crate) fn subscribe_states(
     session: &Session,
     keys: &Keys,
@@ -243,87 +207,21 @@ pub(crate) fn subscribe_states(
                 Ok(states) => states,
                 Err(e) => return sink.rejected.reject(&key, &e),
             };
-            let mut topics = lock(&sink.topics);
-            for state in states {
-                let rejected = (&*sink.rejected, key.as_str());
-                if topics.publish(&state, stream, arrived, rejected)
-                    && topics.forward
-                    && sink.forward.try_send(Event::State(state)).is_err()
-                {
-                    for d in &sink.dropped {
-                        d.fetch_add(1, Ordering::Relaxed);
+            if stream == StateStream::Single {
+                for state in states {
+                    if sink.forward.try_send(Event::State(state)).is_err() {
+                        sink.dropped.iter().for_each(|d| {
+                            d.fetch_add(1, Ordering::Relaxed);
+                        });
                     }
                 }
+                return;
+            }
+            let mut topics = lock(&sink.topics);
+            for state in &states {
+                topics.publish(state, arrived, (&sink.rejected, &key));
             }
         })
         .wait()
         .map_err(|e| anyhow::anyhow!("subscribing to {declared}: {e}"))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::StateStream::{Batches, Single};
-    use super::*;
-
-    /// Admits the steps in order, each on its stream; returns those found new.
-    fn new_ones(arrivals: &[(u64, StateStream)]) -> Vec<u64> {
-        let mut seen = Repeats::default();
-        arrivals
-            .iter()
-            .filter(|(step, stream)| seen.is_new(*step, *stream))
-            .map(|(step, _)| *step)
-            .collect()
-    }
-
-    #[test]
-    fn batches_alone_pass_in_order_with_an_idle_republication() {
-        let a = [
-            (1, Batches),
-            (2, Batches),
-            (3, Batches),
-            (3, Batches),
-            (4, Batches),
-        ];
-        assert_eq!(new_ones(&a), [1, 2, 3, 3, 4]);
-    }
-
-    #[test]
-    fn a_goal_s_single_states_and_their_lagging_batch_publish_each_state_once() {
-        // Batches up to 2, then a goal: singles 3..=5 arrive before the batch 3..=5, a
-        // republication of 5 comes on both streams, then the goal ends: batches again.
-        let a = [
-            (1, Batches),
-            (2, Batches),
-            (3, Single),
-            (4, Single),
-            (3, Batches),
-            (5, Single),
-            (4, Batches),
-            (5, Batches),
-            (5, Single),
-            (5, Batches),
-            (6, Batches),
-        ];
-        assert_eq!(new_ones(&a), [1, 2, 3, 4, 5, 5, 6]);
-    }
-
-    #[test]
-    fn a_batch_ahead_of_the_single_states_wins_and_they_are_repeats() {
-        let a = [
-            (7, Batches),
-            (8, Batches),
-            (7, Single),
-            (8, Single),
-            (9, Single),
-        ];
-        assert_eq!(new_ones(&a), [7, 8, 9]);
-    }
-
-    #[test]
-    fn a_restarted_twin_s_states_are_new_only_more_than_a_batch_behind() {
-        let far = msg::MAX_BATCH as u64 + 100;
-        let near = msg::MAX_BATCH as u64 - 1;
-        assert_eq!(new_ones(&[(far, Batches), (0, Batches)]), [far, 0]);
-        assert_eq!(new_ones(&[(near, Batches), (0, Batches)]), [near]);
-    }
 }

@@ -117,6 +117,74 @@ fn record_states(cell: &common::TestCell) -> (States, zenoh::pubsub::Subscriber<
     (states, sub)
 }
 
+/// How many times each stamp came: on the twin's single states, and on `/joint_states` as
+/// the test session receives it from the bridge.
+type StampCounts = Arc<Mutex<[BTreeMap<Time, u32>; 2]>>;
+
+fn count_stamps(cell: &common::TestCell) -> (StampCounts, [zenoh::pubsub::Subscriber<()>; 2]) {
+    let counts: StampCounts = Arc::default();
+    let bump = |counts: &StampCounts, k: usize, stamp: Option<Time>| {
+        if let Some(stamp) = stamp {
+            *counts.lock().unwrap()[k].entry(stamp).or_default() += 1;
+        }
+    };
+    let seen = counts.clone();
+    let twin = cell
+        .session
+        .declare_subscriber(cell.keys.twin_state())
+        .callback(move |s| {
+            let state = msg::JointState::decode(&s.payload().to_bytes()).ok();
+            bump(&seen, 0, state.and_then(|s| Time::from_secs(s.sim_time)));
+        })
+        .wait()
+        .expect("state subscriber");
+    let seen = counts.clone();
+    let ros = cell
+        .session
+        .declare_subscriber("0/joint_states/**")
+        .callback(move |s| {
+            let js = JointState::from_cdr(&s.payload().to_bytes()).ok();
+            bump(&seen, 1, js.map(|js| js.header.stamp));
+        })
+        .wait()
+        .expect("joint_states subscriber");
+    (counts, [twin, ros])
+}
+
+/// Checks that `/joint_states` carried every twin state as often as the twin published it
+/// (republications of an idle twin included), none missing and none twice, between the
+/// first and last stamps both streams have (each end left out: a subscription may have
+/// started in the middle of a republished stamp's copies).
+fn each_state_once_on_joint_states(counts: &StampCounts) {
+    let [twin, ros] = counts.lock().unwrap().clone();
+    let first = *twin.keys().next().unwrap().max(ros.keys().next().unwrap());
+    let last = *twin.keys().last().unwrap().min(ros.keys().last().unwrap());
+    let inner = |m: &BTreeMap<Time, u32>| -> Vec<(Time, u32)> {
+        m.range(first..=last)
+            .filter(|(t, _)| **t != first && **t != last)
+            .map(|(t, n)| (*t, *n))
+            .collect()
+    };
+    let (twin, ros) = (inner(&twin), inner(&ros));
+    let differ: Vec<_> = twin
+        .iter()
+        .filter(|c| !ros.contains(c))
+        .take(5)
+        .map(|(t, n)| (*t, *n, ros.iter().find(|r| r.0 == *t).map(|r| r.1)))
+        .collect();
+    println!(
+        "/joint_states: {} stamps from {first:?} to {last:?}, as the twin's states: {}",
+        ros.len(),
+        differ.is_empty()
+    );
+    assert!(twin.len() > 100, "{} stamps", twin.len());
+    assert_eq!(ros.len(), twin.len(), "first differences: {differ:?}");
+    assert!(
+        differ.is_empty(),
+        "first differences (stamp, count): {differ:?}"
+    );
+}
+
 /// The lines of the client with key `label`.
 fn lines<'a>(out: &'a [Value], label: &str) -> Vec<&'a Value> {
     out.iter().filter(|l| l.get(label).is_some()).collect()
@@ -680,6 +748,7 @@ fn follow_joint_trajectory_goals_end_with_their_ros_error_codes() {
     assert!(info.states > 0, "the bridge saw no state");
     let (records, _records) = common::record_runs(&cell);
     let (states, _states) = record_states(&cell);
+    let (stamps, _stamps) = count_stamps(&cell);
     let end = [-0.3, 0.35];
     let mut unknown = left_trajectory(end);
     unknown.joint_names[0] = "left_9".into();
@@ -837,6 +906,10 @@ fn follow_joint_trajectory_goals_end_with_their_ros_error_codes() {
         info.runs,
     );
     assert_eq!(counts, (4, 0, 1, 1, 2), "{info:?}");
+    // Across two runs (the bridge on the single states while each ran, on the batches
+    // before, between and after), every state on /joint_states once.
+    std::thread::sleep(Duration::from_millis(300));
+    each_state_once_on_joint_states(&stamps);
 }
 
 /// The last twin state.
@@ -995,15 +1068,16 @@ fn streamed_commands_drive_the_twin_and_a_stopped_stream_ends_in_a_protective_st
         "{rjs}"
     );
     // The stream's run: aborted by the stream's watchdog, drives off, brakes on. One run,
-    // unless the loaded host held the commands back for longer than the controller's stream
-    // timeout, which stops the run (the watchdog at work): the next command then opened
-    // another. Each run ends by that timeout; the last, when the commands stopped, is judged.
-    // (The client returns a second after its last command: the bridge has had them all.)
+    // unless the loaded host once held the commands back for longer than the controller's
+    // stream timeout, which stops the run (the watchdog at work): the next command then
+    // opened a second. Each run ends by that timeout and tracks its reference; the last,
+    // when the commands stopped, is judged below. (The client returns a second after its
+    // last command: the bridge has had them all.)
     wait_records(&records, 1);
     let info = info_when(&cell, |i| i.last_run.is_some());
     let runs = wait_records(&records, info.streams as usize);
     assert!(
-        info.streams >= 1 && runs.len() as u64 == info.streams,
+        (1..=2).contains(&info.streams) && runs.len() as u64 == info.streams,
         "{} records, {info:?}",
         runs.len()
     );
@@ -1013,6 +1087,11 @@ fn streamed_commands_drive_the_twin_and_a_stopped_stream_ends_in_a_protective_st
             run.outcome == RunOutcome::Aborted && reason.contains("within the stream timeout"),
             "{:?}: {reason}",
             run.outcome
+        );
+        assert!(
+            run.max_error.iter().all(|e| e.abs() < STREAM_TOLERANCE),
+            "{:?}",
+            run.max_error
         );
     }
     if runs.len() > 1 {

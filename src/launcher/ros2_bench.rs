@@ -79,8 +79,9 @@ pub(super) fn measure(dir: &Path, t: &mut Table, rounds: u64) -> anyhow::Result<
             l.p50_us, l.p99_us, l.max_us
         ),
         &format!(
-            "goal p99 ≤ 50 µs ({}); B-shape at 1 kHz ({outcome:?}), {} states, {} dropped; {}",
+            "goal p99 ≤ 50 µs ({}); B-shape at 1 kHz ({}), {} states, {} dropped; {}",
             if l.p99_us <= 50.0 { "met" } else { "missed" },
+            outcome,
             info.joint_states,
             info.states_dropped,
             build()
@@ -91,13 +92,13 @@ pub(super) fn measure(dir: &Path, t: &mut Table, rounds: u64) -> anyhow::Result<
 
 /// One B-shape run on a fresh cell, with the bridge (its arguments) or without, lockstep or
 /// in real time (default scheduler): the twin's median period, µs, the bridge's info and
-/// the run's outcome.
+/// the run's outcome (with the reason of a run that did not complete).
 fn round(
     dir: &Path,
     index: usize,
     bridge: Option<&[&str]>,
     realtime: bool,
-) -> anyhow::Result<(f64, Ros2Info, RunOutcome)> {
+) -> anyhow::Result<(f64, Ros2Info, String)> {
     let setup = bridge.map_or("none".to_string(), |a| a.join(""));
     let cell = format!("benchros{}x{index}x{setup}x{realtime}", std::process::id());
     let rt: Vec<String> = if realtime {
@@ -121,10 +122,14 @@ fn round(
     if bridge.is_some() {
         client.wait_for(Component::Ros2, Duration::from_secs(60))?;
     }
-    let outcome = if realtime {
-        run_task(&session, &keys, TaskKind::BShape, 1)?.outcome
+    let record = if realtime {
+        run_task(&session, &keys, TaskKind::BShape, 1)?
     } else {
         run_lockstep(&client)?
+    };
+    let outcome = match (record.outcome, record.reason) {
+        (RunOutcome::Completed, _) | (_, None) => format!("{:?}", record.outcome),
+        (o, Some(why)) => format!("{o:?}: {why}"),
     };
     let twin: TwinInfo = info_of(&session, &keys, Component::Twin)?;
     let info = if bridge.is_some() {
@@ -137,8 +142,8 @@ fn round(
 }
 
 /// The B-shape's safe plan on a lockstep cell, its record awaited for [`LOCKSTEP_RECORD`]:
-/// its outcome.
-fn run_lockstep(client: &CellClient) -> anyhow::Result<RunOutcome> {
+/// its record.
+fn run_lockstep(client: &CellClient) -> anyhow::Result<RunRecord> {
     client.wait_for(Component::Twin, Duration::from_secs(30))?;
     client.wait_for(Component::Controller, Duration::from_secs(30))?;
     let mut plan = tasks::build(&Robot::reference(), TaskKind::BShape, 2)?.plan;
@@ -155,7 +160,7 @@ fn run_lockstep(client: &CellClient) -> anyhow::Result<RunOutcome> {
             break;
         };
         match sample.map(|s| RunRecord::decode(&s.payload().to_bytes())) {
-            Some(Ok(r)) if r.run_id == plan.run_id => return Ok(r.outcome),
+            Some(Ok(r)) if r.run_id == plan.run_id => return Ok(r),
             _ => {}
         }
     }
