@@ -496,7 +496,8 @@ struct Bridge<'a> {
     setpoints: Option<Subscriber<()>>,
     /// The subscription to the twin's single states while a goal's run is in progress: its
     /// feedback pairs each due setpoint with the state of its period as they arrive, which
-    /// the batches (one every 16 periods in lockstep, read otherwise) come too late for.
+    /// the batches (one every 16 periods in lockstep; the ROS topics come from them) come
+    /// too late for.
     single_states: Option<Subscriber<()>>,
     /// The streaming run of ros2_control's commands.
     stream: CommandStream,
@@ -618,7 +619,7 @@ impl Bridge<'_> {
         }
     }
 
-    /// The run in progress has ended: no run, no setpoints, states in batches again.
+    /// The run in progress has ended: no run, no setpoints, no single states.
     fn run_over(&mut self) {
         self.running = None;
         self.setpoints = None;

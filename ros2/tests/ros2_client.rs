@@ -121,6 +121,7 @@ fn record_states(cell: &common::TestCell) -> (States, zenoh::pubsub::Subscriber<
 /// the test session receives it from the bridge.
 type StampCounts = Arc<Mutex<[BTreeMap<Time, u32>; 2]>>;
 
+/// Counts the stamps of both (the bridge's default domain 0 and namespace `/`).
 fn count_stamps(cell: &common::TestCell) -> (StampCounts, [zenoh::pubsub::Subscriber<()>; 2]) {
     let counts: StampCounts = Arc::default();
     let bump = |counts: &StampCounts, k: usize, stamp: Option<Time>| {
@@ -181,7 +182,7 @@ fn each_state_once_on_joint_states(counts: &StampCounts) {
     assert_eq!(ros.len(), twin.len(), "first differences: {differ:?}");
     assert!(
         differ.is_empty(),
-        "first differences (stamp, count): {differ:?}"
+        "first differences (stamp, twin's count, joint_states'): {differ:?}"
     );
 }
 

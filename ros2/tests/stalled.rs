@@ -2,9 +2,10 @@
 //! reading (`tests/python/stalled_subscriber.py`: it blocks in its first callback, so the
 //! bridge's sends to it back up): the cell's run still ends within a liveness timeout, and
 //! every twin state the cell published is accounted for in the bridge's info — converted and
-//! published (from the callback that received it, so no queue can drop it), or rejected. Not a speed test: the timeout has room
-//! for a loaded host; what it catches is a bridge that holds the twin (whose state publisher
-//! blocks on congestion) by waiting in a callback or on a stuck ROS subscriber.
+//! published (from the callback that received it, so no queue can drop it), or rejected.
+//! Not a speed test: the timeout has room for a loaded host; what it catches is a bridge
+//! that holds the twin (whose state publisher blocks on congestion) by waiting in a callback
+//! or on a stuck ROS subscriber.
 //! Says SKIPPED for the stalled subscriber when python3 lacks eclipse-zenoh (the rest runs).
 
 use octotwin_testkit as common;
@@ -96,8 +97,8 @@ fn a_stalled_ros_subscriber_does_not_hold_a_lockstep_cell_and_every_state_is_acc
     }
     let seen = Arc::new(AtomicU64::new(0));
     let (records, _records) = common::record_runs(&cell);
-    // The bridge reads the twin's state batches while no goal runs: the test counts their
-    // states (each state the twin publishes is in one batch, republications included).
+    // The bridge publishes from the twin's state batches: the test counts their states (each
+    // state the twin publishes is in one batch, republications included).
     let _states = {
         let seen = seen.clone();
         cell.session
