@@ -37,13 +37,14 @@ const LOCKSTEP_RECORD: Duration = Duration::from_secs(600);
 /// Measures the bridge's cost over `rounds` lockstep rounds and adds the rows to `t`.
 pub(super) fn measure(dir: &Path, t: &mut Table, rounds: u64) -> anyhow::Result<()> {
     let mut periods: [Vec<f64>; 3] = Default::default();
-    let mut dropped = [0; 2];
+    // States the bridge received from its batches, and the twin's steps, over the rounds.
+    let mut seen = [(0, 0); 2];
     for r in 0..rounds as usize {
         periods[0].push(round(dir, r, None, false)?.0);
         for (k, args) in BRIDGES.iter().enumerate() {
-            let (period, info, _) = round(dir, r, Some(args), false)?;
+            let (period, info, _, steps) = round(dir, r, Some(args), false)?;
             periods[k + 1].push(period);
-            dropped[k] += info.states_dropped;
+            seen[k] = (seen[k].0 + info.states, seen[k].1 + steps);
         }
     }
     let p0 = quantiles(periods[0].clone()).0;
@@ -63,14 +64,15 @@ pub(super) fn measure(dir: &Path, t: &mut Table, rounds: u64) -> anyhow::Result<
             &format!("lockstep period with octotwin-ros2{what} (every state on /joint_states, /tf, /robot_joint_states)"),
             format!("{p1:.0} µs, ratio {:.3}", p1 / p0),
             &format!(
-                "goal ratio ≤ 1.05 ({}); per round {}; states the bridge dropped (queue full): {}",
+                "goal ratio ≤ 1.05 ({}); per round {}; states the bridge received: {} for {} twin steps (idle republications add)",
                 if p1 / p0 <= 1.05 { "met" } else { "missed" },
                 per_round.join(", "),
-                dropped[k]
+                seen[k].0,
+                seen[k].1
             ),
         );
     }
-    let (_, info, outcome) = round(dir, 0, Some(BRIDGES[0]), true)?;
+    let (_, info, outcome, _) = round(dir, 0, Some(BRIDGES[0]), true)?;
     let l = info.latency;
     t.row(
         "real time: twin state → its /joint_states put, in the bridge",
@@ -79,11 +81,10 @@ pub(super) fn measure(dir: &Path, t: &mut Table, rounds: u64) -> anyhow::Result<
             l.p50_us, l.p99_us, l.max_us
         ),
         &format!(
-            "goal p99 ≤ 50 µs ({}); B-shape at 1 kHz ({}), {} states, {} dropped; {}",
+            "goal p99 ≤ 50 µs ({}); B-shape at 1 kHz ({}), {} states on /joint_states; {}",
             if l.p99_us <= 50.0 { "met" } else { "missed" },
             outcome,
             info.joint_states,
-            info.states_dropped,
             build()
         ),
     );
@@ -91,14 +92,14 @@ pub(super) fn measure(dir: &Path, t: &mut Table, rounds: u64) -> anyhow::Result<
 }
 
 /// One B-shape run on a fresh cell, with the bridge (its arguments) or without, lockstep or
-/// in real time (default scheduler): the twin's median period, µs, the bridge's info and
-/// the run's outcome (with the reason of a run that did not complete).
+/// in real time (default scheduler): the twin's median period, µs, the bridge's info, the
+/// run's outcome (with the reason of a run that did not complete) and the twin's steps.
 fn round(
     dir: &Path,
     index: usize,
     bridge: Option<&[&str]>,
     realtime: bool,
-) -> anyhow::Result<(f64, Ros2Info, String)> {
+) -> anyhow::Result<(f64, Ros2Info, String, u64)> {
     let setup = bridge.map_or("none".to_string(), |a| a.join(""));
     let cell = format!("benchros{}x{index}x{setup}x{realtime}", std::process::id());
     let rt: Vec<String> = if realtime {
@@ -138,7 +139,7 @@ fn round(
     } else {
         Ros2Info::default()
     };
-    Ok((twin.stats.period_p50_us, info, outcome))
+    Ok((twin.stats.period_p50_us, info, outcome, twin.stats.steps))
 }
 
 /// The B-shape's safe plan on a lockstep cell, its record awaited for [`LOCKSTEP_RECORD`]:
